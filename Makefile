@@ -1,0 +1,29 @@
+# Two commands for a newcomer; each creates or reuses the virtual environment in .venv.
+#   make run    runs the main job on the embedded defaults (default profile)
+#   make test   runs the test suite (starts its own Prefect API server)
+PYTHON ?= python3
+VENV   := .venv
+STAMP  := $(VENV)/.installed
+
+.PHONY: run test smoke env clean-state
+
+$(STAMP): pyproject.toml
+	test -x $(VENV)/bin/python || $(PYTHON) -m venv $(VENV)
+	$(VENV)/bin/python -m pip install --quiet --upgrade pip
+	$(VENV)/bin/python -m pip install --quiet torch==2.13.0
+	$(VENV)/bin/python -m pip install --quiet -e ".[dev]"
+	touch $(STAMP)
+
+env: $(STAMP)
+
+run: $(STAMP)
+	$(VENV)/bin/ace run default
+
+smoke: $(STAMP)
+	$(VENV)/bin/ace run smoke
+
+test: $(STAMP)
+	$(VENV)/bin/python -m pytest $(PYTEST_ARGS)
+
+clean-state:
+	rm -rf .ace

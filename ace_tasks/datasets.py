@@ -1,0 +1,246 @@
+"""Training data of the LSR (paper Sec. III): the pair set T_100, the holdout, subsamples.
+
+- T_100: ``n_pairs`` tuples (O_1, O_2, rho). An *action pair* renders a random state s,
+  then T(s, u) for a random valid u; a *similar pair* renders s twice. Every image has
+  its own drop offsets and lighting. The share of action pairs is exact:
+  ``round(action_fraction * n_pairs)``.
+- Holdout: ``n_holdout`` single observations of random states, for planning evaluation.
+- Subsamples T_80 ... T_30 (paper Sec. V-A): prefixes of one seeded permutation of the
+  pair indices, so they are nested (T_30 is inside T_40 ... inside T_100) and identical
+  for every method and MM seed. They are index arrays, never copies of the images.
+
+Every observation draws from its own generator, seeded by (dataset seed, split, index),
+so the data does not depend on generation order and the same seed gives the same bytes.
+True states and action ids are stored for scoring only.
+"""
+
+from __future__ import annotations
+
+import io
+import zipfile
+from dataclasses import dataclass, fields
+from pathlib import Path
+
+import numpy as np
+from tqdm.auto import tqdm
+
+from configs.schema import DatasetConfig, SimConfig
+from sim.scene import observe
+from sim.state import ACTIONS, N_ACTIONS, N_STATES, STATES, transition_table
+
+_SPLIT_PLAN, _SPLIT_TRAIN, _SPLIT_HOLDOUT = 0, 1, 2
+N_TRANSITIONS = 1152  # directed (state, valid action) pairs of the true graph
+
+
+@dataclass(frozen=True)
+class PairDataset:
+    """Pairs (O_1, O_2, rho) with ground truth. Arrays share the first axis N.
+
+    Attributes:
+        img1, img2: (N, H, W, 3) uint8 observations.
+        is_action: (N,) bool, the paper's a.
+        action: (N, 4) int8 (pick_col, pick_level, place_col, place_level); -1 for similar pairs.
+        action_id: (N,) int16 in 0-47; -1 for similar pairs.
+        state1, state2: (N,) int16 canonical state indices (ground truth, scoring only).
+        grid1, grid2: (N, 3, 3) int8 [pair, column, level from the ground] = box id or -1.
+    """
+
+    img1: np.ndarray
+    img2: np.ndarray
+    is_action: np.ndarray
+    action: np.ndarray
+    action_id: np.ndarray
+    state1: np.ndarray
+    state2: np.ndarray
+    grid1: np.ndarray
+    grid2: np.ndarray
+
+    def __len__(self) -> int:
+        return len(self.is_action)
+
+    def subset(self, idx: np.ndarray) -> PairDataset:
+        return PairDataset(**{f.name: getattr(self, f.name)[idx] for f in fields(self)})
+
+    def arrays(self) -> dict[str, np.ndarray]:
+        return {f.name: getattr(self, f.name) for f in fields(self)}
+
+
+@dataclass(frozen=True)
+class Holdout:
+    """Single observations for evaluation: images (N, H, W, 3), states (N,), grids (N, 3, 3)."""
+
+    images: np.ndarray
+    states: np.ndarray
+    grids: np.ndarray
+
+    def __len__(self) -> int:
+        return len(self.states)
+
+    def arrays(self) -> dict[str, np.ndarray]:
+        return {f.name: getattr(self, f.name) for f in fields(self)}
+
+
+def _rng(seed: int, split: int, index: int = 0) -> np.random.Generator:
+    return np.random.default_rng([seed, split, index])
+
+
+def _grids(states: np.ndarray) -> np.ndarray:
+    return np.stack([STATES[s].grid() for s in states]).astype(np.int8)
+
+
+def plan_pairs(cfg: DatasetConfig) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Choose which pairs are action pairs, their start states and action ids.
+
+    Returns:
+        is_action (N,) bool, state1 (N,) int16, action_id (N,) int16 (-1 for similar).
+    """
+    rng = _rng(cfg.seed, _SPLIT_PLAN)
+    n = cfg.n_pairs
+    is_action = np.zeros(n, dtype=bool)
+    is_action[rng.permutation(n)[: round(cfg.action_fraction * n)]] = True
+    state1 = rng.integers(0, N_STATES, size=n).astype(np.int16)
+    table = transition_table()
+    action_id = np.full(n, -1, dtype=np.int16)
+    for i in np.nonzero(is_action)[0]:
+        valid = np.nonzero(table[state1[i]] >= 0)[0]
+        action_id[i] = valid[rng.integers(len(valid))]
+    return is_action, state1, action_id
+
+
+def generate_pairs(sim: SimConfig, cfg: DatasetConfig, progress: bool = False) -> tuple[PairDataset, int]:
+    """Render T_100. Returns the dataset and the number of drops redone because a box toppled."""
+    is_action, state1, action_id = plan_pairs(cfg)
+    table = transition_table()
+    state2 = np.where(is_action, table[state1, np.maximum(action_id, 0)], state1).astype(np.int16)
+    size = sim.image_size
+    img1 = np.empty((cfg.n_pairs, size, size, 3), dtype=np.uint8)
+    img2 = np.empty_like(img1)
+    redone = 0
+    for i in tqdm(range(cfg.n_pairs), desc="rendering pairs", disable=not progress, unit="pair"):
+        rng = _rng(cfg.seed, _SPLIT_TRAIN, i)
+        img1[i], r1 = observe(STATES[state1[i]], rng, sim)
+        img2[i], r2 = observe(STATES[state2[i]], rng, sim)
+        redone += r1 + r2
+    action = np.full((cfg.n_pairs, 4), -1, dtype=np.int8)
+    action[is_action] = np.array([ACTIONS[u] for u in action_id[is_action]], dtype=np.int8).reshape(-1, 4)
+    pairs = PairDataset(
+        img1=img1,
+        img2=img2,
+        is_action=is_action,
+        action=action,
+        action_id=action_id,
+        state1=state1,
+        state2=state2,
+        grid1=_grids(state1),
+        grid2=_grids(state2),
+    )
+    return pairs, redone
+
+
+def generate_holdout(sim: SimConfig, cfg: DatasetConfig, progress: bool = False) -> tuple[Holdout, int]:
+    """Render the holdout observations. Returns them and the number of redone drops."""
+    states = _rng(cfg.seed, _SPLIT_HOLDOUT).integers(0, N_STATES, size=cfg.n_holdout).astype(np.int16)
+    size = sim.image_size
+    images = np.empty((cfg.n_holdout, size, size, 3), dtype=np.uint8)
+    redone = 0
+    for i in tqdm(range(cfg.n_holdout), desc="rendering holdout", disable=not progress, unit="obs"):
+        images[i], r = observe(STATES[states[i]], _rng(cfg.seed, _SPLIT_HOLDOUT, i + 1), sim)
+        redone += r
+    return Holdout(images=images, states=states, grids=_grids(states)), redone
+
+
+def subsample_name(ratio: float) -> str:
+    """``0.5`` -> ``"T50"``."""
+    return f"T{round(ratio * 100)}"
+
+
+def draw_subsamples(n_pairs: int, ratios: tuple[float, ...], seed: int) -> dict[str, np.ndarray]:
+    """Nested subsamples: ``{"T50": sorted pair indices, ...}``, prefixes of one permutation."""
+    order = np.random.default_rng(seed).permutation(n_pairs)
+    return {subsample_name(r): np.sort(order[: round(r * n_pairs)]).astype(np.int32) for r in ratios}
+
+
+def describe_pairs(pairs: PairDataset) -> dict:
+    """Counts per state and per action and transition coverage of a pair set."""
+    act = pairs.is_action
+    state_counts = np.bincount(np.concatenate([pairs.state1, pairs.state2]), minlength=N_STATES)
+    action_counts = np.bincount(pairs.action_id[act], minlength=N_ACTIONS)
+    transitions = {(int(s), int(u)) for s, u in zip(pairs.state1[act], pairs.action_id[act])}
+    return {
+        "n_pairs": len(pairs),
+        "n_action_pairs": int(act.sum()),
+        "n_similar_pairs": int((~act).sum()),
+        "states_covered": int((state_counts > 0).sum()),
+        "transitions_covered": len(transitions),
+        "transition_coverage": len(transitions) / N_TRANSITIONS,
+        "state_counts": state_counts.tolist(),
+        "action_counts": action_counts.tolist(),
+    }
+
+
+def describe_dataset(pairs: PairDataset, holdout: Holdout, subsamples: dict[str, np.ndarray]) -> dict:
+    """The dataset card: ``{"subsets": {"T100": ..., "T50": ...}, "holdout": ...}``."""
+    return {
+        "subsets": {name: describe_pairs(pairs.subset(idx)) for name, idx in subsamples.items()},
+        "holdout": {
+            "n_observations": len(holdout),
+            "states_covered": int(len(np.unique(holdout.states))),
+            "state_counts": np.bincount(holdout.states, minlength=N_STATES).tolist(),
+        },
+    }
+
+
+def card_markdown(card: dict) -> str:
+    """A human-readable summary of :func:`describe_dataset`'s card."""
+    lines = [
+        "| subset | pairs | action | similar | states covered | transitions covered | "
+        "obs per state (min / median / max) |",
+        "|---|---|---|---|---|---|---|",
+    ]
+    for name, c in card["subsets"].items():
+        sc = np.array(c["state_counts"])
+        lines.append(
+            f"| {name} | {c['n_pairs']} | {c['n_action_pairs']} | {c['n_similar_pairs']} | "
+            f"{c['states_covered']}/{N_STATES} | {c['transitions_covered']}/{N_TRANSITIONS} "
+            f"({100 * c['transition_coverage']:.1f}%) | {sc.min()} / {int(np.median(sc))} / {sc.max()} |"
+        )
+    h = card["holdout"]
+    lines.append(f"\nHoldout: {h['n_observations']} observations of {h['states_covered']}/{N_STATES} states.")
+    if "redone_drops" in card:
+        lines.append(f"Drops redone because a box toppled: {card['redone_drops']}.")
+    return "\n".join(lines) + "\n"
+
+
+# --- storage: deterministic .npz (fixed zip timestamps, so equal data give equal bytes)
+
+
+def save_npz(path: str | Path, arrays: dict[str, np.ndarray]) -> None:
+    """Write ``arrays`` as an uncompressed .npz whose bytes depend only on the data."""
+    with zipfile.ZipFile(path, "w", compression=zipfile.ZIP_STORED) as zf:
+        for name in sorted(arrays):
+            buf = io.BytesIO()
+            np.lib.format.write_array(buf, np.ascontiguousarray(arrays[name]), allow_pickle=False)
+            info = zipfile.ZipInfo(f"{name}.npy", date_time=(1980, 1, 1, 0, 0, 0))
+            info.external_attr = 0o644 << 16
+            zf.writestr(info, buf.getvalue())
+
+
+def load_npz(path: str | Path) -> dict[str, np.ndarray]:
+    with np.load(path, allow_pickle=False) as data:
+        return {k: data[k] for k in data.files}
+
+
+def load_pairs(path: str | Path) -> PairDataset:
+    arrays = load_npz(path)
+    try:
+        return PairDataset(**{f.name: arrays[f.name] for f in fields(PairDataset)})
+    except KeyError as err:
+        raise ValueError(f"{path} is not a pair dataset: missing array {err}") from None
+
+
+def load_holdout(path: str | Path) -> Holdout:
+    arrays = load_npz(path)
+    try:
+        return Holdout(**{f.name: arrays[f.name] for f in fields(Holdout)})
+    except KeyError as err:
+        raise ValueError(f"{path} is not a holdout set: missing array {err}") from None

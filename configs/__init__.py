@@ -1,0 +1,1 @@
+"""Typed config models (schema.py), the YAML loader (loader.py) and the profiles (*.yaml)."""

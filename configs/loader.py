@@ -1,0 +1,111 @@
+"""Load YAML profiles into ``ExperimentConfig``, with clear errors before any work starts.
+
+A profile is a YAML mapping of values. ``extends: <profile>`` at its top inherits another
+profile and overrides only the keys it lists (deep merge). A profile is named by a path,
+or by its name under this folder (``smoke``, ``default``, ``experiments/table1``).
+Command-line overrides use dotted keys: ``--set sim.image_size=32``.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterable, Mapping
+from pathlib import Path
+from typing import Any
+
+import yaml
+from pydantic import ValidationError
+
+from configs.schema import ExperimentConfig
+
+CONFIG_DIR = Path(__file__).resolve().parent
+
+
+class ConfigError(ValueError):
+    """A config that cannot be used; the message names the file, the key and the problem."""
+
+
+def available_profiles() -> list[str]:
+    return sorted(
+        str(p.relative_to(CONFIG_DIR).with_suffix("")) for p in CONFIG_DIR.rglob("*.yaml")
+    )
+
+
+def resolve_profile(name_or_path: str | Path) -> Path:
+    path = Path(name_or_path)
+    if path.is_file():
+        return path.resolve()
+    for candidate in (CONFIG_DIR / f"{name_or_path}.yaml", CONFIG_DIR / str(name_or_path)):
+        if candidate.is_file():
+            return candidate
+    raise ConfigError(
+        f"no config file or profile named {str(name_or_path)!r}; "
+        f"profiles: {', '.join(available_profiles())}"
+    )
+
+
+def _deep_merge(base: dict, update: Mapping) -> dict:
+    out = dict(base)
+    for k, v in update.items():
+        if isinstance(v, Mapping) and isinstance(out.get(k), Mapping):
+            out[k] = _deep_merge(out[k], v)
+        else:
+            out[k] = v
+    return out
+
+
+def read_profile(name_or_path: str | Path, _seen: tuple[Path, ...] = ()) -> dict[str, Any]:
+    """The raw mapping of a profile, with ``extends`` resolved."""
+    path = resolve_profile(name_or_path)
+    if path in _seen:
+        raise ConfigError(f"{path}: 'extends' forms a cycle: {' -> '.join(map(str, (*_seen, path)))}")
+    try:
+        raw = yaml.safe_load(path.read_text()) or {}
+    except yaml.YAMLError as err:
+        raise ConfigError(f"{path}: not valid YAML: {err}") from None
+    if not isinstance(raw, dict):
+        raise ConfigError(f"{path}: a config must be a mapping of keys to values, got {type(raw).__name__}")
+    parent = raw.pop("extends", None)
+    if parent is not None:
+        base = read_profile(parent, (*_seen, path))
+        raw = _deep_merge(base, raw)
+    return raw
+
+
+def apply_overrides(raw: dict, overrides: Iterable[str]) -> dict:
+    """Apply ``key.sub=value`` overrides; values are parsed as YAML (``3``, ``[1, 2]``, ``true``)."""
+    out = raw
+    for item in overrides:
+        key, sep, text = item.partition("=")
+        if not sep or not key:
+            raise ConfigError(f"override {item!r} must look like section.key=value")
+        try:
+            value = yaml.safe_load(text)
+        except yaml.YAMLError as err:
+            raise ConfigError(f"override {item!r}: value is not valid YAML: {err}") from None
+        nested: Any = value
+        for part in reversed(key.split(".")):
+            nested = {part: nested}
+        out = _deep_merge(out, nested)
+    return out
+
+
+def format_validation_error(err: ValidationError, source: str) -> str:
+    lines = [f"{source}: invalid config"]
+    for e in err.errors():
+        key = ".".join(str(p) for p in e["loc"]) or "(top level)"
+        if e["type"] == "extra_forbidden":
+            lines.append(f"  {key}: unknown key")
+        else:
+            got = f" (got {e['input']!r})" if not isinstance(e.get("input"), dict) else ""
+            lines.append(f"  {key}: {e['msg']}{got}")
+    return "\n".join(lines)
+
+
+def load_config(name_or_path: str | Path, overrides: Iterable[str] = ()) -> ExperimentConfig:
+    """Load and validate a profile; raises :class:`ConfigError` with every problem listed."""
+    source = str(name_or_path)
+    raw = apply_overrides(read_profile(name_or_path), overrides)
+    try:
+        return ExperimentConfig.model_validate(raw)
+    except ValidationError as err:
+        raise ConfigError(format_validation_error(err, source)) from None

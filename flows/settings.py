@@ -1,0 +1,76 @@
+"""Where the project keeps its local state, and the environment it gives Prefect and MLflow.
+
+One variable, ``ACE_HOME``, relocates everything the project writes locally:
+
+    $ACE_HOME/artifacts/        content-addressed artifact store (datasets, weights, graphs)
+    $ACE_HOME/prefect-results/  Prefect task results and cache records, plus step indexes
+    $ACE_HOME/ledger.jsonl      one line per executed (not cached) step: counts and timings
+    $ACE_HOME/mlflow.db         embedded MLflow tracking database (SQLite)
+    $ACE_HOME/mlartifacts/      artifacts of the embedded MLflow store
+    $ACE_HOME/prefect/          PREFECT_HOME of the embedded (ephemeral) Prefect API
+
+Default: ``.ace/`` in the repository checkout (``~/.ace-lsr`` for a non-editable install).
+``MLFLOW_TRACKING_URI`` and ``PREFECT_API_URL``, when set, take precedence over the
+embedded defaults; so do ``PREFECT_HOME`` and ``PREFECT_RESULTS_LOCAL_STORAGE_PATH``.
+"""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+_REPO = Path(__file__).resolve().parents[1]
+
+# Prefect's embedded API server needs about 26 s to create its database on a fresh
+# machine, over Prefect's default start-up timeout of 20 s: give it room.
+EPHEMERAL_STARTUP_TIMEOUT_S = "180"
+
+
+def ace_home() -> Path:
+    """Root of all local state (read at call time, so tests can relocate it)."""
+    if env := os.environ.get("ACE_HOME"):
+        return Path(env).expanduser().resolve()
+    if (_REPO / "pyproject.toml").exists():
+        return _REPO / ".ace"
+    return Path.home() / ".ace-lsr"
+
+
+def artifacts_dir() -> Path:
+    return ace_home() / "artifacts"
+
+
+def results_dir() -> Path:
+    if env := os.environ.get("PREFECT_RESULTS_LOCAL_STORAGE_PATH"):
+        return Path(env).expanduser().resolve()
+    return ace_home() / "prefect-results"
+
+
+def ledger_path() -> Path:
+    return ace_home() / "ledger.jsonl"
+
+
+def tracking_uri() -> str:
+    """The MLflow tracking URI: ``MLFLOW_TRACKING_URI``, else the embedded SQLite store."""
+    if env := os.environ.get("MLFLOW_TRACKING_URI"):
+        return env
+    return f"sqlite:///{ace_home() / 'mlflow.db'}"
+
+
+def mlflow_artifacts_dir() -> Path:
+    return ace_home() / "mlartifacts"
+
+
+def configure_environment() -> None:
+    """Set Prefect and MLflow defaults before either is imported; never overrides the user."""
+    defaults = {
+        "PREFECT_SERVER_EPHEMERAL_STARTUP_TIMEOUT_SECONDS": EPHEMERAL_STARTUP_TIMEOUT_S,
+        "PREFECT_SERVER_ANALYTICS_ENABLED": "false",
+        "MLFLOW_DISABLE_TELEMETRY": "true",
+    }
+    if "PREFECT_API_URL" not in os.environ:
+        defaults["PREFECT_HOME"] = str(ace_home() / "prefect")
+    for key, value in defaults.items():
+        os.environ.setdefault(key, value)
+    if home := os.environ.get("PREFECT_HOME"):
+        # Prefect creates only the last level itself and fails on a fresh ACE_HOME.
+        Path(home).expanduser().mkdir(parents=True, exist_ok=True)

@@ -1,0 +1,139 @@
+"""MLflow helpers: an explicit tracking URI, idempotent runs, logging by explicit run id.
+
+- The tracking URI is always explicit (``settings.tracking_uri()``); MLflow's own default
+  depends on the current directory.
+- Runs are found by a deterministic key tag (``ace.key``) before one is created, so a
+  re-run of the same config or sweep reuses its runs instead of duplicating them. Do the
+  get-or-create in the flow's main thread: it is not atomic.
+- Everything logs through ``MlflowClient`` with an explicit run id: the fluent active run
+  is thread-local and would create orphan runs from Prefect's worker threads.
+- Metrics go in one ``log_batch`` from inside the cached step that produced them, so a
+  cache hit does not log the same points twice.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import time
+from collections.abc import Mapping
+from pathlib import Path
+from typing import Any
+
+from flows import settings
+
+KEY_TAG = "ace.key"
+
+
+def client():
+    from mlflow.tracking import MlflowClient
+
+    return MlflowClient(tracking_uri=settings.tracking_uri())
+
+
+def run_key(kind: str, payload: Any) -> str:
+    """A deterministic key for a run, from what identifies it (e.g. the resolved config)."""
+    text = json.dumps({"kind": kind, "payload": payload}, sort_keys=True, default=str)
+    return hashlib.sha256(text.encode()).hexdigest()[:32]
+
+
+def experiment_id(name: str) -> str:
+    """Get or create an experiment; embedded stores keep artifacts under ``$ACE_HOME``."""
+    c = client()
+    exp = c.get_experiment_by_name(name)
+    if exp is not None:
+        if exp.lifecycle_stage == "deleted":
+            c.restore_experiment(exp.experiment_id)
+        return exp.experiment_id
+    location = None
+    if not settings.tracking_uri().startswith(("http://", "https://", "databricks")):
+        location = (settings.mlflow_artifacts_dir() / name).as_uri()
+    return c.create_experiment(name, artifact_location=location)
+
+
+def find_run(exp_id: str, key: str) -> str | None:
+    runs = client().search_runs(
+        [exp_id], filter_string=f"tags.`{KEY_TAG}` = '{key}'", max_results=1, order_by=["attributes.start_time ASC"]
+    )
+    return runs[0].info.run_id if runs else None
+
+
+def get_or_create_run(
+    exp_id: str,
+    key: str,
+    run_name: str,
+    *,
+    tags: Mapping[str, str] | None = None,
+    params: Mapping[str, Any] | None = None,
+    parent_run_id: str | None = None,
+) -> tuple[str, bool]:
+    """Return ``(run_id, created)`` for the run tagged with ``key``, creating it if needed.
+
+    Params are logged only when the run is created (MLflow params are immutable). A
+    reused run is set back to RUNNING until :func:`finish_run`.
+    """
+    c = client()
+    if (run_id := find_run(exp_id, key)) is not None:
+        c.update_run(run_id, status="RUNNING")
+        return run_id, False
+    all_tags = {KEY_TAG: key, **(tags or {})}
+    if parent_run_id:
+        all_tags["mlflow.parentRunId"] = parent_run_id
+    run = c.create_run(exp_id, run_name=run_name, tags=all_tags)
+    if params:
+        log_params(run.info.run_id, params)
+    return run.info.run_id, True
+
+
+def log_params(run_id: str, params: Mapping[str, Any]) -> None:
+    from mlflow.entities import Param
+
+    items = [Param(k, str(v)[:6000]) for k, v in params.items()]
+    for i in range(0, len(items), 100):  # MLflow caps a batch at 100 params
+        client().log_batch(run_id, params=items[i : i + 100])
+
+
+def log_metrics(run_id: str, metrics: Mapping[str, float], step: int = 0) -> None:
+    """Log metrics in batches of one call per 1000 values."""
+    from mlflow.entities import Metric
+
+    now = int(time.time() * 1000)
+    items = [Metric(k, float(v), now, step) for k, v in metrics.items()]
+    for i in range(0, len(items), 1000):
+        client().log_batch(run_id, metrics=items[i : i + 1000])
+
+
+def log_artifact(run_id: str, path: Path, artifact_path: str | None = None) -> None:
+    client().log_artifact(run_id, str(path), artifact_path)
+
+
+def log_artifact_as(run_id: str, source: Path, name: str, artifact_path: str | None = None) -> None:
+    """Log ``source`` under the file name ``name`` (store objects are named by hash)."""
+    import tempfile
+
+    with tempfile.TemporaryDirectory() as tmp:
+        dest = Path(tmp) / name
+        dest.write_bytes(source.read_bytes())
+        client().log_artifact(run_id, str(dest), artifact_path)
+
+
+def set_tags(run_id: str, tags: Mapping[str, str]) -> None:
+    c = client()
+    for k, v in tags.items():
+        c.set_tag(run_id, k, v)
+
+
+def finish_run(run_id: str, ok: bool) -> None:
+    client().set_terminated(run_id, "FINISHED" if ok else "FAILED")
+
+
+def flatten(d: Mapping[str, Any], prefix: str = "") -> dict[str, Any]:
+    """``{"sim": {"image_size": 64}}`` -> ``{"sim.image_size": 64}``."""
+    out: dict[str, Any] = {}
+    for k, v in d.items():
+        name = f"{prefix}{k}"
+        if isinstance(v, Mapping):
+            out.update(flatten(v, f"{name}."))
+        else:
+            out[name] = v
+    return out

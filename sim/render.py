@@ -1,0 +1,184 @@
+"""Headless renderer: a settled scene to an RGB ``uint8 (H, W, 3)`` image with numpy only.
+
+What an observation shows (front view, like the paper's Unity scenes): a textured wall,
+a wooden table across the lower part, four textured boxes with a lighter top bevel,
+soft shadows cast away from the light, and per-image lighting: global brightness, a
+colour temperature tint and a directional brightness gradient, plus sensor noise.
+
+How hard the boxes are to tell apart is one number, ``distinctness`` in [0, 1]: the box
+colours are pulled towards their common mean and the texture contrast shrinks as it
+falls. The image is rendered at ``supersample`` x the output size and box-filtered down,
+so edges are anti-aliased and sub-pixel jitter is visible.
+"""
+
+from __future__ import annotations
+
+import functools
+from dataclasses import dataclass
+
+import numpy as np
+
+from sim.world import SettledScene
+
+# Visible window of the world (cell pitch = 1, table top at y = 0).
+X_MIN, X_MAX = -1.6, 1.6
+Y_MIN, Y_MAX = -0.7, 2.5
+
+# Box materials of the "hard" task: wood, brick, sand, slate (RGB in [0, 1]).
+BOX_COLOURS = np.array(
+    [
+        [0.60, 0.42, 0.24],
+        [0.64, 0.30, 0.22],
+        [0.80, 0.68, 0.46],
+        [0.42, 0.46, 0.52],
+    ]
+)
+WALL_COLOUR = np.array([0.70, 0.76, 0.80])
+TABLE_COLOUR = np.array([0.52, 0.36, 0.22])
+
+
+@dataclass(frozen=True)
+class RenderParams:
+    """Image and appearance constants (copied from ``SimConfig`` by the caller)."""
+
+    image_size: int = 64
+    supersample: int = 2
+    box_size: float = 0.64
+    distinctness: float = 0.5
+    brightness: tuple[float, float] = (0.75, 1.15)
+    temperature: tuple[float, float] = (-0.08, 0.12)
+    gradient: float = 0.25
+    shadow: tuple[float, float] = (0.15, 0.35)
+    noise_std: float = 0.02
+
+
+@dataclass(frozen=True)
+class Lighting:
+    """The random lighting of one image."""
+
+    brightness: float
+    temperature: float  # > 0 warmer (more red, less blue)
+    gradient: float  # relative brightness change across the image
+    angle: float  # direction the light comes from, radians (0 = from the left)
+    shadow: float  # darkening under a box's shadow
+
+
+def sample_lighting(rng: np.random.Generator, params: RenderParams) -> Lighting:
+    return Lighting(
+        brightness=float(rng.uniform(*params.brightness)),
+        temperature=float(rng.uniform(*params.temperature)),
+        gradient=float(rng.uniform(0.0, params.gradient)),
+        angle=float(rng.uniform(-np.pi / 3, np.pi / 3) + (np.pi if rng.random() < 0.5 else 0.0)),
+        shadow=float(rng.uniform(*params.shadow)),
+    )
+
+
+def box_colours(distinctness: float) -> np.ndarray:
+    """The four box colours, pulled towards their mean as ``distinctness`` falls."""
+    mean = BOX_COLOURS.mean(axis=0)
+    return mean + distinctness * (BOX_COLOURS - mean)
+
+
+def _texture(box_id: int, u: np.ndarray, v: np.ndarray) -> np.ndarray:
+    """Material pattern in [-1, 1] at box-local coordinates (u, v) in [-0.5, 0.5]."""
+    if box_id == 0:  # wood: wavy vertical grain
+        return np.sin(2 * np.pi * (5.0 * u + 0.35 * np.sin(6.0 * v)))
+    if box_id == 1:  # brick: courses with mortar joints, staggered
+        row = np.floor((v + 0.5) * 4.0)
+        shift = 0.25 * (row % 2)
+        joint_v = np.abs(((v + 0.5) * 4.0) % 1.0 - 0.5) > 0.38
+        joint_u = np.abs(((u + 0.5 + shift) * 2.0) % 1.0 - 0.5) > 0.42
+        return np.where(joint_v | joint_u, -1.0, 0.35)
+    if box_id == 2:  # sand: fine speckle (a fixed hash of the position)
+        h = np.sin(127.1 * np.round(u * 24) + 311.7 * np.round(v * 24)) * 43758.5453
+        return 2.0 * (h - np.floor(h)) - 1.0
+    # slate: diagonal bands
+    return np.sign(np.sin(2 * np.pi * 3.0 * (u + v)))
+
+
+@functools.lru_cache(maxsize=8)
+def _canvas(n: int) -> tuple[np.ndarray, ...]:
+    """Pixel-centre coordinates and the static background (wall and table) of an n x n image."""
+    xs = X_MIN + (np.arange(n) + 0.5) * (X_MAX - X_MIN) / n
+    ys = Y_MAX - (np.arange(n) + 0.5) * (Y_MAX - Y_MIN) / n
+    X, Y = np.meshgrid(xs, ys)  # (n, n) world coordinates of the pixel centres
+    img = np.empty((n, n, 3))
+    wall = 1.0 + 0.03 * np.sin(9.0 * X + 4.0 * np.sin(5.0 * Y)) + 0.02 * np.sin(23.0 * Y)
+    img[:] = WALL_COLOUR * wall[..., None]
+    grain = 1.0 + 0.08 * np.sin(2 * np.pi * (7.0 * Y + 0.6 * np.sin(1.7 * X)))
+    table = Y < 0.0
+    top_face = table & (Y > -0.18)  # the lit top face of the table, seen in perspective
+    img[table] = TABLE_COLOUR * grain[table][:, None] * 0.8
+    img[top_face] = TABLE_COLOUR * grain[top_face][:, None] * 1.1
+    ax = (X - X_MIN) / (X_MAX - X_MIN)  # 0 at the left edge, 1 at the right
+    ay = (Y - Y_MIN) / (Y_MAX - Y_MIN)  # 0 at the bottom, 1 at the top
+    out = (xs, ys, X, Y, img.astype(np.float32), ax.astype(np.float32), ay.astype(np.float32))
+    for a in out:
+        a.setflags(write=False)
+    return out
+
+
+def _window(xs: np.ndarray, ys: np.ndarray, cx: float, cy: float, r: float):
+    """Index slices of the pixels within ``r`` of (cx, cy) (a square window), or None."""
+    cols = np.nonzero(np.abs(xs - cx) < r)[0]
+    rows = np.nonzero(np.abs(ys - cy) < r)[0]
+    if cols.size == 0 or rows.size == 0:
+        return None
+    return slice(rows[0], rows[-1] + 1), slice(cols[0], cols[-1] + 1)
+
+
+def render_scene(scene: SettledScene, rng: np.random.Generator, params: RenderParams) -> np.ndarray:
+    """Render a settled scene with random lighting and sensor noise.
+
+    Args:
+        scene: box positions and angles from :func:`sim.world.settle_state`.
+        rng: source of the lighting and the sensor noise.
+        params: image size and appearance.
+
+    Returns:
+        ``uint8`` array of shape (H, W, 3).
+    """
+    light = sample_lighting(rng, params)
+    xs, ys, X, Y, background, ax, ay = _canvas(params.image_size * params.supersample)
+    img = background.copy()
+
+    # --- soft shadows, cast away from the light onto wall and table
+    half = params.box_size / 2
+    dx, dy = -0.12 * np.cos(light.angle), -0.05
+    for cx, cy in scene.positions:
+        sl = _window(xs, ys, cx + dx, cy + dy, half + 0.25)
+        if sl is None:
+            continue
+        dist = np.maximum(np.abs(X[sl] - (cx + dx)) - half, np.abs(Y[sl] - (cy + dy)) - half)
+        img[sl] *= (1.0 - light.shadow / (1.0 + np.exp(dist / 0.04)))[..., None]
+
+    # --- boxes: textured faces, lighter top bevel, darker sides
+    colours = box_colours(params.distinctness)
+    contrast = 0.05 + 0.15 * params.distinctness
+    for box_id, (cx, cy), angle in zip(scene.box_ids, scene.positions, scene.angles):
+        sl = _window(xs, ys, cx, cy, half * 1.5)  # holds the box at any small tilt
+        if sl is None:
+            continue
+        c, s = np.cos(-angle), np.sin(-angle)
+        px, py = X[sl] - cx, Y[sl] - cy
+        u = (c * px - s * py) / params.box_size  # box-local coordinates in [-0.5, 0.5]
+        v = (s * px + c * py) / params.box_size
+        inside = (np.abs(u) < 0.5) & (np.abs(v) < 0.5)
+        face = 1.0 + contrast * _texture(int(box_id), u, v)
+        face = np.where(v > 0.38, face * 1.18, face)  # top face seen in slight perspective
+        face = np.where(np.abs(u) > 0.44, face * 0.85, face)  # side edges
+        patch = img[sl]
+        patch[inside] = colours[box_id] * face[inside][:, None]
+
+    # --- lighting: brightness, colour temperature, directional gradient
+    t = light.temperature
+    tint = np.array([1.0 + t, 1.0 + 0.2 * t, 1.0 - t])
+    ramp = light.brightness * (1.0 + light.gradient * (0.5 - np.cos(light.angle) * ax - 0.3 * ay))
+    img *= ramp[..., None] * tint.astype(np.float32)
+
+    # --- down-sample (box filter), sensor noise, quantise
+    k = params.supersample
+    size = params.image_size
+    img = img.reshape(size, k, size, k, 3).sum(axis=(1, 3)) / (k * k)
+    img += rng.normal(0.0, params.noise_std, img.shape).astype(np.float32)
+    return np.clip(np.rint(img * 255.0), 0, 255).astype(np.uint8)
