@@ -30,8 +30,11 @@ def available_profiles() -> list[str]:
     )
 
 
-def resolve_profile(name_or_path: str | Path) -> Path:
+def resolve_profile(name_or_path: str | Path, relative_to: Path | None = None) -> Path:
+    """A profile's file: a path (tried next to ``relative_to`` first), or a profile name."""
     path = Path(name_or_path)
+    if relative_to is not None and not path.is_absolute() and (relative_to / path).is_file():
+        return (relative_to / path).resolve()
     if path.is_file():
         return path.resolve()
     for candidate in (CONFIG_DIR / f"{name_or_path}.yaml", CONFIG_DIR / str(name_or_path)):
@@ -53,9 +56,11 @@ def _deep_merge(base: dict, update: Mapping) -> dict:
     return out
 
 
-def read_profile(name_or_path: str | Path, _seen: tuple[Path, ...] = ()) -> dict[str, Any]:
+def read_profile(
+    name_or_path: str | Path, _seen: tuple[Path, ...] = (), _relative_to: Path | None = None
+) -> dict[str, Any]:
     """The raw mapping of a profile, with ``extends`` resolved."""
-    path = resolve_profile(name_or_path)
+    path = resolve_profile(name_or_path, _relative_to)
     if path in _seen:
         raise ConfigError(f"{path}: 'extends' forms a cycle: {' -> '.join(map(str, (*_seen, path)))}")
     try:
@@ -66,7 +71,7 @@ def read_profile(name_or_path: str | Path, _seen: tuple[Path, ...] = ()) -> dict
         raise ConfigError(f"{path}: a config must be a mapping of keys to values, got {type(raw).__name__}")
     parent = raw.pop("extends", None)
     if parent is not None:
-        base = read_profile(parent, (*_seen, path))
+        base = read_profile(parent, (*_seen, path), path.parent)
         raw = _deep_merge(base, raw)
     return raw
 

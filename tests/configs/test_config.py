@@ -1,0 +1,54 @@
+import pytest
+
+from configs.loader import ConfigError, available_profiles, load_config
+
+
+def test_profiles_load():
+    assert {"default", "smoke"} <= set(available_profiles())
+    default = load_config("default")
+    smoke = load_config("smoke")
+    assert default.dataset.n_pairs == 2500 and default.dataset.n_holdout == 2500
+    assert smoke.sim.image_size == 32 and smoke.dataset.n_pairs < 100
+    assert smoke.sim.jitter == default.sim.jitter  # inherited through 'extends'
+
+
+def test_overrides():
+    cfg = load_config("smoke", ["sim.image_size=40", "dataset.ratios=[1.0, 0.5, 0.3]"])
+    assert cfg.sim.image_size == 40 and cfg.dataset.ratios == (1.0, 0.5, 0.3)
+
+
+@pytest.mark.parametrize(
+    "override, message",
+    [
+        ("dataset.n_pairs=-3", "dataset.n_pairs: Input should be greater than or equal to 2"),
+        ("dataset.colour=1", "dataset.colour: unknown key"),
+        ("sim.brightness=[2, 1]", "sim.brightness: Value error, range must be (low, high)"),
+        ("sim.image_size=big", "sim.image_size: Input should be a valid integer"),
+        ("dataset.ratios=[0.5, 1.5]", "dataset.ratios"),
+        ("nonsense", "must look like section.key=value"),
+    ],
+)
+def test_broken_config_names_the_key(override, message):
+    with pytest.raises(ConfigError) as err:
+        load_config("smoke", [override])
+    assert message in str(err.value)
+
+
+def test_broken_files(tmp_path):
+    (tmp_path / "a.yaml").write_text("extends: b.yaml\n")
+    (tmp_path / "b.yaml").write_text(f"extends: {tmp_path / 'a.yaml'}\n")
+    with pytest.raises(ConfigError, match="cycle"):
+        load_config(tmp_path / "a.yaml")
+    (tmp_path / "c.yaml").write_text("sim: [unclosed\n")
+    with pytest.raises(ConfigError, match="not valid YAML"):
+        load_config(tmp_path / "c.yaml")
+    (tmp_path / "d.yaml").write_text("- a list\n")
+    with pytest.raises(ConfigError, match="must be a mapping"):
+        load_config(tmp_path / "d.yaml")
+    with pytest.raises(ConfigError, match="profiles: "):
+        load_config("no-such-profile")
+
+
+def test_too_few_pairs_for_the_smallest_ratio():
+    with pytest.raises(ConfigError, match="fewer than 2 pairs"):
+        load_config("smoke", ["dataset.n_pairs=4", "dataset.ratios=[1.0, 0.3]"])

@@ -1,0 +1,94 @@
+"""Shared fixtures: an isolated ACE_HOME per test and one real Prefect API server per session.
+
+The server is a real ``prefect server start`` on a free loopback port (much faster here
+than ``prefect_test_harness``), started only when a test asks for ``prefect_api``, and
+stopped at the end of the session. ``PREFECT_API_URL`` set by the caller is used instead.
+"""
+
+from __future__ import annotations
+
+import os
+import socket
+import subprocess
+import sys
+import tempfile
+import time
+import urllib.request
+from pathlib import Path
+
+import pytest
+
+REPO = Path(__file__).resolve().parents[1]
+
+# Before anything imports flows (which sets Prefect defaults from ACE_HOME).
+os.environ["ACE_HOME"] = tempfile.mkdtemp(prefix="ace-test-home-")
+os.environ.setdefault("PREFECT_LOGGING_TO_API_ENABLED", "false")
+os.environ.setdefault("PREFECT_SERVER_ANALYTICS_ENABLED", "false")
+os.environ.setdefault("MLFLOW_DISABLE_TELEMETRY", "true")
+os.environ.pop("MLFLOW_TRACKING_URI", None)
+os.environ.pop("PREFECT_RESULTS_LOCAL_STORAGE_PATH", None)
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def _wait_healthy(url: str, proc: subprocess.Popen, timeout: float) -> None:
+    deadline = time.time() + timeout
+    while time.time() < deadline:
+        if proc.poll() is not None:
+            raise RuntimeError(f"prefect server exited with code {proc.returncode}")
+        try:
+            with urllib.request.urlopen(f"{url}/health", timeout=2) as r:
+                if r.status == 200:
+                    return
+        except OSError:
+            pass
+        time.sleep(0.5)
+    raise RuntimeError(f"prefect server at {url} not healthy after {timeout:.0f} s")
+
+
+@pytest.fixture(scope="session")
+def prefect_api():
+    """The URL of a running Prefect API; starts one for the session if none is configured."""
+    from prefect.settings import PREFECT_API_URL, temporary_settings
+
+    if url := os.environ.get("PREFECT_API_URL"):
+        yield url
+        return
+    port = _free_port()
+    url = f"http://127.0.0.1:{port}/api"
+    home = REPO / ".pytest-prefect"  # kept between sessions: a warm database starts in seconds
+    home.mkdir(exist_ok=True)
+    env = {**os.environ, "PREFECT_HOME": str(home), "PREFECT_API_URL": ""}
+    env.pop("PREFECT_API_URL")
+    log = open(home / "server.log", "w")
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "prefect", "server", "start", "--host", "127.0.0.1", "--port", str(port)],
+        env=env,
+        stdout=log,
+        stderr=subprocess.STDOUT,
+    )
+    try:
+        _wait_healthy(url, proc, timeout=180)
+        with temporary_settings({PREFECT_API_URL: url}):
+            yield url
+    finally:
+        proc.terminate()
+        try:
+            proc.wait(timeout=20)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+        log.close()
+
+
+@pytest.fixture
+def ace_home(tmp_path, monkeypatch) -> Path:
+    """A fresh ACE_HOME (artifact store, task results, MLflow DB) for one test."""
+    home = tmp_path / "ace"
+    monkeypatch.setenv("ACE_HOME", str(home))
+    monkeypatch.delenv("MLFLOW_TRACKING_URI", raising=False)
+    monkeypatch.delenv("PREFECT_RESULTS_LOCAL_STORAGE_PATH", raising=False)
+    return home

@@ -1,0 +1,71 @@
+"""End to end through a real Prefect API server and an embedded MLflow store."""
+
+import pytest
+
+from configs.loader import load_config
+from flows import tracking
+from flows.artifacts import ArtifactRef, ArtifactStore
+from flows.caching import read_ledger
+
+pytestmark = pytest.mark.flow
+
+
+def executed(step_name: str) -> int:
+    return sum(e["step"] == step_name for e in read_ledger())
+
+
+def test_dataset_flow_caches_logs_once_and_heals_broken_artifacts(prefect_api, ace_home):
+    from flows.ace_flow import ace_run
+
+    cfg = load_config("smoke")
+    first = ace_run(cfg)
+    assert executed("generate_dataset") == 1 and executed("log_dataset_card") == 1
+    assert (ace_home / "mlflow.db").exists()
+
+    # A second run is served from the cache: no step body runs again.
+    second = ace_run(cfg)
+    assert second == first
+    assert executed("generate_dataset") == 1
+    assert executed("describe_dataset") == 1
+    assert executed("log_dataset_card") == 1
+
+    # MLflow: one run for the key, one point per metric, the card and config logged.
+    c = tracking.client()
+    exp = c.get_experiment_by_name(cfg.mlflow.experiment)
+    runs = c.search_runs([exp.experiment_id])
+    assert len(runs) == 1 and runs[0].info.run_id == first["mlflow_run_id"]
+    run = runs[0]
+    assert run.info.status == "FINISHED"
+    assert run.data.params["dataset.n_pairs"] == "40" and run.data.params["sim.image_size"] == "32"
+    assert run.data.metrics["dataset/T100/n_pairs"] == 40
+    assert run.data.metrics["dataset/T50/n_pairs"] == 20
+    assert len(c.get_metric_history(run.info.run_id, "dataset/T100/transition_coverage")) == 1
+    logged = {a.path for a in c.list_artifacts(run.info.run_id, "dataset")}
+    assert logged == {"dataset/dataset_card.json", "dataset/dataset_card.md", "dataset/sample_pairs.png"}
+    assert "config.yaml" in {a.path for a in c.list_artifacts(run.info.run_id)}
+
+    # A deleted artifact is recomputed, not handed out as a dangling reference.
+    store = ArtifactStore()
+    pairs = ArtifactRef.model_validate(first["dataset"]["pairs"])
+    store.path(pairs).unlink()
+    third = ace_run(cfg)
+    assert executed("generate_dataset") == 2
+    assert store.is_valid(pairs) and third["dataset"] == first["dataset"]  # deterministic: same bytes
+    assert executed("describe_dataset") == 1  # downstream inputs unchanged: still cached
+
+    # A corrupted artifact too.
+    path = store.path(pairs)
+    path.write_bytes(path.read_bytes()[:-10] + b"0123456789")
+    ace_run(cfg)
+    assert executed("generate_dataset") == 3 and store.is_valid(pairs)
+    assert len(c.search_runs([exp.experiment_id])) == 1  # still one run
+
+
+def test_changed_config_is_a_new_run_and_recomputes(prefect_api, ace_home):
+    from flows.ace_flow import ace_run
+
+    a = ace_run(load_config("smoke"))
+    b = ace_run(load_config("smoke", ["sim.distinctness=0.3"]))
+    assert a["mlflow_run_id"] != b["mlflow_run_id"]
+    assert a["dataset"]["pairs"] != b["dataset"]["pairs"]
+    assert executed("generate_dataset") == 2

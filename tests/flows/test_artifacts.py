@@ -1,0 +1,69 @@
+import numpy as np
+import pytest
+
+from configs.schema import DatasetConfig, SimConfig
+from flows.artifacts import ArtifactError, ArtifactRef, ArtifactStore, collect_refs
+from flows.caching import canonical, step
+
+
+def test_store_is_content_addressed_and_detects_corruption(ace_home):
+    store = ArtifactStore()
+    a = store.save_npz("x.npz", {"a": np.arange(5)})
+    b = store.save_npz("y.npz", {"a": np.arange(5)})
+    assert a.sha256 == b.sha256 and store.path(a) == store.path(b)  # same bytes, one object
+    assert store.path(a).is_relative_to(ace_home / "artifacts")
+    assert store.is_valid(a)
+    data = bytearray(store.path(a).read_bytes())
+    data[-1] ^= 0xFF
+    store.path(a).write_bytes(bytes(data))
+    assert not store.is_valid(a)
+    with pytest.raises(ArtifactError, match="missing or corrupt"):
+        store.open(a)
+    store.path(a).unlink()
+    assert not store.is_valid(a)
+    assert not list((ace_home / "artifacts" / "tmp").iterdir())  # no temp files left behind
+
+
+def test_collect_refs_walks_results(ace_home):
+    ref = ArtifactStore().save_text("t.txt", "hi")
+    assert collect_refs({"a": [ref, 3], "b": (ref,)}) == [ref, ref]
+
+
+@step(version="1", code=["sim.state"], ignore=["verbose"])
+def _toy(cfg: SimConfig, data: ArtifactRef, n: int, verbose: bool = False) -> int:
+    return n
+
+
+def test_cache_key_covers_inputs_by_value_and_artifacts_by_hash(ace_home, tmp_path, monkeypatch):
+    store = ArtifactStore()
+    ref = store.save_text("d.txt", "data")
+    k1 = _toy.base_key(_toy.bind(SimConfig(), ref, 3))
+    assert k1 == _toy.base_key(_toy.bind(SimConfig(), ref, 3, verbose=True))  # ignored argument
+    assert k1 != _toy.base_key(_toy.bind(SimConfig(image_size=32), ref, 3))
+    assert k1 != _toy.base_key(_toy.bind(SimConfig(), ref, 4))
+    other = store.save_text("d.txt", "other data")
+    assert k1 != _toy.base_key(_toy.bind(SimConfig(), other, 3))
+    # the same content in another store (another ACE_HOME) gives the same key
+    monkeypatch.setenv("ACE_HOME", str(tmp_path / "elsewhere"))
+    moved = ArtifactStore().save_text("renamed.txt", "data")
+    assert k1 == _toy.base_key(_toy.bind(SimConfig(), moved, 3))
+
+
+def test_cache_key_rejects_unhashable_inputs():
+    with pytest.raises(TypeError, match="cannot be part of a cache key"):
+        canonical({"weights": np.zeros(3)}, "step x")
+    assert canonical(DatasetConfig()) == canonical(DatasetConfig())
+
+
+def test_code_hash_changes_with_the_declared_modules():
+    @step(version="1", code=["sim.state"])
+    def a(n: int) -> int:
+        return n
+
+    @step(version="1", code=["sim.render"])
+    def b(n: int) -> int:
+        return n
+
+    assert a.code_hash != b.code_hash
+    a2 = step(version="2", code=["sim.state"], name="a")(a.fn)
+    assert a.base_key({"n": 1}) != a2.base_key({"n": 1})  # the version salt is in the key
