@@ -1,0 +1,81 @@
+"""Benchmark: dataset generation speed (issue 2 / issue 7 item 1).
+
+Measures observations per second for physics (pymunk settling) and rendering separately,
+then the full generation of T_100 + holdout (default profile: 2 x 2500 + 2500 = 7500
+observations). Target: the 7500 observations in under 60 s on a 2-core machine.
+
+    python bench/bench_dataset.py            # full measurement
+    python bench/bench_dataset.py --tiny     # a few hundred observations (CI smoke)
+"""
+
+from __future__ import annotations
+
+import argparse
+import platform
+import statistics
+import time
+
+import numpy as np
+
+from ace_tasks import datasets
+from configs.loader import load_config
+from sim.render import render_scene
+from sim.scene import physics_params, render_params
+from sim.state import N_STATES, STATES
+from sim.world import SettlingError, settle_state
+
+
+def time_parts(cfg, n: int, repeats: int) -> tuple[float, float]:
+    """Median seconds per observation for physics and for rendering."""
+    phys, rend = [], []
+    pp, rp = physics_params(cfg.sim), render_params(cfg.sim)
+    for r in range(repeats):
+        rng = np.random.default_rng(r)
+        states = [STATES[i] for i in rng.integers(0, N_STATES, n)]
+        t0 = time.perf_counter()
+        scenes = []
+        for s in states:
+            try:
+                scenes.append(settle_state(s, rng, pp))
+            except SettlingError:
+                pass
+        t1 = time.perf_counter()
+        for sc in scenes:
+            render_scene(sc, rng, rp)
+        t2 = time.perf_counter()
+        phys.append((t1 - t0) / n)
+        rend.append((t2 - t1) / len(scenes))
+    return statistics.median(phys), statistics.median(rend)
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--tiny", action="store_true", help="a quick run for CI")
+    ap.add_argument("--profile", default="default")
+    args = ap.parse_args()
+    cfg = load_config(args.profile)
+    n_parts, repeats = (100, 1) if args.tiny else (1000, 3)
+    phys, rend = time_parts(cfg, n_parts, repeats)
+    ds = cfg.dataset
+    if args.tiny:
+        ds = ds.model_copy(update={"n_pairs": 100, "n_holdout": 100})
+    t0 = time.perf_counter()
+    _, redone_p = datasets.generate_pairs(cfg.sim, ds)
+    t1 = time.perf_counter()
+    _, redone_h = datasets.generate_holdout(cfg.sim, ds)
+    t2 = time.perf_counter()
+    n_obs = 2 * ds.n_pairs + ds.n_holdout
+    total = t2 - t0
+    print(f"machine: {platform.processor() or platform.machine()}, {__import__('os').cpu_count()} cores, "
+          f"python {platform.python_version()}; profile {args.profile}, image {cfg.sim.image_size} px")
+    print(f"| part | per observation | observations / s |")
+    print(f"|---|---|---|")
+    print(f"| physics (pymunk settle) | {phys * 1e3:.2f} ms | {1 / phys:.0f} |")
+    print(f"| rendering | {rend * 1e3:.2f} ms | {1 / rend:.0f} |")
+    print(f"| full generation ({n_obs} obs) | {total / n_obs * 1e3:.2f} ms | {n_obs / total:.0f} |")
+    print(f"T_100 pairs: {t1 - t0:.1f} s, holdout: {t2 - t1:.1f} s, total {total:.1f} s "
+          f"(target < 60 s for 7500); drops redone: {redone_p + redone_h}")
+
+
+if __name__ == "__main__":
+    main()
