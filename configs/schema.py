@@ -7,7 +7,8 @@ YAML profiles in this folder hold values only; see :mod:`configs.loader`.
 
 from __future__ import annotations
 
-from typing import Annotated
+import math
+from typing import Annotated, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
 
@@ -67,6 +68,91 @@ class DatasetConfig(_Model):
         return tuple(sorted(set(v), reverse=True))
 
 
+class VAEConfig(_Model):
+    """Mapping Module: architecture, loss weights and schedule (reference section 2).
+
+    The defaults are the compressed CPU profile; ``configs/faithful.yaml`` holds the public
+    V2 schedule (500+ epochs)."""
+
+    latent_dim: int = Field(16, ge=2, description="Latent dimension (paper: 16).")
+    base_channels: int = Field(32, ge=4, description="Channels of the first conv; doubled every second stage.")
+    fc_dim: int = Field(256, ge=8, description="Width of the fully connected layer.")
+    batch_size: int = Field(64, ge=2, description="Pairs per batch (V2: 64).")
+    lr_schedule: tuple[tuple[int, float], ...] = Field(
+        ((0, 1e-3), (40, 1e-4)), description="(first epoch, learning rate) steps (V2: 0:1e-3, 20:1e-4, 300:1e-5)."
+    )
+    beta_max: float = Field(2.0, ge=0.0, description="Final KL weight (V2: 2).")
+    beta_max_epoch: int = Field(40, ge=0, description="Epoch at which beta reaches beta_max (V2: 400).")
+    beta_steps: int = Field(20, ge=1, description="Steps of the beta ramp (V2: 100).")
+    gamma: float = Field(100.0, ge=0.0, description="Weight of the action term (V2: 100).")
+    dm_start: float = Field(0.0, ge=0.0, description="Initial d_m (V2: 0).")
+    dm_step: float = Field(0.1, ge=0.0, description="Increase of d_m while the classes overlap (V2: 0.1).")
+    dm_every: int = Field(1, ge=1, description="Epochs between d_m checks (V2: 5).")
+    dm_gap_percentile: float = Field(
+        0.0, ge=0.0, lt=50.0, description="Percentile for the gap (0 = hard min/max, as V2)."
+    )
+    rec_reference_size: int | None = Field(
+        256, ge=16, description="Scale REC by (this / image size)^2 to keep V2's 256-px loss balance; null = off."
+    )
+    max_epochs: int = Field(60, ge=1, description="Hard cap on epochs (V2: 1000).")
+    min_epochs: int = Field(45, ge=1, description="No early stop before this many epochs (V2: 501).")
+    patience: int = Field(20, ge=1, description="Epochs without a better validation loss before stopping (V2: 300).")
+    stop_when_separated: bool = Field(True, description="Stop after min_epochs once gap > 0 (V2's usual exit).")
+    val_fraction: float = Field(0.15, ge=0.0, lt=0.5, description="Share of pairs for validation (V2: 15%).")
+    split_seed: int = Field(1122, ge=0, description="Seed of the train/validation split (V2: 1122).")
+
+    @model_validator(mode="after")
+    def _schedule(self) -> VAEConfig:
+        if not self.lr_schedule or self.lr_schedule[0][0] != 0:
+            raise ValueError("lr_schedule must start at epoch 0")
+        if list(self.lr_schedule) != sorted(self.lr_schedule):
+            raise ValueError("lr_schedule epochs must increase")
+        if self.min_epochs > self.max_epochs:
+            raise ValueError(f"min_epochs ({self.min_epochs}) exceeds max_epochs ({self.max_epochs})")
+        return self
+
+
+class WGrid(_Model):
+    """The grid of w for epsilon = mu_0 + w * sigma_0 (inclusive of both ends)."""
+
+    start: float = Field(-0.65, description="Smallest w (paper: -0.65).")
+    stop: float = Field(1.55, description="Largest w (paper: -0.05; wider here, see ACE-SPEC section 3).")
+    step: float = Field(0.1, gt=0.0, description="Grid step (paper: 0.1).")
+
+    @model_validator(mode="after")
+    def _ordered(self) -> WGrid:
+        if self.stop < self.start:
+            raise ValueError(f"stop ({self.stop}) is below start ({self.start})")
+        return self
+
+    @property
+    def values(self) -> tuple[float, ...]:
+        n = int(math.floor((self.stop - self.start) / self.step + 1e-9)) + 1
+        return tuple(round(self.start + i * self.step, 6) for i in range(n))
+
+
+class RoadmapConfig(_Model):
+    """Building the LSR (reference section 3)."""
+
+    w_grid: WGrid = WGrid()
+    directed: bool = Field(
+        False, description="Plan on directed evidence only; false plans on the undirected view, as LSR does."
+    )
+    max_components: int = Field(
+        20, ge=1, description="Label-free w rule: most edges with at most this many components (V2: 20)."
+    )
+
+
+class EvalConfig(_Model):
+    """Planning evaluation (reference section 4)."""
+
+    n_test_pairs: int = Field(1000, ge=1, description="Start/goal pairs from the holdout (paper: 1000).")
+    n_val_pairs: int = Field(300, ge=0, description="Validation pairs from holdout images unused by any test pair.")
+    seed: int = Field(2610, ge=0, description="Seed of the start/goal pairs (same for every method).")
+    max_paths: int = Field(1000, ge=1, description="Cap on shortest paths enumerated per case (logged when it cuts).")
+    n_plan_images: int = Field(4, ge=0, description="Plans drawn in the plan picture.")
+
+
 class MlflowConfig(_Model):
     """Where runs are logged (the tracking URI itself comes from the environment)."""
 
@@ -77,8 +163,16 @@ class ExperimentConfig(_Model):
     """Everything one run needs; the flow takes this model as its parameter."""
 
     name: str = Field("default", min_length=1, description="Profile name, shown in run names.")
+    framework: Literal["dataset", "eps-lsr"] = Field(
+        "eps-lsr", description="What to run: only the dataset, or a framework of the paper's Table I."
+    )
+    ratio: float = Field(0.5, gt=0.0, le=1.0, description="Subsample ratio of T_100 to train on (0.5 = T_50).")
+    seed: int = Field(0, ge=0, description="Seed of the models (the paper reports 3 MM seeds).")
     sim: SimConfig = SimConfig()
     dataset: DatasetConfig = DatasetConfig()
+    vae: VAEConfig = VAEConfig()
+    roadmap: RoadmapConfig = RoadmapConfig()
+    eval: EvalConfig = EvalConfig()
     mlflow: MlflowConfig = MlflowConfig()
 
     @model_validator(mode="after")
@@ -88,4 +182,15 @@ class ExperimentConfig(_Model):
             raise ValueError(
                 f"dataset.ratios: the smallest ratio {smallest} of {self.dataset.n_pairs} pairs leaves fewer than 2 pairs"
             )
+        return self
+
+    @model_validator(mode="after")
+    def _ratio_is_drawn(self) -> ExperimentConfig:
+        if self.framework == "dataset":
+            return self
+        if not any(abs(r - self.ratio) < 1e-9 for r in self.dataset.ratios):
+            raise ValueError(f"ratio: {self.ratio} is not one of dataset.ratios {list(self.dataset.ratios)}")
+        size = self.sim.image_size
+        if size < 16 or size & (size - 1):
+            raise ValueError(f"sim.image_size: the MM needs a power of two >= 16, got {size}")
         return self

@@ -1,0 +1,206 @@
+"""The Latent Space Roadmap, eps-LSR (paper Sec. III-B, built "as in [iros]"; reference section 3).
+
+- epsilon = mu_0 + w * sigma_0, from the L1 distances of the similar pairs' latents
+  (population std). epsilon <= 0 is an error.
+- Covered regions: connected components of the graph "L1 distance < epsilon" over all
+  training latents T_z (both latents of every pair) — single linkage cut at epsilon, the
+  same partition as DBSCAN(eps, min_samples=1, manhattan). The single-linkage tree is
+  computed once per latent set (:class:`LinkageTree`), so cutting it at every w of a
+  grid costs almost nothing.
+- Nodes: one per component, ordered by their smallest member index, placed at the
+  centroid of their members.
+- Edges: directed evidence per action pair that crosses components, A -> B, with its
+  support count and the mean action of that direction rounded to the grid (never
+  averaged with B -> A: reference section 7.2). A pair inside one component is a
+  self-loop: not added, counted as ``collapsed_pairs``. Nodes without edges are pruned.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import networkx as nx
+import numpy as np
+from scipy.cluster.hierarchy import fcluster, linkage
+from scipy.spatial.distance import pdist
+
+from sim.state import ACTION_ID, Action
+
+
+class RoadmapError(ValueError):
+    """A roadmap cannot be built from these inputs (e.g. epsilon <= 0)."""
+
+
+def similar_pair_stats(z1: np.ndarray, z2: np.ndarray, is_action: np.ndarray) -> tuple[float, float]:
+    """(mu_0, sigma_0): mean and population std of L1 distances over the similar pairs."""
+    sim = ~np.asarray(is_action, bool)
+    if not sim.any():
+        raise RoadmapError("no similar pairs: mu_0 and sigma_0 (and so epsilon) are undefined")
+    d = np.abs(z1[sim] - z2[sim]).sum(axis=1)
+    return float(d.mean()), float(d.std())
+
+
+def epsilon_for(mu0: float, sigma0: float, w: float) -> float:
+    eps = mu0 + w * sigma0
+    if not eps > 0:
+        raise RoadmapError(
+            f"epsilon = mu_0 + w * sigma_0 = {mu0:.4g} + {w:g} * {sigma0:.4g} = {eps:.4g} is not positive; "
+            "raise w (roadmap.w_grid.start)"
+        )
+    return eps
+
+
+def points_of(z1: np.ndarray, z2: np.ndarray) -> np.ndarray:
+    """T_z: the latent of O_1 of pair i at index 2i, of O_2 at 2i + 1."""
+    pts = np.empty((2 * len(z1), z1.shape[1]), dtype=np.float64)
+    pts[0::2], pts[1::2] = z1, z2
+    return pts
+
+
+def _canonical_labels(raw: np.ndarray) -> np.ndarray:
+    """Relabel clusters 0..K-1 in order of their smallest member index."""
+    _, first = np.unique(raw, return_index=True)
+    order = np.argsort(first)  # clusters by first appearance
+    remap = np.empty(raw.max() + 1, dtype=np.int64)
+    remap[np.unique(raw)[order]] = np.arange(len(order))
+    return remap[raw]
+
+
+class LinkageTree:
+    """Single-linkage tree of a point set under L1; cut it at any epsilon."""
+
+    def __init__(self, points: np.ndarray):
+        self.n = len(points)
+        self._z = linkage(pdist(points, "cityblock"), method="single") if self.n > 1 else None
+
+    def cut(self, eps: float) -> np.ndarray:
+        """Connected components of "L1 distance < eps", labels 0..K-1 by smallest member."""
+        if self._z is None:
+            return np.zeros(self.n, dtype=np.int64)
+        # fcluster merges at distance <= t; the LSR links only at distance < eps.
+        raw = fcluster(self._z, t=np.nextafter(eps, -np.inf), criterion="distance")
+        return _canonical_labels(raw)
+
+
+def cluster_latents(points: np.ndarray, eps: float) -> np.ndarray:
+    """Labels of the connected components of "L1 distance < eps" (one-off; see LinkageTree)."""
+    return LinkageTree(points).cut(eps)
+
+
+@dataclass
+class Roadmap:
+    """An eps-LSR: clusters of T_z, node centroids and directed edge evidence.
+
+    Attributes:
+        epsilon: the neighbourhood threshold used.
+        labels: (2N,) component of every latent point of T_z.
+        centroids: (K, d) centroid of every component (pruned ones included).
+        nodes: ids of the components kept (those with at least one edge).
+        edges: (a, b) -> {"count": pairs seen a -> b, "action": rounded mean action (4 ints)}.
+        collapsed_pairs: action pairs whose two latents fell in one component.
+        graph: the planning graph (undirected view unless built directed), node ids as above.
+    """
+
+    epsilon: float
+    labels: np.ndarray
+    centroids: np.ndarray
+    nodes: np.ndarray
+    edges: dict[tuple[int, int], dict]
+    collapsed_pairs: int
+    directed: bool
+    graph: nx.Graph = field(repr=False)
+
+    @property
+    def n_components(self) -> int:
+        return len(self.centroids)
+
+    def edge_action(self, a: int, b: int) -> tuple[int, int, int, int] | None:
+        """The action to go a -> b: a -> b evidence, else the reverse of b -> a's (swap pick/place)."""
+        if (a, b) in self.edges:
+            return self.edges[(a, b)]["action"]
+        if not self.directed and (b, a) in self.edges:
+            pc, pl, qc, ql = self.edges[(b, a)]["action"]
+            return (qc, ql, pc, pl)
+        return None
+
+    def diagnostics(self) -> dict[str, float]:
+        g = self.graph
+        return {
+            "epsilon": self.epsilon,
+            "n_components": self.n_components,
+            "n_nodes": len(self.nodes),
+            "n_edges": g.number_of_edges(),
+            "n_directed_edges": len(self.edges),
+            "collapsed_pairs": self.collapsed_pairs,
+            "n_graph_components": (
+                nx.number_weakly_connected_components(g) if self.directed else nx.number_connected_components(g)
+            )
+            if len(g)
+            else 0,
+        }
+
+
+def mean_actions(src: np.ndarray, dst: np.ndarray, actions: np.ndarray) -> dict[tuple[int, int], dict]:
+    """Per direction (src -> dst): support count and mean action rounded/clipped to the grid."""
+    if len(src) == 0:
+        return {}
+    keys, inverse, counts = np.unique(np.stack([src, dst], 1), axis=0, return_inverse=True, return_counts=True)
+    sums = np.zeros((len(keys), 4))
+    np.add.at(sums, inverse.ravel(), actions.astype(np.float64))
+    means = np.clip(np.rint(sums / counts[:, None]), 0, 2).astype(int)
+    return {
+        (int(a), int(b)): {"count": int(c), "action": tuple(int(v) for v in m)}
+        for (a, b), c, m in zip(keys, counts, means)
+    }
+
+
+def build_roadmap(
+    points: np.ndarray,
+    labels: np.ndarray,
+    is_action: np.ndarray,
+    action: np.ndarray,
+    eps: float,
+    directed: bool = False,
+) -> Roadmap:
+    """Assemble nodes and edges from a clustering of T_z.
+
+    Args:
+        points: (2N, d) T_z, pair i at rows 2i and 2i + 1 (:func:`points_of`).
+        labels: (2N,) component labels from :meth:`LinkageTree.cut` (or :func:`cluster_latents`).
+        is_action: (N,) whether pair i is an action pair.
+        action: (N, 4) pick/place coordinates of the action pairs.
+        eps: the epsilon the labels came from (stored for the record).
+        directed: plan on directed evidence only.
+    """
+    k = int(labels.max()) + 1 if len(labels) else 0
+    counts = np.bincount(labels, minlength=k).astype(np.float64)
+    centroids = np.zeros((k, points.shape[1]))
+    np.add.at(centroids, labels, points)
+    centroids /= np.maximum(counts, 1)[:, None]
+
+    act = np.nonzero(np.asarray(is_action, bool))[0]
+    a, b = labels[2 * act], labels[2 * act + 1]
+    cross = a != b
+    edges = mean_actions(a[cross], b[cross], np.asarray(action)[act[cross]])
+    graph = nx.DiGraph() if directed else nx.Graph()
+    for (u, v), info in edges.items():
+        if graph.has_edge(u, v):
+            graph[u][v]["count"] += info["count"]
+        else:
+            graph.add_edge(u, v, count=info["count"])
+    nodes = np.array(sorted(graph.nodes), dtype=np.int64)
+    return Roadmap(
+        epsilon=eps,
+        labels=labels,
+        centroids=centroids,
+        nodes=nodes,
+        edges=edges,
+        collapsed_pairs=int((~cross).sum()),
+        directed=directed,
+        graph=graph,
+    )
+
+
+def action_id_or_none(action: tuple[int, int, int, int] | None) -> int | None:
+    """The id of a 4-tuple if it is one of the 48 actions (a rounded mean may not be)."""
+    return None if action is None else ACTION_ID.get(Action(*action))

@@ -1,0 +1,208 @@
+"""Scoring with ground truth (the only module that reads true states; reference section 4.3).
+
+- A node's state is the majority true state of its members; purity is that share.
+- A transition (v_i, v_i+1) is correct if a valid action links the two node states; the
+  strict variant also needs the edge's own action to be valid in s_i and to give s_i+1.
+- A plan is correct if its first node's state is the true start state, its last node's
+  the true goal state, and every transition is correct. A zero-length plan (start and
+  goal on one node) is correct iff start state = goal state = the node's state.
+- Per case: % any = some plan correct; % all = every plan correct (no plan = failure for
+  both). % trans. pools the transitions of every plan of every case.
+
+Also here: the start/goal pairs (test pairs, and validation pairs from holdout images no
+test pair uses) and the evaluation of a whole w grid with its three choices of w.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from functools import cache
+
+import numpy as np
+
+from ace_tasks.planning import nearest_nodes, plan
+from ace_tasks.roadmap import LinkageTree, Roadmap, action_id_or_none, build_roadmap
+from sim.state import N_STATES, transition_table
+
+METRICS = ("pct_any", "pct_all", "pct_trans", "pct_trans_strict")
+
+
+@cache
+def linked_states() -> np.ndarray:
+    """``L[s, t]``: some valid action takes state s to state t."""
+    table = transition_table()
+    linked = np.zeros((N_STATES, N_STATES), dtype=bool)
+    rows, cols = np.nonzero(table >= 0)
+    linked[rows, table[rows, cols]] = True
+    return linked
+
+
+@dataclass(frozen=True)
+class EvalPairs:
+    """Start/goal holdout indices: the test pairs and disjoint validation pairs."""
+
+    test_start: np.ndarray
+    test_goal: np.ndarray
+    val_start: np.ndarray
+    val_goal: np.ndarray
+
+
+def sample_eval_pairs(n_holdout: int, n_test: int, n_val: int, seed: int) -> EvalPairs:
+    """Test pairs of two distinct holdout observations; validation pairs from the rest."""
+    rng = np.random.default_rng(seed)
+    start = rng.integers(0, n_holdout, n_test)
+    goal = (start + rng.integers(1, n_holdout, n_test)) % n_holdout  # never the same image
+    unused = np.setdiff1d(np.arange(n_holdout), np.concatenate([start, goal]))
+    if len(unused) >= 2 and n_val > 0:
+        vs = rng.choice(unused, n_val)
+        vg = np.array([rng.choice(unused[unused != s]) for s in vs])
+    else:
+        vs = vg = np.zeros(0, dtype=np.int64)
+    return EvalPairs(start, goal, vs.astype(np.int64), vg.astype(np.int64))
+
+
+def node_states(labels: np.ndarray, point_states: np.ndarray, n_components: int) -> tuple[np.ndarray, np.ndarray]:
+    """Majority true state and purity of every component."""
+    counts = np.bincount(labels * N_STATES + point_states, minlength=n_components * N_STATES)
+    counts = counts.reshape(n_components, N_STATES)
+    majority = counts.argmax(axis=1)
+    sizes = counts.sum(axis=1)
+    purity = counts[np.arange(n_components), majority] / np.maximum(sizes, 1)
+    return majority, purity
+
+
+def truth_diagnostics(roadmap: Roadmap, node_state: np.ndarray, purity: np.ndarray) -> dict[str, float]:
+    """Ground-truth view of a roadmap: purity, states covered, true transitions covered."""
+    nodes = roadmap.nodes
+    sizes = np.bincount(roadmap.labels, minlength=roadmap.n_components)[nodes]
+    linked = linked_states()
+    covered = set()
+    for a, b in roadmap.graph.edges:
+        sa, sb = int(node_state[a]), int(node_state[b])
+        if linked[sa, sb]:
+            covered.add((sa, sb))
+            if not roadmap.directed:
+                covered.add((sb, sa))
+    return {
+        "node_purity": float((purity[nodes] * sizes).sum() / max(sizes.sum(), 1)) if len(nodes) else 0.0,
+        "states_covered": int(len(np.unique(node_state[nodes]))) if len(nodes) else 0,
+        "true_transitions_covered": len(covered),
+    }
+
+
+def score_cases(
+    roadmap: Roadmap,
+    node_state: np.ndarray,
+    start_nodes: np.ndarray,
+    goal_nodes: np.ndarray,
+    start_states: np.ndarray,
+    goal_states: np.ndarray,
+    max_paths: int,
+    keep_cases: int = 0,
+) -> tuple[dict[str, float], list[dict]]:
+    """Plan every case and score it; returns the metrics and the first ``keep_cases`` cases."""
+    linked, table = linked_states(), transition_table()
+    n = len(start_nodes)
+    any_ok = all_ok = 0
+    trans = trans_ok = trans_strict = 0
+    n_plans, no_path, truncated = [], 0, 0
+    kept: list[dict] = []
+    for i in range(n):
+        plans = plan(roadmap, int(start_nodes[i]), int(goal_nodes[i]), max_paths)
+        truncated += plans.truncated
+        n_plans.append(len(plans.paths))
+        if not plans.paths:
+            no_path += 1
+        oks = []
+        for path, acts in zip(plans.paths, plans.actions):
+            states = node_state[path]
+            ok = states[0] == start_states[i] and states[-1] == goal_states[i]
+            for s, t, act in zip(states, states[1:], acts):
+                good = bool(linked[s, t])
+                trans += 1
+                trans_ok += good
+                u = action_id_or_none(act)
+                trans_strict += good and u is not None and table[s, u] == t
+                ok = ok and good
+            oks.append(bool(ok))
+        any_ok += bool(oks) and any(oks)
+        all_ok += bool(oks) and all(oks)
+        if len(kept) < keep_cases:
+            kept.append({"start_node": int(start_nodes[i]), "goal_node": int(goal_nodes[i]),
+                         "paths": plans.paths, "actions": plans.actions, "correct": oks})
+    metrics = {
+        "pct_any": 100.0 * any_ok / n if n else 0.0,
+        "pct_all": 100.0 * all_ok / n if n else 0.0,
+        "pct_trans": 100.0 * trans_ok / trans if trans else 0.0,
+        "pct_trans_strict": 100.0 * trans_strict / trans if trans else 0.0,
+        "plans_per_case": float(np.mean(n_plans)) if n else 0.0,
+        "plans_per_case_std": float(np.std(n_plans)) if n else 0.0,
+        "no_path_cases": no_path,
+        "truncated_cases": truncated,
+        "n_cases": n,
+    }
+    return metrics, kept
+
+
+def evaluate_w_grid(
+    points: np.ndarray,
+    point_states: np.ndarray,
+    is_action: np.ndarray,
+    action: np.ndarray,
+    mu0: float,
+    sigma0: float,
+    w_values: tuple[float, ...],
+    holdout_z: np.ndarray,
+    holdout_states: np.ndarray,
+    pairs: EvalPairs,
+    max_paths: int,
+    max_components: int,
+    directed: bool = False,
+) -> dict:
+    """Build and score the roadmap at every w; choose w three ways.
+
+    Returns ``{"rows": [per-w dict], "choices": {"label_free": w, "validation": w,
+    "test_best": w}}``. ``label_free`` (headline) uses no labels and no test data: the most
+    edges with at most ``max_components`` graph components (V2's rule), else the fewest
+    components. ``validation`` maximises % any on the validation pairs; ``test_best``
+    maximises % any on the test pairs (what the paper most likely did; comparison only).
+    """
+    tree = LinkageTree(points)
+    rows = []
+    for w in w_values:
+        eps = mu0 + w * sigma0
+        if not eps > 0:
+            rows.append({"w": w, "epsilon": eps, "skipped": "epsilon <= 0"})
+            continue
+        labels = tree.cut(eps)
+        rm = build_roadmap(points, labels, is_action, action, eps, directed)
+        ns, purity = node_states(labels, point_states, rm.n_components)
+        row = {"w": w, **rm.diagnostics(), **truth_diagnostics(rm, ns, purity)}
+        for split, (s_idx, g_idx) in {"test": (pairs.test_start, pairs.test_goal),
+                                      "val": (pairs.val_start, pairs.val_goal)}.items():
+            if len(s_idx) == 0:
+                continue
+            m, _ = score_cases(rm, ns, nearest_nodes(rm, holdout_z[s_idx]), nearest_nodes(rm, holdout_z[g_idx]),
+                               holdout_states[s_idx], holdout_states[g_idx], max_paths)
+            row.update({f"{split}_{k}": v for k, v in m.items()})
+        rows.append(row)
+    return {"rows": rows, "choices": choose_w(rows, max_components)}
+
+
+def choose_w(rows: list[dict], max_components: int) -> dict[str, float | None]:
+    valid = [r for r in rows if "skipped" not in r]
+    if not valid:
+        return {"label_free": None, "validation": None, "test_best": None}
+
+    def best(key: str) -> float | None:
+        scored = [r for r in valid if key in r]
+        if not scored:
+            return None
+        return max(scored, key=lambda r: (r[key], r[key.replace("pct_any", "pct_all")], -abs(r["w"])))["w"]
+
+    ok = [r for r in valid if 0 < r["n_graph_components"] <= max_components]
+    if ok:
+        label_free = max(ok, key=lambda r: (r["n_edges"], r["w"]))["w"]
+    else:
+        label_free = min(valid, key=lambda r: (r["n_graph_components"] or np.inf, -r["n_edges"]))["w"]
+    return {"label_free": label_free, "validation": best("val_pct_any"), "test_best": best("test_pct_any")}

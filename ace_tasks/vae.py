@@ -1,0 +1,345 @@
+"""Mapping Module (MM): the VAE that maps observations to the latent space Z (paper Sec. IV,
+trained "as in [bestlsr]"; reference section 2).
+
+Loss per batch of pairs (x1, x2, a), as in the public V2 code (``MM_algorithm.py``):
+
+    L = (L(x1) + L(x2)) / 2 + gamma * mean_batch(D),   L(x) = REC(x) + beta * KL(x)
+    D = (1 - a) * d + a * max(0, d_m - d),              d = ||z1 - z2||_1 of *sampled* latents
+
+REC is the unit-variance Gaussian NLL summed over pixels (constant dropped). Because it is
+a sum, a smaller image weakens it against beta*KL and gamma*D; ``rec_reference_size``
+scales it by (reference / H)^2 to keep the public 256-px balance (reference section 6).
+beta ramps up in steps; d_m grows by ``dm_step`` every ``dm_every`` epochs while the
+classes still overlap (gap = min action distance - max similar distance <= 0, computed on
+the epoch's sampled training distances, as in V2).
+
+The network is a plain convolutional VAE sized for the image: stride-2 4x4 convolutions
+halve the image until it is 4x4 (V2's TinyResNet is hard-wired for 256 px; this is a
+documented deviation, see docs/mapping-module.md). Downstream steps use encoder means in
+eval mode (:func:`encode_images`).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+from torch import nn
+from tqdm.auto import tqdm
+
+from configs.schema import VAEConfig
+
+
+def device() -> torch.device:
+    """The GPU when one is present, else the CPU."""
+    return torch.device("cuda" if torch.cuda.is_available() else "cpu")
+
+
+class VAE(nn.Module):
+    """Convolutional VAE for square RGB images of a power-of-two size >= 16."""
+
+    def __init__(self, image_size: int, latent_dim: int, base_channels: int, fc_dim: int):
+        super().__init__()
+        stages = int(math.log2(image_size)) - 2
+        if image_size < 16 or 2 ** (stages + 2) != image_size:
+            raise ValueError(f"the VAE needs a power-of-two image size >= 16, got {image_size}")
+        chans = [base_channels * 2 ** (i // 2) for i in range(stages)]
+        enc, cin = [], 3
+        for c in chans:
+            enc += [nn.Conv2d(cin, c, 4, 2, 1), nn.BatchNorm2d(c), nn.ReLU()]
+            cin = c
+        self.encoder = nn.Sequential(*enc, nn.Flatten(), nn.Linear(cin * 16, fc_dim), nn.ReLU())
+        self.mu = nn.Linear(fc_dim, latent_dim)
+        self.logvar = nn.Linear(fc_dim, latent_dim)
+        self.dec_fc = nn.Sequential(
+            nn.Linear(latent_dim, fc_dim), nn.ReLU(), nn.Linear(fc_dim, cin * 16), nn.ReLU()
+        )
+        dec = []
+        for c_out in [*reversed(chans[:-1]), None]:
+            if c_out is None:
+                dec += [nn.ConvTranspose2d(cin, 3, 4, 2, 1), nn.Sigmoid()]
+            else:
+                dec += [nn.ConvTranspose2d(cin, c_out, 4, 2, 1), nn.BatchNorm2d(c_out), nn.ReLU()]
+                cin = c_out
+        self.decoder = nn.Sequential(*dec)
+        self._top = chans[-1]
+
+    def encode(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        h = self.encoder(x)  # (B, 3, H, W) -> (B, fc_dim)
+        return self.mu(h), self.logvar(h)  # (B, latent_dim) each
+
+    def decode(self, z: torch.Tensor) -> torch.Tensor:
+        h = self.dec_fc(z).view(-1, self._top, 4, 4)  # (B, latent_dim) -> (B, C, 4, 4)
+        return self.decoder(h)  # -> (B, 3, H, W) in [0, 1]
+
+    def forward(self, x: torch.Tensor):
+        mu, logvar = self.encode(x)
+        z = mu + torch.randn_like(mu) * torch.exp(0.5 * logvar) if self.training else mu
+        return self.decode(z), mu, logvar, z
+
+
+def build_vae(image_size: int, cfg: VAEConfig) -> VAE:
+    return VAE(image_size, cfg.latent_dim, cfg.base_channels, cfg.fc_dim)
+
+
+# --- schedules -----------------------------------------------------------------------
+
+
+def beta_at(epoch: int, cfg: VAEConfig) -> float:
+    """V2's stepped ramp: beta_max / beta_steps more every beta_max_epoch / beta_steps epochs."""
+    if cfg.beta_max_epoch <= 0:
+        return cfg.beta_max
+    period = cfg.beta_max_epoch / cfg.beta_steps
+    return cfg.beta_max * min(1.0, math.floor(epoch / period) / cfg.beta_steps)
+
+
+def lr_at(epoch: int, cfg: VAEConfig) -> float:
+    lr = cfg.lr_schedule[0][1]
+    for start, value in cfg.lr_schedule:
+        if epoch >= start:
+            lr = value
+    return lr
+
+
+# --- data ----------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class PairTensors:
+    """Pairs for training, images kept as uint8 (N, 3, H, W) until a batch is drawn."""
+
+    x1: torch.Tensor
+    x2: torch.Tensor
+    is_action: torch.Tensor  # (N,) float 0/1
+
+    @classmethod
+    def from_arrays(cls, img1: np.ndarray, img2: np.ndarray, is_action: np.ndarray) -> PairTensors:
+        def chw(a: np.ndarray) -> torch.Tensor:
+            return torch.from_numpy(np.ascontiguousarray(a)).permute(0, 3, 1, 2).contiguous()
+
+        return cls(chw(img1), chw(img2), torch.from_numpy(is_action.astype(np.float32)))
+
+    def __len__(self) -> int:
+        return len(self.is_action)
+
+    def batch(self, idx: torch.Tensor, dev: torch.device):
+        f = lambda t: t[idx].to(dev, non_blocking=True).float().div_(255.0)  # noqa: E731
+        return f(self.x1), f(self.x2), self.is_action[idx].to(dev)
+
+
+def split_train_val(n: int, val_fraction: float, seed: int) -> tuple[np.ndarray, np.ndarray]:
+    """Shuffle pair indices with ``seed``; the first ``val_fraction`` are validation (V2: 15%)."""
+    order = np.random.default_rng(seed).permutation(n)
+    n_val = int(round(val_fraction * n)) if n > 1 else 0
+    n_val = min(max(n_val, 1 if val_fraction > 0 and n > 2 else 0), n - 1)
+    return np.sort(order[n_val:]), np.sort(order[:n_val])
+
+
+# --- loss ----------------------------------------------------------------------------
+
+
+def pair_loss(model: VAE, x1, x2, a, beta: float, gamma: float, dm: float, rec_scale: float):
+    """The MM loss of a batch; returns (total, parts dict, d per pair)."""
+    r1, mu1, lv1, z1 = model(x1)
+    r2, mu2, lv2, z2 = model(x2)
+
+    def rec_kl(x, r, mu, lv):
+        rec = 0.5 * (x - r).pow(2).flatten(1).sum(1).mean() * rec_scale  # (B, 3, H, W) -> scalar
+        kl = (-0.5 * (1 + lv - mu.pow(2) - lv.exp()).sum(1)).mean()  # (B, latent) -> scalar
+        return rec, kl
+
+    rec1, kl1 = rec_kl(x1, r1, mu1, lv1)
+    rec2, kl2 = rec_kl(x2, r2, mu2, lv2)
+    d = (z1 - z2).abs().sum(1)  # (B,) L1 distance of the sampled latents
+    act = ((1 - a) * d + a * torch.relu(dm - d)).mean()
+    rec, kl = (rec1 + rec2) / 2, (kl1 + kl2) / 2
+    total = rec + beta * kl + gamma * act
+    return total, {"rec": rec.item(), "kl": kl.item(), "action": act.item()}, d.detach()
+
+
+# --- training ------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class TrainResult:
+    """The trained model (final weights, in eval mode) and one dict of metrics per epoch."""
+
+    model: VAE
+    history: list[dict[str, float]]
+    stop_reason: str
+
+
+def train_vae(
+    pairs: PairTensors,
+    image_size: int,
+    cfg: VAEConfig,
+    seed: int,
+    *,
+    checkpoint: Path | None = None,
+    progress: bool = False,
+    on_epoch_end: Callable[[int, dict[str, float]], None] = lambda epoch, metrics: None,
+) -> TrainResult:
+    """Train the MM on pairs with the V2 loss and schedules.
+
+    Args:
+        pairs: the training pairs (all of them; the validation split is drawn here).
+        image_size: H = W of the images.
+        cfg: architecture, loss weights and schedule.
+        seed: seeds the initial weights, the split, the batch order and the sampling noise.
+        checkpoint: if given, the state is saved there after every epoch and training
+            resumes from it (same config and seed) after an interruption.
+        progress: show a progress bar with the losses.
+        on_epoch_end: called with (epoch, metrics) after every epoch.
+
+    Returns:
+        The final model in eval mode, the per-epoch history and why training stopped.
+    """
+    dev = device()
+    train_idx, val_idx = split_train_val(len(pairs), cfg.val_fraction, cfg.split_seed)
+    rec_scale = (cfg.rec_reference_size / image_size) ** 2 if cfg.rec_reference_size else 1.0
+    with torch.random.fork_rng(devices=[dev] if dev.type == "cuda" else []):
+        torch.manual_seed(seed)
+        model = build_vae(image_size, cfg).to(dev)
+        opt = torch.optim.Adam(model.parameters(), lr=lr_at(0, cfg))
+        gen = torch.Generator().manual_seed(seed)
+        history: list[dict[str, float]] = []
+        dm, best_val, since_best, start = cfg.dm_start, math.inf, 0, 0
+        if checkpoint is not None and checkpoint.exists():
+            state = torch.load(checkpoint, map_location=dev, weights_only=False)
+            model.load_state_dict(state["model"])
+            opt.load_state_dict(state["opt"])
+            gen.set_state(state["gen"])
+            torch.set_rng_state(state["torch_rng"])
+            history, dm, best_val, since_best = state["history"], state["dm"], state["best_val"], state["since_best"]
+            start = len(history)
+        stop_reason = "max_epochs"
+        bar = tqdm(range(start, cfg.max_epochs), desc="MM", disable=not progress, unit="epoch", initial=start,
+                   total=cfg.max_epochs)
+        for epoch in bar:
+            beta, lr = beta_at(epoch, cfg), lr_at(epoch, cfg)
+            for g in opt.param_groups:
+                g["lr"] = lr
+            model.train()
+            sums = {"rec": 0.0, "kl": 0.0, "action": 0.0, "loss": 0.0}
+            d_act, d_sim, n_batches = [], [], 0
+            perm = torch.from_numpy(train_idx)[torch.randperm(len(train_idx), generator=gen)]
+            n_full = max(1, len(perm) // cfg.batch_size)  # drop_last, as V2 (but keep one batch)
+            for b in range(n_full):
+                idx = perm[b * cfg.batch_size : (b + 1) * cfg.batch_size]
+                x1, x2, a = pairs.batch(idx, dev)
+                loss, parts, d = pair_loss(model, x1, x2, a, beta, cfg.gamma, dm, rec_scale)
+                opt.zero_grad(set_to_none=True)
+                loss.backward()
+                opt.step()
+                for k, v in parts.items():
+                    sums[k] += v
+                sums["loss"] += loss.item()
+                n_batches += 1
+                d_act.append(d[a > 0.5].cpu())
+                d_sim.append(d[a < 0.5].cpu())
+            metrics = {f"train_{k}": v / n_batches for k, v in sums.items()}
+            d_act_t, d_sim_t = torch.cat(d_act), torch.cat(d_sim)
+            gap = _gap(d_act_t, d_sim_t, cfg.dm_gap_percentile)
+            metrics.update(
+                val_loss=_validate(model, pairs, val_idx, dev, beta, cfg, dm, rec_scale),
+                beta=beta, lr=lr, dm=dm, gap=gap,
+                mean_action_dist=float(d_act_t.mean()) if len(d_act_t) else math.nan,
+                mean_similar_dist=float(d_sim_t.mean()) if len(d_sim_t) else math.nan,
+            )
+            history.append(metrics)
+            on_epoch_end(epoch, metrics)
+            bar.set_postfix(loss=f"{metrics['train_loss']:.1f}", rec=f"{metrics['train_rec']:.1f}",
+                            dm=f"{dm:.1f}", gap=f"{gap:.2f}")
+            # d_m grows while the classes still overlap (V2: checked every 5 epochs after 0).
+            if epoch > 0 and epoch % cfg.dm_every == 0 and not gap > 0:
+                dm += cfg.dm_step
+            val = metrics["val_loss"]
+            if val < best_val:
+                best_val, since_best = val, 0
+            else:
+                since_best += 1
+            done = epoch + 1 >= cfg.min_epochs
+            if done and gap > 0 and cfg.stop_when_separated:
+                stop_reason = "separated"
+            elif done and since_best > cfg.patience:
+                stop_reason = "patience"
+            else:
+                stop_reason = "max_epochs"
+            if checkpoint is not None:
+                torch.save({"model": model.state_dict(), "opt": opt.state_dict(), "gen": gen.get_state(),
+                            "torch_rng": torch.get_rng_state(), "history": history, "dm": dm,
+                            "best_val": best_val, "since_best": since_best}, checkpoint)
+            if stop_reason != "max_epochs":
+                break
+        bar.close()
+    model.eval()
+    return TrainResult(model, history, stop_reason)
+
+
+def _gap(d_act: torch.Tensor, d_sim: torch.Tensor, percentile: float) -> float:
+    if len(d_act) == 0 or len(d_sim) == 0:
+        return math.nan
+    lo = torch.quantile(d_act, percentile / 100.0) if percentile else d_act.min()
+    hi = torch.quantile(d_sim, 1 - percentile / 100.0) if percentile else d_sim.max()
+    return float(lo - hi)
+
+
+@torch.no_grad()
+def _validate(model, pairs, val_idx, dev, beta, cfg, dm, rec_scale) -> float:
+    if len(val_idx) == 0:
+        return math.nan
+    model.eval()
+    total, n = 0.0, 0
+    idx_all = torch.from_numpy(val_idx)
+    for b in range(0, len(idx_all), cfg.batch_size):
+        idx = idx_all[b : b + cfg.batch_size]
+        x1, x2, a = pairs.batch(idx, dev)
+        loss, _, _ = pair_loss(model, x1, x2, a, beta, cfg.gamma, dm, rec_scale)
+        total += loss.item() * len(idx)
+        n += len(idx)
+    return total / n
+
+
+# --- inference -----------------------------------------------------------------------
+
+
+@torch.no_grad()
+def encode_images(model: VAE, images: np.ndarray, batch_size: int = 256) -> np.ndarray:
+    """Encoder means of uint8 images (N, H, W, 3), in eval mode, in batches -> (N, latent) float32."""
+    model.eval()
+    dev = next(model.parameters()).device
+    out = []
+    for i in range(0, len(images), batch_size):
+        x = torch.from_numpy(np.ascontiguousarray(images[i : i + batch_size])).to(dev)
+        x = x.permute(0, 3, 1, 2).float().div_(255.0)  # (B, H, W, 3) uint8 -> (B, 3, H, W)
+        out.append(model.encode(x)[0].cpu())
+    return torch.cat(out).numpy().astype(np.float32) if out else np.zeros((0, model.mu.out_features), np.float32)
+
+
+@torch.no_grad()
+def decode_latents(model: VAE, z: np.ndarray, batch_size: int = 256) -> np.ndarray:
+    """Decoded images (N, H, W, 3) uint8 of latent points (N, latent)."""
+    model.eval()
+    dev = next(model.parameters()).device
+    out = []
+    for i in range(0, len(z), batch_size):
+        x = model.decode(torch.from_numpy(np.asarray(z[i : i + batch_size], np.float32)).to(dev))
+        out.append((x.clamp(0, 1) * 255).round().byte().permute(0, 2, 3, 1).cpu())
+    return torch.cat(out).numpy()
+
+
+def save_vae(model: VAE, path: Path, image_size: int, cfg: VAEConfig) -> None:
+    torch.save({"image_size": image_size, "config": cfg.model_dump(mode="json"),
+                "state_dict": {k: v.cpu() for k, v in model.state_dict().items()}}, path)
+
+
+def load_vae(path: Path) -> VAE:
+    state = torch.load(path, map_location="cpu", weights_only=False)
+    model = build_vae(state["image_size"], VAEConfig.model_validate(state["config"]))
+    model.load_state_dict(state["state_dict"])
+    model.to(device())
+    return model.eval()

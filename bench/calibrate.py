@@ -1,0 +1,76 @@
+"""Calibrate the task's difficulty: train eps-LSR on an exported dataset, print the w grid.
+
+Runs the same ``ace_tasks`` functions as the flow, without Prefect or MLflow, so a
+setting can be tried in one command (see docs/calibration.md for what was tried):
+
+    ace dataset default --out /tmp/ds64
+    python bench/calibrate.py --data /tmp/ds64 --ratio 1.0 --seed 0 [--set vae.max_epochs=40]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from ace_tasks import datasets, scoring, vae
+from ace_tasks.roadmap import points_of, similar_pair_stats
+from configs.loader import load_config
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--data", required=True, help="folder written by `ace dataset`")
+    ap.add_argument("--profile", default="default")
+    ap.add_argument("--ratio", type=float, default=1.0)
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--set", action="append", default=[])
+    ap.add_argument("--json", help="write the results here")
+    args = ap.parse_args()
+    cfg = load_config(args.profile, [f"ratio={args.ratio}", f"seed={args.seed}", *args.set])
+    data = Path(args.data)
+    pairs = datasets.load_pairs(data / "train.npz")
+    holdout = datasets.load_holdout(data / "holdout.npz")
+    subset = pairs.subset(datasets.load_npz(data / "subsamples.npz")[datasets.subsample_name(args.ratio)])
+    print(f"{len(subset)} pairs, image {pairs.img1.shape[1]} px, torch threads {torch.get_num_threads()}")
+
+    t0 = time.time()
+    result = vae.train_vae(vae.PairTensors.from_arrays(subset.img1, subset.img2, subset.is_action),
+                           pairs.img1.shape[1], cfg.vae, args.seed, progress=True)
+    train_s = time.time() - t0
+    last = result.history[-1]
+    print(f"MM: {len(result.history)} epochs in {train_s:.0f} s ({train_s / len(result.history):.1f} s/epoch), "
+          f"stop: {result.stop_reason}, d_m {last['dm']:.2f}, gap {last['gap']:.3f}, "
+          f"action/similar dist {last['mean_action_dist']:.2f}/{last['mean_similar_dist']:.2f}")
+
+    z1, z2 = vae.encode_images(result.model, subset.img1), vae.encode_images(result.model, subset.img2)
+    hz = vae.encode_images(result.model, holdout.images)
+    mu0, sigma0 = similar_pair_stats(z1, z2, subset.is_action)
+    point_states = np.empty(2 * len(subset), np.int64)
+    point_states[0::2], point_states[1::2] = subset.state1, subset.state2
+    ev = cfg.eval
+    eval_pairs = scoring.sample_eval_pairs(len(holdout), ev.n_test_pairs, ev.n_val_pairs, ev.seed)
+    t1 = time.time()
+    res = scoring.evaluate_w_grid(points_of(z1, z2), point_states, subset.is_action, subset.action, mu0, sigma0,
+                                  cfg.roadmap.w_grid.values, hz, holdout.states, eval_pairs, ev.max_paths,
+                                  cfg.roadmap.max_components, cfg.roadmap.directed)
+    print(f"mu0 {mu0:.3f} sigma0 {sigma0:.3f}; grid evaluated in {time.time() - t1:.1f} s")
+    print("   w   nodes  edges comps purity states | test any  all trans | val any")
+    for r in res["rows"]:
+        if "skipped" in r:
+            continue
+        print(f"{r['w']:5.2f} {r['n_nodes']:6d} {r['n_edges']:6d} {r['n_graph_components']:5d} "
+              f"{r['node_purity']:.3f} {r['states_covered']:6d} | {r['test_pct_any']:6.1f} {r['test_pct_all']:5.1f} "
+              f"{r['test_pct_trans']:5.1f} | {r.get('val_pct_any', float('nan')):5.1f}")
+    print("choices:", res["choices"])
+    if args.json:
+        Path(args.json).write_text(json.dumps({"train_s": train_s, "epochs": len(result.history),
+                                               "history": result.history, **res}, indent=1, default=float))
+
+
+if __name__ == "__main__":
+    main()
