@@ -57,3 +57,83 @@ def pair_grid_png(pairs: PairDataset, n_per_kind: int = 6, seed: int = 0) -> byt
                 b.set_title(f"{STATES[pairs.state2[i]]}  (similar)", fontsize=8)
     fig.suptitle("similar pairs (left)  |  action pairs (right); state = columns bottom-up", fontsize=9)
     return figure_png(fig)
+
+
+def training_curves_png(history: list[dict[str, float]]) -> bytes:
+    """MM training: losses, beta and d_m, and the action/similar distance gap, per epoch."""
+    plt = _pyplot()
+    epochs = np.arange(len(history))
+    get = lambda k: np.array([h.get(k, np.nan) for h in history])  # noqa: E731
+    fig, axes = plt.subplots(1, 3, figsize=(13, 3.4))
+    axes[0].plot(epochs, get("train_loss"), label="train total")
+    axes[0].plot(epochs, get("val_loss"), label="validation total")
+    axes[0].plot(epochs, get("train_rec"), label="train REC", alpha=0.7)
+    axes[0].set_yscale("log")
+    axes[0].set_title("loss")
+    axes[1].plot(epochs, get("beta"), label="beta")
+    axes[1].plot(epochs, get("dm"), label="d_m")
+    axes[1].set_title("schedules")
+    axes[2].plot(epochs, get("mean_action_dist"), label="mean action-pair distance")
+    axes[2].plot(epochs, get("mean_similar_dist"), label="mean similar-pair distance")
+    axes[2].plot(epochs, get("gap"), label="gap (min action - max similar)")
+    axes[2].axhline(0, color="k", lw=0.5)
+    axes[2].set_title("latent distances (L1, sampled)")
+    for ax in axes:
+        ax.set_xlabel("epoch")
+        ax.legend(fontsize=7)
+    return figure_png(fig)
+
+
+def w_grid_png(rows: list[dict], choices: dict) -> bytes:
+    """Planning scores and graph size along the w grid, with the chosen w marked."""
+    plt = _pyplot()
+    rows = [r for r in rows if "skipped" not in r]
+    w = np.array([r["w"] for r in rows])
+    fig, ax = plt.subplots(figsize=(7.5, 3.8))
+    for key, label in (("test_pct_any", "% any"), ("test_pct_all", "% all"), ("test_pct_trans", "% trans.")):
+        ax.plot(w, [r.get(key, np.nan) for r in rows], marker="o", ms=3, label=f"test {label}")
+    if any("val_pct_any" in r for r in rows):
+        ax.plot(w, [r.get("val_pct_any", np.nan) for r in rows], ls="--", label="validation % any")
+    ax.set_xlabel("w  (epsilon = mu_0 + w sigma_0)")
+    ax.set_ylabel("%")
+    ax.set_ylim(0, 100)
+    ax2 = ax.twinx()
+    ax2.plot(w, [r["n_nodes"] for r in rows], color="grey", lw=1, label="nodes")
+    ax2.axhline(288, color="grey", ls=":", lw=0.8)
+    ax2.set_ylabel("nodes (dotted: 288 states)")
+    styles = {"label_free": ("k", "-"), "validation": ("tab:purple", "--"), "test_best": ("tab:red", ":")}
+    for name, value in choices.items():
+        if value is not None:
+            colour, ls = styles[name]
+            ax.axvline(value, color=colour, ls=ls, lw=1, label=f"w {name.replace('_', '-')} = {value:g}")
+    ax.legend(fontsize=7, loc="lower right")
+    return figure_png(fig)
+
+
+def plans_png(cases: list[dict]) -> bytes:
+    """Visual plans: start image, decoded nodes with the actions between them, goal image.
+
+    Each case: {"start": img, "goal": img, "nodes": [img, ...], "actions": [(pc, pl, qc, ql), ...],
+    "correct": bool | None}.
+    """
+    plt = _pyplot()
+    rows = max(1, len(cases))
+    cols = max([len(c["nodes"]) for c in cases] + [1]) + 2
+    fig, axes = plt.subplots(rows, cols, figsize=(1.6 * cols, 1.9 * rows), squeeze=False)
+    for ax in axes.ravel():
+        ax.axis("off")
+    for r, case in enumerate(cases):
+        axes[r, 0].imshow(case["start"])
+        axes[r, 0].set_title("start", fontsize=8)
+        for j, img in enumerate(case["nodes"]):
+            axes[r, j + 1].imshow(img)
+            if j > 0:
+                act = case["actions"][j - 1]
+                txt = "?" if act is None else f"({act[0]},{act[1]})->({act[2]},{act[3]})"
+                axes[r, j + 1].set_title(txt, fontsize=7)
+        axes[r, cols - 1].imshow(case["goal"])
+        verdict = {True: "correct", False: "wrong", None: "no plan"}[case.get("correct")]
+        axes[r, cols - 1].set_title(f"goal ({verdict})", fontsize=8)
+    fig.suptitle("visual action plans: decoded roadmap nodes, edge actions (pick col,level)->(place col,level)",
+                 fontsize=9)
+    return figure_png(fig)

@@ -1,6 +1,9 @@
 # The default profile: the paper's box-stacking setting at the project's default image size.
 # Every key is documented in configs/schema.py.
 name: default
+framework: eps-lsr        # dataset | eps-lsr
+ratio: 0.5                # train on T_50, the paper's Table I setting
+seed: 0                   # model seed (the paper reports seeds 0, 1, 2)
 
 sim:
   image_size: 64          # calibrated by measurement (docs/calibration.md)
@@ -21,6 +24,36 @@ dataset:
   ratios: [1.0, 0.8, 0.75, 0.6, 0.5, 0.4, 0.3]
   seed: 0
   subsample_seed: 1122
+
+vae:                      # the Mapping Module, compressed CPU schedule (faithful.yaml: public V2 schedule)
+  latent_dim: 16          # paper
+  base_channels: 16
+  fc_dim: 256
+  batch_size: 64
+  lr_schedule: [[0, 1.0e-3], [40, 1.0e-4]]
+  beta_max: 2.0
+  beta_max_epoch: 40
+  beta_steps: 20
+  gamma: 100.0
+  dm_step: 0.1
+  dm_every: 1
+  rec_reference_size: 256 # keep V2's 256-px loss balance at 64 px
+  max_epochs: 60
+  min_epochs: 45
+  patience: 20
+  val_fraction: 0.15
+  split_seed: 1122
+
+roadmap:
+  w_grid: {start: -0.65, stop: 1.55, step: 0.1}
+  directed: false
+  max_components: 20
+
+eval:
+  n_test_pairs: 1000      # paper
+  n_val_pairs: 300
+  seed: 2610
+  max_paths: 1000
 
 mlflow:
   experiment: ace-lsr

@@ -242,6 +242,14 @@ def step(
     return deco
 
 
+def scratch_path(kind: str, **inputs: Any) -> Path:
+    """A deterministic working file for a step (e.g. a training checkpoint), keyed by its inputs."""
+    key = hashlib.sha256(json.dumps(canonical(inputs, kind), sort_keys=True).encode()).hexdigest()[:32]
+    path = settings.ace_home() / "scratch" / f"{kind}-{key}"
+    path.parent.mkdir(parents=True, exist_ok=True)
+    return path
+
+
 # --- the execution ledger -------------------------------------------------------------
 
 

@@ -109,11 +109,15 @@ def log_artifact(run_id: str, path: Path, artifact_path: str | None = None) -> N
 
 def log_artifact_as(run_id: str, source: Path, name: str, artifact_path: str | None = None) -> None:
     """Log ``source`` under the file name ``name`` (store objects are named by hash)."""
+    log_bytes(run_id, source.read_bytes(), name, artifact_path)
+
+
+def log_bytes(run_id: str, data: bytes, name: str, artifact_path: str | None = None) -> None:
     import tempfile
 
     with tempfile.TemporaryDirectory() as tmp:
         dest = Path(tmp) / name
-        dest.write_bytes(source.read_bytes())
+        dest.write_bytes(data)
         client().log_artifact(run_id, str(dest), artifact_path)
 
 
