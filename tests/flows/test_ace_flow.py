@@ -17,7 +17,7 @@ def executed(step_name: str) -> int:
 def test_dataset_flow_caches_logs_once_and_heals_broken_artifacts(prefect_api, ace_home):
     from flows.ace_flow import ace_run
 
-    cfg = load_config("smoke")
+    cfg = load_config("smoke", ["framework=dataset"])
     first = ace_run(cfg)
     assert executed("generate_dataset") == 1 and executed("log_dataset_card") == 1
     assert (ace_home / "mlflow.db").exists()
@@ -64,8 +64,43 @@ def test_dataset_flow_caches_logs_once_and_heals_broken_artifacts(prefect_api, a
 def test_changed_config_is_a_new_run_and_recomputes(prefect_api, ace_home):
     from flows.ace_flow import ace_run
 
-    a = ace_run(load_config("smoke"))
-    b = ace_run(load_config("smoke", ["sim.distinctness=0.3"]))
+    a = ace_run(load_config("smoke", ["framework=dataset"]))
+    b = ace_run(load_config("smoke", ["framework=dataset", "sim.distinctness=0.3"]))
     assert a["mlflow_run_id"] != b["mlflow_run_id"]
     assert a["dataset"]["pairs"] != b["dataset"]["pairs"]
     assert executed("generate_dataset") == 2
+
+
+def test_eps_lsr_flow_logs_every_metric_and_reuses_the_mm(prefect_api, ace_home):
+    from flows.ace_flow import ace_run
+
+    cfg = load_config("smoke")
+    out = ace_run(cfg)
+    c = tracking.client()
+    run = c.get_run(out["mlflow_run_id"])
+    assert run.info.run_name == "eps-lsr__T50__seed0"
+    assert run.data.tags["framework"] == "eps-lsr" and run.data.tags["subset"] == "T50"
+    m = run.data.metrics
+    for prefix in ("eval", "eval_testbest"):
+        for k in ("pct_trans", "pct_all", "pct_any", "pct_trans_strict", "plans_per_case", "no_path_cases", "w"):
+            assert f"{prefix}/{k}" in m, f"{prefix}/{k} not logged"
+    assert 0 <= m["eval/pct_all"] <= m["eval/pct_any"] <= 100
+    assert m["eval/pct_any"] == out["eval"]["eval/pct_any"]
+    # per-epoch MM curves and per-w grid curves, one point per step
+    assert len(c.get_metric_history(run.info.run_id, "mm/train_loss")) == cfg.vae.max_epochs
+    for key in ("mm/beta", "mm/dm", "mm/gap", "mm/val_loss"):
+        assert key in m
+    assert len(c.get_metric_history(run.info.run_id, "grid/test_pct_any")) == len(cfg.roadmap.w_grid.values)
+    logged = {a.path for a in c.list_artifacts(run.info.run_id, "lsr")}
+    assert logged == {"lsr/w_grid.json", "lsr/w_grid.png", "lsr/plans.png"}
+    assert executed("train_mm") == 1
+
+    # Another roadmap setting on the same data, MM config and seed: the MM is reused.
+    other = ace_run(load_config("smoke", ["roadmap.w_grid.step=1.0"]))
+    assert other["mlflow_run_id"] != out["mlflow_run_id"]
+    assert executed("train_mm") == 1 and executed("encode_latents") == 1
+    assert executed("evaluate_roadmaps") == 2
+    # And a re-run of the first config logs nothing twice.
+    ace_run(cfg)
+    assert len(c.get_metric_history(run.info.run_id, "mm/train_loss")) == cfg.vae.max_epochs
+    assert len(c.get_metric_history(run.info.run_id, "eval/pct_any")) == 1

@@ -1,0 +1,97 @@
+import math
+
+import numpy as np
+import pytest
+import torch
+
+from ace_tasks import vae
+from configs.schema import VAEConfig
+
+TINY = VAEConfig(base_channels=8, fc_dim=32, batch_size=8, max_epochs=12, min_epochs=12,
+                 lr_schedule=((0, 3e-3),), beta_max=0.5, beta_max_epoch=4, beta_steps=2, dm_step=1.0,
+                 rec_reference_size=None, val_fraction=0.2)
+
+
+def tiny_pairs(n=32, size=16, seed=0):
+    """Two kinds of images (dark / bright squares); similar pairs share a kind, action pairs differ."""
+    rng = np.random.default_rng(seed)
+    kind1 = rng.integers(0, 2, n)
+    is_action = np.arange(n) % 2 == 0
+    kind2 = np.where(is_action, 1 - kind1, kind1)
+
+    def render(kind):
+        img = rng.integers(0, 30, (size, size, 3))
+        if kind:
+            img[4:12, 4:12] = 220
+        return img.astype(np.uint8)
+
+    img1 = np.stack([render(k) for k in kind1])
+    img2 = np.stack([render(k) for k in kind2])
+    return img1, img2, is_action
+
+
+def test_shapes():
+    m = vae.build_vae(32, VAEConfig(base_channels=8, fc_dim=32))
+    recon, mu, logvar, z = m(torch.rand(4, 3, 32, 32))
+    assert recon.shape == (4, 3, 32, 32) and mu.shape == (4, 16) and z.shape == (4, 16)
+    assert 0.0 <= recon.min() and recon.max() <= 1.0
+    with pytest.raises(ValueError, match="power-of-two"):
+        vae.build_vae(48, VAEConfig())
+    imgs = np.zeros((5, 32, 32, 3), np.uint8)
+    assert vae.encode_images(m, imgs, batch_size=2).shape == (5, 16)
+    assert vae.decode_latents(m, np.zeros((3, 16))).shape == (3, 32, 32, 3)
+
+
+def test_schedules():
+    cfg = VAEConfig(beta_max=2.0, beta_max_epoch=400, beta_steps=100, lr_schedule=((0, 1e-3), (20, 1e-4), (300, 1e-5)),
+                    max_epochs=1000, min_epochs=501)
+    assert vae.beta_at(0, cfg) == 0.0 and vae.beta_at(3, cfg) == 0.0
+    assert vae.beta_at(4, cfg) == pytest.approx(0.02) and vae.beta_at(400, cfg) == 2.0 and vae.beta_at(900, cfg) == 2.0
+    assert vae.lr_at(19, cfg) == 1e-3 and vae.lr_at(20, cfg) == 1e-4 and vae.lr_at(500, cfg) == 1e-5
+
+
+def test_loss_falls_and_action_pairs_end_farther_apart_than_similar_pairs():
+    img1, img2, is_action = tiny_pairs()
+    res = vae.train_vae(vae.PairTensors.from_arrays(img1, img2, is_action), 16, TINY, seed=0)
+    h = res.history
+    assert h[-1]["train_rec"] < 0.5 * h[0]["train_rec"]
+    model = res.model
+    z1, z2 = vae.encode_images(model, img1), vae.encode_images(model, img2)
+    d = np.abs(z1 - z2).sum(1)
+    assert d[is_action].mean() > 2 * d[~is_action].mean()
+    assert h[-1]["dm"] > 0  # d_m grew while the classes overlapped
+    assert not model.training
+
+
+def test_same_seed_same_numbers_and_resume_from_checkpoint(tmp_path):
+    img1, img2, is_action = tiny_pairs(n=16)
+    data = vae.PairTensors.from_arrays(img1, img2, is_action)
+    cfg = TINY.model_copy(update={"max_epochs": 4, "min_epochs": 4})
+    a = vae.train_vae(data, 16, cfg, seed=3)
+    b = vae.train_vae(data, 16, cfg, seed=3)
+    assert a.history == b.history
+    c = vae.train_vae(data, 16, cfg, seed=4)
+    assert c.history != a.history
+    # interrupted after 2 epochs, then resumed from the checkpoint: the same result
+    ck = tmp_path / "ck.pt"
+    vae.train_vae(data, 16, cfg.model_copy(update={"max_epochs": 2, "min_epochs": 2}), seed=3, checkpoint=ck)
+    resumed = vae.train_vae(data, 16, cfg, seed=3, checkpoint=ck)
+    assert len(resumed.history) == 4
+    assert [round(h["train_loss"], 4) for h in resumed.history] == [round(h["train_loss"], 4) for h in a.history]
+    sa, sr = a.model.state_dict(), resumed.model.state_dict()
+    assert all(torch.allclose(sa[k].float(), sr[k].float(), atol=1e-5) for k in sa)
+
+
+def test_stops_once_separated_after_min_epochs():
+    img1, img2, is_action = tiny_pairs()
+    cfg = TINY.model_copy(update={"max_epochs": 40, "min_epochs": 3})
+    res = vae.train_vae(vae.PairTensors.from_arrays(img1, img2, is_action), 16, cfg, seed=0)
+    assert res.stop_reason == "separated" and res.history[-1]["gap"] > 0
+    assert 3 <= len(res.history) < 40
+
+
+def test_split_and_gap():
+    tr, va = vae.split_train_val(100, 0.15, 1122)
+    assert len(va) == 15 and len(tr) == 85 and not set(tr) & set(va)
+    assert vae._gap(torch.tensor([3.0, 4.0]), torch.tensor([1.0, 2.0]), 0) == 1.0
+    assert math.isnan(vae._gap(torch.tensor([]), torch.tensor([1.0]), 0))
