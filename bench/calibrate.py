@@ -22,6 +22,20 @@ from ace_tasks.roadmap import points_of, similar_pair_stats
 from configs.loader import load_config
 
 
+def knn_state_purity(z1: np.ndarray, z2: np.ndarray, s1: np.ndarray, s2: np.ndarray) -> float:
+    """Share of latent points whose nearest other point (L1, not its own pair partner) has its state."""
+    from scipy.spatial.distance import cdist
+
+    pts = points_of(z1, z2)
+    states = np.empty(len(pts), np.int64)
+    states[0::2], states[1::2] = s1, s2
+    d = cdist(pts, pts, "cityblock")
+    np.fill_diagonal(d, np.inf)
+    idx = np.arange(len(pts))
+    d[idx, idx ^ 1] = np.inf  # ignore the pair partner
+    return float((states[d.argmin(1)] == states).mean())
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--data", required=True, help="folder written by `ace dataset`")
@@ -50,6 +64,7 @@ def main() -> None:
     z1, z2 = vae.encode_images(result.model, subset.img1), vae.encode_images(result.model, subset.img2)
     hz = vae.encode_images(result.model, holdout.images)
     mu0, sigma0 = similar_pair_stats(z1, z2, subset.is_action)
+    print(f"latent nearest-neighbour state purity: {knn_state_purity(z1, z2, subset.state1, subset.state2):.3f}")
     point_states = np.empty(2 * len(subset), np.int64)
     point_states[0::2], point_states[1::2] = subset.state1, subset.state2
     ev = cfg.eval
