@@ -1,0 +1,32 @@
+import os
+
+from flows import settings
+
+
+def test_ace_home_relocates_everything(ace_home):
+    assert settings.artifacts_dir() == ace_home / "artifacts"
+    assert settings.results_dir() == ace_home / "prefect-results"
+    assert settings.ledger_path() == ace_home / "ledger.jsonl"
+    assert settings.tracking_uri() == f"sqlite:///{ace_home / 'mlflow.db'}"
+    assert settings.mlflow_artifacts_dir() == ace_home / "mlartifacts"
+
+
+def test_standard_variables_take_precedence(ace_home, monkeypatch, tmp_path):
+    monkeypatch.setenv("MLFLOW_TRACKING_URI", "http://mlflow.example:5000")
+    monkeypatch.setenv("PREFECT_RESULTS_LOCAL_STORAGE_PATH", str(tmp_path / "results"))
+    assert settings.tracking_uri() == "http://mlflow.example:5000"
+    assert settings.results_dir() == tmp_path / "results"
+
+
+def test_configure_environment_sets_defaults_without_overriding(ace_home, monkeypatch):
+    monkeypatch.delenv("PREFECT_API_URL", raising=False)
+    monkeypatch.delenv("PREFECT_HOME", raising=False)
+    monkeypatch.setenv("PREFECT_SERVER_EPHEMERAL_STARTUP_TIMEOUT_SECONDS", "77")
+    settings.configure_environment()
+    assert os.environ["PREFECT_SERVER_EPHEMERAL_STARTUP_TIMEOUT_SECONDS"] == "77"
+    assert os.environ["PREFECT_HOME"] == str(ace_home / "prefect")
+    assert (ace_home / "prefect").is_dir()  # Prefect itself cannot create nested homes
+    monkeypatch.setenv("PREFECT_API_URL", "http://127.0.0.1:4200/api")
+    monkeypatch.delenv("PREFECT_HOME")
+    settings.configure_environment()
+    assert "PREFECT_HOME" not in os.environ  # a server is configured: leave Prefect's home alone
