@@ -68,8 +68,8 @@ def main() -> None:
     total = t2 - t0
     print(f"machine: {platform.processor() or platform.machine()}, {__import__('os').cpu_count()} cores, "
           f"python {platform.python_version()}; profile {args.profile}, image {cfg.sim.image_size} px")
-    print(f"| part | per observation | observations / s |")
-    print(f"|---|---|---|")
+    print("| part | per observation | observations / s |")
+    print("|---|---|---|")
     print(f"| physics (pymunk settle) | {phys * 1e3:.2f} ms | {1 / phys:.0f} |")
     print(f"| rendering | {rend * 1e3:.2f} ms | {1 / rend:.0f} |")
     print(f"| full generation ({n_obs} obs) | {total / n_obs * 1e3:.2f} ms | {n_obs / total:.0f} |")

@@ -27,11 +27,11 @@ class SimConfig(_Model):
 
     image_size: int = Field(64, ge=16, le=512, description="Output images are image_size x image_size RGB.")
     supersample: int = Field(2, ge=1, le=4, description="Render at this multiple of the size, then box-filter down.")
-    box_size: float = Field(0.64, gt=0.3, le=0.66, description="Box edge in cell pitches (<= 0.66 keeps columns apart).")
-    jitter: float = Field(0.17, ge=0.0, le=0.17, description="Max horizontal drop offset in cell pitches (paper: ~17%).")
-    distinctness: Fraction = Field(0.5, description="How different the four box materials look (1 easy, 0 identical).")
+    box_size: float = Field(0.64, gt=0.3, le=0.66, description="Box edge in pitches; <= 0.66 keeps columns apart.")
+    jitter: float = Field(0.17, ge=0.0, le=0.17, description="Max horizontal drop offset, in pitches (paper: ~17%).")
+    distinctness: Fraction = Field(0.5, description="How different the four materials look (1 easy, 0 same).")
     brightness: tuple[float, float] = Field((0.75, 1.15), description="Range of the global brightness factor.")
-    temperature: tuple[float, float] = Field((-0.08, 0.12), description="Range of the colour temperature tint (>0 warmer).")
+    temperature: tuple[float, float] = Field((-0.08, 0.12), description="Range of the tint (> 0 warmer).")
     gradient: float = Field(0.25, ge=0.0, le=1.0, description="Max relative brightness change across the image.")
     shadow: tuple[float, float] = Field((0.15, 0.35), description="Range of the shadow darkening.")
     noise_std: float = Field(0.02, ge=0.0, le=0.5, description="Std of Gaussian sensor noise, in [0, 1] intensity.")
@@ -180,7 +180,8 @@ class ExperimentConfig(_Model):
         smallest = min(self.dataset.ratios)
         if round(smallest * self.dataset.n_pairs) < 2:
             raise ValueError(
-                f"dataset.ratios: the smallest ratio {smallest} of {self.dataset.n_pairs} pairs leaves fewer than 2 pairs"
+                f"dataset.ratios: the smallest ratio {smallest} of {self.dataset.n_pairs} pairs "
+                "leaves fewer than 2 pairs"
             )
         return self
 

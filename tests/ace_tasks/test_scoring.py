@@ -4,7 +4,7 @@ import pytest
 from ace_tasks.planning import nearest_nodes, plan
 from ace_tasks.roadmap import build_roadmap, points_of
 from ace_tasks.scoring import choose_w, node_states, sample_eval_pairs, score_cases, truth_diagnostics
-from sim.state import STATES, Action, BoxState, action_id
+from sim.state import STATES, Action, BoxState
 
 
 def st(*cols) -> int:

@@ -28,7 +28,8 @@ def test_dataset_export(tmp_path, capsys):
     assert main([*args, "--out", str(tmp_path / "a")]) == 0
     assert main([*args, "--out", str(tmp_path / "b")]) == 0
     with np.load(tmp_path / "a" / "train.npz") as d:
-        assert set(d.files) >= {"img1", "img2", "is_action", "action", "action_id", "state1", "state2", "grid1", "grid2"}
+        fields = {"img1", "img2", "is_action", "action", "action_id", "state1", "state2", "grid1", "grid2"}
+        assert set(d.files) >= fields
         assert d["img1"].shape == (12, 32, 32, 3) and d["img1"].dtype == np.uint8
         assert d["action"].shape == (12, 4) and d["grid1"].shape == (12, 3, 3)
     with np.load(tmp_path / "a" / "holdout.npz") as d:
