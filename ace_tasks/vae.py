@@ -42,7 +42,7 @@ def device() -> torch.device:
 class VAE(nn.Module):
     """Convolutional VAE for square RGB images of a power-of-two size >= 16."""
 
-    def __init__(self, image_size: int, latent_dim: int, base_channels: int, fc_dim: int):
+    def __init__(self, image_size: int, latent_dim: int, base_channels: int, fc_dim: int, dropout: float = 0.0):
         super().__init__()
         stages = int(math.log2(image_size)) - 2
         if image_size < 16 or 2 ** (stages + 2) != image_size:
@@ -52,11 +52,11 @@ class VAE(nn.Module):
         for c in chans:
             enc += [nn.Conv2d(cin, c, 4, 2, 1), nn.BatchNorm2d(c), nn.ReLU()]
             cin = c
-        self.encoder = nn.Sequential(*enc, nn.Flatten(), nn.Linear(cin * 16, fc_dim), nn.ReLU())
+        self.encoder = nn.Sequential(*enc, nn.Flatten(), nn.Linear(cin * 16, fc_dim), nn.ReLU(), nn.Dropout(dropout))
         self.mu = nn.Linear(fc_dim, latent_dim)
         self.logvar = nn.Linear(fc_dim, latent_dim)
         self.dec_fc = nn.Sequential(
-            nn.Linear(latent_dim, fc_dim), nn.ReLU(), nn.Linear(fc_dim, cin * 16), nn.ReLU()
+            nn.Linear(latent_dim, fc_dim), nn.ReLU(), nn.Dropout(dropout), nn.Linear(fc_dim, cin * 16), nn.ReLU()
         )
         dec = []
         for c_out in [*reversed(chans[:-1]), None]:
@@ -83,7 +83,7 @@ class VAE(nn.Module):
 
 
 def build_vae(image_size: int, cfg: VAEConfig) -> VAE:
-    return VAE(image_size, cfg.latent_dim, cfg.base_channels, cfg.fc_dim)
+    return VAE(image_size, cfg.latent_dim, cfg.base_channels, cfg.fc_dim, cfg.dropout)
 
 
 # --- schedules -----------------------------------------------------------------------

@@ -111,6 +111,7 @@ class Step:
         return _code_hash(self.fn, self.code)
 
     def base_key(self, parameters: dict[str, Any]) -> str:
+        parameters = self.bind(**parameters)  # Prefect may leave defaults out; the key must not care
         inputs = {k: v for k, v in parameters.items() if k not in self.ignore}
         doc = {
             "step": self.name,

@@ -39,6 +39,7 @@ def test_cache_key_covers_inputs_by_value_and_artifacts_by_hash(ace_home, tmp_pa
     ref = store.save_text("d.txt", "data")
     k1 = _toy.base_key(_toy.bind(SimConfig(), ref, 3))
     assert k1 == _toy.base_key(_toy.bind(SimConfig(), ref, 3, verbose=True))  # ignored argument
+    assert k1 == _toy.base_key({"cfg": SimConfig(), "data": ref, "n": 3})  # defaults left out
     assert k1 != _toy.base_key(_toy.bind(SimConfig(image_size=32), ref, 3))
     assert k1 != _toy.base_key(_toy.bind(SimConfig(), ref, 4))
     other = store.save_text("d.txt", "other data")
