@@ -255,7 +255,7 @@ def train_vae(
             bar.set_postfix(loss=f"{metrics['train_loss']:.1f}", rec=f"{metrics['train_rec']:.1f}",
                             dm=f"{dm:.1f}", gap=f"{gap:.2f}")
             # d_m grows while the classes still overlap (V2: checked every 5 epochs after 0).
-            if epoch > 0 and epoch % cfg.dm_every == 0 and not gap > 0:
+            if epoch > 0 and epoch % cfg.dm_every == 0 and (cfg.dm_always_grow or not gap > 0):
                 dm += cfg.dm_step
             val = metrics["val_loss"]
             if val < best_val:

@@ -89,6 +89,9 @@ class VAEConfig(_Model):
     dm_start: float = Field(0.0, ge=0.0, description="Initial d_m (V2: 0).")
     dm_step: float = Field(0.1, ge=0.0, description="Increase of d_m while the classes overlap (V2: 0.1).")
     dm_every: int = Field(1, ge=1, description="Epochs between d_m checks (V2: 5).")
+    dm_always_grow: bool = Field(
+        False, description="Grow d_m at every check even once the classes separate (V2 in practice, ref. 7.9)."
+    )
     dm_gap_percentile: float = Field(
         0.0, ge=0.0, lt=50.0, description="Percentile for the gap (0 = hard min/max, as V2)."
     )
