@@ -17,6 +17,7 @@ embedded defaults; so do ``PREFECT_HOME`` and ``PREFECT_RESULTS_LOCAL_STORAGE_PA
 from __future__ import annotations
 
 import os
+import sys
 from pathlib import Path
 
 _REPO = Path(__file__).resolve().parents[1]
@@ -69,6 +70,8 @@ def configure_environment() -> None:
     }
     if "PREFECT_API_URL" not in os.environ:
         defaults["PREFECT_HOME"] = str(ace_home() / "prefect")
+    if not sys.stderr.isatty():
+        defaults["TQDM_MININTERVAL"] = "10"  # progress bars in log files: a line every 10 s, not every 0.1 s
     for key, value in defaults.items():
         os.environ.setdefault(key, value)
     if home := os.environ.get("PREFECT_HOME"):
