@@ -44,6 +44,7 @@ def main() -> None:
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--set", action="append", default=[])
     ap.add_argument("--json", help="write the results here")
+    ap.add_argument("--latents", help="save the latents (and their true states) to this .npz")
     args = ap.parse_args()
     cfg = load_config(args.profile, [f"ratio={args.ratio}", f"seed={args.seed}", *args.set])
     data = Path(args.data)
@@ -82,6 +83,9 @@ def main() -> None:
               f"{r['node_purity']:.3f} {r['states_covered']:6d} | {r['test_pct_any']:6.1f} {r['test_pct_all']:5.1f} "
               f"{r['test_pct_trans']:5.1f} | {r.get('val_pct_any', float('nan')):5.1f}")
     print("choices:", res["choices"])
+    if args.latents:
+        np.savez(args.latents, z1=z1, z2=z2, holdout=hz, state1=subset.state1, state2=subset.state2,
+                 holdout_states=holdout.states, is_action=subset.is_action, action=subset.action)
     if args.json:
         Path(args.json).write_text(json.dumps({"train_s": train_s, "epochs": len(result.history),
                                                "history": result.history, **res}, indent=1, default=float))

@@ -8,14 +8,12 @@ YAML profiles in this folder hold values only; see :mod:`configs.loader`.
 from __future__ import annotations
 
 import math
-from typing import Annotated, Literal
+from typing import Literal
 
 from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
 
 # The subsample ratios of the paper (Sec. "Evaluation Criteria"): T_100 ... T_30.
 PAPER_RATIOS = (1.0, 0.8, 0.75, 0.6, 0.5, 0.4, 0.3)
-
-Fraction = Annotated[float, Field(ge=0.0, le=1.0)]
 
 
 class _Model(BaseModel):
@@ -29,7 +27,9 @@ class SimConfig(_Model):
     supersample: int = Field(2, ge=1, le=4, description="Render at this multiple of the size, then box-filter down.")
     box_size: float = Field(0.64, gt=0.3, le=0.66, description="Box edge in pitches; <= 0.66 keeps columns apart.")
     jitter: float = Field(0.17, ge=0.0, le=0.17, description="Max horizontal drop offset, in pitches (paper: ~17%).")
-    distinctness: Fraction = Field(0.5, description="How different the four materials look (1 easy, 0 same).")
+    distinctness: float = Field(
+        0.5, ge=0.0, le=2.0, description="How different the four materials look (0 same, 1 base palette, 2 exaggerated)."
+    )
     brightness: tuple[float, float] = Field((0.75, 1.15), description="Range of the global brightness factor.")
     temperature: tuple[float, float] = Field((-0.08, 0.12), description="Range of the tint (> 0 warmer).")
     gradient: float = Field(0.25, ge=0.0, le=1.0, description="Max relative brightness change across the image.")

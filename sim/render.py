@@ -74,9 +74,9 @@ def sample_lighting(rng: np.random.Generator, params: RenderParams) -> Lighting:
 
 
 def box_colours(distinctness: float) -> np.ndarray:
-    """The four box colours, pulled towards their mean as ``distinctness`` falls."""
+    """The four box colours, pulled towards their mean below 1, pushed apart above 1."""
     mean = BOX_COLOURS.mean(axis=0)
-    return mean + distinctness * (BOX_COLOURS - mean)
+    return np.clip(mean + distinctness * (BOX_COLOURS - mean), 0.0, 1.0)
 
 
 def _texture(box_id: int, u: np.ndarray, v: np.ndarray) -> np.ndarray:
@@ -154,7 +154,7 @@ def render_scene(scene: SettledScene, rng: np.random.Generator, params: RenderPa
 
     # --- boxes: textured faces, lighter top bevel, darker sides
     colours = box_colours(params.distinctness)
-    contrast = 0.05 + 0.15 * params.distinctness
+    contrast = 0.05 + 0.15 * min(params.distinctness, 1.5)
     for box_id, (cx, cy), angle in zip(scene.box_ids, scene.positions, scene.angles):
         sl = _window(xs, ys, cx, cy, half * 1.5)  # holds the box at any small tilt
         if sl is None:

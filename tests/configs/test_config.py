@@ -13,8 +13,10 @@ def test_profiles_load():
 
 
 def test_overrides():
-    cfg = load_config("smoke", ["sim.image_size=40", "dataset.ratios=[1.0, 0.5, 0.3]"])
-    assert cfg.sim.image_size == 40 and cfg.dataset.ratios == (1.0, 0.5, 0.3)
+    cfg = load_config("smoke", ["sim.image_size=16", "dataset.ratios=[1.0, 0.5, 0.3]", "ratio=0.3"])
+    assert cfg.sim.image_size == 16 and cfg.dataset.ratios == (1.0, 0.5, 0.3) and cfg.ratio == 0.3
+    # the dataset alone can be any size; the MM needs a power of two
+    assert load_config("smoke", ["framework=dataset", "sim.image_size=40"]).sim.image_size == 40
 
 
 @pytest.mark.parametrize(
@@ -26,6 +28,9 @@ def test_overrides():
         ("sim.image_size=big", "sim.image_size: Input should be a valid integer"),
         ("dataset.ratios=[0.5, 1.5]", "dataset.ratios"),
         ("nonsense", "must look like section.key=value"),
+        ("sim.image_size=40", "sim.image_size: the MM needs a power of two >= 16, got 40"),
+        ("ratio=0.25", "ratio: 0.25 is not one of dataset.ratios"),
+        ("framework=magic", "framework: Input should be 'dataset' or 'eps-lsr'"),
     ],
 )
 def test_broken_config_names_the_key(override, message):
