@@ -35,18 +35,39 @@ class Plans:
     truncated: bool
 
 
-def plan(roadmap: Roadmap, start: int, goal: int, max_paths: int) -> Plans:
-    """All shortest paths start -> goal (at most ``max_paths``); empty if there is none."""
-    if start < 0 or goal < 0:
+def plan(roadmap: Roadmap, start: int, goal: int, max_paths: int, pred: dict | None = None) -> Plans:
+    """All shortest paths start -> goal (at most ``max_paths``); empty if there is none.
+
+    ``pred`` may carry :func:`shortest_path_predecessors` of ``start``, so that many goals
+    from one start cost one breadth-first search.
+    """
+    if start < 0 or goal < 0 or start not in roadmap.graph:
         return Plans([], [], False)
     if start == goal:
         return Plans([[start]], [[]], False)
-    try:
-        gen = nx.all_shortest_paths(roadmap.graph, start, goal)
-        paths = [list(p) for p in itertools.islice(gen, max_paths + 1)]
-    except (nx.NetworkXNoPath, nx.NodeNotFound):
+    if pred is None:
+        pred = shortest_path_predecessors(roadmap, start)
+    if goal not in pred:
         return Plans([], [], False)
+    paths = list(itertools.islice(_paths_back(pred, start, goal), max_paths + 1))
     truncated = len(paths) > max_paths
     paths = paths[:max_paths]
     actions = [[roadmap.edge_action(a, b) for a, b in zip(p, p[1:])] for p in paths]
     return Plans(paths, actions, truncated)
+
+
+def shortest_path_predecessors(roadmap: Roadmap, start: int) -> dict[int, list[int]]:
+    """Breadth-first search from ``start``: every node's predecessors on shortest paths."""
+    return nx.predecessor(roadmap.graph, start)
+
+
+def _paths_back(pred: dict[int, list[int]], start: int, goal: int):
+    """Every shortest path start -> goal, walking the predecessor DAG back from the goal."""
+    stack = [(goal, [goal])]
+    while stack:
+        node, suffix = stack.pop()
+        if node == start:
+            yield suffix[::-1]
+            continue
+        for p in reversed(pred[node]):
+            stack.append((p, suffix + [p]))

@@ -20,7 +20,7 @@ from functools import cache
 
 import numpy as np
 
-from ace_tasks.planning import nearest_nodes, plan
+from ace_tasks.planning import nearest_nodes, plan, shortest_path_predecessors
 from ace_tasks.roadmap import LinkageTree, Roadmap, action_id_or_none, build_roadmap
 from sim.state import N_STATES, transition_table
 
@@ -107,8 +107,12 @@ def score_cases(
     trans = trans_ok = trans_strict = 0
     n_plans, no_path, truncated = [], 0, 0
     kept: list[dict] = []
+    searches: dict[int, dict] = {}  # one breadth-first search per distinct start node
     for i in range(n):
-        plans = plan(roadmap, int(start_nodes[i]), int(goal_nodes[i]), max_paths)
+        start = int(start_nodes[i])
+        if start >= 0 and start in roadmap.graph and start not in searches:
+            searches[start] = shortest_path_predecessors(roadmap, start)
+        plans = plan(roadmap, start, int(goal_nodes[i]), max_paths, searches.get(start))
         truncated += plans.truncated
         n_plans.append(len(plans.paths))
         if not plans.paths:

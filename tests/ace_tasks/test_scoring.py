@@ -128,3 +128,21 @@ def test_choose_w():
     ]
     assert choose_w(rows, max_components=20) == {"label_free": 0.0, "validation": 0.0, "test_best": 0.5}
     assert choose_w(rows, max_components=2)["label_free"] == 0.5  # none qualifies: fewest components
+
+
+def test_paths_equal_networkx_all_shortest_paths():
+    import networkx as nx
+
+    from ace_tasks.roadmap import Roadmap
+
+    for seed, directed in ((0, False), (1, True), (2, False)):
+        g = nx.gnp_random_graph(40, 0.08, seed=seed, directed=directed)
+        rm = Roadmap(1.0, np.zeros(40, int), np.zeros((40, 2)), np.array(sorted(g.nodes)), {}, 0, directed, g)
+        for s in range(0, 40, 7):
+            for t in range(40):
+                ours = plan(rm, s, t, max_paths=10_000)
+                try:
+                    ref = sorted(map(list, nx.all_shortest_paths(g, s, t)))
+                except nx.NetworkXNoPath:
+                    ref = []
+                assert sorted(ours.paths) == ref
