@@ -24,13 +24,16 @@ from sim.world import SettledScene
 X_MIN, X_MAX = -1.6, 1.6
 Y_MIN, Y_MAX = -0.7, 2.5
 
-# Box materials of the "hard" task: wood, brick, sand, slate (RGB in [0, 1]).
+# Box materials of the "hard" task: wood, brick, sand, slate (RGB in [0, 1]). Earthy
+# tones, but each pair differs in hue, not only in brightness: with the first palette
+# (wood 0.60/0.42/0.24, brick 0.64/0.30/0.22) every latent confusion of the MM was a
+# wood/brick swap under the lighting variation (docs/calibration.md, probe 7).
 BOX_COLOURS = np.array(
     [
-        [0.60, 0.42, 0.24],
-        [0.64, 0.30, 0.22],
-        [0.80, 0.68, 0.46],
-        [0.42, 0.46, 0.52],
+        [0.66, 0.50, 0.24],  # wood: golden brown
+        [0.70, 0.24, 0.18],  # brick: red
+        [0.86, 0.78, 0.56],  # sand: pale yellow
+        [0.36, 0.44, 0.58],  # slate: blue-grey
     ]
 )
 WALL_COLOUR = np.array([0.70, 0.76, 0.80])
