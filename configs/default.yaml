@@ -10,7 +10,7 @@ sim:
   supersample: 2
   box_size: 0.64
   jitter: 0.17            # paper: ~17% positional noise within a cell
-  distinctness: 0.5       # the "hard" task: materials close to each other
+  distinctness: 1.0       # the hue palette of sim/render.py (earthy, each pair differs in hue)
   brightness: [0.75, 1.15]
   temperature: [-0.08, 0.12]
   gradient: 0.25
@@ -35,8 +35,9 @@ vae:                      # the Mapping Module, compressed CPU schedule (faithfu
   beta_max_epoch: 40
   beta_steps: 20
   gamma: 100.0
-  dm_step: 0.1
+  dm_step: 0.2
   dm_every: 1
+  dm_always_grow: true    # d_m climbs as V2's does in practice (reference 7.9)
   rec_reference_size: 256 # keep V2's 256-px loss balance at 64 px
   max_epochs: 60
   min_epochs: 45
@@ -45,7 +46,7 @@ vae:                      # the Mapping Module, compressed CPU schedule (faithfu
   split_seed: 1122
 
 roadmap:
-  w_grid: {start: -0.65, stop: 1.55, step: 0.1}
+  w_grid: {start: -1.5, stop: 1.0, step: 0.1}   # our latent scale peaks near w = -0.9 (docs/calibration.md)
   directed: false
   max_components: 20
 

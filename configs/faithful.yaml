@@ -11,6 +11,7 @@ vae:
   gamma: 100.0
   dm_step: 0.1
   dm_every: 5
+  dm_always_grow: false
   max_epochs: 1000
   min_epochs: 501
   patience: 300

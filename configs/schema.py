@@ -28,7 +28,7 @@ class SimConfig(_Model):
     box_size: float = Field(0.64, gt=0.3, le=0.66, description="Box edge in pitches; <= 0.66 keeps columns apart.")
     jitter: float = Field(0.17, ge=0.0, le=0.17, description="Max horizontal drop offset, in pitches (paper: ~17%).")
     distinctness: float = Field(
-        0.5, ge=0.0, le=2.0, description="How different the four materials look (0 same, 1 base palette, 2 exaggerated)."
+        1.0, ge=0.0, le=2.0, description="How different the four materials look (0 same, 1 base palette, 2 exaggerated)."
     )
     brightness: tuple[float, float] = Field((0.75, 1.15), description="Range of the global brightness factor.")
     temperature: tuple[float, float] = Field((-0.08, 0.12), description="Range of the tint (> 0 warmer).")
@@ -87,10 +87,10 @@ class VAEConfig(_Model):
     beta_steps: int = Field(20, ge=1, description="Steps of the beta ramp (V2: 100).")
     gamma: float = Field(100.0, ge=0.0, description="Weight of the action term (V2: 100).")
     dm_start: float = Field(0.0, ge=0.0, description="Initial d_m (V2: 0).")
-    dm_step: float = Field(0.1, ge=0.0, description="Increase of d_m while the classes overlap (V2: 0.1).")
+    dm_step: float = Field(0.2, ge=0.0, description="Increase of d_m while the classes overlap (V2: 0.1).")
     dm_every: int = Field(1, ge=1, description="Epochs between d_m checks (V2: 5).")
     dm_always_grow: bool = Field(
-        False, description="Grow d_m at every check even once the classes separate (V2 in practice, ref. 7.9)."
+        True, description="Grow d_m at every check even once the classes separate (V2 in practice, ref. 7.9)."
     )
     dm_gap_percentile: float = Field(
         0.0, ge=0.0, lt=50.0, description="Percentile for the gap (0 = hard min/max, as V2)."
@@ -119,8 +119,8 @@ class VAEConfig(_Model):
 class WGrid(_Model):
     """The grid of w for epsilon = mu_0 + w * sigma_0 (inclusive of both ends)."""
 
-    start: float = Field(-0.65, description="Smallest w (paper: -0.65).")
-    stop: float = Field(1.55, description="Largest w (paper: -0.05; wider here, see ACE-SPEC section 3).")
+    start: float = Field(-1.5, description="Smallest w (paper: -0.65; lower here, see docs/calibration.md).")
+    stop: float = Field(1.0, description="Largest w (paper: -0.05; wider here, see ACE-SPEC section 3).")
     step: float = Field(0.1, gt=0.0, description="Grid step (paper: 0.1).")
 
     @model_validator(mode="after")

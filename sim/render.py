@@ -47,7 +47,7 @@ class RenderParams:
     image_size: int = 64
     supersample: int = 2
     box_size: float = 0.64
-    distinctness: float = 0.5
+    distinctness: float = 1.0
     brightness: tuple[float, float] = (0.75, 1.15)
     temperature: tuple[float, float] = (-0.08, 0.12)
     gradient: float = 0.25
