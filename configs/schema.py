@@ -28,7 +28,7 @@ class SimConfig(_Model):
     box_size: float = Field(0.64, gt=0.3, le=0.66, description="Box edge in pitches; <= 0.66 keeps columns apart.")
     jitter: float = Field(0.17, ge=0.0, le=0.17, description="Max horizontal drop offset, in pitches (paper: ~17%).")
     distinctness: float = Field(
-        1.0, ge=0.0, le=2.0, description="How different the four materials look (0 same, 1 base palette, 2 exaggerated)."
+        1.0, ge=0.0, le=2.0, description="How different the materials look (0 same, 1 base palette, 2 pushed apart)."
     )
     brightness: tuple[float, float] = Field((0.75, 1.15), description="Range of the global brightness factor.")
     temperature: tuple[float, float] = Field((-0.08, 0.12), description="Range of the tint (> 0 warmer).")

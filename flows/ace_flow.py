@@ -8,7 +8,6 @@ framework that shares the same data, MM config and seed reuses the trained MM.
 
 from __future__ import annotations
 
-import logging
 from typing import Any
 
 import yaml
@@ -17,8 +16,7 @@ from prefect import flow, get_run_logger
 from ace_tasks.datasets import subsample_name
 from configs.schema import ExperimentConfig
 from flows import tasks, tracking
-
-log = logging.getLogger(__name__)
+from flows.artifacts import ArtifactStore
 
 
 def run_name(cfg: ExperimentConfig) -> str:
@@ -80,6 +78,4 @@ def eps_lsr(cfg: ExperimentConfig, data: tasks.DatasetRefs, run_id: str) -> dict
     grid = tasks.evaluate_roadmaps(train, data.holdout, latents, cfg.roadmap, cfg.eval)
     plans = tasks.draw_plans(train, data.holdout, latents, mm, grid, cfg.roadmap, cfg.eval)
     tasks.log_eps_lsr(run_id, mm, grid, plans)
-    from flows.artifacts import ArtifactStore
-
     return tasks.headline_metrics(ArtifactStore().load_json(grid.results))
