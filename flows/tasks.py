@@ -13,7 +13,7 @@ import numpy as np
 from pydantic import BaseModel, ConfigDict
 
 from ace_tasks import datasets, plots, scoring, vae
-from ace_tasks.planning import nearest_nodes, plan
+from ace_tasks.planning import nearest_nodes
 from ace_tasks.roadmap import LinkageTree, build_roadmap, points_of, similar_pair_stats
 from configs.schema import DatasetConfig, EvalConfig, RoadmapConfig, SimConfig, VAEConfig
 from flows import tracking
@@ -185,7 +185,8 @@ def _point_states(pairs: datasets.PairDataset) -> np.ndarray:
     return states
 
 
-@step(version="1", code=["ace_tasks.roadmap", "ace_tasks.planning", "ace_tasks.plots", "ace_tasks.vae"])
+@step(version="1", code=["ace_tasks.roadmap", "ace_tasks.planning", "ace_tasks.scoring", "ace_tasks.plots",
+                         "ace_tasks.vae"])
 def draw_plans(
     train: TrainingSet, holdout: ArtifactRef, latents: ArtifactRef, mm: MMRefs, grid: GridRefs,
     roadmap: RoadmapConfig, evaluation: EvalConfig,
@@ -205,19 +206,16 @@ def draw_plans(
         node_state, _ = scoring.node_states(rm.labels, _point_states(pairs), rm.n_components)
         model = vae.load_vae(store.open(mm.weights))
         ep = scoring.sample_eval_pairs(len(hold), evaluation.n_test_pairs, 0, evaluation.seed)
-        for s, g in list(zip(ep.test_start, ep.test_goal))[: evaluation.n_plan_images]:
-            sn, gn = nearest_nodes(rm, z["holdout"][[s, g]])
-            plans = plan(rm, int(sn), int(gn), evaluation.max_paths)
-            path, acts = (plans.paths[0], plans.actions[0]) if plans.paths else ([], [])
-            correct = None
-            if path:
-                states = node_state[path]
-                linked = scoring.linked_states()
-                correct = bool(states[0] == hold.states[s] and states[-1] == hold.states[g]
-                               and all(linked[a, b] for a, b in zip(states, states[1:])))
-            nodes = vae.decode_latents(model, rm.centroids[path]) if path else []
-            cases.append({"start": hold.images[s], "goal": hold.images[g], "nodes": list(nodes),
-                          "actions": acts, "correct": correct})
+        s_idx, g_idx = ep.test_start[: evaluation.n_plan_images], ep.test_goal[: evaluation.n_plan_images]
+        _, kept = scoring.score_cases(rm, node_state, nearest_nodes(rm, z["holdout"][s_idx]),
+                                      nearest_nodes(rm, z["holdout"][g_idx]), hold.states[s_idx],
+                                      hold.states[g_idx], evaluation.max_paths, keep_cases=len(s_idx))
+        for s, g, case in zip(s_idx, g_idx, kept):
+            path = case["paths"][0] if case["paths"] else []
+            cases.append({"start": hold.images[s], "goal": hold.images[g],
+                          "nodes": list(vae.decode_latents(model, rm.centroids[path])) if path else [],
+                          "actions": case["actions"][0] if path else [],
+                          "correct": case["correct"][0] if path else None})
     return store.save_bytes("plans.png", plots.plans_png(cases))
 
 
