@@ -27,7 +27,7 @@ dataset:
 
 vae:                      # the Mapping Module, compressed CPU schedule (faithful.yaml: public V2 schedule)
   latent_dim: 16          # paper
-  base_channels: 16
+  base_channels: 32       # 16 left box identities confused (docs/calibration.md, probe 10)
   fc_dim: 256
   batch_size: 64
   lr_schedule: [[0, 1.0e-3], [40, 1.0e-4]]

@@ -75,7 +75,7 @@ class VAEConfig(_Model):
     V2 schedule (500+ epochs)."""
 
     latent_dim: int = Field(16, ge=2, description="Latent dimension (paper: 16).")
-    base_channels: int = Field(16, ge=4, description="Channels of the first conv; doubled every second stage.")
+    base_channels: int = Field(32, ge=4, description="Channels of the first conv; doubled every second stage.")
     fc_dim: int = Field(256, ge=8, description="Width of the fully connected layer.")
     dropout: float = Field(0.0, ge=0.0, lt=1.0, description="Dropout after the fully connected layers (V2: 0.3).")
     batch_size: int = Field(64, ge=2, description="Pairs per batch (V2: 64).")
