@@ -61,6 +61,13 @@ def sample_eval_pairs(n_holdout: int, n_test: int, n_val: int, seed: int) -> Eva
     return EvalPairs(start, goal, vs.astype(np.int64), vg.astype(np.int64))
 
 
+def point_states(state1: np.ndarray, state2: np.ndarray) -> np.ndarray:
+    """True state of every point of T_z, in :func:`ace_tasks.roadmap.points_of`'s order (2i, 2i + 1)."""
+    states = np.empty(2 * len(state1), dtype=np.int64)
+    states[0::2], states[1::2] = state1, state2
+    return states
+
+
 def node_states(labels: np.ndarray, point_states: np.ndarray, n_components: int) -> tuple[np.ndarray, np.ndarray]:
     """Majority true state and purity of every component."""
     counts = np.bincount(labels * N_STATES + point_states, minlength=n_components * N_STATES)

@@ -63,8 +63,7 @@ def main() -> None:
     n_pairs, n_hold, n_test = (300, 300, 100) if args.tiny else (2500, 2500, 1000)
     z1, z2, is_action, action, s1, s2, hz, hs, cfg = synthetic(n_pairs, n_hold)
     pts = points_of(z1, z2)
-    states = np.empty(len(pts), np.int64)
-    states[0::2], states[1::2] = s1, s2
+    states = scoring.point_states(s1, s2)
     mu0, sigma0 = similar_pair_stats(z1, z2, is_action)
     grid = cfg.roadmap.w_grid.values
     pairs = scoring.sample_eval_pairs(n_hold, n_test, 0, 2610)

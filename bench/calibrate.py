@@ -27,8 +27,7 @@ def knn_state_purity(z1: np.ndarray, z2: np.ndarray, s1: np.ndarray, s2: np.ndar
     from scipy.spatial.distance import cdist
 
     pts = points_of(z1, z2)
-    states = np.empty(len(pts), np.int64)
-    states[0::2], states[1::2] = s1, s2
+    states = scoring.point_states(s1, s2)
     d = cdist(pts, pts, "cityblock")
     np.fill_diagonal(d, np.inf)
     idx = np.arange(len(pts))
@@ -66,8 +65,7 @@ def main() -> None:
     hz = vae.encode_images(result.model, holdout.images)
     mu0, sigma0 = similar_pair_stats(z1, z2, subset.is_action)
     print(f"latent nearest-neighbour state purity: {knn_state_purity(z1, z2, subset.state1, subset.state2):.3f}")
-    point_states = np.empty(2 * len(subset), np.int64)
-    point_states[0::2], point_states[1::2] = subset.state1, subset.state2
+    point_states = scoring.point_states(subset.state1, subset.state2)
     ev = cfg.eval
     eval_pairs = scoring.sample_eval_pairs(len(holdout), ev.n_test_pairs, ev.n_val_pairs, ev.seed)
     t1 = time.time()

@@ -9,7 +9,6 @@ from __future__ import annotations
 
 import math
 
-import numpy as np
 from pydantic import BaseModel, ConfigDict
 
 from ace_tasks import datasets, plots, scoring, vae
@@ -171,18 +170,14 @@ def evaluate_roadmaps(
     mu0, sigma0 = similar_pair_stats(z["z1"], z["z2"], pairs.is_action)
     eval_pairs = scoring.sample_eval_pairs(len(hold), evaluation.n_test_pairs, evaluation.n_val_pairs,
                                            evaluation.seed)
-    res = scoring.evaluate_w_grid(points_of(z["z1"], z["z2"]), _point_states(pairs), pairs.is_action,
-                                  pairs.action, mu0, sigma0, roadmap.w_grid.values, z["holdout"], hold.states,
-                                  eval_pairs, evaluation.max_paths, roadmap.max_components, roadmap.directed)
+    states = scoring.point_states(pairs.state1, pairs.state2)
+    res = scoring.evaluate_w_grid(
+        points_of(z["z1"], z["z2"]), states, pairs.is_action, pairs.action, mu0, sigma0, roadmap.w_grid.values,
+        z["holdout"], hold.states, eval_pairs, evaluation.max_paths, roadmap.max_components, roadmap.directed,
+    )
     res.update(mu0=mu0, sigma0=sigma0)
     return GridRefs(results=store.save_json("w_grid.json", res),
                     plot=store.save_bytes("w_grid.png", plots.w_grid_png(res["rows"], res["choices"])))
-
-
-def _point_states(pairs: datasets.PairDataset) -> np.ndarray:
-    states = np.empty(2 * len(pairs), dtype=np.int64)
-    states[0::2], states[1::2] = pairs.state1, pairs.state2
-    return states
 
 
 @step(version="1", code=["ace_tasks.roadmap", "ace_tasks.planning", "ace_tasks.scoring", "ace_tasks.plots",
@@ -203,7 +198,8 @@ def draw_plans(
         eps = res["mu0"] + w * res["sigma0"]
         pts = points_of(z["z1"], z["z2"])
         rm = build_roadmap(pts, LinkageTree(pts).cut(eps), pairs.is_action, pairs.action, eps, roadmap.directed)
-        node_state, _ = scoring.node_states(rm.labels, _point_states(pairs), rm.n_components)
+        states = scoring.point_states(pairs.state1, pairs.state2)
+        node_state, _ = scoring.node_states(rm.labels, states, rm.n_components)
         model = vae.load_vae(store.open(mm.weights))
         ep = scoring.sample_eval_pairs(len(hold), evaluation.n_test_pairs, 0, evaluation.seed)
         s_idx, g_idx = ep.test_start[: evaluation.n_plan_images], ep.test_goal[: evaluation.n_plan_images]

@@ -103,10 +103,6 @@ def log_metrics(run_id: str, metrics: Mapping[str, float], step: int = 0) -> Non
         client().log_batch(run_id, metrics=items[i : i + 1000])
 
 
-def log_artifact(run_id: str, path: Path, artifact_path: str | None = None) -> None:
-    client().log_artifact(run_id, str(path), artifact_path)
-
-
 def log_artifact_as(run_id: str, source: Path, name: str, artifact_path: str | None = None) -> None:
     """Log ``source`` under the file name ``name`` (store objects are named by hash)."""
     log_bytes(run_id, source.read_bytes(), name, artifact_path)

@@ -3,7 +3,14 @@ import pytest
 
 from ace_tasks.planning import nearest_nodes, plan
 from ace_tasks.roadmap import build_roadmap, points_of
-from ace_tasks.scoring import choose_w, node_states, sample_eval_pairs, score_cases, truth_diagnostics
+from ace_tasks.scoring import (
+    choose_w,
+    node_states,
+    point_states,
+    sample_eval_pairs,
+    score_cases,
+    truth_diagnostics,
+)
 from sim.state import STATES, Action, BoxState
 
 
@@ -88,6 +95,12 @@ def test_path_cap_is_reported():
     assert len(capped.paths) == 1 and capped.truncated
     full = plan(rm, 0, 3, max_paths=2)
     assert len(full.paths) == 2 and not full.truncated
+
+
+def test_point_states_follow_points_of():
+    z1, z2 = np.array([[0.0], [1.0]]), np.array([[2.0], [3.0]])
+    assert points_of(z1, z2).ravel().tolist() == [0.0, 2.0, 1.0, 3.0]
+    assert point_states(np.array([5, 7]), np.array([6, 8])).tolist() == [5, 6, 7, 8]
 
 
 def test_node_states_and_truth_diagnostics():
