@@ -65,6 +65,32 @@ class PairDataset:
         return {f.name: getattr(self, f.name) for f in fields(self)}
 
 
+def concat(parts: list[PairDataset]) -> PairDataset:
+    """One dataset of the pairs of ``parts``, in order (e.g. T_o + augmented + explored pairs)."""
+    return PairDataset(**{f.name: np.concatenate([getattr(p, f.name) for p in parts]) for f in fields(PairDataset)})
+
+
+def similar_pairs_from_points(pairs: PairDataset, point_pairs: np.ndarray) -> PairDataset:
+    """New similar pairs (O_i, O_j, a = 0) between points of ``pairs`` (point 2k/2k+1 = img1/img2 of pair k).
+
+    The true states travel with the images, for scoring only.
+    """
+    point_pairs = np.asarray(point_pairs, np.int64).reshape(-1, 2)
+
+    def take(name1: str, name2: str, p: np.ndarray) -> np.ndarray:
+        a, b = getattr(pairs, name1), getattr(pairs, name2)
+        return np.where(((p % 2) == 0).reshape((-1,) + (1,) * (a.ndim - 1)), a[p // 2], b[p // 2])
+
+    i, j = point_pairs[:, 0], point_pairs[:, 1]
+    n = len(i)
+    return PairDataset(
+        img1=take("img1", "img2", i), img2=take("img1", "img2", j),
+        is_action=np.zeros(n, bool), action=np.full((n, 4), -1, np.int8), action_id=np.full(n, -1, np.int16),
+        state1=take("state1", "state2", i), state2=take("state1", "state2", j),
+        grid1=take("grid1", "grid2", i), grid2=take("grid1", "grid2", j),
+    )
+
+
 @dataclass(frozen=True)
 class Holdout:
     """Single observations for evaluation: images (N, H, W, 3), states (N,), grids (N, 3, 3)."""

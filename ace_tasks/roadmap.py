@@ -24,7 +24,7 @@ import numpy as np
 from scipy.cluster.hierarchy import fcluster, linkage
 from scipy.spatial.distance import pdist
 
-from sim.state import ACTION_ID, Action
+from sim.state import ACTION_ID, ACTIONS, Action
 
 
 class RoadmapError(ValueError):
@@ -199,6 +199,22 @@ def build_roadmap(
         directed=directed,
         graph=graph,
     )
+
+
+def with_shortcuts(roadmap: Roadmap, shortcuts) -> Roadmap:
+    """A copy of the roadmap with extra edges (src, dst, action_id), e.g. Connect's shortcuts.
+
+    A shortcut edge has no data support (count 0), its own action and ``shortcut: True``.
+    """
+    edges = dict(roadmap.edges)
+    graph = roadmap.graph.copy()
+    for src, dst, u in shortcuts:
+        edges[(int(src), int(dst))] = {"count": 0, "action": tuple(ACTIONS[int(u)]), "shortcut": True}
+        if not graph.has_edge(src, dst):
+            graph.add_edge(int(src), int(dst), count=0, shortcut=True)
+    return Roadmap(epsilon=roadmap.epsilon, labels=roadmap.labels, centroids=roadmap.centroids,
+                   nodes=np.array(sorted(graph.nodes), dtype=np.int64), edges=edges,
+                   collapsed_pairs=roadmap.collapsed_pairs, directed=roadmap.directed, graph=graph)
 
 
 def action_id_or_none(action: tuple[int, int, int, int] | None) -> int | None:

@@ -15,13 +15,14 @@ test pair uses) and the evaluation of a whole w grid with its three choices of w
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 from functools import cache
 
 import numpy as np
 
 from ace_tasks.planning import nearest_nodes, plan, shortest_path_predecessors
-from ace_tasks.roadmap import LinkageTree, Roadmap, action_id_or_none, build_roadmap
+from ace_tasks.roadmap import LinkageTree, Roadmap, action_id_or_none, build_roadmap, with_shortcuts
 from sim.state import N_STATES, transition_table
 
 METRICS = ("pct_any", "pct_all", "pct_trans", "pct_trans_strict")
@@ -155,6 +156,29 @@ def score_cases(
     return metrics, kept
 
 
+def score_new_pairs(state1: np.ndarray, state2: np.ndarray) -> dict[str, float]:
+    """Augment: # pairs and % pairs (share whose two observations show the same true state)."""
+    n = len(state1)
+    return {"n_pairs": n, "pct_pairs": 100.0 * float(np.mean(state1 == state2)) if n else 0.0}
+
+
+def score_shortcuts(node_state: np.ndarray, shortcuts) -> dict[str, float]:
+    """Connect: # edges and % edges (share where the edge's action takes its source's state to its target's)."""
+    table = transition_table()
+    ok = [table[node_state[s], u] == node_state[d] for s, d, u in shortcuts]
+    return {"n_edges": len(ok), "pct_edges": 100.0 * float(np.mean(ok)) if ok else 0.0}
+
+
+def score_suggestions(suggested: np.ndarray, states: np.ndarray) -> dict[str, float]:
+    """SM against the truly valid actions of each observation's state (micro precision and recall)."""
+    valid = transition_table()[np.asarray(states)] >= 0  # (n, 48)
+    sug = np.asarray(suggested, bool)
+    tp = float((sug & valid).sum())
+    return {"precision": 100.0 * tp / max(sug.sum(), 1), "recall": 100.0 * tp / max(valid.sum(), 1),
+            "exact": 100.0 * float((sug == valid).all(1).mean()) if len(sug) else 0.0,
+            "mean_suggested": float(sug.sum(1).mean()) if len(sug) else 0.0}
+
+
 def evaluate_w_grid(
     points: np.ndarray,
     point_states: np.ndarray,
@@ -169,6 +193,7 @@ def evaluate_w_grid(
     max_paths: int,
     max_components: int,
     directed: bool = False,
+    connect: Callable[[Roadmap], list] | None = None,
 ) -> dict:
     """Build and score the roadmap at every w; choose w three ways.
 
@@ -177,6 +202,8 @@ def evaluate_w_grid(
     edges with at most ``max_components`` graph components (V2's rule), else the fewest
     components. ``validation`` maximises % any on the validation pairs; ``test_best``
     maximises % any on the test pairs (what the paper most likely did; comparison only).
+    ``connect``, if given, returns shortcut edges (src, dst, action id) for a roadmap
+    (Algorithm 2); they are added before scoring, and scored as ``connect_*``.
     """
     tree = LinkageTree(points)
     rows = []
@@ -188,7 +215,12 @@ def evaluate_w_grid(
         labels = tree.cut(eps)
         rm = build_roadmap(points, labels, is_action, action, eps, directed)
         ns, purity = node_states(labels, point_states, rm.n_components)
-        row = {"w": w, **rm.diagnostics(), **truth_diagnostics(rm, ns, purity)}
+        extra = {}
+        if connect is not None:
+            shortcuts = connect(rm)
+            rm = with_shortcuts(rm, shortcuts)
+            extra = {f"connect_{k}": v for k, v in score_shortcuts(ns, shortcuts).items()}
+        row = {"w": w, **rm.diagnostics(), **truth_diagnostics(rm, ns, purity), **extra}
         for split, (s_idx, g_idx) in {"test": (pairs.test_start, pairs.test_goal),
                                       "val": (pairs.val_start, pairs.val_goal)}.items():
             if len(s_idx) == 0:

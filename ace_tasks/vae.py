@@ -47,6 +47,7 @@ class VAE(nn.Module):
         stages = int(math.log2(image_size)) - 2
         if image_size < 16 or 2 ** (stages + 2) != image_size:
             raise ValueError(f"the VAE needs a power-of-two image size >= 16, got {image_size}")
+        self.image_size = image_size
         chans = [base_channels * 2 ** (i // 2) for i in range(stages)]
         enc, cin = [], 3
         for c in chans:
@@ -201,6 +202,7 @@ def train_vae(
     dev = device()
     train_idx, val_idx = split_train_val(len(pairs), cfg.val_fraction, cfg.split_seed)
     rec_scale = (cfg.rec_reference_size / image_size) ** 2 if cfg.rec_reference_size else 1.0
+    n_steps = steps_per_epoch(len(train_idx), cfg)
     with torch.random.fork_rng(devices=[dev] if dev.type == "cuda" else []):
         torch.manual_seed(seed)
         model = build_vae(image_size, cfg).to(dev)
@@ -226,9 +228,11 @@ def train_vae(
             model.train()
             sums = {"rec": 0.0, "kl": 0.0, "action": 0.0, "loss": 0.0}
             d_act, d_sim, n_batches = [], [], 0
-            perm = torch.from_numpy(train_idx)[torch.randperm(len(train_idx), generator=gen)]
-            n_full = max(1, len(perm) // cfg.batch_size)  # drop_last, as V2 (but keep one batch)
-            for b in range(n_full):
+            n_take = n_steps * cfg.batch_size
+            if cfg.steps_reference_pairs is None:
+                n_take = min(n_take, len(train_idx))  # one pass; a set smaller than a batch is one batch
+            perm = _epoch_order(train_idx, n_take, gen)
+            for b in range(-(-len(perm) // cfg.batch_size)):
                 idx = perm[b * cfg.batch_size : (b + 1) * cfg.batch_size]
                 x1, x2, a = pairs.batch(idx, dev)
                 loss, parts, d = pair_loss(model, x1, x2, a, beta, cfg.gamma, dm, rec_scale)
@@ -280,6 +284,21 @@ def train_vae(
     return TrainResult(model, history, stop_reason)
 
 
+def steps_per_epoch(n_train: int, cfg: VAEConfig) -> int:
+    """Optimisation steps per epoch: one pass over the training pairs (drop_last, as V2, but at
+    least one batch), or over ``steps_reference_pairs`` pairs' training split when that is set."""
+    if cfg.steps_reference_pairs is not None:
+        n_train = cfg.steps_reference_pairs - int(round(cfg.val_fraction * cfg.steps_reference_pairs))
+    return max(1, n_train // cfg.batch_size)
+
+
+def _epoch_order(train_idx: np.ndarray, n: int, gen: torch.Generator) -> torch.Tensor:
+    """``n`` training indices: whole shuffled passes over the data, as many as the epoch needs."""
+    idx = torch.from_numpy(train_idx)
+    passes = [idx[torch.randperm(len(idx), generator=gen)] for _ in range(max(1, -(-n // len(idx))))]
+    return torch.cat(passes)[:n]
+
+
 def _gap(d_act: torch.Tensor, d_sim: torch.Tensor, percentile: float) -> float:
     if len(d_act) == 0 or len(d_sim) == 0:
         return math.nan
@@ -329,6 +348,8 @@ def decode_latents(model: VAE, z: np.ndarray, batch_size: int = 256) -> np.ndarr
     for i in range(0, len(z), batch_size):
         x = model.decode(torch.from_numpy(np.asarray(z[i : i + batch_size], np.float32)).to(dev))
         out.append((x.clamp(0, 1) * 255).round().byte().permute(0, 2, 3, 1).cpu())
+    if not out:
+        return np.zeros((0, model.image_size, model.image_size, 3), np.uint8)
     return torch.cat(out).numpy()
 
 

@@ -39,6 +39,7 @@ vae:                      # the Mapping Module, compressed CPU schedule (faithfu
   dm_every: 1
   dm_always_grow: true    # d_m climbs as V2's does in practice (reference 7.9)
   rec_reference_size: 256 # keep V2's 256-px loss balance at 64 px
+  steps_reference_pairs: 2500  # an epoch = the steps of one pass over T_100, for every subsample (probe 12)
   max_epochs: 60
   min_epochs: 45
   patience: 20

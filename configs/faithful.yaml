@@ -12,6 +12,7 @@ vae:
   dm_step: 0.1
   dm_every: 5
   dm_always_grow: false
+  steps_reference_pairs: null   # V2: an epoch is one pass over the data
   max_epochs: 1000
   min_epochs: 501
   patience: 300

@@ -8,7 +8,7 @@ YAML profiles in this folder hold values only; see :mod:`configs.loader`.
 from __future__ import annotations
 
 import math
-from typing import Literal
+from typing import Literal, NamedTuple
 
 from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
 
@@ -98,6 +98,14 @@ class VAEConfig(_Model):
     rec_reference_size: int | None = Field(
         256, ge=16, description="Scale REC by (this / image size)^2 to keep V2's 256-px loss balance; null = off."
     )
+    steps_reference_pairs: int | None = Field(
+        2500,
+        ge=2,
+        description=(
+            "If set, an epoch is as many optimisation steps as one pass over this many pairs, whatever the data"
+            " size, so every subsample (and an augmented set) gets the same optimisation; null = one pass (V2)."
+        ),
+    )
     max_epochs: int = Field(60, ge=1, description="Hard cap on epochs (V2: 1000).")
     min_epochs: int = Field(45, ge=1, description="No early stop before this many epochs (V2: 501).")
     patience: int = Field(20, ge=1, description="Epochs without a better validation loss before stopping (V2: 300).")
@@ -157,6 +165,87 @@ class EvalConfig(_Model):
     n_plan_images: int = Field(4, ge=0, description="Plans drawn in the plan picture.")
 
 
+class LPMConfig(_Model):
+    """Latent Prediction Model: an MLP (z, u) -> next z (paper Sec. V: two hidden layers of 100)."""
+
+    hidden: tuple[int, ...] = Field((100, 100), min_length=1, description="Hidden layer widths (paper: 100, 100).")
+    use_reverse: bool = Field(
+        True, description="Also train on each action pair reversed (B -> A with pick and place swapped)."
+    )
+    epochs: int = Field(300, ge=1, description="Training epochs (full-batch-free Adam, batch below).")
+    batch_size: int = Field(64, ge=1, description="Transitions per batch.")
+    lr: float = Field(1e-3, gt=0.0, description="Adam learning rate.")
+    reliability_factor: float = Field(
+        1.0, gt=0.0, description="LPM-R: reliable if the L1 distance to T_z is below factor * epsilon (paper: 1)."
+    )
+
+
+class SMConfig(_Model):
+    """Suggestion Module: Siamese net, contrastive loss, HDBSCAN (paper Sec. IV-A)."""
+
+    latent_dim: int = Field(12, ge=2, description="Siamese latent dimension (paper: 12).")
+    channels: tuple[int, int] = Field((16, 32), description="Channels of the two conv layers.")
+    epochs: int = Field(100, ge=1, description="Training epochs (paper: 100).")
+    max_pairs: int = Field(
+        2000, ge=2, description="Bound on the training pairs, half similar and half dissimilar (sampled)."
+    )
+    use_reverse: bool = Field(
+        False, description="Also label each action pair's second image with the reverse action (paper: no)."
+    )
+    margin: float = Field(1.0, gt=0.0, description="Contrastive margin for dissimilar pairs (Euclidean).")
+    batch_size: int = Field(64, ge=2, description="Pairs per batch.")
+    lr: float = Field(1e-3, gt=0.0, description="Adam learning rate.")
+    min_cluster_size: int = Field(5, ge=2, description="HDBSCAN min_cluster_size.")
+    min_samples: int | None = Field(None, ge=1, description="HDBSCAN min_samples (null: min_cluster_size).")
+
+
+class AugmentConfig(_Model):
+    """Algorithm 1 (Augment) and the A_b baseline."""
+
+    radius_factor: float = Field(1.0, gt=0.0, description="Search radius r = factor * mu_0 (paper: r = mu_0).")
+    order: Literal["descending", "ascending"] = Field(
+        "descending", description="Order of the candidates in the radius by distance (paper: 'descent sort')."
+    )
+
+
+class ExploreConfig(_Model):
+    """Algorithm 3 (Explore) and the E_b baseline."""
+
+    n_steps: int = Field(500, ge=1, description="Exploration actions attempted (paper: n_e = 500).")
+    no_undo: bool = Field(True, description="Never propose the reverse of the last executed action (paper).")
+    seed: int = Field(4242, ge=0, description="Seed of the initial states and the rendering noise (plus the run seed).")
+
+
+class ACEConfig(_Model):
+    """The ACE components and the Integration Algorithm (Algorithm 4)."""
+
+    lpm: LPMConfig = LPMConfig()
+    sm: SMConfig = SMConfig()
+    augment: AugmentConfig = AugmentConfig()
+    explore: ExploreConfig = ExploreConfig()
+    repetitions: int = Field(1, ge=1, description="Rounds of the Integration Algorithm (paper: 1).")
+
+
+class Components(NamedTuple):
+    """What a framework of Table I runs on top of eps-LSR."""
+
+    augment: Literal["none", "ace", "baseline"]
+    explore: Literal["none", "ace", "baseline"]
+    connect: bool
+
+
+FRAMEWORKS: dict[str, Components] = {
+    "eps-lsr": Components("none", "none", False),
+    "ab-lsr": Components("baseline", "none", False),
+    "a-lsr": Components("ace", "none", False),
+    "c-lsr": Components("none", "none", True),
+    "eb-lsr": Components("none", "baseline", False),
+    "e-lsr": Components("none", "ace", False),
+    "ace-lsr": Components("ace", "ace", True),
+}
+Framework = Literal["eps-lsr", "ab-lsr", "a-lsr", "c-lsr", "eb-lsr", "e-lsr", "ace-lsr"]
+
+
 class MlflowConfig(_Model):
     """Where runs are logged (the tracking URI itself comes from the environment)."""
 
@@ -167,7 +256,7 @@ class ExperimentConfig(_Model):
     """Everything one run needs; the flow takes this model as its parameter."""
 
     name: str = Field("default", min_length=1, description="Profile name, shown in run names.")
-    framework: Literal["dataset", "eps-lsr"] = Field(
+    framework: Literal["dataset"] | Framework = Field(
         "eps-lsr", description="What to run: only the dataset, or a framework of the paper's Table I."
     )
     ratio: float = Field(0.5, gt=0.0, le=1.0, description="Subsample ratio of T_100 to train on (0.5 = T_50).")
@@ -177,7 +266,13 @@ class ExperimentConfig(_Model):
     vae: VAEConfig = VAEConfig()
     roadmap: RoadmapConfig = RoadmapConfig()
     eval: EvalConfig = EvalConfig()
+    ace: ACEConfig = ACEConfig()
     mlflow: MlflowConfig = MlflowConfig()
+
+    @property
+    def components(self) -> Components:
+        """The framework's ACE components (eps-LSR: none)."""
+        return FRAMEWORKS.get(self.framework, FRAMEWORKS["eps-lsr"])
 
     @model_validator(mode="after")
     def _enough_pairs(self) -> ExperimentConfig:

@@ -14,6 +14,7 @@ vae:
   base_channels: 8
   fc_dim: 32
   batch_size: 8
+  steps_reference_pairs: null   # one pass over the tiny data per epoch
   max_epochs: 2
   min_epochs: 1
   lr_schedule: [[0, 1.0e-3]]
@@ -30,3 +31,8 @@ eval:
 
 mlflow:
   experiment: ace-lsr-smoke
+
+ace:
+  lpm: {epochs: 20}
+  sm: {epochs: 3, max_pairs: 200, min_cluster_size: 3}
+  explore: {n_steps: 20}

@@ -1,9 +1,9 @@
 """The main flow: one configured run, its steps cached, its results in one MLflow run.
 
 The body reads like the pipeline it runs: generate the data set and log its card, then
-for ``eps-lsr``: subsample -> train the MM -> encode -> build and score the roadmap at
-every w -> draw plans -> log. Every step is cached on its inputs and code, so a second
-framework that shares the same data, MM config and seed reuses the trained MM.
+run the configured framework of Table I (:func:`framework`: the Integration Algorithm
+with that framework's components). Every step is cached on its inputs and code, so a
+second framework that shares the same data, MM config and seed reuses the trained MM.
 """
 
 from __future__ import annotations
@@ -14,7 +14,7 @@ import yaml
 from prefect import flow, get_run_logger
 
 from ace_tasks.datasets import subsample_name
-from configs.schema import ExperimentConfig
+from configs.schema import FRAMEWORKS, ExperimentConfig
 from flows import tasks, tracking
 from flows.artifacts import ArtifactStore
 
@@ -62,20 +62,75 @@ def ace_run(config: ExperimentConfig) -> dict[str, Any]:
         card = tasks.describe_dataset(data)
         tasks.log_dataset_card(run_id, card)
         summary.update(dataset=data.model_dump(mode="json"), card=card.model_dump(mode="json"))
-        if config.framework == "eps-lsr":
-            summary["eval"] = eps_lsr(config, data, run_id)
+        if config.framework != "dataset":
+            summary["eval"] = framework(config, data, run_id)
         ok = True
     finally:
         tracking.finish_run(run_id, ok)
     return summary
 
 
-def eps_lsr(cfg: ExperimentConfig, data: tasks.DatasetRefs, run_id: str) -> dict[str, float]:
-    """The eps-LSR baseline of Table I on one subsample and seed; returns the headline scores."""
+def framework(cfg: ExperimentConfig, data: tasks.DatasetRefs, run_id: str) -> dict[str, float]:
+    """One framework of Table I on one subsample and seed: the Integration Algorithm (paper
+    Algorithm 4) with the framework's components; returns the headline and component scores.
+
+    eps-LSR: train the MM, encode, build and score the LSR at every w. On top of it:
+    build the SM and LPM; Augment (ACE or A_b) and update the models on the augmented data;
+    Explore (ACE or E_b) and add the new pairs (encoded by the current MM, as Algorithm 4,
+    which does not retrain after exploring); build the LSR and, for Connect, add shortcuts.
+    Every step is cached, so frameworks that share a step (the first MM, SM, LPM, the
+    unaugmented roadmap, the A-augmented MM) compute it once.
+    """
+    comp, ace = cfg.components, cfg.ace
+    extends_lsr = comp != FRAMEWORKS["eps-lsr"]
+    logger = get_run_logger()
     train = tasks.TrainingSet(pairs=data.pairs, subsamples=data.subsamples, subset=subsample_name(cfg.ratio))
     mm = tasks.train_mm(train, cfg.sim.image_size, cfg.vae, cfg.seed)
     latents = tasks.encode_latents(train, data.holdout, mm)
     grid = tasks.evaluate_roadmaps(train, data.holdout, latents, cfg.roadmap, cfg.eval)
-    plans = tasks.draw_plans(train, data.holdout, latents, mm, grid, cfg.roadmap, cfg.eval)
-    tasks.log_eps_lsr(run_id, mm, grid, plans)
-    return tasks.headline_metrics(ArtifactStore().load_json(grid.results))
+    scores: dict[str, float] = {}
+    connect = None
+    needs_models = comp.augment == "ace" or comp.explore == "ace" or comp.connect
+    for rep in range(ace.repetitions if extends_lsr else 0):
+        prefix = "" if rep == 0 else f"rep{rep}/"
+        if rep > 0:  # build models (T_o) again on the data the last round produced
+            mm = tasks.train_mm(train, cfg.sim.image_size, cfg.vae, cfg.seed)
+            latents = tasks.encode_latents(train, data.holdout, mm)
+            grid = tasks.evaluate_roadmaps(train, data.holdout, latents, cfg.roadmap, cfg.eval)
+        sm = lpm = None
+        if needs_models:
+            sm = tasks.train_sm(train.action_part(), ace.sm, cfg.seed)
+            lpm = tasks.train_lpm(train, latents, ace.lpm, cfg.seed)
+            scores.update(_prefixed(f"{prefix}sm/", {**sm.stats, **tasks.evaluate_sm(sm, data.holdout)}))
+            scores[f"{prefix}lpm/final_l1"] = lpm.final_l1
+        if comp.augment != "none":
+            aug = tasks.augment_data(train, latents, grid, comp.augment, ace.augment, ace.lpm, sm, lpm)
+            scores.update(_prefixed(f"{prefix}augment/", aug.stats))
+            logger.info("Augment (%s): %d new similar pairs, %.1f%% truly similar", comp.augment,
+                        aug.stats["n_pairs"], aug.stats["pct_pairs"])
+            train = train.plus(aug.pairs, has_actions=False)
+            mm = tasks.train_mm(train, cfg.sim.image_size, cfg.vae, cfg.seed)  # update models on T_o-bar
+            latents = tasks.encode_latents(train, data.holdout, mm)
+            if needs_models:
+                sm = tasks.train_sm(train.action_part(), ace.sm, cfg.seed)  # same records: the cached SM
+                lpm = tasks.train_lpm(train, latents, ace.lpm, cfg.seed)
+        if comp.explore != "none":
+            ex = tasks.explore_data(train, latents, mm, comp.explore, cfg.sim, ace.explore, cfg.seed, sm, lpm)
+            scores.update(_prefixed(f"{prefix}explore/", ex.stats))
+            logger.info("Explore (%s): %.1f%% of %d actions valid", comp.explore, ex.stats["pct_valid"],
+                        ex.stats["n_attempts"])
+            train = train.plus(ex.pairs, has_actions=True)
+            latents = tasks.encode_latents(train, data.holdout, mm)
+        if comp.connect:
+            connect = tasks.ConnectModels(mm=mm, sm=sm, lpm=lpm)
+    if extends_lsr:
+        grid = tasks.evaluate_roadmaps(train, data.holdout, latents, cfg.roadmap, cfg.eval, connect)
+    plans = tasks.draw_plans(train, data.holdout, latents, mm, grid, cfg.roadmap, cfg.eval, connect)
+    tasks.log_lsr(run_id, mm, grid, plans)
+    if scores:
+        tasks.log_components(run_id, scores)
+    return {**tasks.headline_metrics(ArtifactStore().load_json(grid.results)), **scores}
+
+
+def _prefixed(prefix: str, d: dict[str, float]) -> dict[str, float]:
+    return {f"{prefix}{k}": v for k, v in d.items()}

@@ -9,12 +9,24 @@ from __future__ import annotations
 
 import math
 
+import numpy as np
 from pydantic import BaseModel, ConfigDict
 
-from ace_tasks import datasets, plots, scoring, vae
+from ace_tasks import augment, datasets, explore, lpm, plots, scoring, suggestion, vae
+from ace_tasks.connect import find_shortcuts
 from ace_tasks.planning import nearest_nodes
-from ace_tasks.roadmap import LinkageTree, build_roadmap, points_of, similar_pair_stats
-from configs.schema import DatasetConfig, EvalConfig, RoadmapConfig, SimConfig, VAEConfig
+from ace_tasks.roadmap import LinkageTree, build_roadmap, points_of, similar_pair_stats, with_shortcuts
+from configs.schema import (
+    AugmentConfig,
+    DatasetConfig,
+    EvalConfig,
+    ExploreConfig,
+    LPMConfig,
+    RoadmapConfig,
+    SimConfig,
+    SMConfig,
+    VAEConfig,
+)
 from flows import tracking
 from flows.artifacts import ArtifactRef, ArtifactStore
 from flows.caching import scratch_path, step
@@ -91,18 +103,39 @@ def log_dataset_card(run_id: str, card: CardRefs) -> int:
 # --- eps-LSR: train the MM, encode, build and score the roadmaps, draw plans ----------
 
 
+class ExtraPairs(BaseModel):
+    """Pairs added to a subsample (by Augment or Explore), and whether they hold action pairs."""
+
+    model_config = ConfigDict(frozen=True)
+
+    pairs: ArtifactRef
+    has_actions: bool
+
+
 class TrainingSet(BaseModel):
-    """A subsample of T_100, by reference: the pairs, the subsample indices and its name."""
+    """A subsample of T_100 plus any added pairs, by reference (T_o, or the augmented T_o-bar)."""
 
     model_config = ConfigDict(frozen=True)
 
     pairs: ArtifactRef
     subsamples: ArtifactRef
     subset: str  # "T50"
+    extra: tuple[ExtraPairs, ...] = ()
 
     def load(self, store: ArtifactStore) -> datasets.PairDataset:
         idx = datasets.load_npz(store.open(self.subsamples))[self.subset]
-        return datasets.load_pairs(store.open(self.pairs)).subset(idx)
+        base = datasets.load_pairs(store.open(self.pairs)).subset(idx)
+        if not self.extra:
+            return base
+        return datasets.concat([base, *(datasets.load_pairs(store.open(e.pairs)) for e in self.extra)])
+
+    def plus(self, pairs: ArtifactRef, has_actions: bool) -> TrainingSet:
+        return self.model_copy(update={"extra": (*self.extra, ExtraPairs(pairs=pairs, has_actions=has_actions))})
+
+    def action_part(self) -> TrainingSet:
+        """The same set without added similar-only pairs: all the SM learns from (its records are
+        the action pairs), so an SM "updated" on augmented data is the cached one, exactly."""
+        return self.model_copy(update={"extra": tuple(e for e in self.extra if e.has_actions)})
 
 
 class MMRefs(BaseModel):
@@ -124,6 +157,26 @@ class GridRefs(BaseModel):
 
     results: ArtifactRef
     plot: ArtifactRef
+
+
+class LPMRefs(BaseModel):
+    """A trained Latent Prediction Model and its per-epoch training L1 error."""
+
+    model_config = ConfigDict(frozen=True)
+
+    weights: ArtifactRef
+    final_l1: float
+    seconds: float
+
+
+class SMRefs(BaseModel):
+    """A trained Suggestion Module (network, clustered records, cluster action sets)."""
+
+    model_config = ConfigDict(frozen=True)
+
+    weights: ArtifactRef
+    stats: dict[str, float]
+    seconds: float
 
 
 @step(version="1", code=["ace_tasks.vae"], ignore=["progress"])
@@ -158,12 +211,43 @@ def encode_latents(train: TrainingSet, holdout: ArtifactRef, mm: MMRefs) -> Arti
     })
 
 
-@step(version="1", code=["ace_tasks.roadmap", "ace_tasks.scoring", "ace_tasks.planning"])
+class ConnectModels(BaseModel):
+    """What Connect (Algorithm 2) needs: the MM to decode nodes, the SM and the LPM."""
+
+    model_config = ConfigDict(frozen=True)
+
+    mm: MMRefs
+    sm: SMRefs
+    lpm: LPMRefs
+
+
+def _connect_fn(store: ArtifactStore, connect: ConnectModels | None):
+    """Algorithm 2 as a function of a roadmap: decode its nodes, suggest, predict, link."""
+    if connect is None:
+        return None
+    decoder = vae.load_vae(store.open(connect.mm.weights))
+    sm = suggestion.load_sm(store.open(connect.sm.weights))
+    lpm_model = lpm.load_lpm(store.open(connect.lpm.weights))
+
+    def connect_fn(rm):
+        if len(rm.nodes) < 2:
+            return []
+        images = vae.decode_latents(decoder, rm.centroids[rm.nodes])
+        return find_shortcuts(rm, sm.suggest(images), lpm_model)
+
+    return connect_fn
+
+
+@step(version="1", code=["ace_tasks.roadmap", "ace_tasks.scoring", "ace_tasks.planning", "ace_tasks.connect",
+                         "ace_tasks.lpm", "ace_tasks.suggestion"])
 def evaluate_roadmaps(
-    train: TrainingSet, holdout: ArtifactRef, latents: ArtifactRef, roadmap: RoadmapConfig, evaluation: EvalConfig
+    train: TrainingSet, holdout: ArtifactRef, latents: ArtifactRef, roadmap: RoadmapConfig, evaluation: EvalConfig,
+    connect: ConnectModels | None = None,
 ) -> GridRefs:
-    """Build and score the eps-LSR at every w of the grid; choose w three ways."""
+    """Build and score the LSR at every w of the grid (with Connect's shortcuts if asked); choose w."""
     store = ArtifactStore()
+    connect_fn = _connect_fn(store, connect)
+
     pairs = train.load(store)
     hold = datasets.load_holdout(store.open(holdout))
     z = datasets.load_npz(store.open(latents))
@@ -174,6 +258,7 @@ def evaluate_roadmaps(
     res = scoring.evaluate_w_grid(
         points_of(z["z1"], z["z2"]), states, pairs.is_action, pairs.action, mu0, sigma0, roadmap.w_grid.values,
         z["holdout"], hold.states, eval_pairs, evaluation.max_paths, roadmap.max_components, roadmap.directed,
+        connect=connect_fn,
     )
     res.update(mu0=mu0, sigma0=sigma0)
     return GridRefs(results=store.save_json("w_grid.json", res),
@@ -181,10 +266,10 @@ def evaluate_roadmaps(
 
 
 @step(version="1", code=["ace_tasks.roadmap", "ace_tasks.planning", "ace_tasks.scoring", "ace_tasks.plots",
-                         "ace_tasks.vae"])
+                         "ace_tasks.vae", "ace_tasks.connect", "ace_tasks.lpm", "ace_tasks.suggestion"])
 def draw_plans(
     train: TrainingSet, holdout: ArtifactRef, latents: ArtifactRef, mm: MMRefs, grid: GridRefs,
-    roadmap: RoadmapConfig, evaluation: EvalConfig,
+    roadmap: RoadmapConfig, evaluation: EvalConfig, connect: ConnectModels | None = None,
 ) -> ArtifactRef:
     """A picture of a few test plans on the roadmap at the headline (label-free) w."""
     store = ArtifactStore()
@@ -198,6 +283,9 @@ def draw_plans(
         eps = res["mu0"] + w * res["sigma0"]
         pts = points_of(z["z1"], z["z2"])
         rm = build_roadmap(pts, LinkageTree(pts).cut(eps), pairs.is_action, pairs.action, eps, roadmap.directed)
+        connect_fn = _connect_fn(store, connect)
+        if connect_fn is not None:
+            rm = with_shortcuts(rm, connect_fn(rm))
         states = scoring.point_states(pairs.state1, pairs.state2)
         node_state, _ = scoring.node_states(rm.labels, states, rm.n_components)
         model = vae.load_vae(store.open(mm.weights))
@@ -213,6 +301,123 @@ def draw_plans(
                           "actions": case["actions"][0] if path else [],
                           "correct": case["correct"][0] if path else None})
     return store.save_bytes("plans.png", plots.plans_png(cases))
+
+# --- ACE: the models (SM, LPM), Augment, Explore (Connect runs inside evaluate_roadmaps) ---
+
+
+class AugmentRefs(BaseModel):
+    """New similar pairs (Algorithm 1 or A_b) and their scores."""
+
+    model_config = ConfigDict(frozen=True)
+
+    pairs: ArtifactRef
+    stats: dict[str, float]
+
+
+class ExploreRefs(BaseModel):
+    """New action pairs from exploration (Algorithm 3 or E_b) and what happened."""
+
+    model_config = ConfigDict(frozen=True)
+
+    pairs: ArtifactRef
+    stats: dict[str, float]
+
+
+@step(version="1", code=["ace_tasks.lpm"])
+def train_lpm(train: TrainingSet, latents: ArtifactRef, lpm_cfg: LPMConfig, seed: int) -> LPMRefs:
+    """Fit the LPM on the training set's action pairs (encoder means of the given MM)."""
+    import time
+
+    store = ArtifactStore()
+    pairs = train.load(store)
+    z = datasets.load_npz(store.open(latents))
+    act = pairs.is_action
+    started = time.time()
+    result = lpm.train_lpm(z["z1"][act], z["z2"][act], pairs.action_id[act], lpm_cfg, seed)
+    return LPMRefs(weights=store.write("lpm.pt", lambda p: lpm.save_lpm(result.model, p)),
+                   final_l1=round(result.history[-1], 6), seconds=round(time.time() - started, 2))
+
+
+@step(version="1", code=["ace_tasks.suggestion"], ignore=["progress"])
+def train_sm(train: TrainingSet, sm_cfg: SMConfig, seed: int, progress: bool = True) -> SMRefs:
+    """Train the Siamese network on the action records, cluster with HDBSCAN, label the clusters."""
+    import time
+
+    store = ArtifactStore()
+    pairs = train.load(store)
+    started = time.time()
+    sm = suggestion.train_sm(pairs.img1, pairs.img2, pairs.is_action, pairs.action_id, sm_cfg, seed,
+                             progress=progress)
+    return SMRefs(weights=store.write("sm.pt", lambda p: suggestion.save_sm(sm, p)), stats=sm.stats(),
+                  seconds=round(time.time() - started, 2))
+
+
+@step(version="1", code=["ace_tasks.suggestion", "ace_tasks.scoring"])
+def evaluate_sm(sm: SMRefs, holdout: ArtifactRef) -> dict[str, float]:
+    """SM suggestions on the holdout images against the truly valid actions (scoring only)."""
+    store = ArtifactStore()
+    hold = datasets.load_holdout(store.open(holdout))
+    model = suggestion.load_sm(store.open(sm.weights))
+    return scoring.score_suggestions(model.suggest(hold.images), hold.states)
+
+
+@step(version="1", code=["ace_tasks.augment", "ace_tasks.lpm", "ace_tasks.suggestion", "ace_tasks.scoring",
+                         "ace_tasks.datasets"])
+def augment_data(
+    train: TrainingSet, latents: ArtifactRef, grid: GridRefs, mode: str, augment_cfg: AugmentConfig,
+    lpm_cfg: LPMConfig, sm: SMRefs | None = None, lpm_refs: LPMRefs | None = None,
+) -> AugmentRefs:
+    """New similar pairs: Algorithm 1 (``mode="ace"``, r = mu_0, LPM-R at the eps-LSR's label-free
+    epsilon) or A_b (``mode="baseline"``, nearest latent states)."""
+    store = ArtifactStore()
+    pairs = train.load(store)
+    z = datasets.load_npz(store.open(latents))
+    pts = points_of(z["z1"], z["z2"]).astype(np.float64)
+    res = store.load_json(grid.results)
+    stats: dict[str, float] = {}
+    if mode == "ace":
+        w = res["choices"]["label_free"]
+        if w is None:
+            raise ValueError("Augment needs an epsilon, but no w of the grid gave a roadmap")
+        eps = (res["mu0"] + w * res["sigma0"]) * lpm_cfg.reliability_factor
+        radius = augment_cfg.radius_factor * res["mu0"]
+        images = np.concatenate([pairs.img1[:, None], pairs.img2[:, None]], 1).reshape(-1, *pairs.img1.shape[1:])
+        suggested = suggestion.load_sm(store.open(sm.weights)).suggest(images)
+        found = augment.augment(pts, suggested, lpm.load_lpm(store.open(lpm_refs.weights)), eps, radius,
+                                augment_cfg.order)
+        stats.update(epsilon=eps, radius=radius)
+    elif mode == "baseline":
+        found = augment.augment_baseline(pts)
+    else:
+        raise ValueError(f"unknown augment mode {mode!r}")
+    new = datasets.similar_pairs_from_points(pairs, found)
+    stats.update(scoring.score_new_pairs(new.state1, new.state2))
+    return AugmentRefs(pairs=store.save_npz("augmented_pairs.npz", new.arrays()), stats=stats)
+
+
+@step(version="1", code=["ace_tasks.explore", "ace_tasks.lpm", "ace_tasks.suggestion", "ace_tasks.vae", "sim"],
+      ignore=["progress"])
+def explore_data(
+    train: TrainingSet, latents: ArtifactRef, mm: MMRefs, mode: str, sim: SimConfig, explore_cfg: ExploreConfig,
+    seed: int, sm: SMRefs | None = None, lpm_refs: LPMRefs | None = None, progress: bool = True,
+) -> ExploreRefs:
+    """Explore n_e steps in the simulator (Algorithm 3 or E_b); the new action pairs join the data."""
+    store = ArtifactStore()
+    z = datasets.load_npz(store.open(latents))
+    result = explore.explore(
+        mode, vae.load_vae(store.open(mm.weights)),
+        suggestion.load_sm(store.open(sm.weights)) if sm is not None else None,
+        lpm.load_lpm(store.open(lpm_refs.weights)) if lpm_refs is not None else None,
+        points_of(z["z1"], z["z2"]), sim, explore_cfg, seed, progress=progress,
+    )
+    return ExploreRefs(pairs=store.save_npz("explored_pairs.npz", result.pairs.arrays()), stats=result.stats())
+
+
+@step(version="1")
+def log_components(run_id: str, metrics: dict[str, float]) -> int:
+    """Log the ACE component scores (augment/*, explore/*, sm/*, lpm/*) to a run."""
+    tracking.log_metrics(run_id, {k: v for k, v in metrics.items() if _finite(v)})
+    return len(metrics)
 
 
 HEADLINE = ("pct_any", "pct_all", "pct_trans", "pct_trans_strict", "plans_per_case", "plans_per_case_std",
@@ -235,11 +440,16 @@ def headline_metrics(res: dict) -> dict[str, float]:
         for k in ("n_nodes", "n_edges", "node_purity", "states_covered", "true_transitions_covered",
                   "collapsed_pairs", "n_graph_components"):
             out[f"{prefix}/lsr_{k}"] = row[k]
+        for k in ("n_edges", "pct_edges"):
+            if f"connect_{k}" in row:
+                out[f"{prefix}/connect_{k}"] = row[f"connect_{k}"]
+                if prefix == "eval":
+                    out[f"connect/{k}"] = row[f"connect_{k}"]
     return out
 
 
 @step(version="1")
-def log_eps_lsr(run_id: str, mm: MMRefs, grid: GridRefs, plans: ArtifactRef) -> int:
+def log_lsr(run_id: str, mm: MMRefs, grid: GridRefs, plans: ArtifactRef) -> int:
     """Log the MM curves, the headline scores, the w-grid curves and the pictures to a run."""
     store = ArtifactStore()
     history = store.load_json(mm.history)

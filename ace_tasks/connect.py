@@ -1,0 +1,48 @@
+"""Connect (paper Algorithm 2): shortcut edges inferred by the SM and the LPM.
+
+For every node z_i of the LSR (the kept, non-isolated nodes): decode it (done by the
+caller, which holds the MM), suggest its actions with the SM, and predict z_n = LPM(z_i, u)
+for each suggested u. If some other node z_j has ||z_j - z_n||_1 < epsilon (the nearest
+such node), the shortcut i -> j carrying u is added, unless the planning graph already
+joins i and j. One shortcut per node pair: the first action id that finds it.
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import numpy as np
+from scipy.spatial.distance import cdist
+
+from ace_tasks import lpm as lpm_mod
+from ace_tasks.roadmap import Roadmap
+
+
+class Shortcut(NamedTuple):
+    src: int
+    dst: int
+    action_id: int
+
+
+def find_shortcuts(roadmap: Roadmap, suggested: np.ndarray, model: lpm_mod.LPM) -> list[Shortcut]:
+    """Algorithm 2's new edges. ``suggested`` is (len(roadmap.nodes), 48) bool, row k for node nodes[k]."""
+    nodes = roadmap.nodes
+    if len(nodes) < 2:
+        return []
+    cent = roadmap.centroids[nodes]
+    k_idx, act = np.nonzero(np.asarray(suggested, bool))
+    pred = lpm_mod.predict(model, cent[k_idx], act)
+    d = cdist(pred, cent, "cityblock")
+    d[np.arange(len(d)), k_idx] = np.inf  # i != j
+    j_idx = d.argmin(1)
+    hit = d[np.arange(len(d)), j_idx] < roadmap.epsilon
+    out, seen = [], set()
+    g = roadmap.graph
+    for k, j, u in zip(k_idx[hit], j_idx[hit], act[hit]):
+        a, b = int(nodes[k]), int(nodes[j])
+        key = (a, b) if roadmap.directed else (min(a, b), max(a, b))
+        if key in seen or g.has_edge(a, b):
+            continue
+        seen.add(key)
+        out.append(Shortcut(a, b, int(u)))
+    return out

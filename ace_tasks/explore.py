@@ -1,0 +1,142 @@
+"""Explore (paper Algorithm 3) and the E_b baseline, executed in the simulator.
+
+An episode starts from a random state (uniform over the 288, seeded). At each of the
+``n_steps`` attempts the explorer proposes an action for the current observation O_i:
+
+- ``ace`` (Algorithm 3): the SM's suggested set, minus the reverse of the last executed
+  action (``no_undo``, paper Sec. V); for each u, z_n = LPM(z_i, u) and its L1 distance to
+  the nearest covered state; the action whose prediction is farthest from every covered
+  state is chosen. If the set is empty, a uniform draw from the allowed actions is used
+  (counted as ``fallbacks``).
+- ``baseline`` (E_b): a uniform draw from all 48 actions (minus the reverse of the last).
+
+The simulator executes the action. A valid action gives O_{i+1} and the new action pair
+(O_i, O_{i+1}, u), whose two observations join the covered states (T_z grows, as in
+Algorithm 4 where every explored tuple joins the data). An invalid action changes
+nothing physically; the state is reset to a new random one (paper Sec. V). The share of
+valid attempts is the paper's % explore. True states are recorded for scoring only.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Literal
+
+import numpy as np
+from tqdm.auto import tqdm
+
+from ace_tasks import lpm as lpm_mod
+from ace_tasks import vae
+from ace_tasks.datasets import PairDataset
+from ace_tasks.suggestion import SuggestionModule
+from ace_tasks.threads import torch_threads
+from configs.schema import ExploreConfig, SimConfig
+from sim.scene import observe
+from sim.state import ACTIONS, N_ACTIONS, N_STATES, STATES, reverse_action_id
+
+
+@dataclass(frozen=True)
+class ExploreResult:
+    """The new action pairs and what happened at every attempt."""
+
+    pairs: PairDataset
+    states: np.ndarray  # (n_steps,) true state when each action was proposed (scoring and tests only)
+    attempted: np.ndarray  # (n_steps,) action id proposed
+    valid: np.ndarray  # (n_steps,) bool, executed successfully
+    fallbacks: int
+
+    def stats(self) -> dict[str, float]:
+        n = len(self.valid)
+        return {"n_attempts": n, "n_valid": int(self.valid.sum()),
+                "pct_valid": 100.0 * float(self.valid.mean()) if n else 0.0,
+                "n_new_pairs": len(self.pairs), "n_resets": int((~self.valid).sum()), "fallbacks": self.fallbacks,
+                "distinct_actions": int(len(np.unique(self.attempted)))}
+
+
+def choose_farthest(z: np.ndarray, candidates: np.ndarray, model: lpm_mod.LPM, covered: np.ndarray) -> int:
+    """Algorithm 3, lines 5-9: the candidate whose predicted next state is farthest from T_z."""
+    pred = lpm_mod.predict(model, np.repeat(z[None], len(candidates), 0), candidates)
+    _, dist = lpm_mod.nearest_covered(pred, covered)
+    return int(candidates[int(np.argmax(dist))])
+
+
+def explore(
+    mode: Literal["ace", "baseline"],
+    mm: vae.VAE,
+    sm: SuggestionModule | None,
+    lpm: lpm_mod.LPM | None,
+    covered: np.ndarray,
+    sim: SimConfig,
+    cfg: ExploreConfig,
+    seed: int,
+    progress: bool = False,
+) -> ExploreResult:
+    """Run ``cfg.n_steps`` exploration attempts; returns the new pairs and the attempt log."""
+    if mode == "ace" and (sm is None or lpm is None):
+        raise ValueError("ACE exploration needs the SM and the LPM")
+    with torch_threads(1):  # one observation at a time: many tiny operations (ace_tasks/threads.py)
+        return _explore(mode, mm, sm, lpm, covered, sim, cfg, seed, progress)
+
+
+def _explore(mode, mm, sm, lpm, covered, sim, cfg, seed, progress) -> ExploreResult:
+    rng = np.random.default_rng([cfg.seed, seed])
+    covered = [np.asarray(covered, np.float64)]
+    size = sim.image_size
+    img1, img2, acts, s1, s2 = [], [], [], [], []
+    attempted = np.empty(cfg.n_steps, np.int64)
+    visited = np.empty(cfg.n_steps, np.int64)
+    valid = np.zeros(cfg.n_steps, bool)
+    fallbacks = 0
+
+    def reset():
+        s = int(rng.integers(N_STATES))
+        return s, observe(STATES[s], rng, sim)[0]
+
+    state, img = reset()
+    z = vae.encode_images(mm, img[None])[0].astype(np.float64)
+    last = None
+    for t in tqdm(range(cfg.n_steps), desc=f"explore ({mode})", disable=not progress, unit="step"):
+        allowed = np.ones(N_ACTIONS, bool)
+        if cfg.no_undo and last is not None:
+            allowed[reverse_action_id(last)] = False
+        if mode == "ace":
+            cand = np.nonzero(sm.suggest(img[None])[0] & allowed)[0]
+            if len(cand):
+                u = choose_farthest(z, cand, lpm, np.concatenate(covered))
+            else:
+                fallbacks += 1
+                u = int(rng.choice(np.nonzero(allowed)[0]))
+        else:
+            u = int(rng.choice(np.nonzero(allowed)[0]))
+        attempted[t], visited[t] = u, state
+        current = STATES[state]
+        if current.is_valid(ACTIONS[u]):
+            nxt = current.apply(ACTIONS[u]).index
+            nimg = observe(STATES[nxt], rng, sim)[0]
+            nz = vae.encode_images(mm, nimg[None])[0].astype(np.float64)
+            img1.append(img), img2.append(nimg), acts.append(u), s1.append(state), s2.append(nxt)
+            covered.append(np.stack([z, nz]))
+            valid[t] = True
+            state, img, z, last = nxt, nimg, nz, u
+        else:
+            state, img = reset()
+            z = vae.encode_images(mm, img[None])[0].astype(np.float64)
+            last = None
+    return ExploreResult(_action_pairs(img1, img2, acts, s1, s2, size), visited, attempted, valid, fallbacks)
+
+
+def _action_pairs(img1, img2, acts, s1, s2, size) -> PairDataset:
+    n = len(acts)
+    ids = np.asarray(acts, np.int16)
+    st1, st2 = np.asarray(s1, np.int16), np.asarray(s2, np.int16)
+    return PairDataset(
+        img1=np.stack(img1) if n else np.zeros((0, size, size, 3), np.uint8),
+        img2=np.stack(img2) if n else np.zeros((0, size, size, 3), np.uint8),
+        is_action=np.ones(n, bool),
+        action=np.array([ACTIONS[u] for u in ids], np.int8).reshape(n, 4),
+        action_id=ids,
+        state1=st1,
+        state2=st2,
+        grid1=np.stack([STATES[s].grid() for s in st1]).astype(np.int8) if n else np.zeros((0, 3, 3), np.int8),
+        grid2=np.stack([STATES[s].grid() for s in st2]).astype(np.int8) if n else np.zeros((0, 3, 3), np.int8),
+    )

@@ -1,0 +1,151 @@
+"""Latent Prediction Model (LPM) and its reliable variant LPM-R (paper Sec. IV-A).
+
+The LPM approximates the latent dynamics (z, u) -> z': an MLP with two hidden layers of
+100 units, trained on the action pairs' encoder means. It predicts the change of z
+(z' = z + MLP(z, u)); that is the same function class, and it starts from "nothing
+moves" instead of from noise.
+
+Action encoding: the four grid coordinates (pick column, pick level, place column,
+place level) each one-hot over {0, 1, 2}, 12 numbers. It says what is common to actions
+that share a pick or a place cell, which a one-hot over the 48 ids would hide.
+
+LPM-R (paper: "reliable only if it falls within the covered subspace"): a prediction
+counts only if min over T_z of its L1 distance is below epsilon, the union of epsilon
+balls around the covered states (reference 7.16), not distance to node centroids.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+from scipy.spatial.distance import cdist
+from torch import nn
+from tqdm.auto import tqdm
+
+from ace_tasks.threads import torch_threads
+from ace_tasks.vae import device
+from configs.schema import LPMConfig
+from sim.state import ACTIONS, reverse_action_id
+
+ACTION_DIM = 12
+
+
+def encode_actions(action_ids: np.ndarray) -> np.ndarray:
+    """(n,) action ids 0-47 -> (n, 12) float32: one-hot of each of the four coordinates."""
+    coords = np.asarray([ACTIONS[int(u)] for u in np.asarray(action_ids).ravel()], dtype=np.int64).reshape(-1, 4)
+    out = np.zeros((len(coords), ACTION_DIM), dtype=np.float32)
+    for k in range(4):
+        out[np.arange(len(coords)), 3 * k + coords[:, k]] = 1.0
+    return out
+
+
+class LPM(nn.Module):
+    """(z, u) -> z' as z + MLP([z, one-hot coordinates of u])."""
+
+    def __init__(self, latent_dim: int, hidden: tuple[int, ...]):
+        super().__init__()
+        layers, width = [], latent_dim + ACTION_DIM
+        for h in hidden:
+            layers += [nn.Linear(width, h), nn.ReLU()]
+            width = h
+        layers.append(nn.Linear(width, latent_dim))
+        self.net = nn.Sequential(*layers)
+        self.latent_dim, self.hidden = latent_dim, tuple(hidden)
+
+    def forward(self, z: torch.Tensor, u: torch.Tensor) -> torch.Tensor:
+        return z + self.net(torch.cat([z, u], dim=1))
+
+
+def transitions(z1: np.ndarray, z2: np.ndarray, action_id: np.ndarray, use_reverse: bool):
+    """The LPM's training triples (z, u, z') from action pairs (optionally both directions)."""
+    z1, z2, u = np.asarray(z1), np.asarray(z2), np.asarray(action_id, dtype=np.int64)
+    if use_reverse and len(u):
+        rev = np.array([reverse_action_id(int(a)) for a in u], dtype=np.int64)
+        z1, z2, u = np.concatenate([z1, z2]), np.concatenate([z2, z1]), np.concatenate([u, rev])
+    return z1, u, z2
+
+
+@dataclass(frozen=True)
+class LPMResult:
+    model: LPM
+    history: list[float]  # mean training L1 error per epoch
+
+
+def train_lpm(z1: np.ndarray, z2: np.ndarray, action_id: np.ndarray, cfg: LPMConfig, seed: int,
+              progress: bool = False) -> LPMResult:
+    """Fit the LPM on action pairs (encoder means ``z1 -> z2`` under ``action_id``) with an L1 loss."""
+    zin, u, zout = transitions(z1, z2, action_id, cfg.use_reverse)
+    if len(u) == 0:
+        raise ValueError("the LPM needs at least one action pair")
+    dev = device()
+    with torch_threads(1), torch.random.fork_rng(devices=[dev] if dev.type == "cuda" else []):
+        torch.manual_seed(seed)
+        model = LPM(zin.shape[1], cfg.hidden).to(dev)
+        opt = torch.optim.Adam(model.parameters(), lr=cfg.lr)
+        zt = torch.as_tensor(zin, dtype=torch.float32, device=dev)
+        ut = torch.as_tensor(encode_actions(u), device=dev)
+        yt = torch.as_tensor(zout, dtype=torch.float32, device=dev)
+        gen = torch.Generator().manual_seed(seed)
+        history = []
+        for _ in tqdm(range(cfg.epochs), desc="LPM", disable=not progress, unit="epoch"):
+            model.train()
+            perm = torch.randperm(len(zt), generator=gen).to(dev)
+            total = 0.0
+            for b in range(0, len(perm), cfg.batch_size):
+                idx = perm[b : b + cfg.batch_size]
+                loss = (model(zt[idx], ut[idx]) - yt[idx]).abs().sum(1).mean()
+                opt.zero_grad(set_to_none=True)
+                loss.backward()
+                opt.step()
+                total += loss.item() * len(idx)
+            history.append(total / len(perm))
+    model.eval()
+    return LPMResult(model.cpu(), history)
+
+
+@torch.no_grad()
+def predict(model: LPM, z: np.ndarray, action_ids: np.ndarray) -> np.ndarray:
+    """Next latents (n, d) for latents ``z`` (n, d) under ``action_ids`` (n,)."""
+    if len(action_ids) == 0:
+        return np.zeros((0, model.latent_dim))
+    model.eval()
+    zt = torch.as_tensor(np.asarray(z), dtype=torch.float32)
+    ut = torch.as_tensor(encode_actions(action_ids))
+    with torch_threads(1):
+        return model(zt, ut).numpy().astype(np.float64)
+
+
+def nearest_covered(pred: np.ndarray, covered: np.ndarray, chunk: int = 4096) -> tuple[np.ndarray, np.ndarray]:
+    """For each prediction, the index of the nearest covered state in L1 and that distance."""
+    idx = np.empty(len(pred), dtype=np.int64)
+    dist = np.empty(len(pred))
+    for b in range(0, len(pred), chunk):
+        d = cdist(pred[b : b + chunk], covered, "cityblock")
+        idx[b : b + chunk] = d.argmin(1)
+        dist[b : b + chunk] = d[np.arange(len(d)), idx[b : b + chunk]]
+    return idx, dist
+
+
+def reliable(pred: np.ndarray, covered: np.ndarray, epsilon: float) -> tuple[np.ndarray, np.ndarray]:
+    """LPM-R: (mask of reliable predictions, index of their nearest covered state).
+
+    A prediction is reliable if its L1 distance to the nearest covered state is < epsilon.
+    """
+    idx, dist = nearest_covered(pred, covered)
+    return dist < epsilon, idx
+
+
+def save_lpm(model: LPM, path: Path) -> None:
+    torch.save({"latent_dim": model.latent_dim, "hidden": list(model.hidden), "state": model.state_dict()}, path)
+
+
+def load_lpm(path: Path) -> LPM:
+    d = torch.load(path, map_location="cpu", weights_only=False)
+    model = LPM(d["latent_dim"], tuple(d["hidden"]))
+    model.load_state_dict(d["state"])
+    return model.eval()
+
+
