@@ -1,6 +1,7 @@
 """Explore (paper Algorithm 3) and the E_b baseline, executed in the simulator.
 
-An episode starts from a random state (uniform over the 288, seeded). At each of the
+The simulator is :class:`sim.env.BoxStackEnv` (the Gymnasium environment); an episode
+starts from a random state (uniform over the 288, seeded). At each of the
 ``n_steps`` attempts the explorer proposes an action for the current observation O_i:
 
 - ``ace`` (Algorithm 3): the SM's suggested set, minus the reverse of the last executed
@@ -31,8 +32,8 @@ from ace_tasks.datasets import PairDataset
 from ace_tasks.suggestion import SuggestionModule
 from ace_tasks.threads import torch_threads
 from configs.schema import ExploreConfig, SimConfig
-from sim.scene import observe
-from sim.state import ACTIONS, N_ACTIONS, N_STATES, STATES, reverse_action_id
+from sim.env import BoxStackEnv
+from sim.state import ACTIONS, N_ACTIONS, STATES, reverse_action_id
 
 
 @dataclass(frozen=True)
@@ -79,20 +80,17 @@ def explore(
 
 
 def _explore(mode, mm, sm, lpm, covered, sim, cfg, seed, progress) -> ExploreResult:
-    rng = np.random.default_rng([cfg.seed, seed])
+    env = BoxStackEnv(sim)
+    env_seed = int(np.random.SeedSequence([cfg.seed, seed]).generate_state(1)[0])
+    rng = np.random.default_rng([cfg.seed, seed, 1])  # the explorer's own draws
     covered = [np.asarray(covered, np.float64)]
-    size = sim.image_size
     img1, img2, acts, s1, s2 = [], [], [], [], []
     attempted = np.empty(cfg.n_steps, np.int64)
     visited = np.empty(cfg.n_steps, np.int64)
     valid = np.zeros(cfg.n_steps, bool)
     fallbacks = 0
 
-    def reset():
-        s = int(rng.integers(N_STATES))
-        return s, observe(STATES[s], rng, sim)[0]
-
-    state, img = reset()
+    img, info = env.reset(seed=env_seed)
     z = vae.encode_images(mm, img[None])[0].astype(np.float64)
     last = None
     for t in tqdm(range(cfg.n_steps), desc=f"explore ({mode})", disable=not progress, unit="step"):
@@ -108,21 +106,21 @@ def _explore(mode, mm, sm, lpm, covered, sim, cfg, seed, progress) -> ExploreRes
                 u = int(rng.choice(np.nonzero(allowed)[0]))
         else:
             u = int(rng.choice(np.nonzero(allowed)[0]))
-        attempted[t], visited[t] = u, state
-        current = STATES[state]
-        if current.is_valid(ACTIONS[u]):
-            nxt = current.apply(ACTIONS[u]).index
-            nimg = observe(STATES[nxt], rng, sim)[0]
+        attempted[t], visited[t] = u, info["state_index"]
+        nimg, _, _, _, next_info = env.step(u)
+        if next_info["valid"]:
             nz = vae.encode_images(mm, nimg[None])[0].astype(np.float64)
-            img1.append(img), img2.append(nimg), acts.append(u), s1.append(state), s2.append(nxt)
+            img1.append(img), img2.append(nimg), acts.append(u)
+            s1.append(info["state_index"]), s2.append(next_info["state_index"])
             covered.append(np.stack([z, nz]))
             valid[t] = True
-            state, img, z, last = nxt, nimg, nz, u
-        else:
-            state, img = reset()
+            img, info, z, last = nimg, next_info, nz, u
+        else:  # nothing moved; start again from a new random state (paper Sec. V)
+            img, info = env.reset()
             z = vae.encode_images(mm, img[None])[0].astype(np.float64)
             last = None
-    return ExploreResult(_action_pairs(img1, img2, acts, s1, s2, size), visited, attempted, valid, fallbacks)
+    return ExploreResult(_action_pairs(img1, img2, acts, s1, s2, sim.image_size), visited, attempted, valid,
+                         fallbacks)
 
 
 def _action_pairs(img1, img2, acts, s1, s2, size) -> PairDataset:

@@ -74,6 +74,25 @@ def cmd_info(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_report(args: argparse.Namespace) -> int:
+    from flows import report, settings
+
+    settings.configure_environment()
+    df = report.collect_runs(args.experiment, args.profile)
+    if df.empty:
+        print(f"no finished runs in experiment {args.experiment!r}", file=sys.stderr)
+        return 1
+    for ratio in sorted(df["ratio"].unique(), reverse=True):
+        summary = report.summarise(df, ratio)
+        print(f"\n## T_{round(ratio * 100)}: ours mean ± std over seeds [paper]\n")
+        print(report.table1_markdown(summary, ratio))
+        print("\n" + report.extra_markdown(summary))
+    if args.csv:
+        df.to_csv(args.csv, index=False)
+        print(f"\nper-run values written to {args.csv}", file=sys.stderr)
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(
         prog="ace",
@@ -95,6 +114,12 @@ def build_parser() -> argparse.ArgumentParser:
     with_config(ds)
     ds.add_argument("--out", required=True, help="output folder")
     ds.set_defaults(func=cmd_dataset)
+
+    rep = sub.add_parser("report", help="Table I from the finished MLflow runs, beside the paper's numbers")
+    rep.add_argument("--experiment", default="ace-lsr", help="MLflow experiment (default: ace-lsr)")
+    rep.add_argument("--profile", default=None, help="only runs of this profile (e.g. default)")
+    rep.add_argument("--csv", help="also write the per-run values to this CSV file")
+    rep.set_defaults(func=cmd_report)
 
     info = sub.add_parser("info", help="show where local state lives and the available profiles")
     info.set_defaults(func=cmd_info)

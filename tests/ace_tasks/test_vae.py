@@ -95,3 +95,16 @@ def test_split_and_gap():
     assert len(va) == 15 and len(tr) == 85 and not set(tr) & set(va)
     assert vae._gap(torch.tensor([3.0, 4.0]), torch.tensor([1.0, 2.0]), 0) == 1.0
     assert math.isnan(vae._gap(torch.tensor([]), torch.tensor([1.0]), 0))
+
+
+def test_an_epoch_is_a_fixed_number_of_steps_when_a_reference_size_is_set():
+    from ace_tasks.vae import _epoch_order, steps_per_epoch
+
+    one_pass = VAEConfig(steps_reference_pairs=None, batch_size=64)
+    assert steps_per_epoch(1000, one_pass) == 15 and steps_per_epoch(10, one_pass) == 1
+    fixed = VAEConfig(steps_reference_pairs=2500, batch_size=64, val_fraction=0.15)
+    assert steps_per_epoch(1000, fixed) == steps_per_epoch(4000, fixed) == (2500 - 375) // 64
+    # the steps of an epoch walk whole shuffled passes over the data
+    order = _epoch_order(np.arange(10), 25, torch.Generator().manual_seed(0)).numpy()
+    assert len(order) == 25
+    assert sorted(order[:10]) == list(range(10)) and sorted(order[10:20]) == list(range(10))

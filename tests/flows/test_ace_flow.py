@@ -104,3 +104,66 @@ def test_eps_lsr_flow_logs_every_metric_and_reuses_the_mm(prefect_api, ace_home)
     ace_run(cfg)
     assert len(c.get_metric_history(run.info.run_id, "mm/train_loss")) == cfg.vae.max_epochs
     assert len(c.get_metric_history(run.info.run_id, "eval/pct_any")) == 1
+
+
+FRAMEWORK_NAMES = ("eps-lsr", "ab-lsr", "a-lsr", "c-lsr", "eb-lsr", "e-lsr", "ace-lsr")
+
+
+def test_seven_frameworks_run_end_to_end_and_share_steps(prefect_api, ace_home):
+    from flows.ace_flow import ace_run
+
+    outs = {fw: ace_run(load_config("smoke", [f"framework={fw}"])) for fw in FRAMEWORK_NAMES}
+    c = tracking.client()
+    for fw, out in outs.items():
+        run = c.get_run(out["mlflow_run_id"])
+        assert run.info.status == "FINISHED" and run.data.tags["framework"] == fw
+        m = run.data.metrics
+        for k in ("eval/pct_trans", "eval/pct_all", "eval/pct_any"):
+            assert k in m, f"{fw}: {k} not logged"
+        assert 0 <= m["eval/pct_all"] <= m["eval/pct_any"] <= 100
+    # each framework logs its components' scores, and only those
+    expect = {
+        "ab-lsr": {"augment/n_pairs", "augment/pct_pairs"},
+        "a-lsr": {"augment/n_pairs", "augment/pct_pairs", "sm/precision", "sm/recall"},
+        "c-lsr": {"connect/n_edges", "connect/pct_edges", "sm/precision"},
+        "eb-lsr": {"explore/pct_valid"},
+        "e-lsr": {"explore/pct_valid", "sm/precision"},
+        "ace-lsr": {"augment/n_pairs", "connect/n_edges", "explore/pct_valid", "sm/recall"},
+    }
+    for fw, keys in expect.items():
+        m = c.get_run(outs[fw]["mlflow_run_id"]).data.metrics
+        assert keys <= set(m), f"{fw} lacks {keys - set(m)}"
+    eps = c.get_run(outs["eps-lsr"]["mlflow_run_id"]).data.metrics
+    assert not any(k.startswith(("augment/", "explore/", "connect/", "sm/")) for k in eps)
+    cfg = load_config("smoke")
+    n_explore = c.get_run(outs["e-lsr"]["mlflow_run_id"]).data.metrics["explore/n_attempts"]
+    assert n_explore == cfg.ace.explore.n_steps
+
+    # Shared steps ran once: one dataset; one MM on T_o for all seven, one on the A_b set, one on
+    # the A set (a-lsr and ace-lsr share it); one SM (augmentation adds no action records); the
+    # unaugmented eps-LSR roadmap grid once for all.
+    assert executed("generate_dataset") == 1
+    assert executed("train_mm") == 3
+    assert executed("train_sm") == 1
+    assert executed("augment_data") == 2  # ACE's (shared by a-lsr and ace-lsr) and A_b's
+    assert executed("explore_data") == 3  # E_b, E on T_o, E after Augment (ace-lsr)
+    ledger = read_ledger()
+    grid_keys = [e["key"] for e in ledger if e["step"] == "evaluate_roadmaps"]
+    assert len(grid_keys) == len(set(grid_keys))  # no grid computed twice
+    # eps-LSR's grid + one final grid for each of the six others
+    assert len(grid_keys) == 1 + 6
+    # The report reads the seven runs back and puts the paper's numbers beside them.
+    from flows import report
+
+    df = report.collect_runs(cfg.mlflow.experiment)
+    assert sorted(df["framework"]) == sorted(FRAMEWORK_NAMES) and (df["ratio"] == 0.5).all()
+    table = report.table1_markdown(report.summarise(df, 0.5))
+    assert len(table.splitlines()) == 2 + 7 and "[82.6 ± 4.0]" in table and "[49.6 ± 5.7]" in table
+    ours = c.get_run(outs["ace-lsr"]["mlflow_run_id"]).data.metrics["eval/pct_any"]
+    assert f"| ace-lsr | " in table and f"{ours:.1f} (n=1) [82.6" in table
+
+    # And a second pass over all seven computes nothing.
+    before = len(read_ledger())
+    again = {fw: ace_run(load_config("smoke", [f"framework={fw}"])) for fw in FRAMEWORK_NAMES}
+    assert len(read_ledger()) == before
+    assert all(again[fw]["eval"] == outs[fw]["eval"] for fw in FRAMEWORK_NAMES)

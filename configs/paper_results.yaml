@@ -1,0 +1,54 @@
+# The ACE paper's published numbers (../shared/paper/ace-paper.tex.txt), box stacking, hard task.
+# Table I: T_50, 3 MM seeds. The paper writes "mean and variance"; the second number is
+# copied as printed (it may be a variance or a standard deviation: not stated).
+# Keys are this project's metric names.
+table1:
+  ratio: 0.5
+  frameworks:
+    eps-lsr:
+      eval/pct_trans: [60.5, 4.4]
+      eval/pct_all: [49.1, 5.9]
+      eval/pct_any: [49.6, 5.7]
+    ab-lsr:
+      augment/n_pairs: [1654, 9.0]
+      augment/pct_pairs: [95.18, null]
+      eval/pct_trans: [58.8, 5.7]
+      eval/pct_all: [32.3, 19.2]
+      eval/pct_any: [33.1, 19.2]
+    a-lsr:
+      augment/n_pairs: [15, 11.0]
+      augment/pct_pairs: [100, null]
+      eval/pct_trans: [64.0, 13.5]
+      eval/pct_all: [56.5, 12.1]
+      eval/pct_any: [56.8, 12.3]
+    c-lsr:
+      connect/n_edges: [479.2, 52.1]
+      connect/pct_edges: [95.1, 0.4]
+      eval/pct_trans: [87.7, 0.6]
+      eval/pct_all: [57.1, 9.4]
+      eval/pct_any: [63.0, 7.9]
+    eb-lsr:
+      explore/pct_valid: [7.8, 0.0]
+      eval/pct_trans: [65.9, 0.2]
+      eval/pct_all: [51.4, 5.7]
+      eval/pct_any: [52.3, 5.3]
+    e-lsr:
+      explore/pct_valid: [97.7, 0.4]
+      eval/pct_trans: [80.7, 2.0]
+      eval/pct_all: [62.2, 3.0]
+      eval/pct_any: [65.7, 3.1]
+    ace-lsr:
+      augment/n_pairs: [15, 11.0]
+      augment/pct_pairs: [100, null]
+      connect/n_edges: [401.0, 15.3]
+      connect/pct_edges: [96.6, 1.0]
+      explore/pct_valid: [97.1, 1.6]
+      eval/pct_trans: [93.1, 1.9]
+      eval/pct_all: [79.2, 4.2]
+      eval/pct_any: [82.6, 4.0]
+
+# The ratio figure (% any vs data ratio): only the values the text states. eps-LSR at T_30
+# and T_40 follow from "improvements of about 45, 21, 33 points, reaching 51.5, 76.5, 82.6".
+ratio_figure:
+  eps-lsr: {0.3: 6.5, 0.4: 55.5, 0.5: 49.6, 1.0: 93.0}
+  ace-lsr: {0.3: 51.5, 0.4: 76.5, 0.5: 82.6, 1.0: 94.0}
