@@ -137,3 +137,30 @@ def plans_png(cases: list[dict]) -> bytes:
     fig.suptitle("visual action plans: decoded roadmap nodes, edge actions (pick col,level)->(place col,level)",
                  fontsize=9)
     return figure_png(fig)
+
+
+def ratio_figure_png(series: dict[str, list[tuple[float, float, float]]], published: dict[str, dict]) -> bytes:
+    """% any against the data ratio: mean over seeds with a +-1 std band, published points overlaid.
+
+    ``series``: framework -> [(ratio, mean, std)]; ``published``: framework -> {ratio: value}.
+    """
+    plt = _pyplot()
+    fig, ax = plt.subplots(figsize=(6.5, 4))
+    for i, (fw, pts) in enumerate(sorted(series.items())):
+        pts = sorted(pts)
+        r = np.array([p[0] for p in pts]) * 100
+        m = np.array([p[1] for p in pts])
+        s = np.nan_to_num(np.array([p[2] for p in pts]))
+        colour = f"C{i}"
+        ax.plot(r, m, marker="x", color=colour, label=f"{fw} (ours)")
+        ax.fill_between(r, m - s, m + s, color=colour, alpha=0.2)
+        if fw in published:
+            pr = sorted(published[fw].items())
+            ax.plot([100 * float(k) for k, _ in pr], [v for _, v in pr], "o", mfc="none", color=colour, ls=":",
+                    label=f"{fw} (paper)")
+    ax.set_xlabel("training data (% of T_100)")
+    ax.set_ylabel("% any")
+    ax.set_ylim(0, 100)
+    ax.legend(fontsize=8)
+    ax.set_title("planning success vs data: mean and std over seeds", fontsize=9)
+    return figure_png(fig)

@@ -2,7 +2,8 @@
 
 A profile is a YAML mapping of values. ``extends: <profile>`` at its top inherits another
 profile and overrides only the keys it lists (deep merge). A profile is named by a path,
-or by its name under this folder (``smoke``, ``default``, ``experiments/table1``).
+or by its name under this folder (``smoke``, ``default``, ``experiments/table1`` or just
+``table1`` for a sweep in ``experiments/``).
 Command-line overrides use dotted keys: ``--set sim.image_size=32``.
 """
 
@@ -15,7 +16,7 @@ from typing import Any
 import yaml
 from pydantic import ValidationError
 
-from configs.schema import ExperimentConfig
+from configs.schema import ExperimentConfig, SweepConfig
 
 CONFIG_DIR = Path(__file__).resolve().parent
 
@@ -37,7 +38,8 @@ def resolve_profile(name_or_path: str | Path, relative_to: Path | None = None) -
         return (relative_to / path).resolve()
     if path.is_file():
         return path.resolve()
-    for candidate in (CONFIG_DIR / f"{name_or_path}.yaml", CONFIG_DIR / str(name_or_path)):
+    for candidate in (CONFIG_DIR / f"{name_or_path}.yaml", CONFIG_DIR / str(name_or_path),
+                      CONFIG_DIR / "experiments" / f"{name_or_path}.yaml"):
         if candidate.is_file():
             return candidate
     raise ConfigError(
@@ -114,3 +116,49 @@ def load_config(name_or_path: str | Path, overrides: Iterable[str] = ()) -> Expe
         return ExperimentConfig.model_validate(raw)
     except ValidationError as err:
         raise ConfigError(format_validation_error(err, source)) from None
+
+
+def is_sweep(name_or_path: str | Path) -> bool:
+    """Whether a config file declares a sweep (a top-level ``sweep:`` mapping)."""
+    try:
+        return "sweep" in read_profile(name_or_path)
+    except ConfigError:
+        return False
+
+
+def load_sweep(name_or_path: str | Path, overrides: Iterable[str] = ()) -> tuple[SweepConfig, list[ExperimentConfig]]:
+    """Load a sweep and every cell's config (validated now, before any work starts).
+
+    ``overrides`` (from ``--set``) apply to every cell, after the sweep's own. The base
+    profile is resolved relative to the sweep file and stored by name when it lives in
+    this folder, so a worker with another checkout path resolves it too.
+    """
+    path = resolve_profile(name_or_path)
+    raw = read_profile(path)
+    if set(raw) != {"sweep"}:
+        raise ConfigError(f"{path}: a sweep file holds one top-level key, 'sweep' (got {sorted(raw)})")
+    body = dict(raw["sweep"] or {})
+    body["overrides"] = [*body.get("overrides", []), *overrides]
+    try:
+        sweep = SweepConfig.model_validate(body)
+    except ValidationError as err:
+        raise ConfigError(format_validation_error(err, str(path))) from None
+    profile = resolve_profile(sweep.profile, path.parent)
+    name = str(profile.relative_to(CONFIG_DIR).with_suffix("")) if profile.is_relative_to(CONFIG_DIR) else str(profile)
+    sweep = sweep.model_copy(update={"profile": name})
+    return sweep, expand(sweep)
+
+
+def expand(sweep: SweepConfig) -> list[ExperimentConfig]:
+    """The cells of a sweep, seed-major (so one seed's shared steps come first)."""
+    cells = []
+    for seed in sweep.seeds:
+        for ratio in sweep.ratios:
+            for fw in sweep.frameworks:
+                where = f"sweep {sweep.name}, cell {fw} ratio {ratio} seed {seed}"
+                try:
+                    cells.append(load_config(sweep.profile, [*sweep.overrides, f"framework={fw}", f"ratio={ratio}",
+                                                             f"seed={seed}"]))
+                except ConfigError as err:
+                    raise ConfigError(f"{where}: {err}") from None
+    return cells

@@ -294,3 +294,28 @@ class ExperimentConfig(_Model):
         if size < 16 or size & (size - 1):
             raise ValueError(f"sim.image_size: the MM needs a power of two >= 16, got {size}")
         return self
+
+
+class SweepConfig(_Model):
+    """A sweep: every framework x ratio x seed over one base profile (``configs/experiments/``).
+
+    Each cell is the base profile with ``overrides`` (dotted ``key=value``, as ``--set``)
+    and its own framework, ratio and seed.
+    """
+
+    name: str = Field(min_length=1, description="Sweep name: the MLflow parent run's name.")
+    profile: str = Field("default", min_length=1, description="Base profile (name or path) of every cell.")
+    frameworks: tuple[Framework, ...] = Field(min_length=1, description="Frameworks of Table I to run.")
+    ratios: tuple[float, ...] = Field(min_length=1, description="Subsample ratios (each one of dataset.ratios).")
+    seeds: tuple[int, ...] = Field(min_length=1, description="Model seeds.")
+    overrides: tuple[str, ...] = Field((), description="key=value overrides applied to every cell.")
+    max_concurrency: int | None = Field(
+        None, ge=1, description="Cells run at once; null = one per CPU core (torch threads split between them)."
+    )
+
+    @field_validator("frameworks", "ratios", "seeds")
+    @classmethod
+    def _unique(cls, v: tuple) -> tuple:
+        if len(set(v)) != len(v):
+            raise ValueError(f"values must be unique, got {list(v)}")
+        return v

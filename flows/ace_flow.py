@@ -8,6 +8,7 @@ second framework that shares the same data, MM config and seed reuses the traine
 
 from __future__ import annotations
 
+import logging
 from typing import Any
 
 import yaml
@@ -17,6 +18,7 @@ from ace_tasks.datasets import subsample_name
 from configs.schema import FRAMEWORKS, ExperimentConfig
 from flows import tasks, tracking
 from flows.artifacts import ArtifactStore
+from flows.caching import active_plan
 
 
 def run_name(cfg: ExperimentConfig) -> str:
@@ -32,41 +34,69 @@ def cell_tags(cfg: ExperimentConfig) -> dict[str, str]:
     return tags
 
 
-def open_run(cfg: ExperimentConfig) -> str:
-    """Get or create this config's MLflow run (in the flow's main thread)."""
+def _identity(cfg: ExperimentConfig) -> dict[str, Any]:
+    return {k: v for k, v in cfg.model_dump(mode="json").items() if k not in ("mlflow", "name")}
+
+
+def run_key(cfg: ExperimentConfig, parent_run_id: str | None = None) -> str:
+    """The MLflow key tag of this config's run (standalone, or as a cell of a sweep's parent run)."""
+    identity = _identity(cfg)
+    return tracking.run_key("run", {"config": identity, "parent": parent_run_id} if parent_run_id else identity)
+
+
+def open_run(cfg: ExperimentConfig, parent_run_id: str | None = None) -> str:
+    """Get or create this config's MLflow run (in the flow's main thread).
+
+    Standalone runs are keyed by the config; a sweep's cell also by its parent run, so each
+    sweep has its own child runs (grouped under it in the UI) while sharing the computation.
+    """
     resolved = cfg.model_dump(mode="json")
-    identity = {k: v for k, v in resolved.items() if k not in ("mlflow", "name")}
+    identity = _identity(cfg)
     exp_id = tracking.experiment_id(cfg.mlflow.experiment)
+    tags = {**cell_tags(cfg), **tracking.code_version_tags()}
+    if parent_run_id:
+        tags["mlflow.parentRunId"] = parent_run_id
     run_id, created = tracking.get_or_create_run(
         exp_id,
-        tracking.run_key("run", identity),
+        run_key(cfg, parent_run_id),
         run_name(cfg),
-        tags=cell_tags(cfg),
+        tags=tags,
         params=tracking.flatten(identity),
     )
     if created:
         tracking.client().log_text(run_id, yaml.safe_dump(resolved, sort_keys=False), "config.yaml")
+    else:
+        tracking.set_tags(run_id, tracking.code_version_tags())  # the code that ran last
     return run_id
 
 
-@flow(name="ace-run", flow_run_name="{config.name}", log_prints=True)
-def ace_run(config: ExperimentConfig) -> dict[str, Any]:
+@flow(name="ace-run", flow_run_name="{config.name}-{config.framework}", log_prints=True)
+def ace_run(config: ExperimentConfig, parent_run_id: str | None = None) -> dict[str, Any]:
     """Run one configured experiment and return a summary (MLflow run id, artifacts)."""
     logger = get_run_logger()
-    run_id = open_run(config)
+    run_id = open_run(config, parent_run_id)
     logger.info("MLflow run %s at %s", run_id, tracking.client().tracking_uri)
     ok = False
-    summary: dict[str, Any] = {"mlflow_run_id": run_id}
     try:
-        data = tasks.generate_dataset(config.sim, config.dataset)
-        card = tasks.describe_dataset(data)
-        tasks.log_dataset_card(run_id, card)
-        summary.update(dataset=data.model_dump(mode="json"), card=card.model_dump(mode="json"))
-        if config.framework != "dataset":
-            summary["eval"] = framework(config, data, run_id)
+        summary = pipeline(config, run_id)
         ok = True
     finally:
         tracking.finish_run(run_id, ok)
+    return summary
+
+
+def pipeline(config: ExperimentConfig, run_id: str) -> dict[str, Any]:
+    """The steps of one run: the dataset and its card, then the framework (if any).
+
+    Plain Python over cached steps, so :func:`flows.caching.planning` can walk it too.
+    """
+    summary: dict[str, Any] = {"mlflow_run_id": run_id}
+    data = tasks.generate_dataset(config.sim, config.dataset)
+    card = tasks.describe_dataset(data)
+    tasks.log_dataset_card(run_id, card)
+    summary.update(dataset=data.model_dump(mode="json"), card=card.model_dump(mode="json"))
+    if config.framework != "dataset":
+        summary["eval"] = framework(config, data, run_id)
     return summary
 
 
@@ -83,7 +113,8 @@ def framework(cfg: ExperimentConfig, data: tasks.DatasetRefs, run_id: str) -> di
     """
     comp, ace = cfg.components, cfg.ace
     extends_lsr = comp != FRAMEWORKS["eps-lsr"]
-    logger = get_run_logger()
+    planning = active_plan() is not None
+    logger = logging.getLogger(__name__) if planning else get_run_logger()
     train = tasks.TrainingSet(pairs=data.pairs, subsamples=data.subsamples, subset=subsample_name(cfg.ratio))
     mm = tasks.train_mm(train, cfg.sim.image_size, cfg.vae, cfg.seed)
     latents = tasks.encode_latents(train, data.holdout, mm)
@@ -106,8 +137,9 @@ def framework(cfg: ExperimentConfig, data: tasks.DatasetRefs, run_id: str) -> di
         if comp.augment != "none":
             aug = tasks.augment_data(train, latents, grid, comp.augment, ace.augment, ace.lpm, sm, lpm)
             scores.update(_prefixed(f"{prefix}augment/", aug.stats))
-            logger.info("Augment (%s): %d new similar pairs, %.1f%% truly similar", comp.augment,
-                        aug.stats["n_pairs"], aug.stats["pct_pairs"])
+            if not planning:
+                logger.info("Augment (%s): %d new similar pairs, %.1f%% truly similar", comp.augment,
+                            aug.stats["n_pairs"], aug.stats["pct_pairs"])
             train = train.plus(aug.pairs, has_actions=False)
             mm = tasks.train_mm(train, cfg.sim.image_size, cfg.vae, cfg.seed)  # update models on T_o-bar
             latents = tasks.encode_latents(train, data.holdout, mm)
@@ -117,8 +149,9 @@ def framework(cfg: ExperimentConfig, data: tasks.DatasetRefs, run_id: str) -> di
         if comp.explore != "none":
             ex = tasks.explore_data(train, latents, mm, comp.explore, cfg.sim, ace.explore, cfg.seed, sm, lpm)
             scores.update(_prefixed(f"{prefix}explore/", ex.stats))
-            logger.info("Explore (%s): %.1f%% of %d actions valid", comp.explore, ex.stats["pct_valid"],
-                        ex.stats["n_attempts"])
+            if not planning:
+                logger.info("Explore (%s): %.1f%% of %d actions valid", comp.explore, ex.stats["pct_valid"],
+                            ex.stats["n_attempts"])
             train = train.plus(ex.pairs, has_actions=True)
             latents = tasks.encode_latents(train, data.holdout, mm)
         if comp.connect:
@@ -129,6 +162,8 @@ def framework(cfg: ExperimentConfig, data: tasks.DatasetRefs, run_id: str) -> di
     tasks.log_lsr(run_id, mm, grid, plans)
     if scores:
         tasks.log_components(run_id, scores)
+    if planning:
+        return {}
     return {**tasks.headline_metrics(ArtifactStore().load_json(grid.results)), **scores}
 
 

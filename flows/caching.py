@@ -18,10 +18,26 @@ instead of handing out a dangling reference.
 Every real execution (not a cache hit) appends one line to ``settings.ledger_path()``:
 the step's name, key and duration. Tests use it to prove what ran; sweeps use it to
 count executed steps against the naive count and to estimate times.
+
+Concurrency: a call holds a file lock on its key (``results_dir()/ace-locks``), so when
+several threads, processes or workers on one file system need the same step at once it
+executes once and the others wait and then hit the cache.
+
+Planning (``ace plan``): inside :func:`planning`, a call executes nothing. It returns the
+cached result when there is one (each step keeps a copy of its result in its index), or
+a placeholder of its return type whose artifact references are marked pending, and
+records what it would do and why (see :class:`Plan`).
+
+Failure injection, for tests and for trying resume by hand: ``ACE_FAIL_STEP=<step name>``
+(optionally ``<step name>:<text in the cell label>``) makes that step raise
+:class:`InjectedFailure` instead of running.
 """
 
 from __future__ import annotations
 
+import base64
+import contextlib
+import fcntl
 import functools
 import hashlib
 import importlib
@@ -29,9 +45,13 @@ import inspect
 import json
 import logging
 import os
+import pickle
 import threading
 import time
-from collections.abc import Callable, Iterable
+import typing
+from collections import Counter
+from collections.abc import Callable, Iterable, Iterator
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -42,6 +62,156 @@ from flows.artifacts import ArtifactRef, ArtifactStore, collect_refs
 
 log = logging.getLogger(__name__)
 _ledger_lock = threading.Lock()
+_local = threading.local()  # .cell: the label of the sweep cell this thread runs, if any
+PENDING = "0" * 63 + "p"  # the sha256 of a placeholder ArtifactRef (a result not computed yet)
+
+
+class InjectedFailure(RuntimeError):
+    """Raised by a step named in ``ACE_FAIL_STEP`` (tests, and trying resume by hand)."""
+
+
+# --- which cell a thread works for, and who is counting -----------------------------
+
+
+@contextlib.contextmanager
+def cell_scope(label: str) -> Iterator[None]:
+    """Attribute the steps this thread calls to one cell (for manifests, counts, injection)."""
+    before = getattr(_local, "cell", None)
+    _local.cell = label
+    try:
+        yield
+    finally:
+        _local.cell = before
+
+
+def current_cell() -> str | None:
+    return getattr(_local, "cell", None)
+
+
+@dataclass
+class Tally:
+    """Step calls and executions seen while active, overall and per cell."""
+
+    calls: Counter = field(default_factory=Counter)
+    executed: Counter = field(default_factory=Counter)
+    cells: dict[str, Counter] = field(default_factory=dict)
+    _lock: threading.Lock = field(default_factory=threading.Lock, repr=False)
+
+    def note(self, step_name: str, executed: bool) -> None:
+        with self._lock:
+            (self.executed if executed else self.calls)[step_name] += 1
+            cell = current_cell()
+            if cell is not None:
+                c = self.cells.setdefault(cell, Counter())
+                c["executed" if executed else "calls"] += 1
+
+
+_tallies: list[Tally] = []
+_tallies_lock = threading.Lock()
+
+
+@contextlib.contextmanager
+def counting() -> Iterator[Tally]:
+    """Count every step call and execution in this process while the block runs."""
+    tally = Tally()
+    with _tallies_lock:
+        _tallies.append(tally)
+    try:
+        yield tally
+    finally:
+        with _tallies_lock:
+            _tallies.remove(tally)
+
+
+def _notify(step_name: str, executed: bool) -> None:
+    for t in list(_tallies):
+        t.note(step_name, executed)
+
+
+@contextlib.contextmanager
+def _key_lock(name: str) -> Iterator[None]:
+    path = settings.results_dir() / "ace-locks" / f"{name}.lock"
+    path.parent.mkdir(parents=True, exist_ok=True)
+    with open(path, "a") as f:
+        fcntl.flock(f, fcntl.LOCK_EX)
+        try:
+            yield
+        finally:
+            fcntl.flock(f, fcntl.LOCK_UN)
+
+
+def _inject_failure(step_name: str) -> None:
+    spec = os.environ.get("ACE_FAIL_STEP", "")
+    if not spec:
+        return
+    name, _, where = spec.partition(":")
+    if name == step_name and (not where or where in (current_cell() or "")):
+        raise InjectedFailure(f"ACE_FAIL_STEP={spec}: injected failure in step {step_name}")
+
+
+# --- planning ------------------------------------------------------------------------
+
+
+@dataclass
+class PlannedStep:
+    cell: str | None
+    step: str
+    key: str
+    status: str  # "cached" | "compute" | "shared" (computed by an earlier entry of this plan)
+    reason: str
+    estimate_s: float | None
+
+
+@dataclass
+class Plan:
+    """What a run would do, step by step, filled in while :func:`planning` is active."""
+
+    steps: list[PlannedStep] = field(default_factory=list)
+    _seen: set = field(default_factory=set)
+    _estimates: dict[str, float] = field(default_factory=dict)
+
+    def to_compute(self) -> list[PlannedStep]:
+        return [p for p in self.steps if p.status == "compute"]
+
+    def total_estimate(self) -> float:
+        return sum(p.estimate_s or 0.0 for p in self.to_compute())
+
+
+_plan_local = threading.local()
+
+
+@contextlib.contextmanager
+def planning() -> Iterator[Plan]:
+    """Within this block (this thread), steps execute nothing and record a :class:`Plan`."""
+    plan = Plan(_estimates=median_seconds())
+    _plan_local.plan = plan
+    try:
+        yield plan
+    finally:
+        _plan_local.plan = None
+
+
+def active_plan() -> Plan | None:
+    return getattr(_plan_local, "plan", None)
+
+
+def placeholder(tp: Any, tag: str) -> Any:
+    """A stand-in value of type ``tp`` for a result that is not computed yet."""
+    if tp is ArtifactRef:
+        return ArtifactRef.model_construct(sha256=PENDING, name=tag, size=0)
+    if isinstance(tp, type) and issubclass(tp, BaseModel):
+        hints = typing.get_type_hints(tp)
+        return tp.model_construct(**{n: placeholder(hints.get(n), f"{tag}.{n}") for n in tp.model_fields})
+    origin = typing.get_origin(tp)
+    if origin in (typing.Union, getattr(__import__("types"), "UnionType", None)):
+        args = [a for a in typing.get_args(tp) if a is not type(None)]
+        return placeholder(args[0], tag) if args else None
+    simple = {dict: {}, list: [], tuple: (), int: 0, float: 0.0, str: "", bool: False}
+    return simple.get(origin or tp)
+
+
+def is_pending(value: Any) -> bool:
+    return any(r.sha256 == PENDING for r in collect_refs(value))
 
 
 def _source_files(module_name: str) -> list[Path]:
@@ -65,6 +235,8 @@ def _code_hash(fn: Callable, modules: tuple[str, ...]) -> str:
 def canonical(value: Any, where: str = "argument") -> Any:
     """A JSON-able form of a step input that is equal for equal inputs in any process."""
     if isinstance(value, ArtifactRef):
+        if value.sha256 == PENDING:
+            return {"artifact": value.sha256, "pending": value.name}
         return {"artifact": value.sha256}
     if isinstance(value, BaseModel):
         data = {name: getattr(value, name) for name in type(value).model_fields}
@@ -135,13 +307,14 @@ class Step:
         except (FileNotFoundError, json.JSONDecodeError):
             return None
 
-    def _write_index(self, base: str, generation: int, outputs: list[ArtifactRef] | None) -> None:
+    def _write_index(self, base: str, generation: int, outputs: list[ArtifactRef] | None, result: Any = None) -> None:
         path = self._index_path(base)
         path.parent.mkdir(parents=True, exist_ok=True)
         doc = {
             "step": self.name,
             "generation": generation,
             "outputs": None if outputs is None else [r.model_dump() for r in outputs],
+            "result": None if outputs is None else base64.b64encode(pickle.dumps(result)).decode(),
         }
         tmp = path.with_suffix(f".tmp{os.getpid()}.{threading.get_ident()}")
         tmp.write_text(json.dumps(doc))
@@ -173,12 +346,14 @@ class Step:
     def _execute(self, *args: Any, **kwargs: Any) -> Any:
         parameters = self.bind(*args, **kwargs)
         base = self.base_key(parameters)
+        _inject_failure(self.name)
         started = time.time()
         result = self.fn(*args, **kwargs)
         seconds = time.time() - started
         index = self._read_index(base)
-        self._write_index(base, index["generation"] if index else 0, collect_refs(result))
+        self._write_index(base, index["generation"] if index else 0, collect_refs(result), result)
         record_execution(self.name, base, seconds)
+        _notify(self.name, executed=True)
         return result
 
     def _task(self):
@@ -206,7 +381,58 @@ class Step:
         return self._tasks[key]
 
     def __call__(self, *args: Any, **kwargs: Any) -> Any:
-        return self._task()(*args, **kwargs)
+        plan = active_plan()
+        if plan is not None:
+            return self._plan(plan, self.bind(*args, **kwargs))
+        base = self.base_key(self.bind(*args, **kwargs))
+        _notify(self.name, executed=False)
+        self._remember(base, self.bind(*args, **kwargs))
+        with _key_lock(f"{self.name}-{base}"):  # one execution of a key at a time, everywhere
+            return self._task()(*args, **kwargs)
+
+    # --- plans and manifests ------------------------------------------------------------
+
+    def _inputs_hash(self, parameters: dict[str, Any]) -> str:
+        inputs = {k: v for k, v in parameters.items() if k not in self.ignore}
+        return hashlib.sha256(json.dumps(canonical(inputs, self.name), sort_keys=True).encode()).hexdigest()[:16]
+
+    def _remember(self, base: str, parameters: dict[str, Any]) -> None:
+        """Record, per cell, the key this step had, to explain later why it recomputes."""
+        cell = current_cell()
+        if cell is None:
+            return
+        _manifest_update(cell, self.name, {"key": base, "code": self.code_hash[:16],
+                                           "inputs": self._inputs_hash(parameters)})
+
+    def _cached_result(self, base: str) -> tuple[bool, Any, str]:
+        index = self._read_index(base)
+        if index is None or index.get("result") is None:
+            return False, None, "new input"
+        store = ArtifactStore()
+        if any(not store.is_valid(ArtifactRef.model_validate(r)) for r in index["outputs"]):
+            return False, None, "missing artifact"
+        return True, pickle.loads(base64.b64decode(index["result"])), ""
+
+    def _plan(self, plan: Plan, parameters: dict[str, Any]) -> Any:
+        cell = current_cell()
+        estimate = plan._estimates.get(self.name)
+        key = self.base_key(parameters)  # pending inputs hash by their producer's key: still deterministic
+        if is_pending(parameters):
+            status, reason, hit, result = "compute", "upstream recomputes", False, None
+        else:
+            hit, result, reason = self._cached_result(key)
+            status = "cached" if hit else "compute"
+            if not hit and reason == "new input":
+                reason = _why_new(cell, self.name, key, self.code_hash[:16], self._inputs_hash(parameters))
+        if status == "compute" and key in plan._seen:
+            status, reason = "shared", "computed by an earlier cell of this plan"
+        plan._seen.add(key)
+        plan.steps.append(PlannedStep(cell, self.name, key, status, reason,
+                                      estimate if status == "compute" else None))
+        if hit:
+            return result
+        hints = typing.get_type_hints(self.fn)
+        return placeholder(hints.get("return"), f"{self.name}:{key}")
 
     def submit(self, *args: Any, **kwargs: Any):
         return self._task().submit(*args, **kwargs)
@@ -269,3 +495,58 @@ def read_ledger() -> list[dict]:
     except FileNotFoundError:
         return []
     return [json.loads(line) for line in lines if line.strip()]
+
+
+def median_seconds() -> dict[str, float]:
+    """Median execution time per step name, from the ledger (for plan estimates)."""
+    by_step: dict[str, list[float]] = {}
+    for e in read_ledger():
+        by_step.setdefault(e["step"], []).append(e["seconds"])
+    return {k: sorted(v)[len(v) // 2] for k, v in by_step.items()}
+
+
+# --- per-cell manifests: the keys each step had the last time a cell ran --------------
+
+_manifest_lock = threading.Lock()
+
+
+def _manifest_path(cell: str) -> Path:
+    h = hashlib.sha256(cell.encode()).hexdigest()[:24]
+    return settings.ace_home() / "manifests" / f"{h}.json"
+
+
+def _manifest_read(cell: str) -> dict:
+    try:
+        return json.loads(_manifest_path(cell).read_text())
+    except (FileNotFoundError, json.JSONDecodeError):
+        return {"cell": cell, "steps": {}}
+
+
+def _manifest_update(cell: str, step_name: str, entry: dict) -> None:
+    with _manifest_lock:
+        doc = _manifest_read(cell)
+        entries = doc["steps"].setdefault(step_name, [])
+        if entry not in entries:
+            entries.append(entry)
+            del entries[:-8]  # a step may run several times per cell (train_mm twice in ace-lsr)
+        path = _manifest_path(cell)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        tmp = path.with_suffix(f".tmp{os.getpid()}.{threading.get_ident()}")
+        tmp.write_text(json.dumps(doc))
+        os.replace(tmp, path)
+
+
+def _why_new(cell: str | None, step_name: str, key: str, code: str, inputs: str) -> str:
+    """Why a step has no cached result: compared with the keys it had the last time."""
+    if cell is None:
+        return "new input"
+    before = _manifest_read(cell)["steps"].get(step_name, [])
+    if not before:
+        return "new input (never ran in this cell)"
+    if any(e["key"] == key for e in before):
+        return "did not finish last time (failed or interrupted)"
+    if any(e["inputs"] == inputs and e["code"] != code for e in before):
+        return "changed code"
+    if all(e["code"] == code for e in before):
+        return "changed input (config or upstream data)"
+    return "changed code and input"

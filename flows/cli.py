@@ -16,7 +16,21 @@ def _load(args: argparse.Namespace):
     return load_config(args.config, args.set or [])
 
 
+def _is_sweep(args: argparse.Namespace) -> bool:
+    from configs.loader import is_sweep
+
+    return is_sweep(args.config)
+
+
+def _load_sweep(args: argparse.Namespace):
+    from configs.loader import load_sweep
+
+    return load_sweep(args.config, args.set or [])
+
+
 def cmd_run(args: argparse.Namespace) -> int:
+    if _is_sweep(args):
+        return _run_sweep(args)
     cfg = _load(args)  # fails here, before Prefect starts, on a broken config
     from flows import settings
 
@@ -37,6 +51,61 @@ def cmd_run(args: argparse.Namespace) -> int:
         f"  mlflow ui --backend-store-uri {settings.tracking_uri()}",
         file=sys.stderr,
     )
+    return 0
+
+
+def _run_sweep(args: argparse.Namespace) -> int:
+    sweep, cells = _load_sweep(args)  # every cell validated before Prefect starts
+    from flows import settings
+
+    settings.configure_environment()
+    from flows.sweep import SweepFailed, ace_sweep
+
+    print(f"sweep {sweep.name}: {len(cells)} cells", file=sys.stderr)
+    started = time.time()
+    try:
+        summary = ace_sweep(sweep)
+    except SweepFailed as err:
+        print(f"\n{err}", file=sys.stderr)
+        return 1
+    print(json.dumps(summary, indent=1, default=str))
+    print(f"\nDone in {time.time() - started:.1f} s. Report: {summary.get('report', {}).get('markdown')}\n"
+          f"Browse the runs with:\n  mlflow ui --backend-store-uri {settings.tracking_uri()}", file=sys.stderr)
+    return 0
+
+
+def cmd_plan(args: argparse.Namespace) -> int:
+    from flows import settings
+
+    settings.configure_environment()
+    if _is_sweep(args):
+        sweep, _ = _load_sweep(args)
+    else:
+        from configs.schema import SweepConfig
+
+        cfg = _load(args)
+        sweep = SweepConfig(name=cfg.name, profile=args.config, frameworks=(cfg.framework,), ratios=(cfg.ratio,),
+                            seeds=(cfg.seed,), overrides=tuple(args.set or ()))
+    from flows.sweep import plan_markdown, plan_sweep
+
+    print(plan_markdown(plan_sweep(sweep)))
+    return 0
+
+
+def cmd_serve(args: argparse.Namespace) -> int:
+    sweep, cells = _load_sweep(args)
+    from flows import settings
+
+    settings.configure_environment()
+    from flows.sweep import ace_sweep
+
+    name = args.name or f"{sweep.name}-scheduled"
+    print(f"serving deployment ace-sweep/{name} ({len(cells)} cells) on cron {args.cron!r} ({args.timezone}); "
+          "Ctrl-C stops it", file=sys.stderr)
+    from prefect.client.schemas.schedules import CronSchedule
+
+    ace_sweep.serve(name=name, schedules=[CronSchedule(cron=args.cron, timezone=args.timezone)],
+                    parameters={"sweep": sweep.model_dump(mode="json")}, pause_on_shutdown=False)
     return 0
 
 
@@ -78,6 +147,8 @@ def cmd_report(args: argparse.Namespace) -> int:
     from flows import report, settings
 
     settings.configure_environment()
+    if args.config:
+        return _sweep_report(args)
     df = report.collect_runs(args.experiment, args.profile)
     if df.empty:
         print(f"no finished runs in experiment {args.experiment!r}", file=sys.stderr)
@@ -90,6 +161,21 @@ def cmd_report(args: argparse.Namespace) -> int:
     if args.csv:
         df.to_csv(args.csv, index=False)
         print(f"\nper-run values written to {args.csv}", file=sys.stderr)
+    return 0
+
+
+def _sweep_report(args: argparse.Namespace) -> int:
+    from flows import report, tracking
+    from flows.sweep import sweep_key
+
+    sweep, cells = _load_sweep(args)
+    exp = tracking.client().get_experiment_by_name(cells[0].mlflow.experiment)
+    parent = tracking.find_run(exp.experiment_id, sweep_key(sweep, cells)) if exp else None
+    if parent is None:
+        print(f"sweep {sweep.name} has not run here yet (no MLflow parent run)", file=sys.stderr)
+        return 1
+    paths = report.write_sweep_report(sweep, parent)
+    print(Path(paths["markdown"]).read_text())
     return 0
 
 
@@ -106,7 +192,7 @@ def build_parser() -> argparse.ArgumentParser:
             "--set", action="append", metavar="KEY=VALUE", help="override a config key, e.g. sim.image_size=32"
         )
 
-    run = sub.add_parser("run", help="run the configured flow through Prefect, logging to MLflow")
+    run = sub.add_parser("run", help="run a config or a sweep (configs/experiments) through Prefect, logging to MLflow")
     with_config(run)
     run.set_defaults(func=cmd_run)
 
@@ -115,7 +201,20 @@ def build_parser() -> argparse.ArgumentParser:
     ds.add_argument("--out", required=True, help="output folder")
     ds.set_defaults(func=cmd_dataset)
 
+    plan = sub.add_parser("plan", help="list every cell and step as cached or to compute (why, how long), run nothing")
+    with_config(plan)
+    plan.set_defaults(func=cmd_plan)
+
+    serve = sub.add_parser("serve", help="run a sweep on a cron schedule through Prefect (long-lived process)")
+    with_config(serve)
+    serve.add_argument("--cron", required=True, help='e.g. "0 2 * * *" (nightly at 02:00)')
+    serve.add_argument("--timezone", default="UTC", help="time zone of the cron schedule (default UTC)")
+    serve.add_argument("--name", help="deployment name (default: <sweep>-scheduled)")
+    serve.set_defaults(func=cmd_serve)
+
     rep = sub.add_parser("report", help="Table I from the finished MLflow runs, beside the paper's numbers")
+    rep.add_argument("config", nargs="?", help="a sweep config: report that sweep (default: every finished run)")
+    rep.add_argument("--set", action="append", metavar="KEY=VALUE", help="overrides the sweep ran with")
     rep.add_argument("--experiment", default="ace-lsr", help="MLflow experiment (default: ace-lsr)")
     rep.add_argument("--profile", default=None, help="only runs of this profile (e.g. default)")
     rep.add_argument("--csv", help="also write the per-run values to this CSV file")

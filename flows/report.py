@@ -35,14 +35,18 @@ def paper_results() -> dict:
     return yaml.safe_load(PAPER_FILE.read_text())
 
 
-def collect_runs(experiment: str, profile: str | None = None) -> pd.DataFrame:
-    """One row per (profile, framework, ratio, seed): the latest finished run's metrics."""
+def collect_runs(experiment: str, profile: str | None = None, parent_run_id: str | None = None) -> pd.DataFrame:
+    """One row per (profile, framework, ratio, seed): the latest finished run's metrics
+    (only the child runs of ``parent_run_id`` when given)."""
     c = tracking.client()
     exp = c.get_experiment_by_name(experiment)
     if exp is None:
         raise ValueError(f"no MLflow experiment named {experiment!r} at {c.tracking_uri}")
     rows = []
-    for run in c.search_runs([exp.experiment_id], "attributes.status = 'FINISHED'", max_results=50000):
+    query = "attributes.status = 'FINISHED'"
+    if parent_run_id:
+        query += f" and tags.mlflow.parentRunId = '{parent_run_id}'"
+    for run in c.search_runs([exp.experiment_id], query, max_results=50000):
         tags = run.data.tags
         if "seed" not in tags or (profile and tags.get("profile") != profile):
             continue
@@ -97,3 +101,93 @@ def extra_markdown(summary: pd.DataFrame) -> str:
                        None) for k in EXTRA]
         lines.append(f"| {fw} | " + " | ".join(cells) + " |")
     return "\n".join(lines)
+
+
+def confidence_interval(std: float, n: int, level: float = 0.95) -> float:
+    """Half-width of the t-interval of a mean over ``n`` seeds (nan for one seed)."""
+    from scipy import stats
+
+    if n < 2 or pd.isna(std):
+        return float("nan")
+    return float(stats.t.ppf(0.5 + level / 2, n - 1) * std / n**0.5)
+
+
+def verdict(mean: float, half_width: float, published: float | None) -> str:
+    """Whether the published mean lies inside our 95% interval ("agrees"), or above / below it."""
+    if published is None or pd.isna(mean):
+        return "-"
+    if pd.isna(half_width):
+        return "one seed"
+    if abs(mean - published) <= half_width:
+        return "agrees"
+    return "ours higher" if mean > published else "ours lower"
+
+
+def comparison(df: pd.DataFrame) -> pd.DataFrame:
+    """Long table: framework, ratio, metric, mean, std, n, CI half-width, published, verdict."""
+    paper = paper_results()
+    table1 = paper["table1"]["frameworks"]
+    rows = []
+    for ratio in sorted(df["ratio"].unique()):
+        summary = summarise(df, ratio)
+        for fw in summary.index:
+            for key, header in COLUMNS:
+                n = int(summary.loc[fw, ("n", key)])
+                if n == 0:
+                    continue
+                mean, std = summary.loc[fw, ("mean", key)], summary.loc[fw, ("std", key)]
+                pub = None
+                if abs(ratio - paper["table1"]["ratio"]) < 1e-9 and key in table1.get(fw, {}):
+                    pub = table1[fw][key][0]
+                elif key == "eval/pct_any":
+                    pub = {float(k): v for k, v in paper["ratio_figure"].get(fw, {}).items()}.get(float(ratio))
+                hw = confidence_interval(std, n)
+                rows.append({"framework": fw, "ratio": ratio, "metric": header, "key": key, "mean": mean,
+                             "std": std, "n": n, "ci95": hw, "published": pub, "verdict": verdict(mean, hw, pub)})
+    return pd.DataFrame(rows)
+
+
+def comparison_markdown(comp: pd.DataFrame) -> str:
+    lines = ["| framework | ratio | metric | ours (mean ± std) | 95% CI | paper | verdict |", "|---" * 7 + "|"]
+    for r in comp.itertuples():
+        std = "" if pd.isna(r.std) else f" ± {r.std:.1f}"
+        ci = "-" if pd.isna(r.ci95) else f"[{r.mean - r.ci95:.1f}, {r.mean + r.ci95:.1f}]"
+        pub = "-" if r.published is None or pd.isna(r.published) else f"{r.published:g}"
+        lines.append(f"| {r.framework} | T_{round(r.ratio * 100)} | {r.metric} | {r.mean:.1f}{std} (n={r.n}) | "
+                     f"{ci} | {pub} | {r.verdict} |")
+    return "\n".join(lines)
+
+
+def write_sweep_report(sweep, parent_run_id: str) -> dict[str, str]:
+    """The sweep's report from its child runs: Markdown, CSV and the ratio figure, logged to the parent.
+
+    Returns the paths written (under ``ACE_HOME/reports/<sweep name>/``).
+    """
+    from ace_tasks import plots
+    from flows import settings
+
+    experiment = tracking.client().get_run(parent_run_id).info.experiment_id
+    name = tracking.client().get_experiment(experiment).name
+    df = collect_runs(name, parent_run_id=parent_run_id)
+    out = settings.ace_home() / "reports" / sweep.name
+    out.mkdir(parents=True, exist_ok=True)
+    comp = comparison(df)
+    parts = [f"# Sweep {sweep.name}: reproduced vs published", "",
+             f"{len(df)} cells (child runs of MLflow run {parent_run_id}).", ""]
+    for ratio in sorted(df["ratio"].unique(), reverse=True):
+        summary = summarise(df, ratio)
+        parts += [f"## T_{round(ratio * 100)}: ours mean ± std over seeds [paper]", "",
+                  table1_markdown(summary, ratio), "", extra_markdown(summary), ""]
+    parts += ["## Every number beside the published one", "", comparison_markdown(comp), ""]
+    paths = {"markdown": out / "report.md", "csv": out / "comparison.csv", "runs_csv": out / "runs.csv"}
+    paths["markdown"].write_text("\n".join(parts))
+    comp.to_csv(paths["csv"], index=False)
+    df.to_csv(paths["runs_csv"], index=False)
+    any_rows = comp[comp["key"] == "eval/pct_any"]
+    if any_rows["ratio"].nunique() > 1:
+        series = {fw: [(r.ratio, r.mean, r.std) for r in g.itertuples()] for fw, g in any_rows.groupby("framework")}
+        paths["figure"] = out / "ratio_figure.png"
+        paths["figure"].write_bytes(plots.ratio_figure_png(series, paper_results()["ratio_figure"]))
+    for p in paths.values():
+        tracking.log_artifact_as(parent_run_id, p, p.name, "report")
+    return {k: str(v) for k, v in paths.items()}

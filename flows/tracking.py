@@ -13,6 +13,7 @@
 
 from __future__ import annotations
 
+import functools
 import hashlib
 import json
 import time
@@ -136,4 +137,34 @@ def flatten(d: Mapping[str, Any], prefix: str = "") -> dict[str, Any]:
             out.update(flatten(v, f"{name}."))
         else:
             out[name] = v
+    return out
+
+
+@functools.cache
+def code_version_tags() -> dict[str, str]:
+    """The code that runs: git commit of the checkout and whether the tree had changes."""
+    import subprocess
+
+    root = Path(__file__).resolve().parent.parent
+    try:
+        commit = subprocess.run(["git", "rev-parse", "HEAD"], cwd=root, capture_output=True, text=True,
+                                timeout=10, check=True).stdout.strip()
+        dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"], cwd=root,
+                               capture_output=True, text=True, timeout=10, check=True).stdout.strip() != ""
+    except (OSError, subprocess.SubprocessError):
+        return {"ace.git_commit": "unknown", "ace.git_dirty": "unknown"}
+    return {"ace.git_commit": commit, "ace.git_dirty": str(dirty).lower()}
+
+
+def package_versions() -> dict[str, str]:
+    """Installed versions of the packages the results depend on."""
+    from importlib import metadata
+
+    out = {}
+    for name in ("ace-lsr", "torch", "numpy", "scipy", "scikit-learn", "networkx", "pymunk", "prefect", "mlflow",
+                 "pandas", "pydantic"):
+        try:
+            out[name] = metadata.version(name)
+        except metadata.PackageNotFoundError:
+            out[name] = "not installed"
     return out

@@ -1,0 +1,209 @@
+"""Sweeps: every cell (framework x ratio x seed) of a sweep config as a child flow run.
+
+- Cells run on a bounded thread pool: ``max_concurrency`` cells at once (default: one per
+  CPU core), each with ``cores // concurrency`` torch threads, set inside its thread.
+- A failed cell does not stop the others; the sweep ends failed, after everything that
+  could run has run, with a summary of what failed and why.
+- Steps several cells need execute once (the cache plus a per-key lock, see
+  ``flows/caching.py``); the sweep counts executed steps against the naive count (every
+  call) and logs both.
+- MLflow: one parent run per sweep (found by its key tag), one child run per cell; a
+  re-run of the same sweep reuses them, and cached logging steps log nothing twice.
+- Progress: cells done / cached / running / failed, on the terminal and as a Prefect
+  progress artifact plus a Markdown table artifact.
+- After the cells, the report (``flows/report.py``) is written and logged to the parent.
+"""
+
+from __future__ import annotations
+
+import concurrent.futures
+import contextvars
+import logging
+import os
+import threading
+import time
+import traceback
+from dataclasses import dataclass, field
+from typing import Any
+
+import yaml
+from prefect import flow, get_run_logger
+
+from configs.loader import expand
+from configs.schema import ExperimentConfig, SweepConfig
+from flows import report, tracking
+from flows.ace_flow import ace_run, pipeline, run_key, run_name
+from flows.caching import Plan, cell_scope, counting, planning
+
+log = logging.getLogger(__name__)
+
+
+def cell_label(sweep: SweepConfig, cfg: ExperimentConfig) -> str:
+    return f"{sweep.name}/{run_name(cfg)}"
+
+
+def concurrency(sweep: SweepConfig, n_cells: int) -> tuple[int, int]:
+    """(cells at once, torch threads per cell) for this machine."""
+    cores = os.cpu_count() or 1
+    n = max(1, min(n_cells, sweep.max_concurrency or cores))
+    return n, max(1, cores // n)
+
+
+class SweepFailed(RuntimeError):
+    """Some cells failed; the message lists them. Everything else ran."""
+
+
+@dataclass
+class Progress:
+    total: int
+    done: int = 0
+    cached: int = 0
+    running: int = 0
+    failed: int = 0
+    rows: dict[str, str] = field(default_factory=dict)
+    _lock: threading.Lock = field(default_factory=threading.Lock, repr=False)
+
+    def line(self) -> str:
+        return (f"cells: {self.done + self.cached}/{self.total} finished ({self.cached} fully cached), "
+                f"{self.running} running, {self.failed} failed")
+
+    def markdown(self) -> str:
+        lines = ["| cell | state |", "|---|---|"] + [f"| {k} | {v} |" for k, v in self.rows.items()]
+        return f"**{self.line()}**\n\n" + "\n".join(lines)
+
+
+def sweep_key(sweep: SweepConfig, cells: list[ExperimentConfig]) -> str:
+    ident = [c.model_dump(mode="json", exclude={"name", "mlflow"}) for c in cells]
+    return tracking.run_key("sweep", {"name": sweep.name, "cells": ident})
+
+
+def open_parent(sweep: SweepConfig, cells: list[ExperimentConfig]) -> str:
+    exp_id = tracking.experiment_id(cells[0].mlflow.experiment)
+    run_id, created = tracking.get_or_create_run(
+        exp_id, sweep_key(sweep, cells), f"sweep__{sweep.name}",
+        tags={"ace.sweep": sweep.name, "profile": sweep.profile, **tracking.code_version_tags()},
+        params={"sweep.frameworks": ",".join(sweep.frameworks), "sweep.ratios": ",".join(map(str, sweep.ratios)),
+                "sweep.seeds": ",".join(map(str, sweep.seeds)), "sweep.profile": sweep.profile,
+                "sweep.overrides": " ".join(sweep.overrides) or "-", "sweep.n_cells": len(cells)},
+    )
+    if created:
+        c = tracking.client()
+        c.log_text(run_id, yaml.safe_dump(sweep.model_dump(mode="json"), sort_keys=False), "sweep.yaml")
+        c.log_dict(run_id, tracking.package_versions(), "environment/packages.json")
+    else:
+        tracking.set_tags(run_id, tracking.code_version_tags())
+    return run_id
+
+
+@flow(name="ace-sweep", flow_run_name="{sweep.name}", log_prints=True)
+def ace_sweep(sweep: SweepConfig) -> dict[str, Any]:
+    """Run every cell of a sweep, then its report; fails at the end if any cell failed."""
+    from prefect.artifacts import create_markdown_artifact, create_progress_artifact, update_progress_artifact
+
+    logger = get_run_logger()
+    cells = expand(sweep)
+    parent = open_parent(sweep, cells)
+    n_workers, threads = concurrency(sweep, len(cells))
+    logger.info("sweep %s: %d cells, %d at once, %d torch threads each; MLflow parent run %s", sweep.name,
+                len(cells), n_workers, threads, parent)
+    progress = Progress(total=len(cells), rows={cell_label(sweep, c): "waiting" for c in cells})
+    progress_id = create_progress_artifact(0.0, key=_artifact_key(sweep, "progress"),
+                                           description=f"sweep {sweep.name}: share of cells finished")
+    results: dict[str, dict] = {}
+    failures: dict[str, str] = {}
+    started = time.time()
+
+    def run_cell(cfg: ExperimentConfig) -> dict:
+        import torch
+
+        label = cell_label(sweep, cfg)
+        torch.set_num_threads(threads)  # per thread under OpenMP: set where the cell runs
+        with progress._lock:
+            progress.running += 1
+            progress.rows[label] = "running"
+        with cell_scope(label):
+            return ace_run.with_options(flow_run_name=label.replace("/", "-"))(cfg, parent_run_id=parent)
+
+    with counting() as tally, concurrent.futures.ThreadPoolExecutor(n_workers, thread_name_prefix="cell") as pool:
+        futures = {pool.submit(contextvars.copy_context().run, run_cell, cfg): cfg for cfg in cells}
+        for fut in concurrent.futures.as_completed(futures):
+            cfg = futures[fut]
+            label = cell_label(sweep, cfg)
+            with progress._lock:
+                progress.running -= 1
+                try:
+                    results[label] = fut.result()
+                    cached = tally.cells.get(label, {}).get("executed", 0) == 0
+                    progress.cached += cached
+                    progress.done += not cached
+                    progress.rows[label] = "cached" if cached else "done"
+                except Exception as err:  # noqa: BLE001 - a failed cell must not stop the sweep
+                    progress.failed += 1
+                    failures[label] = f"{type(err).__name__}: {err}"
+                    progress.rows[label] = f"failed: {type(err).__name__}"
+                    logger.error("cell %s failed:\n%s", label, "".join(traceback.format_exception(err))[-2000:])
+                finished = progress.done + progress.cached + progress.failed
+            logger.info(progress.line())
+            update_progress_artifact(progress_id, 100.0 * finished / len(cells))
+    naive, executed = sum(tally.calls.values()), sum(tally.executed.values())
+    metrics = {"sweep/cells": len(cells), "sweep/cells_failed": len(failures), "sweep/cells_cached": progress.cached,
+               "sweep/steps_naive": naive, "sweep/steps_executed": executed, "sweep/steps_cached": naive - executed,
+               "sweep/wall_seconds": round(time.time() - started, 2)}
+    create_markdown_artifact(progress.markdown(), key=_artifact_key(sweep, "cells"),
+                             description=f"sweep {sweep.name}: state of every cell")
+    logger.info("steps executed %d of %d called (%d served by the cache or by another cell)", executed, naive,
+                naive - executed)
+    tracking.log_metrics(parent, metrics, step=_attempt(parent))
+    summary: dict[str, Any] = {"mlflow_run_id": parent, "cells": len(cells), "failed": failures, **metrics}
+    if not failures:
+        summary["report"] = report.write_sweep_report(sweep, parent)
+    tracking.finish_run(parent, not failures)
+    if failures:
+        lines = "\n".join(f"  {k}: {v}" for k, v in failures.items())
+        raise SweepFailed(f"sweep {sweep.name}: {len(failures)} of {len(cells)} cells failed "
+                          f"(the others finished; run the same command again to resume):\n{lines}")
+    return summary
+
+
+def _attempt(run_id: str) -> int:
+    """The step for this attempt's sweep metrics: one point per attempt, never two on one step."""
+    hist = tracking.client().get_metric_history(run_id, "sweep/steps_naive")
+    return len(hist)
+
+
+def _artifact_key(sweep: SweepConfig, what: str) -> str:
+    import re
+
+    return re.sub(r"[^a-z0-9-]", "-", f"sweep-{sweep.name}-{what}".lower())
+
+
+def plan_sweep(sweep: SweepConfig) -> Plan:
+    """What running the sweep would execute now, step by step, with reasons and estimates.
+
+    Creates nothing: existing MLflow runs are looked up (their logging steps are cached
+    when they already logged); a cell without a run yet will log into a new one.
+    """
+    cells = expand(sweep)
+    exp = tracking.client().get_experiment_by_name(cells[0].mlflow.experiment)
+    parent = tracking.find_run(exp.experiment_id, sweep_key(sweep, cells)) if exp else None
+    with planning() as plan:
+        for cfg in cells:
+            child = tracking.find_run(exp.experiment_id, run_key(cfg, parent)) if exp and parent else None
+            label = cell_label(sweep, cfg)
+            with cell_scope(label):
+                pipeline(cfg, run_id=child or f"(new MLflow run for {label})")
+    return plan
+
+
+def plan_markdown(plan: Plan) -> str:
+    lines = ["| cell | step | status | reason | estimate |", "|---|---|---|---|---|"]
+    for p in plan.steps:
+        est = f"{p.estimate_s:.0f} s" if p.estimate_s is not None else ("?" if p.status == "compute" else "")
+        lines.append(f"| {p.cell or '-'} | {p.step} | {p.status} | {p.reason} | {est} |")
+    todo = plan.to_compute()
+    unknown = sum(p.estimate_s is None for p in todo)
+    lines.append("")
+    lines.append(f"{len(todo)} step executions to compute of {len(plan.steps)} calls; estimated "
+                 f"{plan.total_estimate() / 60:.1f} min from earlier runs"
+                 + (f" ({unknown} steps never ran here: no estimate)" if unknown else ""))
+    return "\n".join(lines)

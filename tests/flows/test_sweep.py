@@ -1,0 +1,226 @@
+"""Sweeps end to end through a real Prefect API server and an embedded MLflow store:
+fan-out, shared steps, resume after a failing step and after SIGKILL, plan, report, serve."""
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from collections import Counter
+from pathlib import Path
+
+import pandas as pd
+import pytest
+
+from configs.loader import ConfigError, load_sweep
+from flows import tracking
+from flows.caching import read_ledger
+
+pytestmark = pytest.mark.flow
+
+REPO = Path(__file__).resolve().parents[2]
+
+
+def write_sweep(tmp_path: Path, name: str, frameworks, seeds=(0,), ratios=(0.5,), extra: str = "") -> Path:
+    path = tmp_path / f"{name}.yaml"
+    path.write_text(f"sweep:\n  name: {name}\n  profile: smoke\n  frameworks: {list(frameworks)}\n"
+                    f"  ratios: {list(ratios)}\n  seeds: {list(seeds)}\n{extra}")
+    return path
+
+
+def runs_of(experiment: str) -> list:
+    c = tracking.client()
+    exp = c.get_experiment_by_name(experiment)
+    return c.search_runs([exp.experiment_id], max_results=1000) if exp else []
+
+
+def cell_scores(parent: str) -> dict[str, float]:
+    c = tracking.client()
+    exp = c.get_run(parent).info.experiment_id
+    kids = c.search_runs([exp], f"tags.mlflow.parentRunId = '{parent}'")
+    return {r.info.run_name: r.data.metrics["eval/pct_any"] for r in kids}
+
+
+def test_sweep_configs_load_and_reject_bad_cells(tmp_path):
+    sweep, cells = load_sweep("experiments/table1")
+    assert len(cells) == 21 and {c.framework for c in cells} == set(sweep.frameworks)
+    assert all(c.ratio == 0.5 for c in cells) and sorted({c.seed for c in cells}) == [0, 1, 2]
+    _, cells = load_sweep("ratio_sweep")  # a sweep is also found by its bare name
+    assert len(cells) == 2 * 7 * 3
+    bad = write_sweep(tmp_path, "bad", ["eps-lsr"], ratios=(0.5, 0.33))
+    with pytest.raises(ConfigError, match=r"(?s)cell eps-lsr ratio 0.33 seed 0: .*ratio: 0.33 is not one of"):
+        load_sweep(bad)
+    typo = write_sweep(tmp_path, "typo", ["eps-lsr", "acee-lsr"])
+    with pytest.raises(ConfigError, match="frameworks"):
+        load_sweep(typo)
+
+
+def test_sweep_resumes_after_a_failing_step(prefect_api, ace_home, tmp_path, monkeypatch):
+    from flows.sweep import SweepFailed, ace_sweep, plan_sweep
+
+    sweep, cells = load_sweep(write_sweep(tmp_path, "resume", ["eps-lsr", "c-lsr", "e-lsr"], extra="  max_concurrency: 2\n"))
+    plan = plan_sweep(sweep)
+    planned = Counter(p.step for p in plan.to_compute())
+
+    monkeypatch.setenv("ACE_FAIL_STEP", "explore_data")
+    with pytest.raises(SweepFailed, match=r"(?s)1 of 3 cells failed.*resume/e-lsr__T50__seed0: InjectedFailure"):
+        ace_sweep(sweep)
+    first = read_ledger()
+    executed_first = Counter(e["step"] for e in first)
+    assert executed_first["explore_data"] == 0 and executed_first["train_mm"] == 1  # shared by all three
+    exp = cells[0].mlflow.experiment
+    assert len(runs_of(exp)) == 4  # parent + 3 cells
+    parent = next(r for r in runs_of(exp) if r.info.run_name == "sweep__resume")
+    assert parent.info.status == "FAILED"
+
+    # The plan now says exactly what the resumed run will do, and why.
+    plan = plan_sweep(sweep)
+    todo = plan.to_compute()
+    assert {p.cell for p in todo} == {"resume/e-lsr__T50__seed0"}
+    assert [p.step for p in todo][:1] == ["explore_data"]
+    assert next(p for p in todo if p.step == "explore_data").reason == "did not finish last time (failed or interrupted)"
+    assert next(p for p in todo if p.step == "encode_latents").reason == "upstream recomputes"
+
+    monkeypatch.delenv("ACE_FAIL_STEP")
+    summary = ace_sweep(sweep)
+    resumed = Counter(e["step"] for e in read_ledger()[len(first):])
+    assert resumed == Counter(p.step for p in todo)  # what the plan said, nothing else
+    assert resumed["explore_data"] == 1 and resumed["train_mm"] == 0 and resumed["evaluate_roadmaps"] == 1
+    # every step the first plan listed ran exactly once over the two attempts
+    assert Counter(e["step"] for e in read_ledger()) == planned
+    assert summary["sweep/steps_executed"] == sum(resumed.values())
+    assert summary["sweep/steps_naive"] > summary["sweep/steps_executed"]
+    runs = runs_of(exp)
+    assert len(runs) == 4 and all(r.info.status == "FINISHED" for r in runs)
+    c = tracking.client()
+    for r in runs:
+        if r.info.run_name != "sweep__resume":
+            assert len(c.get_metric_history(r.info.run_id, "eval/pct_any")) == 1
+            assert r.data.tags["mlflow.parentRunId"] == parent.info.run_id
+            assert r.data.tags["ace.git_commit"] and r.data.tags["framework"] in ("eps-lsr", "c-lsr", "e-lsr")
+    # one point per attempt for the sweep's own counts
+    assert len(c.get_metric_history(parent.info.run_id, "sweep/steps_executed")) == 2
+
+    # The same numbers as an uninterrupted run (in a fresh home).
+    resumed_scores = cell_scores(parent.info.run_id)
+    monkeypatch.setenv("ACE_HOME", str(tmp_path / "fresh"))
+    fresh = ace_sweep(sweep)
+    assert cell_scores(fresh["mlflow_run_id"]) == resumed_scores
+
+    # The report's numbers are the aggregate of the child runs.
+    comp = pd.read_csv(fresh["report"]["csv"])
+    any_rows = comp[comp["key"] == "eval/pct_any"].set_index("framework")["mean"]
+    by_fw = {name.split("__")[0]: v for name, v in resumed_scores.items()}
+    assert any_rows.to_dict() == pytest.approx(by_fw)
+    assert "## Every number beside the published one" in Path(fresh["report"]["markdown"]).read_text()
+
+
+def test_concurrent_cells_execute_each_shared_step_once(prefect_api, ace_home, tmp_path):
+    from flows.sweep import ace_sweep
+
+    sweep, _ = load_sweep(write_sweep(tmp_path, "concurrent", ["eps-lsr", "c-lsr", "eb-lsr", "e-lsr"],
+                                      extra="  max_concurrency: 4\n"))
+    summary = ace_sweep(sweep)
+    ledger = read_ledger()
+    keys = [(e["step"], e["key"]) for e in ledger]
+    assert len(keys) == len(set(keys))  # no key executed twice, though four cells asked at once
+    steps = Counter(e["step"] for e in ledger)
+    assert steps["generate_dataset"] == 1 and steps["train_mm"] == 1 and steps["train_sm"] == 1
+    assert summary["sweep/steps_executed"] == len(ledger)
+    assert summary["sweep/steps_naive"] == summary["sweep/steps_executed"] + summary["sweep/steps_cached"]
+    m = tracking.client().get_run(summary["mlflow_run_id"]).data.metrics
+    assert m["sweep/steps_naive"] == summary["sweep/steps_naive"] and m["sweep/cells"] == 4
+    # A second pass is all cache: every cell reported as fully cached, nothing executed.
+    again = ace_sweep(sweep)
+    assert again["sweep/steps_executed"] == 0 and again["sweep/cells_cached"] == 4
+    assert len(read_ledger()) == len(ledger)
+
+
+def _env(ace_home: Path, api: str) -> dict:
+    return {**os.environ, "ACE_HOME": str(ace_home), "PREFECT_API_URL": api, "PYTHONUNBUFFERED": "1"}
+
+
+def test_sweep_killed_with_sigkill_resumes_without_duplicates(prefect_api, ace_home, tmp_path):
+    path = write_sweep(tmp_path, "killed", ["eps-lsr", "ab-lsr", "c-lsr"])
+    cmd = [sys.executable, "-m", "flows.cli", "run", str(path)]
+    proc = subprocess.Popen(cmd, env=_env(ace_home, prefect_api), cwd=REPO, stdout=subprocess.DEVNULL,
+                            stderr=subprocess.DEVNULL, start_new_session=True)
+    ledger = ace_home / "ledger.jsonl"
+    deadline = time.time() + 300
+    while time.time() < deadline and proc.poll() is None:  # kill once the first MM is trained
+        if ledger.exists() and any('"train_mm"' in line for line in ledger.read_text().splitlines()):
+            break
+        time.sleep(0.2)
+    assert proc.poll() is None, "the sweep finished before it could be killed"
+    os.killpg(proc.pid, signal.SIGKILL)
+    proc.wait()
+    before = read_ledger()
+    assert any(e["step"] == "train_mm" for e in before)
+
+    out = subprocess.run(cmd, env=_env(ace_home, prefect_api), cwd=REPO, capture_output=True, text=True, timeout=600)
+    assert out.returncode == 0, out.stderr[-3000:]
+    after = read_ledger()
+    keys = [(e["step"], e["key"]) for e in after]
+    assert len(keys) == len(set(keys))  # nothing finished before the kill ran again
+    assert Counter(e["step"] for e in after)["train_mm"] == 2  # T_o once, then the A_b set
+    runs = runs_of("ace-lsr-smoke")
+    assert len(runs) == 4 and all(r.info.status == "FINISHED" for r in runs)
+    summary = json.loads(out.stdout)
+    scores = cell_scores(summary["mlflow_run_id"])
+    c = tracking.client()
+    assert all(len(c.get_metric_history(r.info.run_id, "eval/pct_any")) == 1 for r in runs if "seed" in r.data.tags)
+
+    # Same numbers as an uninterrupted run of the same sweep.
+    fresh_home = tmp_path / "fresh"
+    fresh = subprocess.run(cmd, env=_env(fresh_home, prefect_api), cwd=REPO, capture_output=True, text=True,
+                           timeout=600)
+    assert fresh.returncode == 0, fresh.stderr[-3000:]
+    os.environ["ACE_HOME"], old = str(fresh_home), os.environ["ACE_HOME"]
+    try:
+        assert cell_scores(json.loads(fresh.stdout)["mlflow_run_id"]) == scores
+    finally:
+        os.environ["ACE_HOME"] = old
+
+
+def test_scheduled_sweep_runs_through_a_deployment(prefect_api, ace_home, tmp_path):
+    from prefect.deployments import run_deployment
+
+    from flows.sweep import ace_sweep
+
+    path = write_sweep(tmp_path, "nightly", ["eps-lsr"])
+    sweep, _ = load_sweep(path)
+    ace_sweep(sweep)  # everything cached before the scheduled run
+    env = {**_env(ace_home, prefect_api), "PREFECT_RUNNER_POLL_FREQUENCY": "1"}
+    serve = subprocess.Popen([sys.executable, "-m", "flows.cli", "serve", str(path), "--cron", "0 3 * * *",
+                              "--name", "nightly-test"], env=env, cwd=REPO, stdout=subprocess.DEVNULL,
+                             stderr=subprocess.DEVNULL, start_new_session=True)
+    try:
+        run = None
+        deadline = time.time() + 120
+        while run is None and time.time() < deadline:
+            try:
+                run = run_deployment("ace-sweep/nightly-test", timeout=0)
+            except Exception:  # noqa: BLE001 - the deployment appears once serve has started
+                time.sleep(1)
+        assert run is not None, "the deployment never appeared"
+        from prefect import get_client
+
+        deadline = time.time() + 240
+        state = None
+        while time.time() < deadline:
+            with get_client(sync_client=True) as client:
+                state = client.read_flow_run(run.id).state
+            if state.is_final():
+                break
+            time.sleep(1)
+        assert state is not None and state.is_completed(), state
+        runs = runs_of("ace-lsr-smoke")
+        parent = next(r for r in runs if r.info.run_name == "sweep__nightly")
+        hist = tracking.client().get_metric_history(parent.info.run_id, "sweep/steps_executed")
+        assert [p.value for p in hist] == [hist[0].value, 0.0]  # the scheduled run found everything cached
+        wall = tracking.client().get_metric_history(parent.info.run_id, "sweep/wall_seconds")[-1].value
+        assert wall < 30
+    finally:
+        os.killpg(serve.pid, signal.SIGTERM)
+        serve.wait(timeout=30)
