@@ -6,8 +6,8 @@ with that framework's components). Every step is cached on its inputs and code, 
 second framework that shares the same data, MM config and seed reuses the trained MM.
 """
 
-from __future__ import annotations
-
+# No ``from __future__ import annotations`` here: Prefect builds the flow's parameter model
+# from ace_run's signature (a deployment validates it), which needs real annotations.
 import logging
 from typing import Any
 

@@ -14,8 +14,8 @@
 - After the cells, the report (``flows/report.py``) is written and logged to the parent.
 """
 
-from __future__ import annotations
-
+# No ``from __future__ import annotations`` here: Prefect builds the deployment's parameter
+# model from ace_sweep's signature, which needs real (not string) annotations.
 import concurrent.futures
 import contextvars
 import logging

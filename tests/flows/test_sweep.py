@@ -192,9 +192,10 @@ def test_scheduled_sweep_runs_through_a_deployment(prefect_api, ace_home, tmp_pa
     sweep, _ = load_sweep(path)
     ace_sweep(sweep)  # everything cached before the scheduled run
     env = {**_env(ace_home, prefect_api), "PREFECT_RUNNER_POLL_FREQUENCY": "1"}
+    serve_log = open(tmp_path / "serve.log", "w")
     serve = subprocess.Popen([sys.executable, "-m", "flows.cli", "serve", str(path), "--cron", "0 3 * * *",
-                              "--name", "nightly-test"], env=env, cwd=REPO, stdout=subprocess.DEVNULL,
-                             stderr=subprocess.DEVNULL, start_new_session=True)
+                              "--name", "nightly-test"], env=env, cwd=REPO, stdout=serve_log,
+                             stderr=subprocess.STDOUT, start_new_session=True)
     try:
         run = None
         deadline = time.time() + 120
@@ -214,7 +215,7 @@ def test_scheduled_sweep_runs_through_a_deployment(prefect_api, ace_home, tmp_pa
             if state.is_final():
                 break
             time.sleep(1)
-        assert state is not None and state.is_completed(), state
+        assert state is not None and state.is_completed(), (tmp_path / "serve.log").read_text()[-4000:]
         runs = runs_of("ace-lsr-smoke")
         parent = next(r for r in runs if r.info.run_name == "sweep__nightly")
         hist = tracking.client().get_metric_history(parent.info.run_id, "sweep/steps_executed")
@@ -224,3 +225,4 @@ def test_scheduled_sweep_runs_through_a_deployment(prefect_api, ace_home, tmp_pa
     finally:
         os.killpg(serve.pid, signal.SIGTERM)
         serve.wait(timeout=30)
+        serve_log.close()
