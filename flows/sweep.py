@@ -207,3 +207,12 @@ def plan_markdown(plan: Plan) -> str:
                  f"{plan.total_estimate() / 60:.1f} min from earlier runs"
                  + (f" ({unknown} steps never ran here: no estimate)" if unknown else ""))
     return "\n".join(lines)
+
+
+@flow(name="ace-sweep-config", flow_run_name="{config}", log_prints=True)
+def ace_sweep_from_config(config: str, overrides: list[str] | None = None) -> dict[str, Any]:
+    """A sweep named by its config (``table1``, a path): what ``prefect.yaml``'s deployments run."""
+    from configs.loader import load_sweep
+
+    sweep, _ = load_sweep(config, overrides or [])
+    return ace_sweep(sweep)

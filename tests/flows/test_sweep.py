@@ -226,3 +226,24 @@ def test_scheduled_sweep_runs_through_a_deployment(prefect_api, ace_home, tmp_pa
         os.killpg(serve.pid, signal.SIGTERM)
         serve.wait(timeout=30)
         serve_log.close()
+
+
+def test_prefect_yaml_deployments_name_real_flows_and_sweeps():
+    import importlib
+
+    import yaml
+
+    doc = yaml.safe_load((REPO / "prefect.yaml").read_text())
+    assert doc["prefect-version"] == __import__("prefect").__version__
+    names = set()
+    for d in doc["deployments"]:
+        path, _, attr = d["entrypoint"].partition(":")
+        module = importlib.import_module(path.removesuffix(".py").replace("/", "."))
+        fl = getattr(module, attr)
+        assert fl.name == "ace-sweep-config"
+        sweep, cells = load_sweep(d["parameters"]["config"])  # every deployment's sweep loads
+        assert cells and d["work_pool"]["name"] == "ace-local"
+        for s in d.get("schedules", []):
+            assert len(s["cron"].split()) == 5 and s["timezone"]
+        names.add(d["name"])
+    assert {"table1-nightly", "ratio-sweep-weekly"} <= names
