@@ -106,6 +106,7 @@ def ace_sweep(sweep: SweepConfig) -> dict[str, Any]:
     n_workers, threads = concurrency(sweep, len(cells))
     logger.info("sweep %s: %d cells, %d at once, %d torch threads each; MLflow parent run %s", sweep.name,
                 len(cells), n_workers, threads, parent)
+    logger.info(plan_summary(plan_sweep(sweep)))  # tell the user what will recompute, and why
     progress = Progress(total=len(cells), rows={cell_label(sweep, c): "waiting" for c in cells})
     progress_id = create_progress_artifact(0.0, key=_artifact_key(sweep, "progress"),
                                            description=f"sweep {sweep.name}: share of cells finished")
@@ -193,6 +194,20 @@ def plan_sweep(sweep: SweepConfig) -> Plan:
             with cell_scope(label):
                 pipeline(cfg, run_id=child or f"(new MLflow run for {label})")
     return plan
+
+
+def plan_summary(plan: Plan) -> str:
+    """One paragraph: how many steps will compute, grouped by reason, with examples."""
+    todo = plan.to_compute()
+    if not todo:
+        return f"plan: all {len(plan.steps)} step calls are cached; nothing to compute"
+    by_reason: dict[str, list[str]] = {}
+    for p in todo:
+        by_reason.setdefault(p.reason, []).append(p.step)
+    parts = [f"{len(v)} {reason} ({', '.join(sorted(set(v))[:4])}{', ...' if len(set(v)) > 4 else ''})"
+             for reason, v in sorted(by_reason.items(), key=lambda kv: -len(kv[1]))]
+    return (f"plan: {len(todo)} of {len(plan.steps)} step calls will compute, about "
+            f"{plan.total_estimate() / 60:.1f} min from earlier runs: " + "; ".join(parts))
 
 
 def plan_markdown(plan: Plan) -> str:

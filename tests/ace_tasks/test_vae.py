@@ -9,7 +9,7 @@ from configs.schema import VAEConfig
 
 TINY = VAEConfig(base_channels=8, fc_dim=32, batch_size=8, max_epochs=12, min_epochs=12,
                  lr_schedule=((0, 3e-3),), beta_max=0.5, beta_max_epoch=4, beta_steps=2, dm_step=1.0,
-                 rec_reference_size=None, val_fraction=0.2)
+                 rec_reference_size=None, val_fraction=0.2, steps_reference_pairs=None)
 
 
 def tiny_pairs(n=32, size=16, seed=0):
