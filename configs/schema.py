@@ -8,6 +8,7 @@ YAML profiles in this folder hold values only; see :mod:`configs.loader`.
 from __future__ import annotations
 
 import math
+import typing
 from typing import Literal, NamedTuple
 
 from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
@@ -244,6 +245,7 @@ FRAMEWORKS: dict[str, Components] = {
     "ace-lsr": Components("ace", "ace", True),
 }
 Framework = Literal["eps-lsr", "ab-lsr", "a-lsr", "c-lsr", "eb-lsr", "e-lsr", "ace-lsr"]
+assert typing.get_args(Framework) == tuple(FRAMEWORKS)
 
 
 class MlflowConfig(_Model):
@@ -256,7 +258,7 @@ class ExperimentConfig(_Model):
     """Everything one run needs; the flow takes this model as its parameter."""
 
     name: str = Field("default", min_length=1, description="Profile name, shown in run names.")
-    framework: Literal["dataset"] | Framework = Field(
+    framework: Literal["dataset", "eps-lsr", "ab-lsr", "a-lsr", "c-lsr", "eb-lsr", "e-lsr", "ace-lsr"] = Field(
         "eps-lsr", description="What to run: only the dataset, or a framework of the paper's Table I."
     )
     ratio: float = Field(0.5, gt=0.0, le=1.0, description="Subsample ratio of T_100 to train on (0.5 = T_50).")

@@ -30,7 +30,8 @@ def test_overrides():
         ("nonsense", "must look like section.key=value"),
         ("sim.image_size=40", "sim.image_size: the MM needs a power of two >= 16, got 40"),
         ("ratio=0.25", "ratio: 0.25 is not one of dataset.ratios"),
-        ("framework=magic", "framework: Input should be 'dataset' or 'eps-lsr'"),
+        ("framework=magic", "framework: Input should be 'dataset', 'eps-lsr', 'ab-lsr', 'a-lsr', 'c-lsr', "
+                            "'eb-lsr', 'e-lsr' or 'ace-lsr'"),
     ],
 )
 def test_broken_config_names_the_key(override, message):

@@ -160,7 +160,7 @@ def test_seven_frameworks_run_end_to_end_and_share_steps(prefect_api, ace_home):
     table = report.table1_markdown(report.summarise(df, 0.5))
     assert len(table.splitlines()) == 2 + 7 and "[82.6 ± 4.0]" in table and "[49.6 ± 5.7]" in table
     ours = c.get_run(outs["ace-lsr"]["mlflow_run_id"]).data.metrics["eval/pct_any"]
-    assert f"| ace-lsr | " in table and f"{ours:.1f} (n=1) [82.6" in table
+    assert "| ace-lsr | " in table and f"{ours:.1f} (n=1) [82.6" in table
 
     # And a second pass over all seven computes nothing.
     before = len(read_ledger())

@@ -59,7 +59,8 @@ def test_sweep_configs_load_and_reject_bad_cells(tmp_path):
 def test_sweep_resumes_after_a_failing_step(prefect_api, ace_home, tmp_path, monkeypatch):
     from flows.sweep import SweepFailed, ace_sweep, plan_sweep
 
-    sweep, cells = load_sweep(write_sweep(tmp_path, "resume", ["eps-lsr", "c-lsr", "e-lsr"], extra="  max_concurrency: 2\n"))
+    path = write_sweep(tmp_path, "resume", ["eps-lsr", "c-lsr", "e-lsr"], extra="  max_concurrency: 2\n")
+    sweep, cells = load_sweep(path)
     plan = plan_sweep(sweep)
     planned = Counter(p.step for p in plan.to_compute())
 
@@ -79,8 +80,9 @@ def test_sweep_resumes_after_a_failing_step(prefect_api, ace_home, tmp_path, mon
     todo = plan.to_compute()
     assert {p.cell for p in todo} == {"resume/e-lsr__T50__seed0"}
     assert [p.step for p in todo][:1] == ["explore_data"]
-    assert next(p for p in todo if p.step == "explore_data").reason == "did not finish last time (failed or interrupted)"
-    assert next(p for p in todo if p.step == "encode_latents").reason == "upstream recomputes"
+    reasons = {p.step: p.reason for p in todo}
+    assert reasons["explore_data"] == "did not finish last time (failed or interrupted)"
+    assert reasons["encode_latents"] == "upstream recomputes"
 
     monkeypatch.delenv("ACE_FAIL_STEP")
     summary = ace_sweep(sweep)
