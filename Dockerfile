@@ -1,0 +1,28 @@
+# The project image: Prefect's base image (the same Prefect as pyproject.toml) plus a CPU
+# build of torch and this project. Workers and the deploy job run it.
+#
+#   docker build -t ace-lsr:dev .
+#   docker build -t ace-lsr:gpu --build-arg TORCH_INDEX=https://download.pytorch.org/whl/cu128 .
+#
+# The GPU variant needs a CUDA build of torch 2.13.0 from that index and, at run time, the
+# NVIDIA container toolkit (`gpus: all` on the worker service); the code uses the GPU when
+# torch sees one.
+FROM prefecthq/prefect:3.9.4-python3.11
+
+ARG TORCH_INDEX=https://download.pytorch.org/whl/cpu
+RUN pip install --no-cache-dir "torch==2.13.0" --index-url "${TORCH_INDEX}"
+
+WORKDIR /app
+COPY pyproject.toml README.md ./
+COPY sim ./sim
+COPY ace_tasks ./ace_tasks
+COPY configs ./configs
+COPY flows ./flows
+COPY prefect.yaml ./
+RUN pip install --no-cache-dir -e .
+
+ENV ACE_HOME=/data/ace \
+    PREFECT_RESULTS_LOCAL_STORAGE_PATH=/data/ace/prefect-results \
+    ACE_PROJECT_DIR=/app \
+    MLFLOW_DISABLE_TELEMETRY=true \
+    DO_NOT_TRACK=1

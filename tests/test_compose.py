@@ -1,0 +1,68 @@
+"""The compose file and the Dockerfile agree with the project (no docker engine here: parsed, not run)."""
+
+import re
+from pathlib import Path
+
+import yaml
+
+REPO = Path(__file__).resolve().parents[1]
+
+
+def compose() -> dict:
+    return yaml.safe_load((REPO / "docker-compose.yml").read_text())
+
+
+def test_services_volumes_and_health_checks():
+    doc = compose()
+    services = doc["services"]
+    assert {"postgres", "prefect-server", "mlflow", "deploy", "worker"} <= set(services)
+    for name, svc in services.items():
+        if name != "deploy":  # a one-shot job
+            assert "healthcheck" in svc, f"{name} has no health check"
+        image = svc["image"]
+        assert ":" in image and not image.endswith(":latest"), f"{name}: image {image} is not pinned"
+    for name, svc in services.items():
+        for vol in svc.get("volumes", []):
+            src = vol.split(":")[0]
+            assert src.startswith("./") or src in doc["volumes"], f"{name}: volume {src} is not declared"
+    assert services["worker"]["depends_on"]["deploy"]["condition"] == "service_completed_successfully"
+
+
+def test_pinned_versions_match_the_installed_packages():
+    import mlflow
+    import prefect
+
+    services = compose()["services"]
+    assert services["prefect-server"]["image"] == f"prefecthq/prefect:{prefect.__version__}-python3.11"
+    assert services["mlflow"]["image"] == f"ghcr.io/mlflow/mlflow:v{mlflow.__version__}-full"
+    dockerfile = (REPO / "Dockerfile").read_text()
+    assert f"FROM prefecthq/prefect:{prefect.__version__}-python3.11" in dockerfile
+    assert '"torch==2.13.0"' in dockerfile
+
+
+def test_mlflow_server_allows_its_service_name_and_serves_artifacts():
+    cmd = compose()["services"]["mlflow"]["command"]
+    hosts = re.search(r'--allowed-hosts "([^"]+)"', cmd).group(1).split(",")
+    assert "mlflow:5000" in hosts and "localhost:5000" in hosts
+    assert "--serve-artifacts" in cmd and "--artifacts-destination /mlartifacts" in cmd
+    assert "postgresql+psycopg2://" in cmd
+
+
+def test_databases_exist_and_the_workers_get_the_documented_settings():
+    services = compose()["services"]
+    init = (REPO / "docker" / "postgres-init.sql").read_text()
+    prefect_db = services["prefect-server"]["environment"]["PREFECT_SERVER_DATABASE_CONNECTION_URL"].rsplit("/", 1)[1]
+    mlflow_db = re.search(r"postgresql\+psycopg2://\S+/(\w+)", services["mlflow"]["command"]).group(1)
+    for db in (prefect_db, mlflow_db):
+        assert f"CREATE DATABASE {db};" in init
+    env = services["worker"]["environment"]
+    # the variables flows/settings.py reads, pointing at the services of this file
+    assert env["PREFECT_API_URL"] == "http://prefect-server:4200/api"
+    assert env["MLFLOW_TRACKING_URI"] == "http://mlflow:5000"
+    assert env["PREFECT_RESULTS_LOCAL_STORAGE_PATH"].startswith(env["ACE_HOME"])
+    mounts = [v.split(":")[1] for v in services["worker"]["volumes"]]
+    assert any(env["ACE_HOME"].startswith(m) for m in mounts)  # the shared store is on a volume
+    settings_src = (REPO / "flows" / "settings.py").read_text()
+    for var in ("ACE_HOME", "MLFLOW_TRACKING_URI", "PREFECT_API_URL", "PREFECT_RESULTS_LOCAL_STORAGE_PATH"):
+        assert var in settings_src
+    assert services["deploy"]["environment"] == env
