@@ -8,7 +8,9 @@ second framework that shares the same data, MM config and seed reuses the traine
 
 # No ``from __future__ import annotations`` here: Prefect builds the flow's parameter model
 # from ace_run's signature (a deployment validates it), which needs real annotations.
+import contextlib
 import logging
+import os
 from typing import Any
 
 import yaml
@@ -18,7 +20,7 @@ from ace_tasks.datasets import subsample_name
 from configs.schema import FRAMEWORKS, ExperimentConfig
 from flows import tasks, tracking
 from flows.artifacts import ArtifactStore
-from flows.caching import active_plan
+from flows.caching import active_plan, cell_scope
 
 
 def run_name(cfg: ExperimentConfig) -> str:
@@ -71,14 +73,21 @@ def open_run(cfg: ExperimentConfig, parent_run_id: str | None = None) -> str:
 
 
 @flow(name="ace-run", flow_run_name="{config.name}-{config.framework}", log_prints=True)
-def ace_run(config: ExperimentConfig, parent_run_id: str | None = None) -> dict[str, Any]:
-    """Run one configured experiment and return a summary (MLflow run id, artifacts)."""
+def ace_run(config: ExperimentConfig, parent_run_id: str | None = None, cell: str | None = None) -> dict[str, Any]:
+    """Run one configured experiment and return a summary (MLflow run id, artifacts).
+
+    ``parent_run_id`` and ``cell`` are set by a sweep: the MLflow parent run and the cell's
+    label (its steps are counted and explained under it, also on a stack worker).
+    """
     logger = get_run_logger()
     run_id = open_run(config, parent_run_id)
     logger.info("MLflow run %s at %s", run_id, tracking.client().tracking_uri)
+    if worker := os.environ.get("ACE_WORKER_NAME"):
+        tracking.set_tags(run_id, {"ace.worker": worker})
     ok = False
     try:
-        summary = pipeline(config, run_id)
+        with cell_scope(cell) if cell else contextlib.nullcontext():
+            summary = pipeline(config, run_id)
         ok = True
     finally:
         tracking.finish_run(run_id, ok)

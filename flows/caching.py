@@ -16,7 +16,8 @@ corrupt, the key moves to a new generation, so Prefect misses and the step recom
 instead of handing out a dangling reference.
 
 Every real execution (not a cache hit) appends one line to ``settings.ledger_path()``:
-the step's name, key and duration. Tests use it to prove what ran; sweeps use it to
+the step's name, key, duration and cell; every call one line to
+``settings.calls_ledger_path()``. Tests use it to prove what ran; sweeps use it to
 count executed steps against the naive count and to estimate times.
 
 Concurrency: a call holds a file lock on its key (``results_dir()/ace-locks``), so when
@@ -88,44 +89,15 @@ def current_cell() -> str | None:
     return getattr(_local, "cell", None)
 
 
-@dataclass
-class Tally:
-    """Step calls and executions seen while active, overall and per cell."""
-
-    calls: Counter = field(default_factory=Counter)
-    executed: Counter = field(default_factory=Counter)
-    cells: dict[str, Counter] = field(default_factory=dict)
-    _lock: threading.Lock = field(default_factory=threading.Lock, repr=False)
-
-    def note(self, step_name: str, executed: bool) -> None:
-        with self._lock:
-            (self.executed if executed else self.calls)[step_name] += 1
-            cell = current_cell()
-            if cell is not None:
-                c = self.cells.setdefault(cell, Counter())
-                c["executed" if executed else "calls"] += 1
-
-
-_tallies: list[Tally] = []
-_tallies_lock = threading.Lock()
-
-
-@contextlib.contextmanager
-def counting() -> Iterator[Tally]:
-    """Count every step call and execution in this process while the block runs."""
-    tally = Tally()
-    with _tallies_lock:
-        _tallies.append(tally)
-    try:
-        yield tally
-    finally:
-        with _tallies_lock:
-            _tallies.remove(tally)
-
-
-def _notify(step_name: str, executed: bool) -> None:
-    for t in list(_tallies):
-        t.note(step_name, executed)
+def step_counts(cells: set[str], since: float) -> dict[str, Counter]:
+    """Calls and executions per cell since a time, from the two ledgers (every process writes them,
+    so this counts what process workers did too): {cell: Counter(calls=..., executed=...)}."""
+    out: dict[str, Counter] = {c: Counter() for c in cells}
+    for kind, entries in (("calls", read_ledger(settings.calls_ledger_path())), ("executed", read_ledger())):
+        for e in entries:
+            if e.get("cell") in out and e["at"] >= since:
+                out[e["cell"]][kind] += 1
+    return out
 
 
 @contextlib.contextmanager
@@ -353,7 +325,6 @@ class Step:
         index = self._read_index(base)
         self._write_index(base, index["generation"] if index else 0, collect_refs(result), result)
         record_execution(self.name, base, seconds)
-        _notify(self.name, executed=True)
         return result
 
     def _task(self):
@@ -385,7 +356,8 @@ class Step:
         if plan is not None:
             return self._plan(plan, self.bind(*args, **kwargs))
         base = self.base_key(self.bind(*args, **kwargs))
-        _notify(self.name, executed=False)
+        _append(settings.calls_ledger_path(), {"step": self.name, "key": base, "cell": current_cell(),
+                                               "at": time.time()})
         self._remember(base, self.bind(*args, **kwargs))
         with _key_lock(f"{self.name}-{base}"):  # one execution of a key at a time, everywhere
             return self._task()(*args, **kwargs)
@@ -480,18 +452,22 @@ def scratch_path(kind: str, **inputs: Any) -> Path:
 # --- the execution ledger -------------------------------------------------------------
 
 
-def record_execution(step_name: str, key: str, seconds: float) -> None:
-    line = json.dumps({"step": step_name, "key": key, "seconds": round(seconds, 3), "at": time.time()})
-    path = settings.ledger_path()
+def _append(path: Path, entry: dict) -> None:
+    """Append one JSON line (one write of a short line: whole lines even with several processes)."""
     path.parent.mkdir(parents=True, exist_ok=True)
     with _ledger_lock, open(path, "a") as f:
-        f.write(line + "\n")
+        f.write(json.dumps(entry) + "\n")
 
 
-def read_ledger() -> list[dict]:
-    """Every recorded execution, oldest first."""
+def record_execution(step_name: str, key: str, seconds: float) -> None:
+    _append(settings.ledger_path(), {"step": step_name, "key": key, "seconds": round(seconds, 3),
+                                     "at": time.time(), "cell": current_cell()})
+
+
+def read_ledger(path: Path | None = None) -> list[dict]:
+    """Every recorded execution (or, given ``settings.calls_ledger_path()``, every call), oldest first."""
     try:
-        lines = settings.ledger_path().read_text().splitlines()
+        lines = (path or settings.ledger_path()).read_text().splitlines()
     except FileNotFoundError:
         return []
     return [json.loads(line) for line in lines if line.strip()]

@@ -109,6 +109,28 @@ def cmd_serve(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_stack(args: argparse.Namespace) -> int:
+    from flows import stack
+
+    if args.action == "up":
+        state = stack.up(args.workers)
+        print(f"stack up in {state.get('startup_seconds', 0)} s; logs in {stack.stack_dir() / 'logs'}",
+              file=sys.stderr)
+        print("\n".join(f"export {k}={v}" for k, v in stack.client_env(state).items()))
+    elif args.action == "down":
+        stack.down()
+        print("stack stopped", file=sys.stderr)
+    elif args.action == "env":
+        state = stack.read_state()
+        if state is None:
+            print("no stack is running (ace stack up)", file=sys.stderr)
+            return 1
+        print("\n".join(f"export {k}={v}" for k, v in stack.client_env(state).items()))
+    else:
+        print(json.dumps(stack.status(), indent=1))
+    return 0
+
+
 def cmd_dataset(args: argparse.Namespace) -> int:
     cfg = _load(args)
     from ace_tasks import datasets, plots
@@ -219,6 +241,11 @@ def build_parser() -> argparse.ArgumentParser:
     rep.add_argument("--profile", default=None, help="only runs of this profile (e.g. default)")
     rep.add_argument("--csv", help="also write the per-run values to this CSV file")
     rep.set_defaults(func=cmd_report)
+
+    st = sub.add_parser("stack", help="the scale-out stack natively: PostgreSQL, Prefect, MLflow, workers")
+    st.add_argument("action", choices=["up", "down", "status", "env"])
+    st.add_argument("--workers", type=int, default=2, help="process workers to start (up)")
+    st.set_defaults(func=cmd_stack)
 
     info = sub.add_parser("info", help="show where local state lives and the available profiles")
     info.set_defaults(func=cmd_info)

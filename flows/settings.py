@@ -50,6 +50,10 @@ def ledger_path() -> Path:
     return ace_home() / "ledger.jsonl"
 
 
+def calls_ledger_path() -> Path:
+    return ace_home() / "calls.jsonl"
+
+
 def tracking_uri() -> str:
     """The MLflow tracking URI: ``MLFLOW_TRACKING_URI``, else the embedded SQLite store."""
     if env := os.environ.get("MLFLOW_TRACKING_URI"):
@@ -67,6 +71,8 @@ def configure_environment() -> None:
         "PREFECT_SERVER_EPHEMERAL_STARTUP_TIMEOUT_SECONDS": EPHEMERAL_STARTUP_TIMEOUT_S,
         "PREFECT_SERVER_ANALYTICS_ENABLED": "false",
         "MLFLOW_DISABLE_TELEMETRY": "true",
+        # against an MLflow server, MLflow writes "View run ..." links to stdout: keep stdout for results
+        "MLFLOW_SUPPRESS_PRINTING_URL_TO_STDOUT": "true",
     }
     if "PREFECT_API_URL" not in os.environ:
         defaults["PREFECT_HOME"] = str(ace_home() / "prefect")

@@ -33,7 +33,7 @@ from configs.loader import expand
 from configs.schema import ExperimentConfig, SweepConfig
 from flows import report, tracking
 from flows.ace_flow import ace_run, pipeline, run_key, run_name
-from flows.caching import Plan, cell_scope, counting, planning
+from flows.caching import Plan, cell_scope, planning, step_counts
 
 log = logging.getLogger(__name__)
 
@@ -103,7 +103,10 @@ def ace_sweep(sweep: SweepConfig) -> dict[str, Any]:
     logger = get_run_logger()
     cells = expand(sweep)
     parent = open_parent(sweep, cells)
+    dispatch = os.environ.get("ACE_DISPATCH", "local")
     n_workers, threads = concurrency(sweep, len(cells))
+    if dispatch == "deployment":  # the workers do the work; keep them all busy
+        n_workers, threads = len(cells), 1
     logger.info("sweep %s: %d cells, %d at once, %d torch threads each; MLflow parent run %s", sweep.name,
                 len(cells), n_workers, threads, parent)
     logger.info(plan_summary(plan_sweep(sweep)))  # tell the user what will recompute, and why
@@ -122,10 +125,13 @@ def ace_sweep(sweep: SweepConfig) -> dict[str, Any]:
         with progress._lock:
             progress.running += 1
             progress.rows[label] = "running"
+        if dispatch == "deployment":  # a flow run on the work pool (ace stack): any worker may take it
+            return run_on_worker(cfg, parent, label)
         with cell_scope(label):
-            return ace_run.with_options(flow_run_name=label.replace("/", "-"))(cfg, parent_run_id=parent)
+            return ace_run.with_options(flow_run_name=label.replace("/", "-"))(cfg, parent_run_id=parent, cell=label)
 
-    with counting() as tally, concurrent.futures.ThreadPoolExecutor(n_workers, thread_name_prefix="cell") as pool:
+    labels = {cell_label(sweep, c) for c in cells}
+    with concurrent.futures.ThreadPoolExecutor(n_workers, thread_name_prefix="cell") as pool:
         futures = {pool.submit(contextvars.copy_context().run, run_cell, cfg): cfg for cfg in cells}
         for fut in concurrent.futures.as_completed(futures):
             cfg = futures[fut]
@@ -134,7 +140,7 @@ def ace_sweep(sweep: SweepConfig) -> dict[str, Any]:
                 progress.running -= 1
                 try:
                     results[label] = fut.result()
-                    cached = tally.cells.get(label, {}).get("executed", 0) == 0
+                    cached = step_counts({label}, started)[label]["executed"] == 0
                     progress.cached += cached
                     progress.done += not cached
                     progress.rows[label] = "cached" if cached else "done"
@@ -146,7 +152,8 @@ def ace_sweep(sweep: SweepConfig) -> dict[str, Any]:
                 finished = progress.done + progress.cached + progress.failed
             logger.info(progress.line())
             update_progress_artifact(progress_id, 100.0 * finished / len(cells))
-    naive, executed = sum(tally.calls.values()), sum(tally.executed.values())
+    counts = step_counts(labels, started).values()
+    naive, executed = sum(c["calls"] for c in counts), sum(c["executed"] for c in counts)
     metrics = {"sweep/cells": len(cells), "sweep/cells_failed": len(failures), "sweep/cells_cached": progress.cached,
                "sweep/steps_naive": naive, "sweep/steps_executed": executed, "sweep/steps_cached": naive - executed,
                "sweep/wall_seconds": round(time.time() - started, 2)}
@@ -164,6 +171,24 @@ def ace_sweep(sweep: SweepConfig) -> dict[str, Any]:
         raise SweepFailed(f"sweep {sweep.name}: {len(failures)} of {len(cells)} cells failed "
                           f"(the others finished; run the same command again to resume):\n{lines}")
     return summary
+
+
+class CellFailed(RuntimeError):
+    """A cell's flow run on a worker did not complete."""
+
+
+def run_on_worker(cfg: ExperimentConfig, parent: str, label: str) -> dict:
+    """Run one cell as a flow run of the ``ace-run/cell`` deployment and wait for it."""
+    from prefect.deployments import run_deployment
+
+    from flows.stack import CELL_DEPLOYMENT
+
+    fr = run_deployment(CELL_DEPLOYMENT, parameters={"config": cfg.model_dump(mode="json"), "parent_run_id": parent,
+                                                     "cell": label},
+                        flow_run_name=label.replace("/", "-"), timeout=None, as_subflow=True)
+    if not fr.state.is_completed():
+        raise CellFailed(f"flow run {fr.name} ended {fr.state.type.value}: {fr.state.message}")
+    return {"flow_run_id": str(fr.id)}
 
 
 def _attempt(run_id: str) -> int:

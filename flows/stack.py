@@ -1,0 +1,325 @@
+"""The scale-out stack without docker: ``ace stack up`` / ``down`` / ``status`` / ``env``.
+
+The same services as ``docker-compose.yml``, started natively on one machine:
+
+- a private PostgreSQL cluster (Debian's PostgreSQL programs; as ``postgres`` when we are
+  root, since the server refuses to run as root) with databases ``prefect`` and ``mlflow``;
+- the Prefect server on it;
+- the MLflow tracking server on it, serving the artifacts itself;
+- a process work pool ``ace-local``, the ``ace-run/cell`` deployment (one sweep cell per
+  flow run) and the sweep deployments, and N process workers (one flow run at a time
+  each, torch threads split between them).
+
+Clients switch to the stack through the environment only (``ace stack env`` prints it):
+``PREFECT_API_URL``, ``MLFLOW_TRACKING_URI``, ``ACE_HOME`` (the shared artifact store and
+task results) and ``ACE_DISPATCH=deployment`` (a sweep sends each cell to the work pool).
+State and logs live in ``$ACE_HOME/stack/``.
+"""
+
+from __future__ import annotations
+
+import glob
+import hashlib
+import json
+import os
+import shutil
+import signal
+import socket
+import subprocess
+import sys
+import tempfile
+import time
+import urllib.request
+from pathlib import Path
+
+from flows import settings
+
+REPO = Path(__file__).resolve().parent.parent
+POOL = "ace-local"
+CELL_DEPLOYMENT = "ace-run/cell"
+
+
+class StackError(RuntimeError):
+    """A service of the stack did not start; the message says which and where its log is."""
+
+
+def stack_dir() -> Path:
+    return settings.ace_home() / "stack"
+
+
+def _state_path() -> Path:
+    return stack_dir() / "state.json"
+
+
+def read_state() -> dict | None:
+    try:
+        return json.loads(_state_path().read_text())
+    except (FileNotFoundError, json.JSONDecodeError):
+        return None
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def _wait_http(url: str, what: str, proc: subprocess.Popen | None, log: Path, timeout: float) -> None:
+    deadline = time.time() + timeout
+    while time.time() < deadline:
+        if proc is not None and proc.poll() is not None:
+            raise StackError(f"{what} exited with code {proc.returncode}; see {log}")
+        try:
+            with urllib.request.urlopen(url, timeout=3) as r:
+                if r.status == 200:
+                    return
+        except OSError:
+            pass
+        time.sleep(0.5)
+    raise StackError(f"{what} not healthy at {url} after {timeout:.0f} s; see {log}")
+
+
+# --- PostgreSQL ------------------------------------------------------------------------
+
+
+def _pg_bin() -> Path:
+    found = sorted(glob.glob("/usr/lib/postgresql/*/bin/initdb"))
+    if not found and shutil.which("initdb"):
+        return Path(shutil.which("initdb")).parent
+    if not found:
+        raise StackError("PostgreSQL server programs not found (Debian: apt-get install postgresql)")
+    return Path(found[-1]).parent
+
+
+def _as_root() -> bool:
+    return os.geteuid() == 0
+
+
+def _pg_dir() -> Path:
+    """The cluster's folder. As root, one the ``postgres`` user can reach (not under /root or a 0700 tmp)."""
+    if not _as_root():
+        return stack_dir() / "pg"
+    key = hashlib.sha256(str(stack_dir().resolve()).encode()).hexdigest()[:12]
+    return Path(tempfile.gettempdir()) / f"ace-stack-pg-{key}"
+
+
+def _pg(cmd: list[str], **kw) -> subprocess.CompletedProcess:
+    if _as_root():
+        cmd = ["runuser", "-u", "postgres", "--", *cmd]
+    return subprocess.run(cmd, capture_output=True, text=True, **kw)
+
+
+def _start_postgres(port: int) -> dict:
+    bindir, pgdir = _pg_bin(), _pg_dir()
+    data, sock, log = pgdir / "data", pgdir / "sock", pgdir / "postgres.log"
+    if not (data / "PG_VERSION").exists():
+        pgdir.mkdir(parents=True, exist_ok=True)
+        sock.mkdir(exist_ok=True)
+        if _as_root():
+            shutil.chown(pgdir, "postgres", "postgres")
+            shutil.chown(sock, "postgres", "postgres")
+        out = _pg([str(bindir / "initdb"), "-D", str(data), "-U", "postgres", "--auth=trust", "-E", "UTF8"])
+        if out.returncode:
+            raise StackError(f"initdb failed: {out.stderr.strip()}")
+    opts = f"-p {port} -k {sock} -c listen_addresses=127.0.0.1"
+    out = _pg([str(bindir / "pg_ctl"), "-D", str(data), "-l", str(log), "-o", opts, "-w", "-t", "60", "start"])
+    if out.returncode:
+        raise StackError(f"PostgreSQL did not start: {out.stderr.strip() or out.stdout.strip()}; see {log}")
+    for db in ("prefect", "mlflow"):
+        exists = _pg([str(bindir / "psql"), "-h", "127.0.0.1", "-p", str(port), "-U", "postgres", "-tAc",
+                      f"SELECT 1 FROM pg_database WHERE datname = '{db}'"])
+        if exists.stdout.strip() != "1":
+            made = _pg([str(bindir / "createdb"), "-h", "127.0.0.1", "-p", str(port), "-U", "postgres", db])
+            if made.returncode:
+                raise StackError(f"createdb {db} failed: {made.stderr.strip()}")
+    return {"port": port, "dir": str(pgdir), "bin": str(bindir)}
+
+
+def _stop_postgres(pg: dict) -> None:
+    _pg([str(Path(pg["bin"]) / "pg_ctl"), "-D", str(Path(pg["dir"]) / "data"), "-m", "fast", "-w", "stop"])
+
+
+# --- the services ----------------------------------------------------------------------
+
+
+def _spawn(name: str, cmd: list[str], env: dict) -> tuple[subprocess.Popen, Path]:
+    logs = stack_dir() / "logs"
+    logs.mkdir(parents=True, exist_ok=True)
+    log = logs / f"{name}.log"
+    proc = subprocess.Popen(cmd, env=env, stdout=open(log, "w"), stderr=subprocess.STDOUT, cwd=REPO,
+                            start_new_session=True)
+    return proc, log
+
+
+def client_env(state: dict) -> dict[str, str]:
+    """The settings that point this project's code at the stack (what ``ace stack env`` prints)."""
+    return {
+        "PREFECT_API_URL": f"http://127.0.0.1:{state['prefect']['port']}/api",
+        "MLFLOW_TRACKING_URI": f"http://127.0.0.1:{state['mlflow']['port']}",
+        "ACE_HOME": str(settings.ace_home()),
+        "PREFECT_RESULTS_LOCAL_STORAGE_PATH": str(settings.results_dir()),
+        "ACE_DISPATCH": "deployment",
+    }
+
+
+def _base_env() -> dict[str, str]:
+    env = {k: v for k, v in os.environ.items() if not k.startswith(("PREFECT_", "MLFLOW_"))}
+    env.update(PREFECT_SERVER_ANALYTICS_ENABLED="false", DO_NOT_TRACK="1", MLFLOW_DISABLE_TELEMETRY="true",
+               PYTHONUNBUFFERED="1")
+    return env
+
+
+def up(n_workers: int = 2) -> dict:
+    """Start every service (or report the running stack); returns the state."""
+    if (state := read_state()) is not None and all(_alive(p) for p in _pids(state)):
+        return state
+    stack_dir().mkdir(parents=True, exist_ok=True)
+    started = time.time()
+    state: dict = {"workers": []}
+    try:
+        state["pg"] = _start_postgres(_free_port())
+        pg_url = f"postgres@127.0.0.1:{state['pg']['port']}"
+        _write_state(state)
+
+        port = _free_port()
+        env = {**_base_env(), "PREFECT_HOME": str(stack_dir() / "prefect-server"),
+               "PREFECT_SERVER_DATABASE_CONNECTION_URL": f"postgresql+asyncpg://{pg_url}/prefect"}
+        proc, log = _spawn("prefect-server", [sys.executable, "-m", "prefect", "server", "start", "--host",
+                                              "127.0.0.1", "--port", str(port)], env)
+        state["prefect"] = {"port": port, "pid": proc.pid}
+        _write_state(state)
+        _wait_http(f"http://127.0.0.1:{port}/api/health", "the Prefect server", proc, log, 180)
+
+        port = _free_port()
+        artifacts = stack_dir() / "mlartifacts"
+        artifacts.mkdir(parents=True, exist_ok=True)
+        env = {**_base_env(), "MLFLOW_SERVER_ENABLE_JOB_EXECUTION": "false"}
+        proc, log = _spawn("mlflow", [sys.executable, "-m", "mlflow", "server", "--host", "127.0.0.1", "--port",
+                                      str(port), "--workers", "1", "--backend-store-uri",
+                                      f"postgresql+psycopg2://{pg_url}/mlflow", "--serve-artifacts",
+                                      "--artifacts-destination", str(artifacts)], env)
+        state["mlflow"] = {"port": port, "pid": proc.pid}
+        _write_state(state)
+        _wait_http(f"http://127.0.0.1:{port}/health", "the MLflow server", proc, log, 180)
+
+        cenv = {**_base_env(), **client_env(state), "ACE_PROJECT_DIR": str(REPO)}
+        deploy = subprocess.run([sys.executable, "-m", "flows.stack", "_deploy"], env=cenv, cwd=REPO,
+                                capture_output=True, text=True, timeout=300)
+        if deploy.returncode:
+            raise StackError(f"applying the deployments failed:\n{deploy.stderr[-3000:]}")
+        threads = max(1, (os.cpu_count() or 1) // max(1, n_workers))
+        for i in range(n_workers):
+            name = f"ace-worker-{i + 1}"
+            wenv = {**cenv, "ACE_WORKER_NAME": name, "OMP_NUM_THREADS": str(threads),
+                    "PREFECT_WORKER_QUERY_SECONDS": "2", "PREFECT_WORKER_PREFETCH_SECONDS": "2"}
+            proc, _ = _spawn(name, [sys.executable, "-m", "prefect", "worker", "start", "--pool", POOL, "--type",
+                                    "process", "--name", name, "--limit", "1"], wenv)
+            state["workers"].append({"name": name, "pid": proc.pid})
+        _write_state(state)
+        state["startup_seconds"] = round(time.time() - started, 1)
+        _write_state(state)
+        return state
+    except BaseException:
+        down()
+        raise
+
+
+def _deploy() -> None:
+    """Create the work pool and apply the deployments (run by ``up`` against the stack's API)."""
+    from prefect.client.orchestration import get_client
+    from prefect.client.schemas.actions import WorkPoolCreate
+    from prefect.exceptions import ObjectAlreadyExists
+
+    from flows.ace_flow import ace_run
+    from flows.sweep import ace_sweep_from_config
+
+    with get_client(sync_client=True) as client:
+        try:
+            client.create_work_pool(WorkPoolCreate(name=POOL, type="process"))
+        except ObjectAlreadyExists:
+            pass
+    for fl, name, entry in ((ace_run, "cell", "flows/ace_flow.py:ace_run"),
+                            (ace_sweep_from_config, "sweep", "flows/sweep.py:ace_sweep_from_config")):
+        fl.from_source(source=str(REPO), entrypoint=entry).deploy(name=name, work_pool_name=POOL, build=False,
+                                                                 push=False, print_next_steps=False)
+
+
+def _write_state(state: dict) -> None:
+    _state_path().parent.mkdir(parents=True, exist_ok=True)
+    _state_path().write_text(json.dumps(state, indent=1))
+
+
+def _pids(state: dict) -> list[int]:
+    return [s["pid"] for s in (state.get("prefect"), state.get("mlflow"), *state.get("workers", [])) if s]
+
+
+def _alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except OSError:
+        return False
+    return True
+
+
+def _kill(pid: int, timeout: float = 20) -> None:
+    try:
+        os.killpg(pid, signal.SIGTERM)
+    except OSError:
+        return
+    deadline = time.time() + timeout
+    while time.time() < deadline and _alive(pid):
+        try:
+            os.waitpid(pid, os.WNOHANG)
+        except ChildProcessError:
+            pass
+        time.sleep(0.2)
+    if _alive(pid):
+        try:
+            os.killpg(pid, signal.SIGKILL)
+        except OSError:
+            pass
+
+
+def stop_worker(name: str, hard: bool = False) -> None:
+    """Stop one worker (``hard``: SIGKILL its process group, flow runs included)."""
+    state = read_state() or {}
+    for w in state.get("workers", []):
+        if w["name"] == name:
+            if hard:
+                try:
+                    os.killpg(w["pid"], signal.SIGKILL)
+                except OSError:
+                    pass
+            else:
+                _kill(w["pid"])
+
+
+def down() -> None:
+    """Stop every service of the stack (workers first, PostgreSQL last)."""
+    state = read_state()
+    if state is None:
+        return
+    for w in state.get("workers", []):
+        _kill(w["pid"])
+    for svc in ("mlflow", "prefect"):
+        if state.get(svc):
+            _kill(state[svc]["pid"])
+    if state.get("pg"):
+        _stop_postgres(state["pg"])
+    _state_path().unlink(missing_ok=True)
+
+
+def status() -> dict:
+    state = read_state()
+    if state is None:
+        return {"running": False}
+    return {"running": True, "services": {
+        "postgres": state.get("pg", {}).get("port"),
+        "prefect": {"port": state["prefect"]["port"], "alive": _alive(state["prefect"]["pid"])},
+        "mlflow": {"port": state["mlflow"]["port"], "alive": _alive(state["mlflow"]["pid"])},
+        "workers": {w["name"]: _alive(w["pid"]) for w in state["workers"]},
+    }, "env": client_env(state)}
+
+
+if __name__ == "__main__" and sys.argv[1:] == ["_deploy"]:
+    _deploy()

@@ -1,0 +1,151 @@
+"""The native scale-out stack, for real: PostgreSQL, the Prefect server on it, the MLflow
+server on it, two process workers; a sweep's cells dispatched through the deployment."""
+
+import json
+import os
+import shutil
+import signal
+import subprocess
+import sys
+import time
+from collections import Counter
+from pathlib import Path
+
+import httpx
+import pytest
+
+pytestmark = pytest.mark.flow
+
+REPO = Path(__file__).resolve().parents[2]
+needs_postgres = pytest.mark.skipif(
+    not (list(Path("/usr/lib/postgresql").glob("*/bin/initdb")) or shutil.which("initdb")),
+    reason="PostgreSQL server programs are not installed",
+)
+
+
+def sweep_file(tmp: Path, name: str, seeds) -> Path:
+    path = tmp / f"{name}.yaml"
+    path.write_text(f"sweep:\n  name: {name}\n  profile: smoke\n  frameworks: [eps-lsr, c-lsr]\n  ratios: [0.5]\n"
+                    f"  seeds: {list(seeds)}\n")
+    return path
+
+
+@pytest.fixture(scope="module")
+def stack(tmp_path_factory):
+    from flows import stack as stack_mod
+
+    home = tmp_path_factory.mktemp("stack-home")
+    old = os.environ.get("ACE_HOME")
+    os.environ["ACE_HOME"] = str(home)
+    try:
+        state = stack_mod.up(n_workers=2)
+        yield {"home": home, "state": state, "env": {**os.environ, **stack_mod.client_env(state)}}
+    finally:
+        stack_mod.down()
+        if old is not None:
+            os.environ["ACE_HOME"] = old
+    assert stack_mod.read_state() is None
+    for svc in ("prefect", "mlflow"):
+        assert not stack_mod._alive(state[svc]["pid"])
+    assert all(not stack_mod._alive(w["pid"]) for w in state["workers"])
+
+
+def run_ace(args, env, timeout=600) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, "-m", "flows.cli", *args], env=env, cwd=REPO, capture_output=True,
+                          text=True, timeout=timeout)
+
+
+def worker_events(api: str) -> list[tuple[str, str, str]]:
+    """(event, worker, flow-run name) for every worker event the Prefect server recorded."""
+    resp = httpx.post(f"{api}/events/filter", json={"filter": {"event": {"prefix": ["prefect.worker."]}},
+                                                     "limit": 50})
+    resp.raise_for_status()
+    out = []
+    for e in resp.json()["events"]:
+        related = e.get("related", [])
+        runs = [r["prefect.resource.name"] for r in related if r.get("prefect.resource.role") == "flow-run"]
+        out += [(e["event"], e["resource"]["prefect.resource.name"], name) for name in runs]
+    return out
+
+
+def mlflow_client(env):
+    from mlflow.tracking import MlflowClient
+
+    return MlflowClient(env["MLFLOW_TRACKING_URI"])
+
+
+@needs_postgres
+def test_sweep_runs_on_two_workers_and_matches_the_embedded_run(stack, tmp_path):
+    env = stack["env"]
+    path = sweep_file(tmp_path, "stacked", seeds=(0, 1))
+    out = run_ace(["run", str(path)], env)
+    assert out.returncode == 0, out.stderr[-3000:]
+    summary = json.loads(out.stdout)
+
+    # Prefect: every cell ran once, as a flow run of the cell deployment, on one of the workers.
+    events = [e for e in worker_events(env["PREFECT_API_URL"]) if e[2].startswith("stacked-")]
+    submitted = Counter(name for ev, _, name in events if ev == "prefect.worker.submitted-flow-run")
+    assert submitted == Counter({f"stacked-{fw}__T50__seed{s}": 1 for fw in ("eps-lsr", "c-lsr") for s in (0, 1)})
+    workers = {w for _, w, _ in events}
+    assert workers <= {"ace-worker-1", "ace-worker-2"} and workers
+
+    # MLflow server (on PostgreSQL): the parent and four children, their metrics, artifacts through HTTP.
+    c = mlflow_client(env)
+    exp = c.get_experiment_by_name("ace-lsr-smoke")
+    runs = c.search_runs([exp.experiment_id])
+    assert len(runs) == 5 and all(r.info.status == "FINISHED" for r in runs)
+    kids = [r for r in runs if r.data.tags.get("mlflow.parentRunId") == summary["mlflow_run_id"]]
+    assert len(kids) == 4 and all(r.data.tags["ace.worker"] in workers for r in kids)
+    local = c.download_artifacts(kids[0].info.run_id, "lsr/w_grid.json", str(tmp_path))
+    assert "rows" in json.loads(Path(local).read_text())
+    stacked = {r.info.run_name: r.data.metrics["eval/pct_any"] for r in kids}
+
+    # The same sweep embedded (no servers): the same numbers.
+    embedded_env = {k: v for k, v in os.environ.items() if not k.startswith(("MLFLOW_", "ACE_DISPATCH"))}
+    embedded_env.update(ACE_HOME=str(tmp_path / "embedded"), PREFECT_API_URL=os.environ.get("PREFECT_API_URL", ""))
+    if not embedded_env["PREFECT_API_URL"]:
+        embedded_env["PREFECT_API_URL"] = env["PREFECT_API_URL"]
+    out = run_ace(["run", str(path)], embedded_env)
+    assert out.returncode == 0, out.stderr[-3000:]
+    from mlflow.tracking import MlflowClient
+
+    ec = MlflowClient(f"sqlite:///{tmp_path / 'embedded' / 'mlflow.db'}")
+    eexp = ec.get_experiment_by_name("ace-lsr-smoke")
+    embedded = {r.info.run_name: r.data.metrics["eval/pct_any"] for r in ec.search_runs([eexp.experiment_id])
+                if "seed" in r.data.tags}
+    assert embedded == stacked
+
+
+@needs_postgres
+def test_killing_a_worker_mid_sweep_then_rerunning_finishes_without_duplicates(stack, tmp_path):
+    from flows import stack as stack_mod
+
+    env = stack["env"]
+    path = sweep_file(tmp_path, "killworker", seeds=(5, 6))
+    proc = subprocess.Popen([sys.executable, "-m", "flows.cli", "run", str(path)], env=env, cwd=REPO,
+                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
+    deadline = time.time() + 240
+    victim = None
+    while time.time() < deadline and victim is None:
+        for ev, worker, name in worker_events(env["PREFECT_API_URL"]):
+            if ev == "prefect.worker.submitted-flow-run" and name.startswith("killworker-"):
+                victim = worker
+                break
+        time.sleep(0.5)
+    assert victim is not None, "no cell reached a worker"
+    stack_mod.stop_worker(victim, hard=True)  # the worker and the flow run it was running
+    os.killpg(proc.pid, signal.SIGKILL)  # and the sweep waiting on it
+    proc.wait()
+
+    out = run_ace(["run", str(path)], env)  # the surviving worker finishes the sweep
+    assert out.returncode == 0, out.stderr[-3000:]
+    c = mlflow_client(env)
+    exp = c.get_experiment_by_name("ace-lsr-smoke")
+    parent = json.loads(out.stdout)["mlflow_run_id"]
+    kids = c.search_runs([exp.experiment_id], f"tags.mlflow.parentRunId = '{parent}'")
+    assert len(kids) == 4 and all(r.info.status == "FINISHED" for r in kids)  # no duplicate runs
+    for r in kids:
+        assert len(c.get_metric_history(r.info.run_id, "eval/pct_any")) == 1
+    ledger = [json.loads(x) for x in (stack["home"] / "ledger.jsonl").read_text().splitlines()]
+    keys = [(e["step"], e["key"]) for e in ledger]
+    assert len(keys) == len(set(keys)), "a finished step ran twice"
