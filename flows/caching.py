@@ -49,6 +49,7 @@ import os
 import pickle
 import threading
 import time
+import types
 import typing
 from collections import Counter
 from collections.abc import Callable, Iterable, Iterator
@@ -175,7 +176,7 @@ def placeholder(tp: Any, tag: str) -> Any:
         hints = typing.get_type_hints(tp)
         return tp.model_construct(**{n: placeholder(hints.get(n), f"{tag}.{n}") for n in tp.model_fields})
     origin = typing.get_origin(tp)
-    if origin in (typing.Union, getattr(__import__("types"), "UnionType", None)):
+    if origin in (typing.Union, types.UnionType):
         args = [a for a in typing.get_args(tp) if a is not type(None)]
         return placeholder(args[0], tag) if args else None
     simple = {dict: {}, list: [], tuple: (), int: 0, float: 0.0, str: "", bool: False}

@@ -12,8 +12,6 @@ import socket
 import subprocess
 import sys
 import tempfile
-import time
-import urllib.request
 from pathlib import Path
 
 import pytest
@@ -33,21 +31,6 @@ def _free_port() -> int:
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
         return s.getsockname()[1]
-
-
-def _wait_healthy(url: str, proc: subprocess.Popen, timeout: float) -> None:
-    deadline = time.time() + timeout
-    while time.time() < deadline:
-        if proc.poll() is not None:
-            raise RuntimeError(f"prefect server exited with code {proc.returncode}")
-        try:
-            with urllib.request.urlopen(f"{url}/health", timeout=2) as r:
-                if r.status == 200:
-                    return
-        except OSError:
-            pass
-        time.sleep(0.5)
-    raise RuntimeError(f"prefect server at {url} not healthy after {timeout:.0f} s")
 
 
 @pytest.fixture(scope="session")
@@ -72,7 +55,9 @@ def prefect_api():
         stderr=subprocess.STDOUT,
     )
     try:
-        _wait_healthy(url, proc, timeout=180)
+        from flows.stack import _wait_http  # the stack's own health wait (after ACE_HOME is set above)
+
+        _wait_http(f"{url}/health", "the test Prefect server", proc, home / "server.log", timeout=180)
         with temporary_settings({PREFECT_API_URL: url}):
             yield url
     finally:
