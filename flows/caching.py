@@ -379,12 +379,30 @@ class Step:
 
     def _cached_result(self, base: str) -> tuple[bool, Any, str]:
         index = self._read_index(base)
-        if index is None or index.get("result") is None:
+        if index is None or index.get("outputs") is None:
             return False, None, "new input"
         store = ArtifactStore()
         if any(not store.is_valid(ArtifactRef.model_validate(r)) for r in index["outputs"]):
             return False, None, "missing artifact"
-        return True, pickle.loads(base64.b64decode(index["result"])), ""
+        if index.get("result") is not None:
+            return True, pickle.loads(base64.b64decode(index["result"])), ""
+        result = self._prefect_record(f"{self.name}-{base}-g{index['generation']}")
+        if result is None:
+            return False, None, "new input"
+        return True, result, ""
+
+    @staticmethod
+    def _prefect_record(cache_key: str) -> Any:
+        """The value in Prefect's own result record (an index written before it held the result).
+
+        Prefect 3 writes ``{"metadata": ..., "result": base64(cloudpickle)}`` under the cache key
+        in the result storage; the pickle serializer's output is readable with ``pickle``.
+        """
+        try:
+            doc = json.loads((settings.results_dir() / cache_key).read_text())
+            return pickle.loads(base64.b64decode(doc["result"]))
+        except (OSError, ValueError, KeyError, pickle.UnpicklingError):
+            return None
 
     def _plan(self, plan: Plan, parameters: dict[str, Any]) -> Any:
         cell = current_cell()

@@ -68,3 +68,35 @@ def test_code_hash_changes_with_the_declared_modules():
     assert a.code_hash != b.code_hash
     a2 = step(version="2", code=["sim.state"], name="a")(a.fn)
     assert a.base_key({"n": 1}) != a2.base_key({"n": 1})  # the version salt is in the key
+
+
+@step(version="1", code=["sim.state"])
+def _refs_step(text: str) -> dict:
+    return {"ref": ArtifactStore().save_text("t.txt", text), "n": len(text)}
+
+
+def test_plan_reads_a_cached_result_from_prefects_record_when_the_index_lacks_it(prefect_api, ace_home):
+    """Indexes written before they held the result: the plan must still see the step as cached."""
+    import json
+
+    from prefect import flow
+
+    from flows.caching import planning
+
+    @flow
+    def once() -> dict:
+        return _refs_step("hello")
+
+    first = once()
+    base = _refs_step.base_key({"text": "hello"})
+    index_path = _refs_step._index_path(base)
+    doc = json.loads(index_path.read_text())
+    del doc["result"]  # the older format
+    index_path.write_text(json.dumps(doc))
+    with planning() as plan:
+        planned = _refs_step("hello")
+    assert [(p.step, p.status) for p in plan.steps] == [("_refs_step", "cached")]
+    assert planned == first
+    with planning() as plan:
+        _refs_step("other")
+    assert plan.steps[0].status == "compute" and plan.steps[0].reason == "new input"

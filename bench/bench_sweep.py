@@ -1,0 +1,122 @@
+"""Wall-clock and peak memory of one sweep run, as a user runs it (``ace run SWEEP``).
+
+Runs the sweep in a subprocess, samples the resident memory of its whole process tree
+(the sweep process, the embedded Prefect server, any workers) from ``/proc`` once a
+second, and prints wall-clock, peak tree RSS, peak single-process RSS and the sweep's
+step counts (executed vs naive, from its JSON summary). Run it twice on the same
+``ACE_HOME`` for cold vs fully cached (benchmark 5 of issue 7).
+
+    python bench/bench_sweep.py table1 --home /tmp/ace-bench      # cold (fresh home)
+    python bench/bench_sweep.py table1 --home /tmp/ace-bench      # again: fully cached
+    python bench/bench_sweep.py smoke_table1 --tiny               # CI: a fresh temporary home
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+from pathlib import Path
+
+PAGE = os.sysconf("SC_PAGE_SIZE")
+
+
+def _children(pid: int) -> list[int]:
+    try:
+        text = Path(f"/proc/{pid}/task/{pid}/children").read_text()
+    except OSError:
+        return []
+    return [int(c) for c in text.split()]
+
+
+def _rss_bytes(pid: int) -> int:
+    try:
+        return int(Path(f"/proc/{pid}/statm").read_text().split()[1]) * PAGE
+    except (OSError, IndexError, ValueError):
+        return 0
+
+
+def tree_rss(root: int) -> tuple[int, int]:
+    """(sum, max) resident bytes over ``root`` and all its descendants, now."""
+    total, largest, stack = 0, 0, [root]
+    while stack:
+        pid = stack.pop()
+        rss = _rss_bytes(pid)
+        total, largest = total + rss, max(largest, rss)
+        stack.extend(_children(pid))
+    return total, largest
+
+
+class MemorySampler(threading.Thread):
+    """Samples a process tree's RSS every ``interval`` seconds until stopped."""
+
+    def __init__(self, pid: int, interval: float = 1.0):
+        super().__init__(daemon=True)
+        self.pid, self.interval = pid, interval
+        self.peak_total = self.peak_single = 0
+        self._stop_event = threading.Event()
+
+    def run(self) -> None:
+        while not self._stop_event.is_set():
+            total, single = tree_rss(self.pid)
+            self.peak_total, self.peak_single = max(self.peak_total, total), max(self.peak_single, single)
+            self._stop_event.wait(self.interval)
+
+    def stop(self) -> None:
+        self._stop_event.set()
+        self.join()
+
+
+def run_sweep(sweep: str, home: Path, extra_env: dict[str, str] | None = None) -> dict:
+    env = {**os.environ, "ACE_HOME": str(home), **(extra_env or {})}
+    env.pop("PREFECT_API_URL", None)  # the embedded defaults, as a newcomer runs it
+    started = time.perf_counter()
+    proc = subprocess.Popen([sys.executable, "-m", "flows.cli", "run", sweep],
+                            env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    sampler = MemorySampler(proc.pid)
+    sampler.start()
+    out, err = proc.communicate()
+    wall = time.perf_counter() - started
+    sampler.stop()
+    if proc.returncode != 0:
+        sys.stderr.write(err[-4000:])
+        raise SystemExit(f"ace run {sweep} failed with exit status {proc.returncode}")
+    summary = json.loads(out[out.index("{"):]) if "{" in out else {}
+    (home / f"bench_sweep_{sweep}.stderr").write_text(err)
+    return {
+        "sweep": sweep,
+        "wall_s": round(wall, 1),
+        "peak_tree_rss_gib": round(sampler.peak_total / 2**30, 2),
+        "peak_process_rss_gib": round(sampler.peak_single / 2**30, 2),
+        "steps_executed": summary.get("sweep/steps_executed"),
+        "steps_naive": summary.get("sweep/steps_naive"),
+        "cells": summary.get("cells"),
+    }
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("sweep", help="a sweep config name or path (e.g. table1, smoke_table1)")
+    ap.add_argument("--home", type=Path, help="ACE_HOME to run in (reuse it for the cached run)")
+    ap.add_argument("--tiny", action="store_true", help="CI mode: a fresh temporary home, cold then cached")
+    args = ap.parse_args()
+    if args.tiny or args.home is None:
+        with tempfile.TemporaryDirectory(prefix="ace-bench-") as tmp:
+            rows = [run_sweep(args.sweep, Path(tmp)), run_sweep(args.sweep, Path(tmp))]
+    else:
+        rows = [run_sweep(args.sweep, args.home)]
+    print("| sweep | wall s | peak tree RSS GiB | peak process RSS GiB | steps executed / naive |")
+    print("|---|---|---|---|---|")
+    for r in rows:
+        print(f"| {r['sweep']} | {r['wall_s']} | {r['peak_tree_rss_gib']} | {r['peak_process_rss_gib']} "
+              f"| {r['steps_executed']} / {r['steps_naive']} |")
+    print(json.dumps(rows))
+
+
+if __name__ == "__main__":
+    main()
