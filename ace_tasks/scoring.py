@@ -21,7 +21,7 @@ from functools import cache
 
 import numpy as np
 
-from ace_tasks.planning import nearest_nodes, plan, shortest_path_predecessors
+from ace_tasks.planning import PathFinder, nearest_nodes
 from ace_tasks.roadmap import LinkageTree, Roadmap, action_id_or_none, build_roadmap, with_shortcuts
 from sim.state import N_STATES, transition_table
 
@@ -108,48 +108,71 @@ def score_cases(
     max_paths: int,
     keep_cases: int = 0,
 ) -> tuple[dict[str, float], list[dict]]:
-    """Plan every case and score it; returns the metrics and the first ``keep_cases`` cases."""
+    """Plan every case and score it; returns the metrics and the first ``keep_cases`` cases.
+
+    The paths are enumerated case by case; their transitions are then checked all at once
+    (one flat array of edges, each tagged with its path, each path with its case).
+    """
     linked, table = linked_states(), transition_table()
     n = len(start_nodes)
-    any_ok = all_ok = 0
-    trans = trans_ok = trans_strict = 0
-    n_plans, no_path, truncated = [], 0, 0
+    finder = PathFinder(roadmap)
+    dist = finder.distances(start_nodes)  # one compiled breadth-first search per distinct start
+    edge_a: list[int] = []  # every transition of every plan: from node, to node, action id (-1: none)
+    edge_b: list[int] = []
+    edge_u: list[int] = []
+    edge_path: list[int] = []
+    path_case: list[int] = []
+    path_first: list[int] = []
+    path_last: list[int] = []
+    action_ids: dict[tuple[int, int], int] = {}
+    n_plans, truncated = np.zeros(n, np.int64), 0
     kept: list[dict] = []
-    searches: dict[int, dict] = {}  # one breadth-first search per distinct start node
     for i in range(n):
         start = int(start_nodes[i])
-        if start >= 0 and start in roadmap.graph and start not in searches:
-            searches[start] = shortest_path_predecessors(roadmap, start)
-        plans = plan(roadmap, start, int(goal_nodes[i]), max_paths, searches.get(start))
+        plans = finder.plan(start, int(goal_nodes[i]), max_paths, dist.get(start))
         truncated += plans.truncated
-        n_plans.append(len(plans.paths))
-        if not plans.paths:
-            no_path += 1
-        oks = []
+        n_plans[i] = len(plans.paths)
         for path, acts in zip(plans.paths, plans.actions):
-            states = node_state[path]
-            ok = states[0] == start_states[i] and states[-1] == goal_states[i]
-            for s, t, act in zip(states, states[1:], acts):
-                good = bool(linked[s, t])
-                trans += 1
-                trans_ok += good
-                u = action_id_or_none(act)
-                trans_strict += good and u is not None and table[s, u] == t
-                ok = ok and good
-            oks.append(bool(ok))
-        any_ok += bool(oks) and any(oks)
-        all_ok += bool(oks) and all(oks)
+            p = len(path_case)
+            path_case.append(i)
+            path_first.append(path[0])
+            path_last.append(path[-1])
+            for a, b, act in zip(path, path[1:], acts):
+                u = action_ids.get((a, b))
+                if u is None:
+                    u = action_ids[(a, b)] = -1 if (uid := action_id_or_none(act)) is None else uid
+                edge_a.append(a)
+                edge_b.append(b)
+                edge_u.append(u)
+                edge_path.append(p)
         if len(kept) < keep_cases:
-            kept.append({"start_node": int(start_nodes[i]), "goal_node": int(goal_nodes[i]),
-                         "paths": plans.paths, "actions": plans.actions, "correct": oks})
+            kept.append({"start_node": start, "goal_node": int(goal_nodes[i]), "paths": plans.paths,
+                         "actions": plans.actions, "correct": []})
+    s, t = node_state[np.array(edge_a, np.int64)], node_state[np.array(edge_b, np.int64)]
+    u = np.array(edge_u, np.int64)
+    good = linked[s, t].astype(bool)
+    strict = good & (u >= 0) & (table[s, np.maximum(u, 0)] == t)
+    case = np.array(path_case, np.int64)
+    n_paths = len(case)
+    bad_edges = np.bincount(np.array(edge_path, np.int64), weights=~good, minlength=n_paths)
+    path_ok = ((node_state[np.array(path_first, np.int64)] == np.asarray(start_states)[case])
+               & (node_state[np.array(path_last, np.int64)] == np.asarray(goal_states)[case])
+               & (bad_edges == 0)) if n_paths else np.zeros(0, bool)
+    ok_per_case = np.bincount(case, weights=path_ok, minlength=n)
+    any_ok = int(((n_plans > 0) & (ok_per_case > 0)).sum())
+    all_ok = int(((n_plans > 0) & (ok_per_case == n_plans)).sum())
+    offsets = np.concatenate([[0], np.cumsum(n_plans)])
+    for i, k in enumerate(kept):
+        k["correct"] = path_ok[offsets[i]:offsets[i + 1]].tolist()
+    trans = len(u)
     metrics = {
         "pct_any": 100.0 * any_ok / n if n else 0.0,
         "pct_all": 100.0 * all_ok / n if n else 0.0,
-        "pct_trans": 100.0 * trans_ok / trans if trans else 0.0,
-        "pct_trans_strict": 100.0 * trans_strict / trans if trans else 0.0,
-        "plans_per_case": float(np.mean(n_plans)) if n else 0.0,
-        "plans_per_case_std": float(np.std(n_plans)) if n else 0.0,
-        "no_path_cases": no_path,
+        "pct_trans": 100.0 * float(good.sum()) / trans if trans else 0.0,
+        "pct_trans_strict": 100.0 * float(strict.sum()) / trans if trans else 0.0,
+        "plans_per_case": float(n_plans.mean()) if n else 0.0,
+        "plans_per_case_std": float(n_plans.std()) if n else 0.0,
+        "no_path_cases": int((n_plans == 0).sum()),
         "truncated_cases": truncated,
         "n_cases": n,
     }
