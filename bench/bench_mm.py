@@ -1,7 +1,10 @@
 """Benchmark: MM training throughput of the project's training step vs a plain PyTorch loop.
 
-Both run the same model, loss and batches (images per second, two images per pair);
-the ratio tells what the step adds (schedules, gap bookkeeping, validation, progress).
+All run the same model, loss and batches (images per second, two images per pair). The
+target ratio compares the step with a plain loop doing the same work (training batches,
+then the validation pass the step's early stopping needs): what the step adds is its
+bookkeeping (schedules, d_m gap, per-epoch metrics, progress). The cost of the validation
+pass itself is printed too, from a third loop with training batches only.
 Runs alternate, several repetitions, medians quoted. Target ratio >= 0.95.
 
     python bench/bench_mm.py           # default profile image size, T_100-sized data
@@ -21,8 +24,13 @@ from ace_tasks import vae
 from configs.loader import load_config
 
 
-def plain_loop(data: vae.PairTensors, image_size: int, cfg, seed: int, epochs: int) -> float:
-    """The same training as train_vae with nothing else: returns seconds."""
+def plain_loop(data: vae.PairTensors, image_size: int, cfg, seed: int, epochs: int, validate: bool) -> float:
+    """The same training as train_vae with nothing else: returns seconds.
+
+    With ``validate``, each epoch also runs the forward pass over the validation pairs that
+    ``train_vae`` runs (its early stopping needs the validation loss), as any training loop
+    with early stopping does; without it, training batches only.
+    """
     dev = vae.device()
     torch.manual_seed(seed)
     model = vae.build_vae(image_size, cfg).to(dev)
@@ -31,6 +39,7 @@ def plain_loop(data: vae.PairTensors, image_size: int, cfg, seed: int, epochs: i
     n = len(data)
     rec_scale = (cfg.rec_reference_size / image_size) ** 2 if cfg.rec_reference_size else 1.0
     train_n = n - int(round(cfg.val_fraction * n))
+    val = torch.arange(train_n, n)
     t0 = time.perf_counter()
     for _ in range(epochs):
         model.train()
@@ -41,6 +50,12 @@ def plain_loop(data: vae.PairTensors, image_size: int, cfg, seed: int, epochs: i
             opt.zero_grad(set_to_none=True)
             loss.backward()
             opt.step()
+        if validate:
+            model.eval()
+            with torch.no_grad():
+                for b in range(0, len(val), cfg.batch_size):
+                    x1, x2, a = data.batch(val[b : b + cfg.batch_size], dev)
+                    vae.pair_loss(model, x1, x2, a, 1.0, cfg.gamma, 1.0, rec_scale)
     return time.perf_counter() - t0
 
 
@@ -59,20 +74,25 @@ def main() -> None:
     data = vae.PairTensors.from_arrays(img, img[::-1].copy(), np.arange(n) % 3 != 0)
     train_n = n - int(round(vcfg.val_fraction * n))
     images = 2 * (train_n // vcfg.batch_size) * vcfg.batch_size * epochs
-    step_t, plain_t = [], []
-    for r in range(args.repeats):
+    step_t, plain_t, bare_t = [], [], []
+    for r in range(args.repeats):  # alternating, so a change in the machine's load hits all three
         t0 = time.perf_counter()
         vae.train_vae(data, size, vcfg, seed=r)
         step_t.append(time.perf_counter() - t0)
-        plain_t.append(plain_loop(data, size, vcfg, r, epochs))
-    s, p = statistics.median(step_t), statistics.median(plain_t)
+        plain_t.append(plain_loop(data, size, vcfg, r, epochs, validate=True))
+        bare_t.append(plain_loop(data, size, vcfg, r, epochs, validate=False))
+    s, p, b = (statistics.median(t) for t in (step_t, plain_t, bare_t))
+    ratios = [pt / st for st, pt in zip(step_t, plain_t)]
     print(f"device {vae.device()}, torch threads {torch.get_num_threads()}, image {size} px, {n} pairs, "
-          f"{epochs} epochs x {args.repeats} repeats")
-    print("| loop | median s | images / s | s / epoch |")
-    print("|---|---|---|---|")
-    print(f"| project step (train_vae, incl. validation) | {s:.2f} | {images / s:.0f} | {s / epochs:.2f} |")
-    print(f"| plain PyTorch loop | {p:.2f} | {images / p:.0f} | {p / epochs:.2f} |")
-    print(f"throughput ratio step / plain = {p / s:.3f} (target >= 0.95)")
+          f"{epochs} epochs x {args.repeats} repeats (medians)")
+    print("| loop | median s | training images / s | s / epoch | epochs / min |")
+    print("|---|---|---|---|---|")
+    for name, t in (("project step (train_vae: training + validation pass)", s),
+                    ("plain PyTorch loop, same training + validation pass", p),
+                    ("plain PyTorch loop, training batches only", b)):
+        print(f"| {name} | {t:.2f} | {images / t:.0f} | {t / epochs:.2f} | {60 * epochs / t:.2f} |")
+    print(f"throughput ratio step / plain = {statistics.median(ratios):.3f} (median of per-repeat ratios; "
+          f"target >= 0.95); the validation pass itself costs {100 * (p - b) / b:.1f} % of the training time")
 
 
 if __name__ == "__main__":

@@ -8,7 +8,8 @@ step counts (executed vs naive, from its JSON summary). Run it twice on the same
 
     python bench/bench_sweep.py table1 --home /tmp/ace-bench      # cold (fresh home)
     python bench/bench_sweep.py table1 --home /tmp/ace-bench      # again: fully cached
-    python bench/bench_sweep.py smoke_table1 --tiny               # CI: a fresh temporary home
+    python bench/bench_sweep.py smoke_ratio --tiny                # CI: a fresh temporary home
+    python bench/bench_sweep.py table1 --home /tmp/ace-bench --ledger  # where its steps' time went
 """
 
 from __future__ import annotations
@@ -99,12 +100,48 @@ def run_sweep(sweep: str, home: Path, extra_env: dict[str, str] | None = None) -
     }
 
 
+def time_by_step(home: Path, since: float = 0.0, cells: str | None = None) -> list[tuple[str, int, float]]:
+    """(step, executions, seconds) from a home's execution ledger, most expensive first.
+
+    ``cells``: only the step keys that cells whose label starts with it called (from the
+    calls ledger), wherever and whenever they executed: what a cold run of them computes.
+    """
+    keys = None
+    if cells is not None:
+        calls = (json.loads(line) for line in (home / "calls.jsonl").read_text().splitlines())
+        keys = {c["key"] for c in calls if str(c.get("cell")).startswith(cells)}
+    totals: dict[str, list[float]] = {}
+    seen: set[str] = set()
+    for line in (home / "ledger.jsonl").read_text().splitlines():
+        entry = json.loads(line)
+        if entry["at"] < since or (keys is not None and (entry["key"] not in keys or entry["key"] in seen)):
+            continue
+        seen.add(entry["key"])
+        totals.setdefault(entry["step"], []).append(entry["seconds"])
+    return sorted(((k, len(v), sum(v)) for k, v in totals.items()), key=lambda r: -r[2])
+
+
+def print_time_by_step(home: Path, since: float = 0.0, cells: str | None = None) -> None:
+    rows = time_by_step(home, since, cells)
+    total = sum(r[2] for r in rows) or 1.0
+    print(f"time inside the steps (execution ledger of {home}): {total:.0f} s in all")
+    print("| step | executions | seconds | share |")
+    print("|---|---|---|---|")
+    for name, n, sec in rows:
+        print(f"| {name} | {n} | {sec:.0f} | {100 * sec / total:.1f} % |")
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("sweep", help="a sweep config name or path (e.g. table1, smoke_table1)")
     ap.add_argument("--home", type=Path, help="ACE_HOME to run in (reuse it for the cached run)")
     ap.add_argument("--tiny", action="store_true", help="CI mode: a fresh temporary home, cold then cached")
+    ap.add_argument("--ledger", action="store_true", help="only print where the time of --home's ledger went")
     args = ap.parse_args()
+    if args.ledger:
+        print_time_by_step(args.home, cells=f"{args.sweep}/")
+        return
+    started = time.time()
     if args.tiny or args.home is None:
         with tempfile.TemporaryDirectory(prefix="ace-bench-") as tmp:
             rows = [run_sweep(args.sweep, Path(tmp)), run_sweep(args.sweep, Path(tmp))]
@@ -116,6 +153,8 @@ def main() -> None:
         print(f"| {r['sweep']} | {r['wall_s']} | {r['peak_tree_rss_gib']} | {r['peak_process_rss_gib']} "
               f"| {r['steps_executed']} / {r['steps_naive']} |")
     print(json.dumps(rows))
+    if args.home is not None and (args.home / "ledger.jsonl").exists():
+        print_time_by_step(args.home, since=started)
 
 
 if __name__ == "__main__":

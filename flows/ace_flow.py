@@ -15,6 +15,7 @@ from typing import Any
 
 import yaml
 from prefect import flow, get_run_logger
+from prefect.context import FlowRunContext
 
 from ace_tasks.datasets import subsample_name
 from configs.schema import FRAMEWORKS, ExperimentConfig
@@ -123,7 +124,7 @@ def framework(cfg: ExperimentConfig, data: tasks.DatasetRefs, run_id: str) -> di
     comp, ace = cfg.components, cfg.ace
     extends_lsr = comp != FRAMEWORKS["eps-lsr"]
     planning = active_plan() is not None
-    logger = logging.getLogger(__name__) if planning else get_run_logger()
+    logger = get_run_logger() if FlowRunContext.get() else logging.getLogger(__name__)
     train = tasks.TrainingSet(pairs=data.pairs, subsamples=data.subsamples, subset=subsample_name(cfg.ratio))
     mm = tasks.train_mm(train, cfg.sim.image_size, cfg.vae, cfg.seed)
     latents = tasks.encode_latents(train, data.holdout, mm)

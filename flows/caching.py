@@ -168,6 +168,26 @@ def active_plan() -> Plan | None:
     return getattr(_plan_local, "plan", None)
 
 
+_direct_local = threading.local()
+
+
+@contextlib.contextmanager
+def direct() -> Iterator[dict[str, Any]]:
+    """Within this block (this thread), steps are plain function calls: no Prefect, no cache
+    on disk, no ledgers, and the steps that only log to MLflow (``run_id`` first) are skipped.
+
+    A step called twice with the same inputs runs once (an in-memory memo, as a hand-written
+    script would keep the dataset it already built). This is the "no orchestration" baseline
+    of ``bench/bench_orchestration.py``; it also runs a pipeline in a notebook or debugger.
+    Yields the memo (step key -> result).
+    """
+    _direct_local.memo = memo = {}
+    try:
+        yield memo
+    finally:
+        _direct_local.memo = None
+
+
 def placeholder(tp: Any, tag: str) -> Any:
     """A stand-in value of type ``tp`` for a result that is not computed yet."""
     if tp is ArtifactRef:
@@ -352,16 +372,32 @@ class Step:
             )
         return self._tasks[key]
 
+    @property
+    def logs_to_tracking(self) -> bool:
+        """Steps whose first argument is ``run_id`` only write to an MLflow run."""
+        return next(iter(self._signature.parameters), None) == "run_id"
+
     def __call__(self, *args: Any, **kwargs: Any) -> Any:
         plan = active_plan()
         if plan is not None:
             return self._plan(plan, self.bind(*args, **kwargs))
+        memo = getattr(_direct_local, "memo", None)
+        if memo is not None:
+            return self._direct(memo, self.bind(*args, **kwargs))
         base = self.base_key(self.bind(*args, **kwargs))
         _append(settings.calls_ledger_path(), {"step": self.name, "key": base, "cell": current_cell(),
                                                "at": time.time()})
         self._remember(base, self.bind(*args, **kwargs))
         with _key_lock(f"{self.name}-{base}"):  # one execution of a key at a time, everywhere
             return self._task()(*args, **kwargs)
+
+    def _direct(self, memo: dict[str, Any], parameters: dict[str, Any]) -> Any:
+        if self.logs_to_tracking:
+            return None
+        key = f"{self.name}-{self.base_key(parameters)}"
+        if key not in memo:
+            memo[key] = self.fn(**parameters)
+        return memo[key]
 
     # --- plans and manifests ------------------------------------------------------------
 

@@ -100,3 +100,31 @@ def test_plan_reads_a_cached_result_from_prefects_record_when_the_index_lacks_it
     with planning() as plan:
         _refs_step("other")
     assert plan.steps[0].status == "compute" and plan.steps[0].reason == "new input"
+
+
+_direct_calls: list[int] = []
+
+
+@step(version="1")
+def _counted(n: int) -> int:
+    _direct_calls.append(n)
+    return n * 2
+
+
+@step(version="1")
+def _logs(run_id: str, value: int) -> int:
+    raise AssertionError("a step that only logs to MLflow must not run in direct mode")
+
+
+def test_direct_mode_calls_steps_once_per_input_and_skips_logging(ace_home):
+    from flows import settings
+    from flows.caching import direct
+
+    _direct_calls.clear()
+    with direct() as memo:
+        assert _counted(3) == 6 and _counted(3) == 6 and _counted(n=4) == 8
+        assert _logs("some-run", 1) is None
+    assert _direct_calls == [3, 4]  # the second call with the same input came from the memo
+    assert len(memo) == 2
+    assert not settings.ledger_path().exists() and not settings.calls_ledger_path().exists()
+    assert not (settings.results_dir() / "ace-index").exists()  # nothing cached on disk
