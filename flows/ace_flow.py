@@ -170,7 +170,7 @@ def framework(cfg: ExperimentConfig, data: tasks.DatasetRefs, run_id: str) -> di
         grid = tasks.evaluate_roadmaps(train, data.holdout, latents, cfg.roadmap, cfg.eval, connect)
     plans = tasks.draw_plans(train, data.holdout, latents, mm, grid, cfg.roadmap, cfg.eval, connect)
     tasks.log_lsr(run_id, mm, grid, plans)
-    if scores:
+    if extends_lsr:  # (not ``if scores``: while planning, a component's stats are still placeholders)
         tasks.log_components(run_id, scores)
     if planning:
         return {}

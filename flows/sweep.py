@@ -109,7 +109,9 @@ def ace_sweep(sweep: SweepConfig) -> dict[str, Any]:
         n_workers, threads = len(cells), 1
     logger.info("sweep %s: %d cells, %d at once, %d torch threads each; MLflow parent run %s", sweep.name,
                 len(cells), n_workers, threads, parent)
-    logger.info(plan_summary(plan_sweep(sweep)))  # tell the user what will recompute, and why
+    plan = plan_sweep(sweep)
+    logger.info(plan_summary(plan))  # tell the user what will recompute, and why
+    skip = up_to_date_cells(sweep, plan)
     progress = Progress(total=len(cells), rows={cell_label(sweep, c): "waiting" for c in cells})
     progress_id = create_progress_artifact(0.0, key=_artifact_key(sweep, "progress"),
                                            description=f"sweep {sweep.name}: share of cells finished")
@@ -131,8 +133,17 @@ def ace_sweep(sweep: SweepConfig) -> dict[str, Any]:
             return ace_run.with_options(flow_run_name=label.replace("/", "-"))(cfg, parent_run_id=parent, cell=label)
 
     labels = {cell_label(sweep, c) for c in cells}
+    for label, run_id in skip.items():
+        results[label] = {"mlflow_run_id": run_id, "skipped": True}
+        progress.cached += 1
+        progress.rows[label] = "cached (up to date: not run again)"
+    if skip:
+        logger.info("%d of %d cells are up to date (every step cached, MLflow run finished): not run again",
+                    len(skip), len(cells))
+        logger.info(progress.line())
+    todo = [c for c in cells if cell_label(sweep, c) not in skip]
     with concurrent.futures.ThreadPoolExecutor(n_workers, thread_name_prefix="cell") as pool:
-        futures = {pool.submit(contextvars.copy_context().run, run_cell, cfg): cfg for cfg in cells}
+        futures = {pool.submit(contextvars.copy_context().run, run_cell, cfg): cfg for cfg in todo}
         for fut in concurrent.futures.as_completed(futures):
             cfg = futures[fut]
             label = cell_label(sweep, cfg)
@@ -152,8 +163,9 @@ def ace_sweep(sweep: SweepConfig) -> dict[str, Any]:
                 finished = progress.done + progress.cached + progress.failed
             logger.info(progress.line())
             update_progress_artifact(progress_id, 100.0 * finished / len(cells))
-    counts = step_counts(labels, started).values()
+    counts = step_counts(labels - set(skip), started).values()
     naive, executed = sum(c["calls"] for c in counts), sum(c["executed"] for c in counts)
+    naive += sum(p.cell in skip for p in plan.steps)  # a skipped cell's calls, all served by the cache
     metrics = {"sweep/cells": len(cells), "sweep/cells_failed": len(failures), "sweep/cells_cached": progress.cached,
                "sweep/steps_naive": naive, "sweep/steps_executed": executed, "sweep/steps_cached": naive - executed,
                "sweep/wall_seconds": round(time.time() - started, 2)}
@@ -219,6 +231,25 @@ def plan_sweep(sweep: SweepConfig) -> Plan:
             with cell_scope(label):
                 pipeline(cfg, run_id=child or f"(new MLflow run for {label})")
     return plan
+
+
+def up_to_date_cells(sweep: SweepConfig, plan: Plan) -> dict[str, str]:
+    """The cells with nothing to do: every step call cached (logging included) and the cell's
+    MLflow run finished; {label: run id}. The sweep does not start a flow run for them, so
+    a re-run of a finished sweep costs the plan, not one cached task run per step."""
+    pending = {p.cell for p in plan.steps if p.status != "cached"}
+    cells = expand(sweep)
+    exp = tracking.client().get_experiment_by_name(cells[0].mlflow.experiment)
+    parent = tracking.find_run(exp.experiment_id, sweep_key(sweep, cells)) if exp else None
+    out: dict[str, str] = {}
+    for cfg in cells:
+        label = cell_label(sweep, cfg)
+        if label in pending or parent is None:
+            continue
+        run_id = tracking.find_run(exp.experiment_id, run_key(cfg, parent))
+        if run_id and tracking.client().get_run(run_id).info.status == "FINISHED":
+            out[label] = run_id
+    return out
 
 
 def plan_summary(plan: Plan) -> str:

@@ -112,7 +112,19 @@ FRAMEWORK_NAMES = ("eps-lsr", "ab-lsr", "a-lsr", "c-lsr", "eb-lsr", "e-lsr", "ac
 def test_seven_frameworks_run_end_to_end_and_share_steps(prefect_api, ace_home):
     from flows.ace_flow import ace_run
 
+    from collections import Counter
+
+    from flows import settings
+    from flows.ace_flow import pipeline
+    from flows.caching import planning
+
+    with planning() as plan:  # before anything exists: what will the seven runs call and compute?
+        for fw in FRAMEWORK_NAMES:
+            pipeline(load_config("smoke", [f"framework={fw}"]), run_id=f"(new run for {fw})")
     outs = {fw: ace_run(load_config("smoke", [f"framework={fw}"])) for fw in FRAMEWORK_NAMES}
+    calls = read_ledger(settings.calls_ledger_path())
+    assert Counter(p.step for p in plan.steps) == Counter(e["step"] for e in calls)  # the plan saw every call
+    assert Counter(p.step for p in plan.to_compute()) == Counter(e["step"] for e in read_ledger())
     c = tracking.client()
     for fw, out in outs.items():
         run = c.get_run(out["mlflow_run_id"])
