@@ -110,12 +110,10 @@ FRAMEWORK_NAMES = ("eps-lsr", "ab-lsr", "a-lsr", "c-lsr", "eb-lsr", "e-lsr", "ac
 
 
 def test_seven_frameworks_run_end_to_end_and_share_steps(prefect_api, ace_home):
-    from flows.ace_flow import ace_run
-
     from collections import Counter
 
     from flows import settings
-    from flows.ace_flow import pipeline
+    from flows.ace_flow import ace_run, pipeline
     from flows.caching import planning
 
     with planning() as plan:  # before anything exists: what will the seven runs call and compute?
