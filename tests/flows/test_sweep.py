@@ -121,7 +121,7 @@ def test_sweep_resumes_after_a_failing_step(prefect_api, ace_home, tmp_path, mon
 def test_concurrent_cells_execute_each_shared_step_once(prefect_api, ace_home, tmp_path):
     from flows.sweep import ace_sweep
 
-    sweep, _ = load_sweep(write_sweep(tmp_path, "concurrent", ["eps-lsr", "c-lsr", "eb-lsr", "e-lsr"],
+    sweep, cells = load_sweep(write_sweep(tmp_path, "concurrent", ["eps-lsr", "c-lsr", "eb-lsr", "e-lsr"],
                                       extra="  max_concurrency: 4\n"))
     summary = ace_sweep(sweep)
     ledger = read_ledger()
@@ -133,10 +133,17 @@ def test_concurrent_cells_execute_each_shared_step_once(prefect_api, ace_home, t
     assert summary["sweep/steps_naive"] == summary["sweep/steps_executed"] + summary["sweep/steps_cached"]
     m = tracking.client().get_run(summary["mlflow_run_id"]).data.metrics
     assert m["sweep/steps_naive"] == summary["sweep/steps_naive"] and m["sweep/cells"] == 4
-    # A second pass is all cache: every cell reported as fully cached, nothing executed.
+    # A second pass is all cache: every cell reported as fully cached, nothing executed; the
+    # cells are up to date, so none is even started (no step call), yet the naive count holds.
+    from flows import settings
+
+    calls_before = len(read_ledger(settings.calls_ledger_path()))
     again = ace_sweep(sweep)
     assert again["sweep/steps_executed"] == 0 and again["sweep/cells_cached"] == 4
     assert len(read_ledger()) == len(ledger)
+    assert len(read_ledger(settings.calls_ledger_path())) == calls_before
+    assert again["sweep/steps_naive"] == summary["sweep/steps_naive"]
+    assert again["failed"] == {} and len(runs_of(cells[0].mlflow.experiment)) == 5  # no new runs
 
 
 def _env(ace_home: Path, api: str) -> dict:
