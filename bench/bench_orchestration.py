@@ -85,12 +85,10 @@ def _plain_loop(sweep_file: str) -> None:
     settings.configure_environment()
     _, cells = load_sweep(sweep_file)
     t0 = time.perf_counter()
-    headline = {}
     with direct() as memo:
         for cfg in cells:
-            result = pipeline(cfg, run_id="")
-            headline[f"{cfg.framework}/{cfg.ratio}/{cfg.seed}"] = result.get("eval", {}).get("pct_any")
-    print(json.dumps({"loop_s": time.perf_counter() - t0, "executed": len(memo), "pct_any": headline}))
+            pipeline(cfg, run_id="")
+    print(json.dumps({"loop_s": time.perf_counter() - t0, "executed": len(memo)}))
 
 
 def main() -> None:

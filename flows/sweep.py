@@ -109,9 +109,10 @@ def ace_sweep(sweep: SweepConfig) -> dict[str, Any]:
         n_workers, threads = len(cells), 1
     logger.info("sweep %s: %d cells, %d at once, %d torch threads each; MLflow parent run %s", sweep.name,
                 len(cells), n_workers, threads, parent)
-    plan = plan_sweep(sweep)
+    runs = cell_runs(sweep)
+    plan = plan_sweep(sweep, runs)
     logger.info(plan_summary(plan))  # tell the user what will recompute, and why
-    skip = up_to_date_cells(sweep, plan)
+    skip = up_to_date_cells(plan, runs)
     progress = Progress(total=len(cells), rows={cell_label(sweep, c): "waiting" for c in cells})
     progress_id = create_progress_artifact(0.0, key=_artifact_key(sweep, "progress"),
                                            description=f"sweep {sweep.name}: share of cells finished")
@@ -215,41 +216,39 @@ def _artifact_key(sweep: SweepConfig, what: str) -> str:
     return re.sub(r"[^a-z0-9-]", "-", f"sweep-{sweep.name}-{what}".lower())
 
 
-def plan_sweep(sweep: SweepConfig) -> Plan:
-    """What running the sweep would execute now, step by step, with reasons and estimates.
-
-    Creates nothing: existing MLflow runs are looked up (their logging steps are cached
-    when they already logged); a cell without a run yet will log into a new one.
-    """
+def cell_runs(sweep: SweepConfig) -> dict[str, str | None]:
+    """Each cell's existing MLflow child run (None where there is none yet), by cell label."""
     cells = expand(sweep)
     exp = tracking.client().get_experiment_by_name(cells[0].mlflow.experiment)
     parent = tracking.find_run(exp.experiment_id, sweep_key(sweep, cells)) if exp else None
+    return {cell_label(sweep, cfg): tracking.find_run(exp.experiment_id, run_key(cfg, parent)) if parent else None
+            for cfg in cells}
+
+
+def plan_sweep(sweep: SweepConfig, runs: dict[str, str | None] | None = None) -> Plan:
+    """What running the sweep would execute now, step by step, with reasons and estimates.
+
+    Creates nothing: existing MLflow runs (``runs``, else looked up by :func:`cell_runs`)
+    have their logging steps cached when they already logged; a cell without a run yet
+    will log into a new one.
+    """
+    runs = cell_runs(sweep) if runs is None else runs
     with planning() as plan:
-        for cfg in cells:
-            child = tracking.find_run(exp.experiment_id, run_key(cfg, parent)) if exp and parent else None
+        for cfg in expand(sweep):
             label = cell_label(sweep, cfg)
             with cell_scope(label):
-                pipeline(cfg, run_id=child or f"(new MLflow run for {label})")
+                pipeline(cfg, run_id=runs[label] or f"(new MLflow run for {label})")
     return plan
 
 
-def up_to_date_cells(sweep: SweepConfig, plan: Plan) -> dict[str, str]:
+def up_to_date_cells(plan: Plan, runs: dict[str, str | None]) -> dict[str, str]:
     """The cells with nothing to do: every step call cached (logging included) and the cell's
     MLflow run finished; {label: run id}. The sweep does not start a flow run for them, so
     a re-run of a finished sweep costs the plan, not one cached task run per step."""
     pending = {p.cell for p in plan.steps if p.status != "cached"}
-    cells = expand(sweep)
-    exp = tracking.client().get_experiment_by_name(cells[0].mlflow.experiment)
-    parent = tracking.find_run(exp.experiment_id, sweep_key(sweep, cells)) if exp else None
-    out: dict[str, str] = {}
-    for cfg in cells:
-        label = cell_label(sweep, cfg)
-        if label in pending or parent is None:
-            continue
-        run_id = tracking.find_run(exp.experiment_id, run_key(cfg, parent))
-        if run_id and tracking.client().get_run(run_id).info.status == "FINISHED":
-            out[label] = run_id
-    return out
+    c = tracking.client()
+    return {label: run_id for label, run_id in runs.items()
+            if run_id and label not in pending and c.get_run(run_id).info.status == "FINISHED"}
 
 
 def plan_summary(plan: Plan) -> str:
