@@ -166,12 +166,28 @@ def pair_loss(model: VAE, x1, x2, a, beta: float, gamma: float, dm: float, rec_s
 
 
 @dataclass(frozen=True)
+class WarmStart:
+    """Where to continue a trained MM from: its weights, the epoch its schedules (learning
+    rate, beta) had reached, and the d_m its next epoch would use (paper Algorithm 4,
+    "update models", read as continued training; ``ace.update.mm: continue``)."""
+
+    weights: dict[str, torch.Tensor]
+    epoch: int
+    dm: float
+
+
+@dataclass(frozen=True)
 class TrainResult:
-    """The trained model (final weights, in eval mode) and one dict of metrics per epoch."""
+    """The trained model (final weights, in eval mode) and one dict of metrics per epoch.
+
+    ``end_epoch`` is the epoch the schedules reached (the first epoch plus the epochs run)
+    and ``dm`` the d_m a next epoch would use: what :class:`WarmStart` continues from."""
 
     model: VAE
     history: list[dict[str, float]]
     stop_reason: str
+    end_epoch: int
+    dm: float
 
 
 def train_vae(
@@ -181,6 +197,7 @@ def train_vae(
     seed: int,
     *,
     checkpoint: Path | None = None,
+    init: WarmStart | None = None,
     progress: bool = False,
     on_epoch_end: Callable[[int, dict[str, float]], None] = lambda epoch, metrics: None,
 ) -> TrainResult:
@@ -193,6 +210,10 @@ def train_vae(
         seed: seeds the initial weights, the split, the batch order and the sampling noise.
         checkpoint: if given, the state is saved there after every epoch and training
             resumes from it (same config and seed) after an interruption.
+        init: continue a trained model instead of starting from random weights: its
+            weights, d_m and schedule position; epochs then run from ``init.epoch`` up to
+            ``cfg.max_epochs`` (``min_epochs`` counts from epoch 0 as well). The optimiser
+            starts afresh.
         progress: show a progress bar with the losses.
         on_epoch_end: called with (epoch, metrics) after every epoch.
 
@@ -206,10 +227,16 @@ def train_vae(
     with torch.random.fork_rng(devices=[dev] if dev.type == "cuda" else []):
         torch.manual_seed(seed)
         model = build_vae(image_size, cfg).to(dev)
-        opt = torch.optim.Adam(model.parameters(), lr=lr_at(0, cfg))
+        first = 0
+        dm, best_val, since_best, start = cfg.dm_start, math.inf, 0, 0
+        if init is not None:
+            if init.epoch >= cfg.max_epochs:
+                raise ValueError(f"warm start at epoch {init.epoch}, but max_epochs is {cfg.max_epochs}")
+            model.load_state_dict(init.weights)
+            first, dm = init.epoch, init.dm
+        opt = torch.optim.Adam(model.parameters(), lr=lr_at(first, cfg))
         gen = torch.Generator().manual_seed(seed)
         history: list[dict[str, float]] = []
-        dm, best_val, since_best, start = cfg.dm_start, math.inf, 0, 0
         if checkpoint is not None and checkpoint.exists():
             state = torch.load(checkpoint, map_location=dev, weights_only=False)
             model.load_state_dict(state["model"])
@@ -219,8 +246,8 @@ def train_vae(
             history, dm, best_val, since_best = state["history"], state["dm"], state["best_val"], state["since_best"]
             start = len(history)
         stop_reason = "max_epochs"
-        bar = tqdm(range(start, cfg.max_epochs), desc="MM", disable=not progress, unit="epoch", initial=start,
-                   total=cfg.max_epochs)
+        bar = tqdm(range(first + start, cfg.max_epochs), desc="MM", disable=not progress, unit="epoch",
+                   initial=first + start, total=cfg.max_epochs)
         for epoch in bar:
             beta, lr = beta_at(epoch, cfg), lr_at(epoch, cfg)
             for g in opt.param_groups:
@@ -281,7 +308,7 @@ def train_vae(
                 break
         bar.close()
     model.eval()
-    return TrainResult(model, history, stop_reason)
+    return TrainResult(model, history, stop_reason, end_epoch=first + len(history), dm=dm)
 
 
 def steps_per_epoch(n_train: int, cfg: VAEConfig) -> int:

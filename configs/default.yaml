@@ -59,3 +59,8 @@ eval:
 
 mlflow:
   experiment: ace-lsr
+
+ace:
+  update:                 # Algorithm 4's "update models" for the MM after Augment
+    mm: continue          # go on training the T_o MM on the augmented set (retrain: a new MM from scratch)
+    mm_epochs: 15         # a third of the T_o schedule; measured against retrain in docs/performance.md (7)

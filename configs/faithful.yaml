@@ -16,3 +16,6 @@ vae:
   max_epochs: 1000
   min_epochs: 501
   patience: 300
+
+ace:
+  update: {mm: retrain}   # a new MM on the augmented set with the full public schedule

@@ -217,6 +217,18 @@ class ExploreConfig(_Model):
     seed: int = Field(4242, ge=0, description="Seed of the initial states and the rendering noise (plus the run seed).")
 
 
+class UpdateConfig(_Model):
+    """Algorithm 4's "update models" for the MM, after Augment (the paper does not say how).
+
+    ``retrain`` trains a new MM from scratch on the augmented set, with the full schedule;
+    ``continue`` goes on training the MM of T_o on it for ``mm_epochs`` more epochs, its
+    schedules (learning rate, beta, d_m) going on where they stopped. Measured side by side
+    on Table I in docs/performance.md (section 7)."""
+
+    mm: Literal["retrain", "continue"] = Field("retrain", description="Retrain the MM, or continue training it.")
+    mm_epochs: int = Field(15, ge=1, description="Epochs of continued training (mm: continue).")
+
+
 class ACEConfig(_Model):
     """The ACE components and the Integration Algorithm (Algorithm 4)."""
 
@@ -224,6 +236,7 @@ class ACEConfig(_Model):
     sm: SMConfig = SMConfig()
     augment: AugmentConfig = AugmentConfig()
     explore: ExploreConfig = ExploreConfig()
+    update: UpdateConfig = UpdateConfig()
     repetitions: int = Field(1, ge=1, description="Rounds of the Integration Algorithm (paper: 1).")
 
 

@@ -36,3 +36,4 @@ ace:
   lpm: {epochs: 20}
   sm: {epochs: 3, max_pairs: 200, min_cluster_size: 3}
   explore: {n_steps: 20}
+  update: {mm_epochs: 2}

@@ -115,7 +115,8 @@ def framework(cfg: ExperimentConfig, data: tasks.DatasetRefs, run_id: str) -> di
     Algorithm 4) with the framework's components; returns the headline and component scores.
 
     eps-LSR: train the MM, encode, build and score the LSR at every w. On top of it:
-    build the SM and LPM; Augment (ACE or A_b) and update the models on the augmented data;
+    build the SM and LPM; Augment (ACE or A_b) and update the models on the augmented data
+    (the MM retrained or its training continued, ``ace.update``);
     Explore (ACE or E_b) and add the new pairs (encoded by the current MM, as Algorithm 4,
     which does not retrain after exploring); build the LSR and, for Connect, add shortcuts.
     Every step is cached, so frameworks that share a step (the first MM, SM, LPM, the
@@ -151,7 +152,10 @@ def framework(cfg: ExperimentConfig, data: tasks.DatasetRefs, run_id: str) -> di
                 logger.info("Augment (%s): %d new similar pairs, %.1f%% truly similar", comp.augment,
                             aug.stats["n_pairs"], aug.stats["pct_pairs"])
             train = train.plus(aug.pairs, has_actions=False)
-            mm = tasks.train_mm(train, cfg.sim.image_size, cfg.vae, cfg.seed)  # update models on T_o-bar
+            if ace.update.mm == "retrain":  # update models on T_o-bar
+                mm = tasks.train_mm(train, cfg.sim.image_size, cfg.vae, cfg.seed)
+            else:
+                mm = tasks.update_mm(train, cfg.sim.image_size, cfg.vae, mm, ace.update, cfg.seed)
             latents = tasks.encode_latents(train, data.holdout, mm)
             if needs_models:
                 sm = tasks.train_sm(train.action_part(), ace.sm, cfg.seed)  # same records: the cached SM

@@ -8,6 +8,8 @@ Logging steps take the MLflow run id as an input, so each run gets its points ex
 from __future__ import annotations
 
 import math
+import time
+from pathlib import Path
 
 import numpy as np
 from pydantic import BaseModel, ConfigDict
@@ -25,6 +27,7 @@ from configs.schema import (
     RoadmapConfig,
     SimConfig,
     SMConfig,
+    UpdateConfig,
     VAEConfig,
 )
 from flows import tracking
@@ -139,7 +142,10 @@ class TrainingSet(BaseModel):
 
 
 class MMRefs(BaseModel):
-    """A trained Mapping Module: weights, per-epoch history, how training ended."""
+    """A trained Mapping Module: weights, per-epoch history, how training ended.
+
+    ``epochs`` counts the epochs this training ran; ``end_epoch`` and ``dm`` are where its
+    schedules stopped, for :func:`update_mm` to continue from."""
 
     model_config = ConfigDict(frozen=True)
 
@@ -148,6 +154,8 @@ class MMRefs(BaseModel):
     epochs: int
     stop_reason: str
     seconds: float
+    end_epoch: int
+    dm: float
 
 
 class GridRefs(BaseModel):
@@ -182,19 +190,40 @@ class SMRefs(BaseModel):
 @step(version="1", code=["ace_tasks.vae"], ignore=["progress"])
 def train_mm(train: TrainingSet, image_size: int, vae_cfg: VAEConfig, seed: int, progress: bool = True) -> MMRefs:
     """Train the VAE on a training set; resumes from its checkpoint after an interruption."""
-    import time
-
     store = ArtifactStore()
     pairs = train.load(store)
     checkpoint = scratch_path("train_mm", train=train, image_size=image_size, vae=vae_cfg, seed=seed)
     started = time.time()
     result = vae.train_vae(vae.PairTensors.from_arrays(pairs.img1, pairs.img2, pairs.is_action), image_size,
                            vae_cfg, seed, checkpoint=checkpoint, progress=progress)
+    return _save_mm(store, result, image_size, vae_cfg, checkpoint, started)
+
+
+@step(version="1", code=["ace_tasks.vae"], ignore=["progress"])
+def update_mm(train: TrainingSet, image_size: int, vae_cfg: VAEConfig, mm: MMRefs, update: UpdateConfig,
+              seed: int, progress: bool = True) -> MMRefs:
+    """Update the MM on an augmented set by continuing its training for ``update.mm_epochs``
+    epochs (Algorithm 4, ``ace.update.mm: continue``); resumes after an interruption."""
+    store = ArtifactStore()
+    pairs = train.load(store)
+    init = vae.WarmStart(vae.load_vae(store.open(mm.weights)).state_dict(), epoch=mm.end_epoch, dm=mm.dm)
+    end = mm.end_epoch + update.mm_epochs
+    cfg = vae_cfg.model_copy(update={"min_epochs": end, "max_epochs": end})  # exactly mm_epochs more
+    checkpoint = scratch_path("update_mm", train=train, image_size=image_size, vae=vae_cfg, mm=mm,
+                              update=update, seed=seed)
+    started = time.time()
+    result = vae.train_vae(vae.PairTensors.from_arrays(pairs.img1, pairs.img2, pairs.is_action), image_size,
+                           cfg, seed, checkpoint=checkpoint, init=init, progress=progress)
+    return _save_mm(store, result, image_size, vae_cfg, checkpoint, started)
+
+
+def _save_mm(store: ArtifactStore, result: vae.TrainResult, image_size: int, vae_cfg: VAEConfig,
+             checkpoint: Path, started: float) -> MMRefs:
     weights = store.write("mm.pt", lambda p: vae.save_vae(result.model, p, image_size, vae_cfg))
     history = store.save_json("mm_history.json", result.history)
     checkpoint.unlink(missing_ok=True)
     return MMRefs(weights=weights, history=history, epochs=len(result.history), stop_reason=result.stop_reason,
-                  seconds=round(time.time() - started, 2))
+                  seconds=round(time.time() - started, 2), end_epoch=result.end_epoch, dm=result.dm)
 
 
 @step(version="1", code=["ace_tasks.vae"])
@@ -326,8 +355,6 @@ class ExploreRefs(BaseModel):
 @step(version="1", code=["ace_tasks.lpm"])
 def train_lpm(train: TrainingSet, latents: ArtifactRef, lpm_cfg: LPMConfig, seed: int) -> LPMRefs:
     """Fit the LPM on the training set's action pairs (encoder means of the given MM)."""
-    import time
-
     store = ArtifactStore()
     pairs = train.load(store)
     z = datasets.load_npz(store.open(latents))
@@ -341,8 +368,6 @@ def train_lpm(train: TrainingSet, latents: ArtifactRef, lpm_cfg: LPMConfig, seed
 @step(version="1", code=["ace_tasks.suggestion"], ignore=["progress"])
 def train_sm(train: TrainingSet, sm_cfg: SMConfig, seed: int, progress: bool = True) -> SMRefs:
     """Train the Siamese network on the action records, cluster with HDBSCAN, label the clusters."""
-    import time
-
     store = ArtifactStore()
     pairs = train.load(store)
     started = time.time()
@@ -453,7 +478,8 @@ def log_lsr(run_id: str, mm: MMRefs, grid: GridRefs, plans: ArtifactRef) -> int:
     """Log the MM curves, the headline scores, the w-grid curves and the pictures to a run."""
     store = ArtifactStore()
     history = store.load_json(mm.history)
-    for epoch, metrics in enumerate(history):
+    first = mm.end_epoch - mm.epochs  # 0, or where a continued MM's training went on from
+    for epoch, metrics in enumerate(history, start=first):
         tracking.log_metrics(run_id, {f"mm/{k}": v for k, v in metrics.items() if _finite(v)}, step=epoch)
     res = store.load_json(grid.results)
     headline = headline_metrics(res)

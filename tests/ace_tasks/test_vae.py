@@ -82,6 +82,36 @@ def test_same_seed_same_numbers_and_resume_from_checkpoint(tmp_path):
     assert all(torch.allclose(sa[k].float(), sr[k].float(), atol=1e-5) for k in sa)
 
 
+def test_warm_start_continues_weights_schedules_and_dm(tmp_path):
+    img1, img2, is_action = tiny_pairs(n=16)
+    data = vae.PairTensors.from_arrays(img1, img2, is_action)
+    cfg = TINY.model_copy(update={"max_epochs": 3, "min_epochs": 3, "lr_schedule": ((0, 3e-3), (3, 0.0))})
+    base = vae.train_vae(data, 16, cfg, seed=1)
+    assert base.end_epoch == 3 and base.dm == pytest.approx(2.0)  # grown after epochs 1 and 2
+    init = vae.WarmStart(base.model.state_dict(), epoch=base.end_epoch, dm=base.dm)
+    more = cfg.model_copy(update={"max_epochs": 5, "min_epochs": 5})
+    cont = vae.train_vae(data, 16, more, seed=1, init=init)
+    # two more epochs, at the schedules' epochs 3 and 4 (learning rate 0 there: weights stay)
+    assert len(cont.history) == 2 and cont.end_epoch == 5
+    assert [h["lr"] for h in cont.history] == [0.0, 0.0] and [h["dm"] for h in cont.history] == [2.0, 3.0]
+    assert cont.history[0]["beta"] == vae.beta_at(3, cfg) and cont.dm == pytest.approx(4.0)
+    before, after = dict(base.model.named_parameters()), dict(cont.model.named_parameters())
+    assert all(torch.equal(before[k], after[k]) for k in before)
+    # with a learning rate the update moves the weights, deterministically, and resumes too
+    moving = more.model_copy(update={"lr_schedule": ((0, 3e-3),)})
+    a = vae.train_vae(data, 16, moving, seed=1, init=init)
+    b = vae.train_vae(data, 16, moving, seed=1, init=init)
+    assert a.history == b.history
+    assert not torch.equal(dict(a.model.named_parameters())["mu.weight"], before["mu.weight"])
+    ck = tmp_path / "ck.pt"
+    vae.train_vae(data, 16, moving.model_copy(update={"max_epochs": 4, "min_epochs": 4}), seed=1, init=init,
+                  checkpoint=ck)
+    resumed = vae.train_vae(data, 16, moving, seed=1, init=init, checkpoint=ck)
+    assert [round(h["train_loss"], 4) for h in resumed.history] == [round(h["train_loss"], 4) for h in a.history]
+    with pytest.raises(ValueError, match="warm start at epoch 5"):
+        vae.train_vae(data, 16, more, seed=1, init=vae.WarmStart(init.weights, epoch=5, dm=0.0))
+
+
 def test_stops_once_separated_after_min_epochs():
     img1, img2, is_action = tiny_pairs()
     cfg = TINY.model_copy(update={"max_epochs": 40, "min_epochs": 3})

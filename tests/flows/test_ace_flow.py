@@ -177,3 +177,31 @@ def test_seven_frameworks_run_end_to_end_and_share_steps(prefect_api, ace_home):
     again = {fw: ace_run(load_config("smoke", [f"framework={fw}"])) for fw in FRAMEWORK_NAMES}
     assert len(read_ledger()) == before
     assert all(again[fw]["eval"] == outs[fw]["eval"] for fw in FRAMEWORK_NAMES)
+
+
+def test_a_continued_mm_update_goes_on_from_the_first_mm(prefect_api, ace_home):
+    """ace.update.mm=continue: the A set's MM continues the T_o MM's training for exactly
+    mm_epochs epochs instead of a second full training; planned and cached like any step."""
+    from collections import Counter
+
+    from flows.ace_flow import ace_run, pipeline
+    from flows.caching import planning
+
+    over = ["framework=a-lsr", "ace.update.mm=continue", "ace.update.mm_epochs=3"]
+    with planning() as plan:
+        pipeline(load_config("smoke", over), run_id="(new run)")
+    out = ace_run(load_config("smoke", over))
+    assert Counter(p.step for p in plan.to_compute()) == Counter(e["step"] for e in read_ledger())
+    assert executed("train_mm") == 1 and executed("update_mm") == 1
+    c = tracking.client()
+    run_id = out["mlflow_run_id"]
+    assert c.get_run(run_id).data.metrics["mm/epochs"] == 3
+    first = load_config("smoke").vae.max_epochs  # the T_o MM ran to its end (smoke: no early stop)
+    steps = [m.step for m in c.get_metric_history(run_id, "mm/train_loss")]
+    assert steps == [first, first + 1, first + 2]  # logged at the epochs the schedules reached
+    assert c.get_run(run_id).data.params["ace.update.mm"] == "continue"
+    # Cached on a re-run; the retrain variant is another step and trains a second full MM.
+    ace_run(load_config("smoke", over))
+    assert executed("update_mm") == 1
+    ace_run(load_config("smoke", ["framework=a-lsr"]))
+    assert executed("train_mm") == 2 and executed("update_mm") == 1
