@@ -49,6 +49,17 @@ def concurrency(sweep: SweepConfig, n_cells: int) -> tuple[int, int]:
     return n, max(1, cores // n)
 
 
+def interleave(cells: list[ExperimentConfig]) -> list[ExperimentConfig]:
+    """The order to start cells in: round-robin over (ratio, seed), so the cells that run at
+    the same time mostly need different first steps (each its own first MM) instead of
+    waiting for one shared training; within a (ratio, seed) the sweep's order is kept."""
+    groups: dict[tuple[float, int], list[ExperimentConfig]] = {}
+    for c in cells:
+        groups.setdefault((c.ratio, c.seed), []).append(c)
+    lanes = list(groups.values())
+    return [lane[i] for i in range(max(map(len, lanes), default=0)) for lane in lanes if i < len(lane)]
+
+
 class SweepFailed(RuntimeError):
     """Some cells failed; the message lists them. Everything else ran."""
 
@@ -142,7 +153,7 @@ def ace_sweep(sweep: SweepConfig) -> dict[str, Any]:
         logger.info("%d of %d cells are up to date (every step cached, MLflow run finished): not run again",
                     len(skip), len(cells))
         logger.info(progress.line())
-    todo = [c for c in cells if cell_label(sweep, c) not in skip]
+    todo = interleave([c for c in cells if cell_label(sweep, c) not in skip])
     with concurrent.futures.ThreadPoolExecutor(n_workers, thread_name_prefix="cell") as pool:
         futures = {pool.submit(contextvars.copy_context().run, run_cell, cfg): cfg for cfg in todo}
         for fut in concurrent.futures.as_completed(futures):

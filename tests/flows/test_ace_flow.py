@@ -149,11 +149,11 @@ def test_seven_frameworks_run_end_to_end_and_share_steps(prefect_api, ace_home):
     n_explore = c.get_run(outs["e-lsr"]["mlflow_run_id"]).data.metrics["explore/n_attempts"]
     assert n_explore == cfg.ace.explore.n_steps
 
-    # Shared steps ran once: one dataset; one MM on T_o for all seven, one on the A_b set, one on
-    # the A set (a-lsr and ace-lsr share it); one SM (augmentation adds no action records); the
-    # unaugmented eps-LSR roadmap grid once for all.
+    # Shared steps ran once: one dataset; one MM on T_o for all seven, continued once on the
+    # A_b set and once on the A set (a-lsr and ace-lsr share it); one SM (augmentation adds no
+    # action records); the unaugmented eps-LSR roadmap grid once for all.
     assert executed("generate_dataset") == 1
-    assert executed("train_mm") == 3
+    assert executed("train_mm") == 1 and executed("update_mm") == 2
     assert executed("train_sm") == 1
     assert executed("augment_data") == 2  # ACE's (shared by a-lsr and ace-lsr) and A_b's
     assert executed("explore_data") == 3  # E_b, E on T_o, E after Augment (ace-lsr)
@@ -180,14 +180,15 @@ def test_seven_frameworks_run_end_to_end_and_share_steps(prefect_api, ace_home):
 
 
 def test_a_continued_mm_update_goes_on_from_the_first_mm(prefect_api, ace_home):
-    """ace.update.mm=continue: the A set's MM continues the T_o MM's training for exactly
-    mm_epochs epochs instead of a second full training; planned and cached like any step."""
+    """ace.update.mm=continue (the default): the A set's MM continues the T_o MM's training for
+    exactly mm_epochs epochs instead of a second full training; planned and cached like any
+    step. ``retrain`` trains a second MM from scratch."""
     from collections import Counter
 
     from flows.ace_flow import ace_run, pipeline
     from flows.caching import planning
 
-    over = ["framework=a-lsr", "ace.update.mm=continue", "ace.update.mm_epochs=3"]
+    over = ["framework=a-lsr", "ace.update.mm_epochs=3"]
     with planning() as plan:
         pipeline(load_config("smoke", over), run_id="(new run)")
     out = ace_run(load_config("smoke", over))
@@ -203,5 +204,6 @@ def test_a_continued_mm_update_goes_on_from_the_first_mm(prefect_api, ace_home):
     # Cached on a re-run; the retrain variant is another step and trains a second full MM.
     ace_run(load_config("smoke", over))
     assert executed("update_mm") == 1
-    ace_run(load_config("smoke", ["framework=a-lsr"]))
+    retrained = ace_run(load_config("smoke", ["framework=a-lsr", "ace.update.mm=retrain"]))
     assert executed("train_mm") == 2 and executed("update_mm") == 1
+    assert c.get_run(retrained["mlflow_run_id"]).data.metrics["mm/epochs"] == first

@@ -172,7 +172,8 @@ def test_sweep_killed_with_sigkill_resumes_without_duplicates(prefect_api, ace_h
     after = read_ledger()
     keys = [(e["step"], e["key"]) for e in after]
     assert len(keys) == len(set(keys))  # nothing finished before the kill ran again
-    assert Counter(e["step"] for e in after)["train_mm"] == 2  # T_o once, then the A_b set
+    steps = Counter(e["step"] for e in after)
+    assert steps["train_mm"] == 1 and steps["update_mm"] == 1  # T_o once, then continued on the A_b set
     runs = runs_of("ace-lsr-smoke")
     assert len(runs) == 4 and all(r.info.status == "FINISHED" for r in runs)
     summary = json.loads(out.stdout)
