@@ -225,7 +225,7 @@ class UpdateConfig(_Model):
     schedules (learning rate, beta, d_m) going on where they stopped. Measured side by side
     on Table I in docs/performance.md (section 7)."""
 
-    mm: Literal["retrain", "continue"] = Field("retrain", description="Retrain the MM, or continue training it.")
+    mm: Literal["retrain", "continue"] = Field("continue", description="Continue training the MM, or retrain it.")
     mm_epochs: int = Field(15, ge=1, description="Epochs of continued training (mm: continue).")
 
 

@@ -1,7 +1,8 @@
 """Sweeps: every cell (framework x ratio x seed) of a sweep config as a child flow run.
 
 - Cells run on a bounded thread pool: ``max_concurrency`` cells at once (default: one per
-  CPU core), each with ``cores // concurrency`` torch threads, set inside its thread.
+  CPU core), each with ``cores // concurrency`` torch threads, set inside its thread;
+  they start round-robin over (ratio, seed) (:func:`interleave`).
 - A failed cell does not stop the others; the sweep ends failed, after everything that
   could run has run, with a summary of what failed and why.
 - Steps several cells need execute once (the cache plus a per-key lock, see

@@ -42,6 +42,20 @@ def cell_scores(parent: str) -> dict[str, float]:
     return {r.info.run_name: r.data.metrics["eval/pct_any"] for r in kids}
 
 
+def test_cells_start_round_robin_over_ratio_and_seed(tmp_path):
+    from flows.sweep import interleave
+
+    _, cells = load_sweep(write_sweep(tmp_path, "order", ["eps-lsr", "a-lsr", "ace-lsr"], seeds=(0, 1),
+                                      ratios=(0.5, 1.0)))
+    order = [(c.framework, c.ratio, c.seed) for c in interleave(cells)]
+    assert sorted(order) == sorted((c.framework, c.ratio, c.seed) for c in cells)
+    # the first four cells need four different first MMs; each lane keeps the sweep's order
+    assert order[:4] == [("eps-lsr", 0.5, 0), ("eps-lsr", 1.0, 0), ("eps-lsr", 0.5, 1), ("eps-lsr", 1.0, 1)]
+    lane = [fw for fw, r, s in order if (r, s) == (1.0, 1)]
+    assert lane == ["eps-lsr", "a-lsr", "ace-lsr"]
+    assert interleave([]) == []
+
+
 def test_sweep_configs_load_and_reject_bad_cells(tmp_path):
     sweep, cells = load_sweep("experiments/table1")
     assert len(cells) == 21 and {c.framework for c in cells} == set(sweep.frameworks)
@@ -229,7 +243,9 @@ def test_scheduled_sweep_runs_through_a_deployment(prefect_api, ace_home, tmp_pa
         runs = runs_of("ace-lsr-smoke")
         parent = next(r for r in runs if r.info.run_name == "sweep__nightly")
         hist = tracking.client().get_metric_history(parent.info.run_id, "sweep/steps_executed")
-        assert [p.value for p in hist] == [hist[0].value, 0.0]  # the scheduled run found everything cached
+        # the scheduled run found everything cached (a second deployment run, seen once in a
+        # full suite, when serve was slow to register it, finds the same)
+        assert hist[0].value > 0 and len(hist) >= 2 and all(p.value == 0.0 for p in hist[1:])
         wall = tracking.client().get_metric_history(parent.info.run_id, "sweep/wall_seconds")[-1].value
         assert wall < 30
     finally:
