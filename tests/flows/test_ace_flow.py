@@ -197,7 +197,9 @@ def test_a_continued_mm_update_goes_on_from_the_first_mm(prefect_api, ace_home):
     c = tracking.client()
     run_id = out["mlflow_run_id"]
     assert c.get_run(run_id).data.metrics["mm/epochs"] == 3
-    first = load_config("smoke").vae.max_epochs  # the T_o MM ran to its end (smoke: no early stop)
+    eps = ace_run(load_config("smoke", ["framework=eps-lsr"]))  # its MM is the T_o MM (cached)
+    first = int(c.get_run(eps["mlflow_run_id"]).data.metrics["mm/epochs"])
+    assert executed("train_mm") == 1
     steps = [m.step for m in c.get_metric_history(run_id, "mm/train_loss")]
     assert steps == [first, first + 1, first + 2]  # logged at the epochs the schedules reached
     assert c.get_run(run_id).data.params["ace.update.mm"] == "continue"
@@ -206,4 +208,5 @@ def test_a_continued_mm_update_goes_on_from_the_first_mm(prefect_api, ace_home):
     assert executed("update_mm") == 1
     retrained = ace_run(load_config("smoke", ["framework=a-lsr", "ace.update.mm=retrain"]))
     assert executed("train_mm") == 2 and executed("update_mm") == 1
-    assert c.get_run(retrained["mlflow_run_id"]).data.metrics["mm/epochs"] == first
+    retrained_steps = [m.step for m in c.get_metric_history(retrained["mlflow_run_id"], "mm/train_loss")]
+    assert retrained_steps[0] == 0  # a fresh training, logged from epoch 0

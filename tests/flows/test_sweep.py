@@ -221,15 +221,20 @@ def test_scheduled_sweep_runs_through_a_deployment(prefect_api, ace_home, tmp_pa
                               "--name", "nightly-test"], env=env, cwd=REPO, stdout=serve_log,
                              stderr=subprocess.STDOUT, start_new_session=True)
     try:
-        run = None
-        deadline = time.time() + 120
-        while run is None and time.time() < deadline:
-            try:
-                run = run_deployment("ace-sweep/nightly-test", timeout=0)
-            except Exception:  # noqa: BLE001 - the deployment appears once serve has started
-                time.sleep(1)
-        assert run is not None, "the deployment never appeared"
         from prefect import get_client
+
+        # Wait for serve to register the deployment, then start exactly one run of it (retrying
+        # run_deployment itself could start a second run when a call fails after creating one).
+        deployment = None
+        deadline = time.time() + 120
+        while deployment is None and time.time() < deadline:
+            try:
+                with get_client(sync_client=True) as client:
+                    deployment = client.read_deployment_by_name("ace-sweep/nightly-test")
+            except Exception:  # noqa: BLE001 - not registered yet
+                time.sleep(1)
+        assert deployment is not None, "the deployment never appeared"
+        run = run_deployment("ace-sweep/nightly-test", timeout=0)
 
         deadline = time.time() + 240
         state = None
@@ -243,9 +248,7 @@ def test_scheduled_sweep_runs_through_a_deployment(prefect_api, ace_home, tmp_pa
         runs = runs_of("ace-lsr-smoke")
         parent = next(r for r in runs if r.info.run_name == "sweep__nightly")
         hist = tracking.client().get_metric_history(parent.info.run_id, "sweep/steps_executed")
-        # the scheduled run found everything cached (a second deployment run, seen once in a
-        # full suite, when serve was slow to register it, finds the same)
-        assert hist[0].value > 0 and len(hist) >= 2 and all(p.value == 0.0 for p in hist[1:])
+        assert [p.value for p in hist] == [hist[0].value, 0.0]  # the scheduled run found everything cached
         wall = tracking.client().get_metric_history(parent.info.run_id, "sweep/wall_seconds")[-1].value
         assert wall < 30
     finally:
