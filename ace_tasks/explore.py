@@ -28,9 +28,9 @@ from tqdm.auto import tqdm
 
 from ace_tasks import lpm as lpm_mod
 from ace_tasks import vae
+from ace_tasks.compute import torch_threads
 from ace_tasks.datasets import PairDataset
 from ace_tasks.suggestion import SuggestionModule
-from ace_tasks.threads import torch_threads
 from configs.schema import ExploreConfig, SimConfig
 from sim.env import BoxStackEnv
 from sim.state import ACTIONS, N_ACTIONS, STATES, reverse_action_id
@@ -75,7 +75,7 @@ def explore(
     """Run ``cfg.n_steps`` exploration attempts; returns the new pairs and the attempt log."""
     if mode == "ace" and (sm is None or lpm is None):
         raise ValueError("ACE exploration needs the SM and the LPM")
-    with torch_threads(1):  # one observation at a time: many tiny operations (ace_tasks/threads.py)
+    with torch_threads(1):  # one observation at a time: many tiny operations (ace_tasks/compute.py)
         return _explore(mode, mm, sm, lpm, covered, sim, cfg, seed, progress)
 
 

@@ -25,7 +25,7 @@ from scipy.spatial.distance import cdist
 from torch import nn
 from tqdm.auto import tqdm
 
-from ace_tasks.threads import torch_threads
+from ace_tasks.compute import init_parameters, save_bytes, torch_threads
 from ace_tasks.vae import device
 from configs.schema import LPMConfig
 from sim.state import ACTIONS, reverse_action_id
@@ -81,9 +81,8 @@ def train_lpm(z1: np.ndarray, z2: np.ndarray, action_id: np.ndarray, cfg: LPMCon
     if len(u) == 0:
         raise ValueError("the LPM needs at least one action pair")
     dev = device()
-    with torch_threads(1), torch.random.fork_rng(devices=[dev] if dev.type == "cuda" else []):
-        torch.manual_seed(seed)
-        model = LPM(zin.shape[1], cfg.hidden).to(dev)
+    with torch_threads(1):
+        model = init_parameters(LPM(zin.shape[1], cfg.hidden), torch.Generator().manual_seed(seed)).to(dev)
         opt = torch.optim.Adam(model.parameters(), lr=cfg.lr)
         zt = torch.as_tensor(zin, dtype=torch.float32, device=dev)
         ut = torch.as_tensor(encode_actions(u), device=dev)
@@ -139,7 +138,8 @@ def reliable(pred: np.ndarray, covered: np.ndarray, epsilon: float) -> tuple[np.
 
 
 def save_lpm(model: LPM, path: Path) -> None:
-    torch.save({"latent_dim": model.latent_dim, "hidden": list(model.hidden), "state": model.state_dict()}, path)
+    Path(path).write_bytes(save_bytes({"latent_dim": model.latent_dim, "hidden": list(model.hidden),
+                                       "state": model.state_dict()}))
 
 
 def load_lpm(path: Path) -> LPM:

@@ -29,6 +29,7 @@ from sklearn.cluster import HDBSCAN
 from torch import nn
 from tqdm.auto import tqdm
 
+from ace_tasks.compute import init_parameters, save_bytes
 from ace_tasks.vae import device
 from configs.schema import SMConfig
 from sim.state import N_ACTIONS, reverse_action_id
@@ -156,30 +157,29 @@ def train_sm(img1: np.ndarray, img2: np.ndarray, is_action: np.ndarray, action_i
         raise ValueError("the SM needs at least two action pairs")
     first, second, similar = sample_pairs(ids, cfg.max_pairs, seed)
     dev = device()
-    with torch.random.fork_rng(devices=[dev] if dev.type == "cuda" else []):
-        torch.manual_seed(seed)
-        model = Siamese(images.shape[1], cfg.channels, cfg.latent_dim).to(dev)
-        opt = torch.optim.Adam(model.parameters(), lr=cfg.lr)
-        x = torch.from_numpy(np.ascontiguousarray(images)).permute(0, 3, 1, 2)  # uint8, converted per batch
-        gen = torch.Generator().manual_seed(seed)
-        history = []
-        bar = tqdm(range(cfg.epochs), desc="SM", disable=not progress, unit="epoch")
-        for _ in bar:
-            model.train()
-            perm = torch.randperm(len(first), generator=gen)
-            total = 0.0
-            for b in range(0, len(perm), cfg.batch_size):
-                idx = perm[b : b + cfg.batch_size].numpy()
-                x1 = x[first[idx]].to(dev).float().div_(255.0)
-                x2 = x[second[idx]].to(dev).float().div_(255.0)
-                s = torch.from_numpy(similar[idx]).to(dev)
-                loss = contrastive_loss(model(x1), model(x2), s, cfg.margin)
-                opt.zero_grad(set_to_none=True)
-                loss.backward()
-                opt.step()
-                total += loss.item() * len(idx)
-            history.append(total / len(perm))
-            bar.set_postfix(loss=f"{history[-1]:.4f}")
+    model = init_parameters(Siamese(images.shape[1], cfg.channels, cfg.latent_dim),
+                            torch.Generator().manual_seed(seed)).to(dev)
+    opt = torch.optim.Adam(model.parameters(), lr=cfg.lr)
+    x = torch.from_numpy(np.ascontiguousarray(images)).permute(0, 3, 1, 2)  # uint8, converted per batch
+    gen = torch.Generator().manual_seed(seed)
+    history = []
+    bar = tqdm(range(cfg.epochs), desc="SM", disable=not progress, unit="epoch")
+    for _ in bar:
+        model.train()
+        perm = torch.randperm(len(first), generator=gen)
+        total = 0.0
+        for b in range(0, len(perm), cfg.batch_size):
+            idx = perm[b : b + cfg.batch_size].numpy()
+            x1 = x[first[idx]].to(dev).float().div_(255.0)
+            x2 = x[second[idx]].to(dev).float().div_(255.0)
+            s = torch.from_numpy(similar[idx]).to(dev)
+            loss = contrastive_loss(model(x1), model(x2), s, cfg.margin)
+            opt.zero_grad(set_to_none=True)
+            loss.backward()
+            opt.step()
+            total += loss.item() * len(idx)
+        history.append(total / len(perm))
+        bar.set_postfix(loss=f"{history[-1]:.4f}")
     model = model.cpu().eval()
     emb = embed(model, images)
     labels = HDBSCAN(min_cluster_size=cfg.min_cluster_size, min_samples=cfg.min_samples, copy=True).fit(emb).labels_
@@ -193,11 +193,12 @@ def train_sm(img1: np.ndarray, img2: np.ndarray, is_action: np.ndarray, action_i
 
 
 def save_sm(sm: SuggestionModule, path: Path) -> None:
+    """Write the SM; an equal SM gives equal bytes (:func:`ace_tasks.compute.save_bytes`)."""
     m = sm.model
-    torch.save({"image_size": m.image_size, "channels": list(m.channels), "latent_dim": m.latent_dim,
-                "state": m.state_dict(), "members": sm.members, "member_cluster": sm.member_cluster,
-                "cluster_actions": sm.cluster_actions, "history": sm.history, "n_records": sm.n_records,
-                "n_noise": sm.n_noise}, path)
+    Path(path).write_bytes(save_bytes({
+        "image_size": m.image_size, "channels": list(m.channels), "latent_dim": m.latent_dim, "state": m.state_dict(),
+        "members": sm.members, "member_cluster": sm.member_cluster, "cluster_actions": sm.cluster_actions,
+        "history": sm.history, "n_records": sm.n_records, "n_noise": sm.n_noise}))
 
 
 def load_sm(path: Path) -> SuggestionModule:

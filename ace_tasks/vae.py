@@ -31,6 +31,7 @@ import torch
 from torch import nn
 from tqdm.auto import tqdm
 
+from ace_tasks.compute import SeededDropout, init_parameters, load_checkpoint, save_atomic, save_bytes, set_generator
 from configs.schema import VAEConfig
 
 
@@ -53,11 +54,11 @@ class VAE(nn.Module):
         for c in chans:
             enc += [nn.Conv2d(cin, c, 4, 2, 1), nn.BatchNorm2d(c), nn.ReLU()]
             cin = c
-        self.encoder = nn.Sequential(*enc, nn.Flatten(), nn.Linear(cin * 16, fc_dim), nn.ReLU(), nn.Dropout(dropout))
+        self.encoder = nn.Sequential(*enc, nn.Flatten(), nn.Linear(cin * 16, fc_dim), nn.ReLU(), SeededDropout(dropout))
         self.mu = nn.Linear(fc_dim, latent_dim)
         self.logvar = nn.Linear(fc_dim, latent_dim)
         self.dec_fc = nn.Sequential(
-            nn.Linear(latent_dim, fc_dim), nn.ReLU(), nn.Dropout(dropout), nn.Linear(fc_dim, cin * 16), nn.ReLU()
+            nn.Linear(latent_dim, fc_dim), nn.ReLU(), SeededDropout(dropout), nn.Linear(fc_dim, cin * 16), nn.ReLU()
         )
         dec = []
         for c_out in [*reversed(chans[:-1]), None]:
@@ -77,9 +78,16 @@ class VAE(nn.Module):
         h = self.dec_fc(z).view(-1, self._top, 4, 4)  # (B, latent_dim) -> (B, C, 4, 4)
         return self.decoder(h)  # -> (B, 3, H, W) in [0, 1]
 
-    def forward(self, x: torch.Tensor):
+    def forward(self, x: torch.Tensor, gen: torch.Generator | None = None):
+        """Reconstruction, mean, log-variance and latent; in training mode the latent is sampled
+        with noise drawn from ``gen`` (a CPU generator: the same draws on every device)."""
         mu, logvar = self.encode(x)
-        z = mu + torch.randn_like(mu) * torch.exp(0.5 * logvar) if self.training else mu
+        if not self.training:
+            return self.decode(mu), mu, logvar, mu
+        if gen is None:
+            raise ValueError("a VAE in training mode samples its latent: pass a generator")
+        noise = torch.randn(mu.shape, generator=gen, dtype=mu.dtype).to(mu.device)
+        z = mu + noise * torch.exp(0.5 * logvar)
         return self.decode(z), mu, logvar, z
 
 
@@ -143,10 +151,12 @@ def split_train_val(n: int, val_fraction: float, seed: int) -> tuple[np.ndarray,
 # --- loss ----------------------------------------------------------------------------
 
 
-def pair_loss(model: VAE, x1, x2, a, beta: float, gamma: float, dm: float, rec_scale: float):
-    """The MM loss of a batch; returns (total, parts dict, d per pair)."""
-    r1, mu1, lv1, z1 = model(x1)
-    r2, mu2, lv2, z2 = model(x2)
+def pair_loss(model: VAE, x1, x2, a, beta: float, gamma: float, dm: float, rec_scale: float,
+              gen: torch.Generator | None = None):
+    """The MM loss of a batch (sampling noise from ``gen`` in training mode); returns (total,
+    parts dict, d per pair)."""
+    r1, mu1, lv1, z1 = model(x1, gen)
+    r2, mu2, lv2, z2 = model(x2, gen)
 
     def rec_kl(x, r, mu, lv):
         rec = 0.5 * (x - r).pow(2).flatten(1).sum(1).mean() * rec_scale  # (B, 3, H, W) -> scalar
@@ -207,7 +217,8 @@ def train_vae(
         pairs: the training pairs (all of them; the validation split is drawn here).
         image_size: H = W of the images.
         cfg: architecture, loss weights and schedule.
-        seed: seeds the initial weights, the split, the batch order and the sampling noise.
+        seed: seeds the initial weights and the sampling noise (one generator, in that order),
+            and the batch order (a second one); the split has its own ``cfg.split_seed``.
         checkpoint: if given, the state is saved there after every epoch and training
             resumes from it (same config and seed) after an interruption.
         init: continue a trained model instead of starting from random weights: its
@@ -224,91 +235,93 @@ def train_vae(
     train_idx, val_idx = split_train_val(len(pairs), cfg.val_fraction, cfg.split_seed)
     rec_scale = (cfg.rec_reference_size / image_size) ** 2 if cfg.rec_reference_size else 1.0
     n_steps = steps_per_epoch(len(train_idx), cfg)
-    with torch.random.fork_rng(devices=[dev] if dev.type == "cuda" else []):
-        torch.manual_seed(seed)
-        model = build_vae(image_size, cfg).to(dev)
-        first = 0
-        dm, best_val, since_best, start = cfg.dm_start, math.inf, 0, 0
-        if init is not None:
-            if init.epoch >= cfg.max_epochs:
-                raise ValueError(f"warm start at epoch {init.epoch}, but max_epochs is {cfg.max_epochs}")
-            model.load_state_dict(init.weights)
-            first, dm = init.epoch, init.dm
-        opt = torch.optim.Adam(model.parameters(), lr=lr_at(first, cfg))
-        gen = torch.Generator().manual_seed(seed)
-        history: list[dict[str, float]] = []
-        if checkpoint is not None and checkpoint.exists():
-            state = torch.load(checkpoint, map_location=dev, weights_only=False)
-            model.load_state_dict(state["model"])
-            opt.load_state_dict(state["opt"])
-            gen.set_state(state["gen"])
-            torch.set_rng_state(state["torch_rng"])
-            history, dm, best_val, since_best = state["history"], state["dm"], state["best_val"], state["since_best"]
-            start = len(history)
-        stop_reason = "max_epochs"
-        bar = tqdm(range(first + start, cfg.max_epochs), desc="MM", disable=not progress, unit="epoch",
-                   initial=first + start, total=cfg.max_epochs)
-        for epoch in bar:
-            beta, lr = beta_at(epoch, cfg), lr_at(epoch, cfg)
-            for g in opt.param_groups:
-                g["lr"] = lr
-            model.train()
-            sums = {"rec": 0.0, "kl": 0.0, "action": 0.0, "loss": 0.0}
-            d_act, d_sim, n_batches = [], [], 0
-            n_take = n_steps * cfg.batch_size
-            if cfg.steps_reference_pairs is None:
-                n_take = min(n_take, len(train_idx))  # one pass; a set smaller than a batch is one batch
-            perm = _epoch_order(train_idx, n_take, gen)
-            for b in range(-(-len(perm) // cfg.batch_size)):
-                idx = perm[b * cfg.batch_size : (b + 1) * cfg.batch_size]
-                x1, x2, a = pairs.batch(idx, dev)
-                loss, parts, d = pair_loss(model, x1, x2, a, beta, cfg.gamma, dm, rec_scale)
-                opt.zero_grad(set_to_none=True)
-                loss.backward()
-                opt.step()
-                for k, v in parts.items():
-                    sums[k] += v
-                sums["loss"] += loss.item()
-                n_batches += 1
-                d_act.append(d[a > 0.5].cpu())
-                d_sim.append(d[a < 0.5].cpu())
-            metrics = {f"train_{k}": v / n_batches for k, v in sums.items()}
-            d_act_t, d_sim_t = torch.cat(d_act), torch.cat(d_sim)
-            gap = _gap(d_act_t, d_sim_t, cfg.dm_gap_percentile)
-            metrics.update(
-                val_loss=_validate(model, pairs, val_idx, dev, beta, cfg, dm, rec_scale),
-                beta=beta, lr=lr, dm=dm, gap=gap,
-                mean_action_dist=float(d_act_t.mean()) if len(d_act_t) else math.nan,
-                mean_similar_dist=float(d_sim_t.mean()) if len(d_sim_t) else math.nan,
-            )
-            history.append(metrics)
-            on_epoch_end(epoch, metrics)
-            bar.set_postfix(loss=f"{metrics['train_loss']:.1f}", rec=f"{metrics['train_rec']:.1f}",
-                            dm=f"{dm:.1f}", gap=f"{gap:.2f}")
-            # d_m grows while the classes still overlap (V2: checked every 5 epochs after 0).
-            if epoch > 0 and epoch % cfg.dm_every == 0 and (cfg.dm_always_grow or not gap > 0):
-                dm += cfg.dm_step
-            val = metrics["val_loss"]
-            if val < best_val:
-                best_val, since_best = val, 0
-            else:
-                since_best += 1
-            done = epoch + 1 >= cfg.min_epochs
-            if done and gap > 0 and cfg.stop_when_separated:
-                stop_reason = "separated"
-            elif done and since_best > cfg.patience:
-                stop_reason = "patience"
-            else:
-                stop_reason = "max_epochs"
-            if checkpoint is not None:
-                torch.save({"model": model.state_dict(), "opt": opt.state_dict(), "gen": gen.get_state(),
-                            "torch_rng": torch.get_rng_state(), "history": history, "dm": dm,
-                            "best_val": best_val, "since_best": since_best}, checkpoint)
-            if stop_reason != "max_epochs":
-                break
-        bar.close()
+    noise = torch.Generator().manual_seed(seed)  # initial weights, then sampling noise and dropout
+    model = init_parameters(build_vae(image_size, cfg), noise).to(dev)
+    set_generator(model, noise)
+    first = 0
+    dm, best_val, since_best, start = cfg.dm_start, math.inf, 0, 0
+    if init is not None:
+        if init.epoch >= cfg.max_epochs:
+            raise ValueError(f"warm start at epoch {init.epoch}, but max_epochs is {cfg.max_epochs}")
+        model.load_state_dict(init.weights)
+        first, dm = init.epoch, init.dm
+    opt = torch.optim.Adam(model.parameters(), lr=lr_at(first, cfg))
+    gen = torch.Generator().manual_seed(seed)
+    history: list[dict[str, float]] = []
+    if (state := load_checkpoint(checkpoint, _CHECKPOINT_KEYS, map_location=dev)) is not None:
+        model.load_state_dict(state["model"])
+        opt.load_state_dict(state["opt"])
+        gen.set_state(state["gen"])
+        noise.set_state(state["noise"])
+        history, dm, best_val, since_best = state["history"], state["dm"], state["best_val"], state["since_best"]
+        start = len(history)
+    stop_reason = "max_epochs"
+    bar = tqdm(range(first + start, cfg.max_epochs), desc="MM", disable=not progress, unit="epoch",
+               initial=first + start, total=cfg.max_epochs)
+    for epoch in bar:
+        beta, lr = beta_at(epoch, cfg), lr_at(epoch, cfg)
+        for g in opt.param_groups:
+            g["lr"] = lr
+        model.train()
+        sums = {"rec": 0.0, "kl": 0.0, "action": 0.0, "loss": 0.0}
+        d_act, d_sim, n_batches = [], [], 0
+        n_take = n_steps * cfg.batch_size
+        if cfg.steps_reference_pairs is None:
+            n_take = min(n_take, len(train_idx))  # one pass; a set smaller than a batch is one batch
+        perm = _epoch_order(train_idx, n_take, gen)
+        for b in range(-(-len(perm) // cfg.batch_size)):
+            idx = perm[b * cfg.batch_size : (b + 1) * cfg.batch_size]
+            x1, x2, a = pairs.batch(idx, dev)
+            loss, parts, d = pair_loss(model, x1, x2, a, beta, cfg.gamma, dm, rec_scale, noise)
+            opt.zero_grad(set_to_none=True)
+            loss.backward()
+            opt.step()
+            for k, v in parts.items():
+                sums[k] += v
+            sums["loss"] += loss.item()
+            n_batches += 1
+            d_act.append(d[a > 0.5].cpu())
+            d_sim.append(d[a < 0.5].cpu())
+        metrics = {f"train_{k}": v / n_batches for k, v in sums.items()}
+        d_act_t, d_sim_t = torch.cat(d_act), torch.cat(d_sim)
+        gap = _gap(d_act_t, d_sim_t, cfg.dm_gap_percentile)
+        metrics.update(
+            val_loss=_validate(model, pairs, val_idx, dev, beta, cfg, dm, rec_scale),
+            beta=beta, lr=lr, dm=dm, gap=gap,
+            mean_action_dist=float(d_act_t.mean()) if len(d_act_t) else math.nan,
+            mean_similar_dist=float(d_sim_t.mean()) if len(d_sim_t) else math.nan,
+        )
+        history.append(metrics)
+        on_epoch_end(epoch, metrics)
+        bar.set_postfix(loss=f"{metrics['train_loss']:.1f}", rec=f"{metrics['train_rec']:.1f}",
+                        dm=f"{dm:.1f}", gap=f"{gap:.2f}")
+        # d_m grows while the classes still overlap (V2: checked every 5 epochs after 0).
+        if epoch > 0 and epoch % cfg.dm_every == 0 and (cfg.dm_always_grow or not gap > 0):
+            dm += cfg.dm_step
+        val = metrics["val_loss"]
+        if val < best_val:
+            best_val, since_best = val, 0
+        else:
+            since_best += 1
+        done = epoch + 1 >= cfg.min_epochs
+        if done and gap > 0 and cfg.stop_when_separated:
+            stop_reason = "separated"
+        elif done and since_best > cfg.patience:
+            stop_reason = "patience"
+        else:
+            stop_reason = "max_epochs"
+        if checkpoint is not None:
+            save_atomic({"model": model.state_dict(), "opt": opt.state_dict(), "gen": gen.get_state(),
+                         "noise": noise.get_state(), "history": history, "dm": dm,
+                         "best_val": best_val, "since_best": since_best}, checkpoint)
+        if stop_reason != "max_epochs":
+            break
+    bar.close()
     model.eval()
     return TrainResult(model, history, stop_reason, end_epoch=first + len(history), dm=dm)
+
+
+_CHECKPOINT_KEYS = ("model", "opt", "gen", "noise", "history", "dm", "best_val", "since_best")
 
 
 def steps_per_epoch(n_train: int, cfg: VAEConfig) -> int:
@@ -381,8 +394,9 @@ def decode_latents(model: VAE, z: np.ndarray, batch_size: int = 256) -> np.ndarr
 
 
 def save_vae(model: VAE, path: Path, image_size: int, cfg: VAEConfig) -> None:
-    torch.save({"image_size": image_size, "config": cfg.model_dump(mode="json"),
-                "state_dict": {k: v.cpu() for k, v in model.state_dict().items()}}, path)
+    """Write the weights; equal weights give equal bytes (:func:`ace_tasks.compute.save_bytes`)."""
+    Path(path).write_bytes(save_bytes({"image_size": image_size, "config": cfg.model_dump(mode="json"),
+                                       "state_dict": {k: v.cpu() for k, v in model.state_dict().items()}}))
 
 
 def load_vae(path: Path) -> VAE:

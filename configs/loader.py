@@ -66,9 +66,13 @@ def read_profile(
     if path in _seen:
         raise ConfigError(f"{path}: 'extends' forms a cycle: {' -> '.join(map(str, (*_seen, path)))}")
     try:
-        raw = yaml.safe_load(path.read_text()) or {}
+        raw = yaml.safe_load(path.read_text())
     except yaml.YAMLError as err:
         raise ConfigError(f"{path}: not valid YAML: {err}") from None
+    except (OSError, UnicodeDecodeError) as err:
+        raise ConfigError(f"{path}: cannot be read: {err}") from None
+    if raw is None:
+        raise ConfigError(f"{path}: the file is empty; a config lists keys and values (or 'extends: default')")
     if not isinstance(raw, dict):
         raise ConfigError(f"{path}: a config must be a mapping of keys to values, got {type(raw).__name__}")
     parent = raw.pop("extends", None)

@@ -261,6 +261,18 @@ Framework = Literal["eps-lsr", "ab-lsr", "a-lsr", "c-lsr", "eb-lsr", "e-lsr", "a
 assert typing.get_args(Framework) == tuple(FRAMEWORKS)
 
 
+class ComputeConfig(_Model):
+    """How the models compute. Part of every model step's cache key and of the MLflow params:
+    the floats of a convolution depend on the thread count (ace_tasks/compute.py), so it is
+    fixed here rather than taken from the machine, and a sweep cell and a single run of the
+    same config give the same numbers on any machine with the same device."""
+
+    threads: int = Field(
+        1, ge=1, le=256,
+        description="Torch intra-op threads of each model step (a sweep runs cores // threads cells at once).",
+    )
+
+
 class MlflowConfig(_Model):
     """Where runs are logged (the tracking URI itself comes from the environment)."""
 
@@ -282,6 +294,7 @@ class ExperimentConfig(_Model):
     roadmap: RoadmapConfig = RoadmapConfig()
     eval: EvalConfig = EvalConfig()
     ace: ACEConfig = ACEConfig()
+    compute: ComputeConfig = ComputeConfig()
     mlflow: MlflowConfig = MlflowConfig()
 
     @property

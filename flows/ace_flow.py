@@ -74,11 +74,13 @@ def open_run(cfg: ExperimentConfig, parent_run_id: str | None = None) -> str:
 
 
 @flow(name="ace-run", flow_run_name="{config.name}-{config.framework}", log_prints=True)
-def ace_run(config: ExperimentConfig, parent_run_id: str | None = None, cell: str | None = None) -> dict[str, Any]:
+def ace_run(config: ExperimentConfig, parent_run_id: str | None = None, cell: str | None = None,
+            attempt: str | None = None) -> dict[str, Any]:
     """Run one configured experiment and return a summary (MLflow run id, artifacts).
 
-    ``parent_run_id`` and ``cell`` are set by a sweep: the MLflow parent run and the cell's
-    label (its steps are counted and explained under it, also on a stack worker).
+    ``parent_run_id``, ``cell`` and ``attempt`` are set by a sweep: the MLflow parent run, the
+    cell's label and the sweep run's id (its steps are counted and explained under them, also
+    on a stack worker).
     """
     logger = get_run_logger()
     run_id = open_run(config, parent_run_id)
@@ -87,7 +89,7 @@ def ace_run(config: ExperimentConfig, parent_run_id: str | None = None, cell: st
         tracking.set_tags(run_id, {"ace.worker": worker})
     ok = False
     try:
-        with cell_scope(cell) if cell else contextlib.nullcontext():
+        with cell_scope(cell, attempt) if cell else contextlib.nullcontext():
             summary = pipeline(config, run_id)
         ok = True
     finally:
@@ -127,8 +129,8 @@ def framework(cfg: ExperimentConfig, data: tasks.DatasetRefs, run_id: str) -> di
     planning = active_plan() is not None
     logger = get_run_logger() if FlowRunContext.get() else logging.getLogger(__name__)
     train = tasks.TrainingSet(pairs=data.pairs, subsamples=data.subsamples, subset=subsample_name(cfg.ratio))
-    mm = tasks.train_mm(train, cfg.sim.image_size, cfg.vae, cfg.seed)
-    latents = tasks.encode_latents(train, data.holdout, mm)
+    mm = tasks.train_mm(train, cfg.sim.image_size, cfg.vae, cfg.seed, cfg.compute)
+    latents = tasks.encode_latents(train, data.holdout, mm, cfg.compute)
     grid = tasks.evaluate_roadmaps(train, data.holdout, latents, cfg.roadmap, cfg.eval)
     scores: dict[str, float] = {}
     connect = None
@@ -136,29 +138,29 @@ def framework(cfg: ExperimentConfig, data: tasks.DatasetRefs, run_id: str) -> di
     for rep in range(ace.repetitions if extends_lsr else 0):
         prefix = "" if rep == 0 else f"rep{rep}/"
         if rep > 0:  # build models (T_o) again on the data the last round produced
-            mm = tasks.train_mm(train, cfg.sim.image_size, cfg.vae, cfg.seed)
-            latents = tasks.encode_latents(train, data.holdout, mm)
+            mm = tasks.train_mm(train, cfg.sim.image_size, cfg.vae, cfg.seed, cfg.compute)
+            latents = tasks.encode_latents(train, data.holdout, mm, cfg.compute)
             grid = tasks.evaluate_roadmaps(train, data.holdout, latents, cfg.roadmap, cfg.eval)
         sm = lpm = None
         if needs_models:
-            sm = tasks.train_sm(train.action_part(), ace.sm, cfg.seed)
+            sm = tasks.train_sm(train.action_part(), ace.sm, cfg.seed, cfg.compute)
             lpm = tasks.train_lpm(train, latents, ace.lpm, cfg.seed)
-            scores.update(_prefixed(f"{prefix}sm/", {**sm.stats, **tasks.evaluate_sm(sm, data.holdout)}))
+            scores.update(_prefixed(f"{prefix}sm/", {**sm.stats, **tasks.evaluate_sm(sm, data.holdout, cfg.compute)}))
             scores[f"{prefix}lpm/final_l1"] = lpm.final_l1
         if comp.augment != "none":
-            aug = tasks.augment_data(train, latents, grid, comp.augment, ace.augment, ace.lpm, sm, lpm)
+            aug = tasks.augment_data(train, latents, grid, comp.augment, ace.augment, ace.lpm, cfg.compute, sm, lpm)
             scores.update(_prefixed(f"{prefix}augment/", aug.stats))
             if not planning:
                 logger.info("Augment (%s): %d new similar pairs, %.1f%% truly similar", comp.augment,
                             aug.stats["n_pairs"], aug.stats["pct_pairs"])
             train = train.plus(aug.pairs, has_actions=False)
             if ace.update.mm == "retrain":  # update models on T_o-bar
-                mm = tasks.train_mm(train, cfg.sim.image_size, cfg.vae, cfg.seed)
+                mm = tasks.train_mm(train, cfg.sim.image_size, cfg.vae, cfg.seed, cfg.compute)
             else:
-                mm = tasks.update_mm(train, cfg.sim.image_size, cfg.vae, mm, ace.update, cfg.seed)
-            latents = tasks.encode_latents(train, data.holdout, mm)
+                mm = tasks.update_mm(train, cfg.sim.image_size, cfg.vae, mm, ace.update, cfg.seed, cfg.compute)
+            latents = tasks.encode_latents(train, data.holdout, mm, cfg.compute)
             if needs_models:
-                sm = tasks.train_sm(train.action_part(), ace.sm, cfg.seed)  # same records: the cached SM
+                sm = tasks.train_sm(train.action_part(), ace.sm, cfg.seed, cfg.compute)  # same records: the cached SM
                 lpm = tasks.train_lpm(train, latents, ace.lpm, cfg.seed)
         if comp.explore != "none":
             ex = tasks.explore_data(train, latents, mm, comp.explore, cfg.sim, ace.explore, cfg.seed, sm, lpm)
@@ -167,12 +169,12 @@ def framework(cfg: ExperimentConfig, data: tasks.DatasetRefs, run_id: str) -> di
                 logger.info("Explore (%s): %.1f%% of %d actions valid", comp.explore, ex.stats["pct_valid"],
                             ex.stats["n_attempts"])
             train = train.plus(ex.pairs, has_actions=True)
-            latents = tasks.encode_latents(train, data.holdout, mm)
+            latents = tasks.encode_latents(train, data.holdout, mm, cfg.compute)
         if comp.connect:
-            connect = tasks.ConnectModels(mm=mm, sm=sm, lpm=lpm)
+            connect = tasks.ConnectModels(mm=mm, sm=sm, lpm=lpm, compute=cfg.compute)
     if extends_lsr:
         grid = tasks.evaluate_roadmaps(train, data.holdout, latents, cfg.roadmap, cfg.eval, connect)
-    plans = tasks.draw_plans(train, data.holdout, latents, mm, grid, cfg.roadmap, cfg.eval, connect)
+    plans = tasks.draw_plans(train, data.holdout, latents, mm, grid, cfg.roadmap, cfg.eval, cfg.compute, connect)
     tasks.log_lsr(run_id, mm, grid, plans)
     if extends_lsr:  # (not ``if scores``: while planning, a component's stats are still placeholders)
         tasks.log_components(run_id, scores)

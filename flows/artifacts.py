@@ -4,7 +4,8 @@ A step writes its output (a dataset, weights, a graph) through :class:`ArtifactS
 which hashes the bytes (SHA-256) and moves the file to ``objects/<h[:2]>/<h><suffix>``.
 The step returns an :class:`ArtifactRef` (hash, name, size): small, JSON-hashable, and
 stable across processes, so it can be a Prefect task input and part of a cache key.
-Writes are atomic (temp file, then rename), so a crash never leaves a half-written object.
+Writes are atomic and durable (temp file, fsync, then rename), so a crash never leaves a
+half-written object.
 """
 
 from __future__ import annotations
@@ -79,6 +80,8 @@ class ArtifactStore:
         tmp_path = Path(tmp)
         try:
             writer(tmp_path)
+            with open(tmp_path, "rb+") as f:  # durable before any record names it (flows/caching.py)
+                os.fsync(f.fileno())
             ref = ArtifactRef(sha256=sha256_file(tmp_path), name=name, size=tmp_path.stat().st_size)
             dest = self.path(ref)
             dest.parent.mkdir(parents=True, exist_ok=True)

@@ -9,11 +9,14 @@ A step is a Prefect task whose cache key covers exactly what determines its resu
   ``TASK_SOURCE`` sees only the task body, not the algorithm it calls);
 - never the flow-run id, so a new run of the same sweep reuses every finished step.
 
-Results (small values and artifact references) persist as Prefect cache records under
-``settings.results_dir()``. Next to each record the step keeps an index of the artifacts
-it returned. When a later run finds the record but one of those artifacts is missing or
-corrupt, the key moves to a new generation, so Prefect misses and the step recomputes
-instead of handing out a dangling reference.
+Results (small values and artifact references) are kept in one place: a record per key
+under ``settings.results_dir()/ace-index`` (the step's outputs and its pickled result),
+written durably (temporary file, fsync, rename) after the artifacts it names. The record is
+the commit point: a kill before it re-executes the step, a kill after it never does. A
+record that does not load, or whose artifacts are missing or corrupt, is a miss (with a
+warning naming it) and the step recomputes instead of handing out a dangling reference.
+Prefect runs each step as a task (visible in its UI, tagged ``cached`` on a hit) but keeps
+no cache or result of its own, so there is no second record to disagree with the first.
 
 Every real execution (not a cache hit) appends one line to ``settings.ledger_path()``:
 the step's name, key, duration and cell; every call one line to
@@ -76,33 +79,40 @@ class InjectedFailure(RuntimeError):
 
 
 @contextlib.contextmanager
-def cell_scope(label: str) -> Iterator[None]:
-    """Attribute the steps this thread calls to one cell (for manifests, counts, injection)."""
-    before = getattr(_local, "cell", None)
-    _local.cell = label
+def cell_scope(label: str, attempt: str | None = None) -> Iterator[None]:
+    """Attribute the steps this thread calls to one cell (for manifests, counts, injection) and
+    to one attempt at it (a sweep's run: its counts are its own, whoever else works here)."""
+    before = getattr(_local, "cell", None), getattr(_local, "attempt", None)
+    _local.cell, _local.attempt = label, attempt
     try:
         yield
     finally:
-        _local.cell = before
+        _local.cell, _local.attempt = before
 
 
 def current_cell() -> str | None:
     return getattr(_local, "cell", None)
 
 
-def step_counts(cells: set[str], since: float) -> dict[str, Counter]:
-    """Calls and executions per cell since a time, from the two ledgers (every process writes them,
-    so this counts what process workers did too): {cell: Counter(calls=..., executed=...)}."""
+def current_attempt() -> str | None:
+    return getattr(_local, "attempt", None)
+
+
+def step_counts(cells: set[str], attempt: str) -> dict[str, Counter]:
+    """Calls and executions per cell of one attempt, from the two ledgers (every process writes
+    them, so this counts what process workers did for it too, and nothing another process did
+    for the same cells): {cell: Counter(calls=..., executed=...)}."""
     out: dict[str, Counter] = {c: Counter() for c in cells}
     for kind, entries in (("calls", read_ledger(settings.calls_ledger_path())), ("executed", read_ledger())):
         for e in entries:
-            if e.get("cell") in out and e["at"] >= since:
+            if e.get("cell") in out and e.get("attempt") == attempt:
                 out[e["cell"]][kind] += 1
     return out
 
 
 @contextlib.contextmanager
-def _key_lock(name: str) -> Iterator[None]:
+def key_lock(name: str) -> Iterator[None]:
+    """An exclusive file lock named ``name``, shared by every thread and process on this file system."""
     path = settings.results_dir() / "ace-locks" / f"{name}.lock"
     path.parent.mkdir(parents=True, exist_ok=True)
     with open(path, "a") as f:
@@ -249,24 +259,14 @@ def canonical(value: Any, where: str = "argument") -> Any:
 class Step:
     """A cached step; call it like the function inside a flow, or ``.fn(...)`` to bypass Prefect."""
 
-    def __init__(
-        self,
-        fn: Callable,
-        *,
-        name: str,
-        version: str,
-        code: tuple[str, ...],
-        ignore: tuple[str, ...],
-        retries: int,
-    ):
+    def __init__(self, fn: Callable, *, name: str, version: str, code: tuple[str, ...], ignore: tuple[str, ...]):
         self.fn = fn
         self.name = name
         self.version = version
         self.code = code
         self.ignore = ignore
-        self.retries = retries
         self._signature = inspect.signature(fn)
-        self._tasks: dict[str, Any] = {}
+        self._task_obj: Any = None
         functools.update_wrapper(self, fn)
 
     # --- keys -----------------------------------------------------------------------
@@ -291,86 +291,73 @@ class Step:
         bound.apply_defaults()
         return dict(bound.arguments)
 
-    def _index_path(self, base: str) -> Path:
+    # --- the result store: one record per key, committed last ----------------------------
+
+    def _record_path(self, base: str) -> Path:
         return settings.results_dir() / "ace-index" / f"{self.name}-{base}.json"
 
-    def _read_index(self, base: str) -> dict | None:
+    def lookup(self, base: str) -> tuple[bool, Any, str]:
+        """``(hit, result, reason)``: the committed result of this key when its record loads and
+        every artifact it names is intact; otherwise a miss and why (``new input``, ``missing
+        artifact``). A record that does not load is a miss with a warning naming the file."""
+        path = self._record_path(base)
         try:
-            return json.loads(self._index_path(base).read_text())
-        except (FileNotFoundError, json.JSONDecodeError):
-            return None
+            doc = json.loads(path.read_text())
+            result = pickle.loads(base64.b64decode(doc["result"]))
+            outputs = [ArtifactRef.model_validate(r) for r in doc["outputs"]]
+        except FileNotFoundError:
+            return False, None, "new input"
+        except Exception as err:  # noqa: BLE001 - a damaged record is recomputed, never fatal
+            log.warning("step %s: cache record %s does not load (%s: %s); recomputing", self.name, path,
+                        type(err).__name__, err)
+            return False, None, "new input (damaged cache record)"
+        store = ArtifactStore()
+        bad = [r for r in outputs if not store.is_valid(r)]
+        if bad:
+            log.warning("step %s: cached output %s is missing or corrupt; recomputing", self.name,
+                        ", ".join(map(str, bad)))
+            return False, None, "missing artifact"
+        return True, result, ""
 
-    def _write_index(self, base: str, generation: int, outputs: list[ArtifactRef] | None, result: Any = None) -> None:
-        path = self._index_path(base)
-        path.parent.mkdir(parents=True, exist_ok=True)
-        doc = {
-            "step": self.name,
-            "generation": generation,
-            "outputs": None if outputs is None else [r.model_dump() for r in outputs],
-            "result": None if outputs is None else base64.b64encode(pickle.dumps(result)).decode(),
-        }
-        tmp = path.with_suffix(f".tmp{os.getpid()}.{threading.get_ident()}")
-        tmp.write_text(json.dumps(doc))
-        os.replace(tmp, path)
+    def _commit(self, base: str, result: Any, seconds: float) -> None:
+        """Make the result the key's committed one: written to a temporary file, fsynced, renamed.
 
-    def cache_key(self, parameters: dict[str, Any]) -> str:
-        """The Prefect cache key; moves to a new generation when a stored output went bad."""
-        base = self.base_key(parameters)
-        index = self._read_index(base)
-        generation = 0
-        if index is not None:
-            generation = index["generation"]
-            outputs = index["outputs"]
-            if outputs is not None:
-                store = ArtifactStore()
-                bad = [r for r in map(ArtifactRef.model_validate, outputs) if not store.is_valid(r)]
-                if bad:
-                    generation += 1
-                    log.warning(
-                        "step %s: cached output %s is missing or corrupt; recomputing",
-                        self.name,
-                        ", ".join(map(str, bad)),
-                    )
-                    self._write_index(base, generation, None)
-        return f"{self.name}-{base}-g{generation}"
+        The order that makes a kill at any instant safe: the artifacts are durable before
+        (the store fsyncs them), the record is the commit point, the ledger line comes after
+        (a kill just before it loses one line of counts, never a result)."""
+        doc = {"step": self.name, "key": base, "outputs": [r.model_dump() for r in collect_refs(result)],
+               "result": base64.b64encode(pickle.dumps(result)).decode(), "seconds": round(seconds, 3),
+               "at": time.time(), "cell": current_cell()}
+        write_durably(self._record_path(base), json.dumps(doc).encode())
 
     # --- execution ------------------------------------------------------------------
 
-    def _execute(self, *args: Any, **kwargs: Any) -> Any:
-        parameters = self.bind(*args, **kwargs)
-        base = self.base_key(parameters)
+    def _run(self, *args: Any, **kwargs: Any) -> Any:
+        """The Prefect task's body: the committed result if there is one, else execute and commit."""
+        base = self.base_key(self.bind(*args, **kwargs))
+        hit, result, _ = self.lookup(base)
+        if hit:
+            return result
         _inject_failure(self.name)
         started = time.time()
         result = self.fn(*args, **kwargs)
         seconds = time.time() - started
-        index = self._read_index(base)
-        self._write_index(base, index["generation"] if index else 0, collect_refs(result), result)
+        self._commit(base, result, seconds)
         record_execution(self.name, base, seconds)
         return result
 
     def _task(self):
-        """The Prefect task, built per result location (``ACE_HOME`` may change in tests)."""
-        storage = settings.results_dir()
-        key = str(storage)
-        if key not in self._tasks:
+        """The Prefect task (no Prefect caching or result persistence: the record above is the cache)."""
+        if self._task_obj is None:
             from prefect import task
+            from prefect.cache_policies import NO_CACHE
 
             @functools.wraps(self.fn)
             def run(*args: Any, **kwargs: Any) -> Any:
-                return self._execute(*args, **kwargs)
+                return self._run(*args, **kwargs)
 
-            storage.mkdir(parents=True, exist_ok=True)
-            self._tasks[key] = task(
-                run,
-                name=self.name,
-                cache_key_fn=lambda ctx, params: self.cache_key(params),
-                persist_result=True,
-                result_storage=storage,
-                result_serializer="pickle",
-                cache_result_in_memory=False,
-                retries=self.retries,
-            )
-        return self._tasks[key]
+            self._task_obj = task(run, name=self.name, cache_policy=NO_CACHE, persist_result=False)
+        return self._task_obj
 
     @property
     def logs_to_tracking(self) -> bool:
@@ -378,18 +365,23 @@ class Step:
         return next(iter(self._signature.parameters), None) == "run_id"
 
     def __call__(self, *args: Any, **kwargs: Any) -> Any:
+        parameters = self.bind(*args, **kwargs)
         plan = active_plan()
         if plan is not None:
-            return self._plan(plan, self.bind(*args, **kwargs))
+            return self._plan(plan, parameters)
         memo = getattr(_direct_local, "memo", None)
         if memo is not None:
-            return self._direct(memo, self.bind(*args, **kwargs))
-        base = self.base_key(self.bind(*args, **kwargs))
+            return self._direct(memo, parameters)
+        base = self.base_key(parameters)
         _append(settings.calls_ledger_path(), {"step": self.name, "key": base, "cell": current_cell(),
-                                               "at": time.time()})
-        self._remember(base, self.bind(*args, **kwargs))
-        with _key_lock(f"{self.name}-{base}"):  # one execution of a key at a time, everywhere
-            return self._task()(*args, **kwargs)
+                                               "attempt": current_attempt(), "at": time.time()})
+        self._remember(base, parameters)
+        with key_lock(f"{self.name}-{base}"):  # one execution of a key at a time, everywhere
+            cached = self.lookup(base)[0]
+            from prefect import tags
+
+            with tags("cached") if cached else contextlib.nullcontext():  # visible in the Prefect UI
+                return self._task()(*args, **kwargs)
 
     def _direct(self, memo: dict[str, Any], parameters: dict[str, Any]) -> Any:
         if self.logs_to_tracking:
@@ -413,33 +405,6 @@ class Step:
         _manifest_update(cell, self.name, {"key": base, "code": self.code_hash[:16],
                                            "inputs": self._inputs_hash(parameters)})
 
-    def _cached_result(self, base: str) -> tuple[bool, Any, str]:
-        index = self._read_index(base)
-        if index is None or index.get("outputs") is None:
-            return False, None, "new input"
-        store = ArtifactStore()
-        if any(not store.is_valid(ArtifactRef.model_validate(r)) for r in index["outputs"]):
-            return False, None, "missing artifact"
-        if index.get("result") is not None:
-            return True, pickle.loads(base64.b64decode(index["result"])), ""
-        result = self._prefect_record(f"{self.name}-{base}-g{index['generation']}")
-        if result is None:
-            return False, None, "new input"
-        return True, result, ""
-
-    @staticmethod
-    def _prefect_record(cache_key: str) -> Any:
-        """The value in Prefect's own result record (an index written before it held the result).
-
-        Prefect 3 writes ``{"metadata": ..., "result": base64(cloudpickle)}`` under the cache key
-        in the result storage; the pickle serializer's output is readable with ``pickle``.
-        """
-        try:
-            doc = json.loads((settings.results_dir() / cache_key).read_text())
-            return pickle.loads(base64.b64decode(doc["result"]))
-        except (OSError, ValueError, KeyError, pickle.UnpicklingError):
-            return None
-
     def _plan(self, plan: Plan, parameters: dict[str, Any]) -> Any:
         cell = current_cell()
         estimate = plan._estimates.get(self.name)
@@ -447,7 +412,7 @@ class Step:
         if is_pending(parameters):
             status, reason, hit, result = "compute", "upstream recomputes", False, None
         else:
-            hit, result, reason = self._cached_result(key)
+            hit, result, reason = self.lookup(key)  # validated: records load, artifacts intact
             status = "cached" if hit else "compute"
             if not hit and reason == "new input":
                 reason = _why_new(cell, self.name, key, self.code_hash[:16], self._inputs_hash(parameters))
@@ -461,9 +426,6 @@ class Step:
         hints = typing.get_type_hints(self.fn)
         return placeholder(hints.get("return"), f"{self.name}:{key}")
 
-    def submit(self, *args: Any, **kwargs: Any):
-        return self._task().submit(*args, **kwargs)
-
 
 def step(
     *,
@@ -471,7 +433,6 @@ def step(
     code: Iterable[str] = (),
     name: str | None = None,
     ignore: Iterable[str] = (),
-    retries: int = 0,
 ) -> Callable[[Callable], Step]:
     """Declare a cached step.
 
@@ -480,20 +441,29 @@ def step(
         code: modules (or packages) whose source is part of the key, e.g. ``["sim"]``.
         name: the task name; default: the function name.
         ignore: arguments left out of the key (e.g. a progress flag).
-        retries: Prefect retries on failure.
     """
 
     def deco(fn: Callable) -> Step:
-        return Step(
-            fn,
-            name=name or fn.__name__,
-            version=version,
-            code=tuple(code),
-            ignore=tuple(ignore),
-            retries=retries,
-        )
+        return Step(fn, name=name or fn.__name__, version=version, code=tuple(code), ignore=tuple(ignore))
 
     return deco
+
+
+def write_durably(path: Path, data: bytes) -> None:
+    """Write ``data`` to ``path`` so that a kill or crash at any instant leaves the old content or
+    the new, never a part: a temporary file in the same folder, fsynced, renamed, folder fsynced."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f".{path.name}.tmp{os.getpid()}.{threading.get_ident()}")
+    with open(tmp, "wb") as f:
+        f.write(data)
+        f.flush()
+        os.fsync(f.fileno())
+    os.replace(tmp, path)
+    fd = os.open(path.parent, os.O_RDONLY)
+    try:
+        os.fsync(fd)
+    finally:
+        os.close(fd)
 
 
 def scratch_path(kind: str, **inputs: Any) -> Path:
@@ -516,7 +486,7 @@ def _append(path: Path, entry: dict) -> None:
 
 def record_execution(step_name: str, key: str, seconds: float) -> None:
     _append(settings.ledger_path(), {"step": step_name, "key": key, "seconds": round(seconds, 3),
-                                     "at": time.time(), "cell": current_cell()})
+                                     "at": time.time(), "cell": current_cell(), "attempt": current_attempt()})
 
 
 def read_ledger(path: Path | None = None) -> list[dict]:
@@ -525,7 +495,13 @@ def read_ledger(path: Path | None = None) -> list[dict]:
         lines = (path or settings.ledger_path()).read_text().splitlines()
     except FileNotFoundError:
         return []
-    return [json.loads(line) for line in lines if line.strip()]
+    out = []
+    for line in lines:
+        try:
+            out.append(json.loads(line))
+        except json.JSONDecodeError:  # a line cut short by a kill: counts only, nothing depends on it
+            continue
+    return out
 
 
 def median_seconds() -> dict[str, float]:
@@ -560,11 +536,7 @@ def _manifest_update(cell: str, step_name: str, entry: dict) -> None:
         if entry not in entries:
             entries.append(entry)
             del entries[:-8]  # a step may run several times per cell (train_mm twice in ace-lsr)
-        path = _manifest_path(cell)
-        path.parent.mkdir(parents=True, exist_ok=True)
-        tmp = path.with_suffix(f".tmp{os.getpid()}.{threading.get_ident()}")
-        tmp.write_text(json.dumps(doc))
-        os.replace(tmp, path)
+        write_durably(_manifest_path(cell), json.dumps(doc).encode())
 
 
 def _why_new(cell: str | None, step_name: str, key: str, code: str, inputs: str) -> str:

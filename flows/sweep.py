@@ -1,8 +1,9 @@
 """Sweeps: every cell (framework x ratio x seed) of a sweep config as a child flow run.
 
-- Cells run on a bounded thread pool: ``max_concurrency`` cells at once (default: one per
-  CPU core), each with ``cores // concurrency`` torch threads, set inside its thread;
-  they start round-robin over (ratio, seed) (:func:`interleave`).
+- Cells run on a bounded thread pool: ``max_concurrency`` cells at once (default: cores //
+  ``compute.threads``); every model step sets its own thread count from the config, so a
+  cell's numbers do not depend on how many run beside it; they start round-robin over
+  (ratio, seed) (:func:`interleave`).
 - A failed cell does not stop the others; the sweep ends failed, after everything that
   could run has run, with a summary of what failed and why.
 - Steps several cells need execute once (the cache plus a per-key lock, see
@@ -24,6 +25,7 @@ import os
 import threading
 import time
 import traceback
+import uuid
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -43,11 +45,12 @@ def cell_label(sweep: SweepConfig, cfg: ExperimentConfig) -> str:
     return f"{sweep.name}/{run_name(cfg)}"
 
 
-def concurrency(sweep: SweepConfig, n_cells: int) -> tuple[int, int]:
-    """(cells at once, torch threads per cell) for this machine."""
+def concurrency(sweep: SweepConfig, cells: list[ExperimentConfig]) -> int:
+    """Cells at once on this machine: ``max_concurrency``, else as many as the cores hold at the
+    cells' ``compute.threads`` each (the thread count is config, never the machine's)."""
     cores = os.cpu_count() or 1
-    n = max(1, min(n_cells, sweep.max_concurrency or cores))
-    return n, max(1, cores // n)
+    threads = max((c.compute.threads for c in cells), default=1)
+    return max(1, min(len(cells), sweep.max_concurrency or cores // threads))
 
 
 def interleave(cells: list[ExperimentConfig]) -> list[ExperimentConfig]:
@@ -116,11 +119,11 @@ def ace_sweep(sweep: SweepConfig) -> dict[str, Any]:
     cells = expand(sweep)
     parent = open_parent(sweep, cells)
     dispatch = os.environ.get("ACE_DISPATCH", "local")
-    n_workers, threads = concurrency(sweep, len(cells))
+    n_workers = concurrency(sweep, cells)
     if dispatch == "deployment":  # the workers do the work; keep them all busy
-        n_workers, threads = len(cells), 1
-    logger.info("sweep %s: %d cells, %d at once, %d torch threads each; MLflow parent run %s", sweep.name,
-                len(cells), n_workers, threads, parent)
+        n_workers = len(cells)
+    attempt = uuid.uuid4().hex  # this run's steps are counted under it, whoever else works here
+    logger.info("sweep %s: %d cells, %d at once; MLflow parent run %s", sweep.name, len(cells), n_workers, parent)
     runs = cell_runs(sweep)
     plan = plan_sweep(sweep, runs)
     logger.info(plan_summary(plan))  # tell the user what will recompute, and why
@@ -133,17 +136,15 @@ def ace_sweep(sweep: SweepConfig) -> dict[str, Any]:
     started = time.time()
 
     def run_cell(cfg: ExperimentConfig) -> dict:
-        import torch
-
         label = cell_label(sweep, cfg)
-        torch.set_num_threads(threads)  # per thread under OpenMP: set where the cell runs
         with progress._lock:
             progress.running += 1
             progress.rows[label] = "running"
         if dispatch == "deployment":  # a flow run on the work pool (ace stack): any worker may take it
-            return run_on_worker(cfg, parent, label)
-        with cell_scope(label):
-            return ace_run.with_options(flow_run_name=label.replace("/", "-"))(cfg, parent_run_id=parent, cell=label)
+            return run_on_worker(cfg, parent, label, attempt)
+        with cell_scope(label, attempt):
+            return ace_run.with_options(flow_run_name=label.replace("/", "-"))(cfg, parent_run_id=parent, cell=label,
+                                                                               attempt=attempt)
 
     labels = {cell_label(sweep, c) for c in cells}
     for label, run_id in skip.items():
@@ -164,7 +165,7 @@ def ace_sweep(sweep: SweepConfig) -> dict[str, Any]:
                 progress.running -= 1
                 try:
                     results[label] = fut.result()
-                    cached = step_counts({label}, started)[label]["executed"] == 0
+                    cached = step_counts({label}, attempt)[label]["executed"] == 0
                     progress.cached += cached
                     progress.done += not cached
                     progress.rows[label] = "cached" if cached else "done"
@@ -176,7 +177,7 @@ def ace_sweep(sweep: SweepConfig) -> dict[str, Any]:
                 finished = progress.done + progress.cached + progress.failed
             logger.info(progress.line())
             update_progress_artifact(progress_id, 100.0 * finished / len(cells))
-    counts = step_counts(labels - set(skip), started).values()
+    counts = step_counts(labels - set(skip), attempt).values()
     naive, executed = sum(c["calls"] for c in counts), sum(c["executed"] for c in counts)
     naive += sum(p.cell in skip for p in plan.steps)  # a skipped cell's calls, all served by the cache
     metrics = {"sweep/cells": len(cells), "sweep/cells_failed": len(failures), "sweep/cells_cached": progress.cached,
@@ -202,14 +203,14 @@ class CellFailed(RuntimeError):
     """A cell's flow run on a worker did not complete."""
 
 
-def run_on_worker(cfg: ExperimentConfig, parent: str, label: str) -> dict:
+def run_on_worker(cfg: ExperimentConfig, parent: str, label: str, attempt: str) -> dict:
     """Run one cell as a flow run of the ``ace-run/cell`` deployment and wait for it."""
     from prefect.deployments import run_deployment
 
     from flows.stack import CELL_DEPLOYMENT
 
     fr = run_deployment(CELL_DEPLOYMENT, parameters={"config": cfg.model_dump(mode="json"), "parent_run_id": parent,
-                                                     "cell": label},
+                                                     "cell": label, "attempt": attempt},
                         flow_run_name=label.replace("/", "-"), timeout=None, as_subflow=True)
     if not fr.state.is_completed():
         raise CellFailed(f"flow run {fr.name} ended {fr.state.type.value}: {fr.state.message}")

@@ -15,11 +15,13 @@ import numpy as np
 from pydantic import BaseModel, ConfigDict
 
 from ace_tasks import augment, datasets, explore, lpm, plots, scoring, suggestion, vae
+from ace_tasks.compute import torch_threads
 from ace_tasks.connect import find_shortcuts
 from ace_tasks.planning import nearest_nodes
 from ace_tasks.roadmap import LinkageTree, build_roadmap, points_of, similar_pair_stats, with_shortcuts
 from configs.schema import (
     AugmentConfig,
+    ComputeConfig,
     DatasetConfig,
     EvalConfig,
     ExploreConfig,
@@ -188,20 +190,23 @@ class SMRefs(BaseModel):
 
 
 @step(version="1", code=["ace_tasks.vae"], ignore=["progress"])
-def train_mm(train: TrainingSet, image_size: int, vae_cfg: VAEConfig, seed: int, progress: bool = True) -> MMRefs:
+def train_mm(train: TrainingSet, image_size: int, vae_cfg: VAEConfig, seed: int, compute: ComputeConfig,
+             progress: bool = True) -> MMRefs:
     """Train the VAE on a training set; resumes from its checkpoint after an interruption."""
     store = ArtifactStore()
     pairs = train.load(store)
-    checkpoint = scratch_path("train_mm", train=train, image_size=image_size, vae=vae_cfg, seed=seed)
+    checkpoint = scratch_path("train_mm", train=train, image_size=image_size, vae=vae_cfg, seed=seed,
+                              compute=compute)
     started = time.time()
-    result = vae.train_vae(vae.PairTensors.from_arrays(pairs.img1, pairs.img2, pairs.is_action), image_size,
-                           vae_cfg, seed, checkpoint=checkpoint, progress=progress)
+    with torch_threads(compute.threads):
+        result = vae.train_vae(vae.PairTensors.from_arrays(pairs.img1, pairs.img2, pairs.is_action), image_size,
+                               vae_cfg, seed, checkpoint=checkpoint, progress=progress)
     return _save_mm(store, result, image_size, vae_cfg, checkpoint, started)
 
 
 @step(version="1", code=["ace_tasks.vae"], ignore=["progress"])
 def update_mm(train: TrainingSet, image_size: int, vae_cfg: VAEConfig, mm: MMRefs, update: UpdateConfig,
-              seed: int, progress: bool = True) -> MMRefs:
+              seed: int, compute: ComputeConfig, progress: bool = True) -> MMRefs:
     """Update the MM on an augmented set by continuing its training for ``update.mm_epochs``
     epochs (Algorithm 4, ``ace.update.mm: continue``); resumes after an interruption."""
     store = ArtifactStore()
@@ -210,10 +215,11 @@ def update_mm(train: TrainingSet, image_size: int, vae_cfg: VAEConfig, mm: MMRef
     end = mm.end_epoch + update.mm_epochs
     cfg = vae_cfg.model_copy(update={"min_epochs": end, "max_epochs": end})  # exactly mm_epochs more
     checkpoint = scratch_path("update_mm", train=train, image_size=image_size, vae=vae_cfg, mm=mm,
-                              update=update, seed=seed)
+                              update=update, seed=seed, compute=compute)
     started = time.time()
-    result = vae.train_vae(vae.PairTensors.from_arrays(pairs.img1, pairs.img2, pairs.is_action), image_size,
-                           cfg, seed, checkpoint=checkpoint, init=init, progress=progress)
+    with torch_threads(compute.threads):
+        result = vae.train_vae(vae.PairTensors.from_arrays(pairs.img1, pairs.img2, pairs.is_action), image_size,
+                               cfg, seed, checkpoint=checkpoint, init=init, progress=progress)
     return _save_mm(store, result, image_size, vae_cfg, checkpoint, started)
 
 
@@ -227,27 +233,28 @@ def _save_mm(store: ArtifactStore, result: vae.TrainResult, image_size: int, vae
 
 
 @step(version="1", code=["ace_tasks.vae"])
-def encode_latents(train: TrainingSet, holdout: ArtifactRef, mm: MMRefs) -> ArtifactRef:
+def encode_latents(train: TrainingSet, holdout: ArtifactRef, mm: MMRefs, compute: ComputeConfig) -> ArtifactRef:
     """Encoder means (eval mode) of both images of every training pair and of the holdout."""
     store = ArtifactStore()
     pairs = train.load(store)
     model = vae.load_vae(store.open(mm.weights))
     hold = datasets.load_holdout(store.open(holdout))
-    return store.save_npz("latents.npz", {
-        "z1": vae.encode_images(model, pairs.img1),
-        "z2": vae.encode_images(model, pairs.img2),
-        "holdout": vae.encode_images(model, hold.images),
-    })
+    with torch_threads(compute.threads):
+        z = {"z1": vae.encode_images(model, pairs.img1), "z2": vae.encode_images(model, pairs.img2),
+             "holdout": vae.encode_images(model, hold.images)}
+    return store.save_npz("latents.npz", z)
 
 
 class ConnectModels(BaseModel):
-    """What Connect (Algorithm 2) needs: the MM to decode nodes, the SM and the LPM."""
+    """What Connect (Algorithm 2) needs: the MM to decode nodes, the SM and the LPM, and how
+    they compute."""
 
     model_config = ConfigDict(frozen=True)
 
     mm: MMRefs
     sm: SMRefs
     lpm: LPMRefs
+    compute: ComputeConfig
 
 
 def _connect_fn(store: ArtifactStore, connect: ConnectModels | None):
@@ -261,8 +268,10 @@ def _connect_fn(store: ArtifactStore, connect: ConnectModels | None):
     def connect_fn(rm):
         if len(rm.nodes) < 2:
             return []
-        images = vae.decode_latents(decoder, rm.centroids[rm.nodes])
-        return find_shortcuts(rm, sm.suggest(images), lpm_model)
+        with torch_threads(connect.compute.threads):
+            images = vae.decode_latents(decoder, rm.centroids[rm.nodes])
+            suggested = sm.suggest(images)
+        return find_shortcuts(rm, suggested, lpm_model)
 
     return connect_fn
 
@@ -298,7 +307,7 @@ def evaluate_roadmaps(
                          "ace_tasks.vae", "ace_tasks.connect", "ace_tasks.lpm", "ace_tasks.suggestion"])
 def draw_plans(
     train: TrainingSet, holdout: ArtifactRef, latents: ArtifactRef, mm: MMRefs, grid: GridRefs,
-    roadmap: RoadmapConfig, evaluation: EvalConfig, connect: ConnectModels | None = None,
+    roadmap: RoadmapConfig, evaluation: EvalConfig, compute: ComputeConfig, connect: ConnectModels | None = None,
 ) -> ArtifactRef:
     """A picture of a few test plans on the roadmap at the headline (label-free) w."""
     store = ArtifactStore()
@@ -325,8 +334,9 @@ def draw_plans(
                                       hold.states[g_idx], evaluation.max_paths, keep_cases=len(s_idx))
         for s, g, case in zip(s_idx, g_idx, kept):
             path = case["paths"][0] if case["paths"] else []
-            cases.append({"start": hold.images[s], "goal": hold.images[g],
-                          "nodes": list(vae.decode_latents(model, rm.centroids[path])) if path else [],
+            with torch_threads(compute.threads):
+                nodes = list(vae.decode_latents(model, rm.centroids[path])) if path else []
+            cases.append({"start": hold.images[s], "goal": hold.images[g], "nodes": nodes,
                           "actions": case["actions"][0] if path else [],
                           "correct": case["correct"][0] if path else None})
     return store.save_bytes("plans.png", plots.plans_png(cases))
@@ -366,31 +376,34 @@ def train_lpm(train: TrainingSet, latents: ArtifactRef, lpm_cfg: LPMConfig, seed
 
 
 @step(version="1", code=["ace_tasks.suggestion"], ignore=["progress"])
-def train_sm(train: TrainingSet, sm_cfg: SMConfig, seed: int, progress: bool = True) -> SMRefs:
+def train_sm(train: TrainingSet, sm_cfg: SMConfig, seed: int, compute: ComputeConfig, progress: bool = True) -> SMRefs:
     """Train the Siamese network on the action records, cluster with HDBSCAN, label the clusters."""
     store = ArtifactStore()
     pairs = train.load(store)
     started = time.time()
-    sm = suggestion.train_sm(pairs.img1, pairs.img2, pairs.is_action, pairs.action_id, sm_cfg, seed,
-                             progress=progress)
+    with torch_threads(compute.threads):
+        sm = suggestion.train_sm(pairs.img1, pairs.img2, pairs.is_action, pairs.action_id, sm_cfg, seed,
+                                 progress=progress)
     return SMRefs(weights=store.write("sm.pt", lambda p: suggestion.save_sm(sm, p)), stats=sm.stats(),
                   seconds=round(time.time() - started, 2))
 
 
 @step(version="1", code=["ace_tasks.suggestion", "ace_tasks.scoring"])
-def evaluate_sm(sm: SMRefs, holdout: ArtifactRef) -> dict[str, float]:
+def evaluate_sm(sm: SMRefs, holdout: ArtifactRef, compute: ComputeConfig) -> dict[str, float]:
     """SM suggestions on the holdout images against the truly valid actions (scoring only)."""
     store = ArtifactStore()
     hold = datasets.load_holdout(store.open(holdout))
     model = suggestion.load_sm(store.open(sm.weights))
-    return scoring.score_suggestions(model.suggest(hold.images), hold.states)
+    with torch_threads(compute.threads):
+        suggested = model.suggest(hold.images)
+    return scoring.score_suggestions(suggested, hold.states)
 
 
 @step(version="1", code=["ace_tasks.augment", "ace_tasks.lpm", "ace_tasks.suggestion", "ace_tasks.scoring",
                          "ace_tasks.datasets"])
 def augment_data(
     train: TrainingSet, latents: ArtifactRef, grid: GridRefs, mode: str, augment_cfg: AugmentConfig,
-    lpm_cfg: LPMConfig, sm: SMRefs | None = None, lpm_refs: LPMRefs | None = None,
+    lpm_cfg: LPMConfig, compute: ComputeConfig, sm: SMRefs | None = None, lpm_refs: LPMRefs | None = None,
 ) -> AugmentRefs:
     """New similar pairs: Algorithm 1 (``mode="ace"``, r = mu_0, LPM-R at the eps-LSR's label-free
     epsilon) or A_b (``mode="baseline"``, nearest latent states)."""
@@ -407,7 +420,8 @@ def augment_data(
         eps = (res["mu0"] + w * res["sigma0"]) * lpm_cfg.reliability_factor
         radius = augment_cfg.radius_factor * res["mu0"]
         images = np.concatenate([pairs.img1[:, None], pairs.img2[:, None]], 1).reshape(-1, *pairs.img1.shape[1:])
-        suggested = suggestion.load_sm(store.open(sm.weights)).suggest(images)
+        with torch_threads(compute.threads):
+            suggested = suggestion.load_sm(store.open(sm.weights)).suggest(images)
         found = augment.augment(pts, suggested, lpm.load_lpm(store.open(lpm_refs.weights)), eps, radius,
                                 augment_cfg.order)
         stats.update(epsilon=eps, radius=radius)

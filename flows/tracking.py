@@ -3,12 +3,16 @@
 - The tracking URI is always explicit (``settings.tracking_uri()``); MLflow's own default
   depends on the current directory.
 - Runs are found by a deterministic key tag (``ace.key``) before one is created, so a
-  re-run of the same config or sweep reuses its runs instead of duplicating them. Do the
-  get-or-create in the flow's main thread: it is not atomic.
+  re-run of the same config or sweep reuses its runs instead of duplicating them. The
+  find-then-create holds a file lock on the key, so two threads or processes sharing an
+  ``ACE_HOME`` get the same run.
 - Everything logs through ``MlflowClient`` with an explicit run id: the fluent active run
   is thread-local and would create orphan runs from Prefect's worker threads.
-- Metrics go in one ``log_batch`` from inside the cached step that produced them, so a
-  cache hit does not log the same points twice.
+- Metrics go in ``log_batch`` calls from inside the cached step that produced them, so a
+  cache hit logs nothing. Every point carries a deterministic step and, as its timestamp,
+  the run's start time: MLflow's SQL stores keep one row per (key, timestamp, step, value)
+  and skip an identical one, so a logging step that is killed half-way and re-executed, or
+  re-executed after its inputs were recomputed to the same values, adds no duplicate point.
 """
 
 from __future__ import annotations
@@ -16,7 +20,6 @@ from __future__ import annotations
 import functools
 import hashlib
 import json
-import time
 from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
@@ -73,17 +76,20 @@ def get_or_create_run(
     Params are logged only when the run is created (MLflow params are immutable). A
     reused run is set back to RUNNING until :func:`finish_run`.
     """
+    from flows.caching import key_lock
+
     c = client()
-    if (run_id := find_run(exp_id, key)) is not None:
-        c.update_run(run_id, status="RUNNING")
-        return run_id, False
-    all_tags = {KEY_TAG: key, **(tags or {})}
-    if parent_run_id:
-        all_tags["mlflow.parentRunId"] = parent_run_id
-    run = c.create_run(exp_id, run_name=run_name, tags=all_tags)
-    if params:
-        log_params(run.info.run_id, params)
-    return run.info.run_id, True
+    with key_lock(f"mlflow-run-{key}"):
+        if (run_id := find_run(exp_id, key)) is not None:
+            c.update_run(run_id, status="RUNNING")
+            return run_id, False
+        all_tags = {KEY_TAG: key, **(tags or {})}
+        if parent_run_id:
+            all_tags["mlflow.parentRunId"] = parent_run_id
+        run = c.create_run(exp_id, run_name=run_name, tags=all_tags)
+        if params:
+            log_params(run.info.run_id, params)
+        return run.info.run_id, True
 
 
 def log_params(run_id: str, params: Mapping[str, Any]) -> None:
@@ -94,12 +100,18 @@ def log_params(run_id: str, params: Mapping[str, Any]) -> None:
         client().log_batch(run_id, params=items[i : i + 100])
 
 
+@functools.lru_cache(maxsize=4096)
+def run_timestamp(run_id: str) -> int:
+    """The timestamp every metric point of a run carries: its start time (see the module docstring)."""
+    return client().get_run(run_id).info.start_time
+
+
 def log_metrics(run_id: str, metrics: Mapping[str, float], step: int = 0) -> None:
-    """Log metrics in batches of one call per 1000 values."""
+    """Log metrics at ``step`` in batches of one call per 1000 values; idempotent (module docstring)."""
     from mlflow.entities import Metric
 
-    now = int(time.time() * 1000)
-    items = [Metric(k, float(v), now, step) for k, v in metrics.items()]
+    stamp = run_timestamp(run_id)
+    items = [Metric(k, float(v), stamp, step) for k, v in metrics.items()]
     for i in range(0, len(items), 1000):
         client().log_batch(run_id, metrics=items[i : i + 1000])
 

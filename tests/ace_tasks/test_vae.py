@@ -32,9 +32,12 @@ def tiny_pairs(n=32, size=16, seed=0):
 
 def test_shapes():
     m = vae.build_vae(32, VAEConfig(base_channels=8, fc_dim=32))
-    recon, mu, logvar, z = m(torch.rand(4, 3, 32, 32))
+    x = torch.rand(4, 3, 32, 32)
+    recon, mu, logvar, z = m(x, torch.Generator().manual_seed(0))
     assert recon.shape == (4, 3, 32, 32) and mu.shape == (4, 16) and z.shape == (4, 16)
     assert 0.0 <= recon.min() and recon.max() <= 1.0
+    with pytest.raises(ValueError, match="pass a generator"):  # never the global generator
+        m(x)
     with pytest.raises(ValueError, match="power-of-two"):
         vae.build_vae(48, VAEConfig())
     imgs = np.zeros((5, 32, 32, 3), np.uint8)

@@ -75,13 +75,13 @@ def _refs_step(text: str) -> dict:
     return {"ref": ArtifactStore().save_text("t.txt", text), "n": len(text)}
 
 
-def test_plan_reads_a_cached_result_from_prefects_record_when_the_index_lacks_it(prefect_api, ace_home):
-    """Indexes written before they held the result: the plan must still see the step as cached."""
-    import json
-
+def test_one_record_per_key_a_damaged_one_recomputes_and_the_plan_checks_it(prefect_api, ace_home, capfd):
+    """The step's record is its only cache: Prefect keeps none; a truncated record (a kill in
+    the middle of a write, or a damaged disk) is a miss with a warning naming the file."""
     from prefect import flow
 
-    from flows.caching import planning
+    from flows import settings
+    from flows.caching import planning, read_ledger
 
     @flow
     def once() -> dict:
@@ -89,14 +89,22 @@ def test_plan_reads_a_cached_result_from_prefects_record_when_the_index_lacks_it
 
     first = once()
     base = _refs_step.base_key({"text": "hello"})
-    index_path = _refs_step._index_path(base)
-    doc = json.loads(index_path.read_text())
-    del doc["result"]  # the older format
-    index_path.write_text(json.dumps(doc))
+    record = settings.results_dir() / "ace-index" / f"_refs_step-{base}.json"
+    assert record.exists()
+    assert not [p for p in settings.results_dir().iterdir() if p.is_file()]  # no Prefect result files
+    assert once() == first and len(read_ledger()) == 1  # a hit: not executed again
     with planning() as plan:
-        planned = _refs_step("hello")
+        assert _refs_step("hello") == first
     assert [(p.step, p.status) for p in plan.steps] == [("_refs_step", "cached")]
-    assert planned == first
+
+    record.write_bytes(record.read_bytes()[:40])  # cut short
+    with planning() as plan:
+        _refs_step("hello")
+    assert plan.steps[0].status == "compute" and "damaged" in plan.steps[0].reason
+    assert str(record) in capfd.readouterr().err
+    assert once() == first and len(read_ledger()) == 2  # recomputed, same result, record whole again
+    hit, value, _ = _refs_step.lookup(base)
+    assert hit and value == first
     with planning() as plan:
         _refs_step("other")
     assert plan.steps[0].status == "compute" and plan.steps[0].reason == "new input"

@@ -1,0 +1,144 @@
+"""How torch computes here: thread counts, seeded initialisation, byte-stable files.
+
+Determinism by construction (the same config and seed give the same floats, whatever else
+runs in the process):
+
+- No model step touches torch's process-global generator. Two sweep cells run as threads
+  of one process; seeding the global generator inside ``fork_rng`` in both lets their
+  draws interleave. Every random draw (initial weights, batch order, the VAE's sampling
+  noise, dropout) comes from a ``torch.Generator`` the step owns (:func:`init_parameters`,
+  :class:`SeededDropout`).
+- The float results of convolutions and matrix products depend on the number of intra-op
+  threads (measured: 3 training steps of the default VAE give different weights with 1 and
+  2 threads). The thread count is therefore a config value (``compute.threads``), set for
+  each model step with :func:`torch_threads`, never taken from the machine.
+- ``torch.save`` names the records inside its zip archive after the file it writes, so the
+  same weights saved under two temporary names differ in bytes (and in content hash).
+  :func:`save_bytes` serialises to memory (a fixed archive name), so equal weights give
+  equal bytes and equal hashes.
+- Checkpoints are written to a temporary file, fsynced and renamed (:func:`save_atomic`);
+  one that does not load is discarded with a warning naming it (:func:`load_checkpoint`).
+
+Tiny models (the LPM, batch-of-one encoding while exploring) run many small operations;
+with more than one thread each pays a synchronisation cost (measured on the 2-core
+machine while another training ran: 60 LPM epochs took 40.7 s with 2 threads and 0.53 s
+with 1), so they always use one thread.
+"""
+
+from __future__ import annotations
+
+import io
+import logging
+import math
+import os
+from collections.abc import Iterator
+from contextlib import contextmanager
+from pathlib import Path
+from typing import Any
+
+import torch
+from torch import nn
+
+log = logging.getLogger(__name__)
+
+
+@contextmanager
+def torch_threads(n: int) -> Iterator[None]:
+    """Run the block with ``n`` intra-op threads (of this thread), then restore the previous count."""
+    before = torch.get_num_threads()
+    torch.set_num_threads(n)
+    try:
+        yield
+    finally:
+        torch.set_num_threads(before)
+
+
+_INIT_LAYERS = (nn.Linear, nn.Conv1d, nn.Conv2d, nn.ConvTranspose1d, nn.ConvTranspose2d)
+
+
+@torch.no_grad()
+def init_parameters(model: nn.Module, gen: torch.Generator) -> nn.Module:
+    """Re-initialise ``model``'s layers as torch's defaults do, drawing from ``gen`` only.
+
+    Same draws in the same order as the layers' own ``reset_parameters`` (Kaiming-uniform
+    weight with a = sqrt(5), then a uniform bias in +-1/sqrt(fan_in)), in registration
+    order, which is construction order for the models here; normalisation layers start at
+    ones and zeros and draw nothing. So a model built under ``torch.manual_seed(s)`` and one
+    initialised here from ``torch.Generator().manual_seed(s)`` have the same weights.
+    """
+    for m in model.modules():
+        if isinstance(m, _INIT_LAYERS):
+            nn.init.kaiming_uniform_(m.weight, a=math.sqrt(5), generator=gen)
+            if m.bias is not None:
+                fan_in, _ = nn.init._calculate_fan_in_and_fan_out(m.weight)
+                bound = 1 / math.sqrt(fan_in) if fan_in > 0 else 0.0
+                nn.init.uniform_(m.bias, -bound, bound, generator=gen)
+        elif isinstance(m, nn.Dropout) and m.p > 0:
+            raise TypeError("nn.Dropout draws from the global generator; use ace_tasks.compute.SeededDropout")
+    return model
+
+
+class SeededDropout(nn.Module):
+    """Dropout whose mask comes from a generator the owner sets (``self.gen``), not the global one."""
+
+    def __init__(self, p: float):
+        super().__init__()
+        self.p = p
+        self.gen: torch.Generator | None = None
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        if not self.training or self.p == 0:
+            return x
+        if self.gen is None:
+            raise RuntimeError("SeededDropout in training mode needs a generator (set .gen)")
+        keep = torch.rand(x.shape, generator=self.gen).to(x.device) >= self.p
+        return x * keep / (1 - self.p)
+
+
+def set_generator(model: nn.Module, gen: torch.Generator | None) -> None:
+    """Give every :class:`SeededDropout` of ``model`` the generator ``gen``."""
+    for m in model.modules():
+        if isinstance(m, SeededDropout):
+            m.gen = gen
+
+
+def save_bytes(obj: Any) -> bytes:
+    """``torch.save`` into memory: the same object gives the same bytes (see the module docstring)."""
+    buf = io.BytesIO()
+    torch.save(obj, buf)
+    return buf.getvalue()
+
+
+def write_atomic(path: Path, data: bytes) -> None:
+    """Write ``data`` to ``path`` so that a kill at any instant leaves the old file or the new one."""
+    path = Path(path)
+    tmp = path.with_name(f".{path.name}.tmp{os.getpid()}")
+    with open(tmp, "wb") as f:
+        f.write(data)
+        f.flush()
+        os.fsync(f.fileno())
+    os.replace(tmp, path)
+
+
+def save_atomic(obj: Any, path: Path) -> None:
+    """``torch.save`` to ``path`` through a temporary file, fsynced, then renamed."""
+    write_atomic(path, save_bytes(obj))
+
+
+def load_checkpoint(path: Path | None, required: tuple[str, ...], map_location: Any = "cpu") -> dict | None:
+    """The checkpoint (a dict with the ``required`` keys) at ``path``, or None when there is none
+    or it does not load or lacks a key (then it is deleted, with a warning naming it, and the
+    work it held is redone: a checkpoint only saves time)."""
+    if path is None or not Path(path).exists():
+        return None
+    try:
+        state = torch.load(path, map_location=map_location, weights_only=False)
+        missing = [k for k in required if k not in state]
+        if missing:
+            raise KeyError(f"missing {', '.join(missing)} (written by another version?)")
+        return state
+    except Exception as err:  # noqa: BLE001 - any unreadable checkpoint is discarded, never fatal
+        log.warning("checkpoint %s does not load (%s: %s); discarding it and starting over", path,
+                    type(err).__name__, err)
+        Path(path).unlink(missing_ok=True)
+        return None
