@@ -93,7 +93,7 @@ def ace_run(config: ExperimentConfig, parent_run_id: str | None = None, cell: st
             summary = pipeline(config, run_id)
         ok = True
     finally:
-        tracking.finish_run(run_id, ok)
+        tracking.finish_run(run_id, "FINISHED" if ok else "FAILED")
     return summary
 
 

@@ -31,20 +31,17 @@ def _load_sweep(args: argparse.Namespace):
 def cmd_run(args: argparse.Namespace) -> int:
     if _is_sweep(args):
         return _run_sweep(args)
-    cfg = _load(args)  # fails here, before Prefect starts, on a broken config
-    from flows import settings
+    cfg = _load(args)  # fails here, before anything is created, on a broken config
+    from flows import session, settings
 
-    settings.configure_environment()
-    if "PREFECT_API_URL" not in __import__("os").environ:
-        print(
-            "Using Prefect's embedded API server (no PREFECT_API_URL set). On a fresh machine it "
-            "takes up to about 30 s to start the first time.",
-            file=sys.stderr,
-        )
-    from flows.ace_flow import ace_run
+    if session.embedded():
+        print("Starting the embedded Prefect API server (no PREFECT_API_URL set); on a fresh machine its "
+              "first start takes about 30 s.", file=sys.stderr)
+    with session.work_session():
+        from flows.ace_flow import ace_run
 
-    started = time.time()
-    summary = ace_run(cfg)
+        started = time.time()
+        summary = ace_run(cfg)
     print(json.dumps(summary, indent=1))
     print(
         f"\nDone in {time.time() - started:.1f} s. Browse the runs with:\n"
@@ -55,19 +52,19 @@ def cmd_run(args: argparse.Namespace) -> int:
 
 
 def _run_sweep(args: argparse.Namespace) -> int:
-    sweep, cells = _load_sweep(args)  # every cell validated before Prefect starts
-    from flows import settings
-
-    settings.configure_environment()
-    from flows.sweep import SweepFailed, ace_sweep
+    sweep, cells = _load_sweep(args)  # every cell validated before anything is created
+    from flows import session, settings
 
     print(f"sweep {sweep.name}: {len(cells)} cells", file=sys.stderr)
-    started = time.time()
-    try:
-        summary = ace_sweep(sweep)
-    except SweepFailed as err:
-        print(f"\n{err}", file=sys.stderr)
-        return 1
+    with session.work_session():
+        from flows.sweep import SweepFailed, ace_sweep
+
+        started = time.time()
+        try:
+            summary = ace_sweep(sweep)
+        except SweepFailed as err:
+            print(f"\n{err}", file=sys.stderr)
+            return 1
     print(json.dumps(summary, indent=1, default=str))
     print(f"\nDone in {time.time() - started:.1f} s. Report: {summary.get('report', {}).get('markdown')}\n"
           f"Browse the runs with:\n  mlflow ui --backend-store-uri {settings.tracking_uri()}", file=sys.stderr)
@@ -75,9 +72,6 @@ def _run_sweep(args: argparse.Namespace) -> int:
 
 
 def cmd_plan(args: argparse.Namespace) -> int:
-    from flows import settings
-
-    settings.configure_environment()
     if _is_sweep(args):
         sweep, _ = _load_sweep(args)
     else:
@@ -86,6 +80,7 @@ def cmd_plan(args: argparse.Namespace) -> int:
         cfg = _load(args)
         sweep = SweepConfig(name=cfg.name, profile=args.config, frameworks=(cfg.framework,), ratios=(cfg.ratio,),
                             seeds=(cfg.seed,), overrides=tuple(args.set or ()))
+    _prepare()
     from flows.sweep import plan_markdown, plan_sweep
 
     print(plan_markdown(plan_sweep(sweep)))
@@ -94,18 +89,18 @@ def cmd_plan(args: argparse.Namespace) -> int:
 
 def cmd_serve(args: argparse.Namespace) -> int:
     sweep, cells = _load_sweep(args)
-    from flows import settings
+    from flows import session
 
-    settings.configure_environment()
-    from flows.sweep import ace_sweep
+    with session.work_session():
+        from flows.sweep import ace_sweep
 
-    name = args.name or f"{sweep.name}-scheduled"
-    print(f"serving deployment ace-sweep/{name} ({len(cells)} cells) on cron {args.cron!r} ({args.timezone}); "
-          "Ctrl-C stops it", file=sys.stderr)
-    from prefect.client.schemas.schedules import CronSchedule
+        name = args.name or f"{sweep.name}-scheduled"
+        print(f"serving deployment ace-sweep/{name} ({len(cells)} cells) on cron {args.cron!r} ({args.timezone}); "
+              "Ctrl-C stops it", file=sys.stderr)
+        from prefect.client.schemas.schedules import CronSchedule
 
-    ace_sweep.serve(name=name, schedules=[CronSchedule(cron=args.cron, timezone=args.timezone)],
-                    parameters={"sweep": sweep.model_dump(mode="json")}, pause_on_shutdown=False)
+        ace_sweep.serve(name=name, schedules=[CronSchedule(cron=args.cron, timezone=args.timezone)],
+                        parameters={"sweep": sweep.model_dump(mode="json")}, pause_on_shutdown=False)
     return 0
 
 
@@ -166,12 +161,16 @@ def cmd_info(args: argparse.Namespace) -> int:
 
 
 def cmd_report(args: argparse.Namespace) -> int:
-    from flows import report, settings
+    from flows import report
 
-    settings.configure_environment()
     if args.config:
         return _sweep_report(args)
-    df = report.collect_runs(args.experiment, args.profile)
+    _prepare()
+    try:
+        df = report.collect_runs(args.experiment, args.profile)
+    except report.NoExperiment as err:
+        print(f"error: {err}", file=sys.stderr)
+        return 1
     if df.empty:
         print(f"no finished runs in experiment {args.experiment!r}", file=sys.stderr)
         return 1
@@ -191,6 +190,7 @@ def _sweep_report(args: argparse.Namespace) -> int:
     from flows.sweep import sweep_key
 
     sweep, cells = _load_sweep(args)
+    _prepare()
     exp = tracking.client().get_experiment_by_name(cells[0].mlflow.experiment)
     parent = tracking.find_run(exp.experiment_id, sweep_key(sweep, cells)) if exp else None
     if parent is None:
@@ -252,13 +252,27 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
+def _prepare() -> None:
+    """For a command that reads or writes the local state but runs no flow: a usable home and
+    reachable servers (one-line errors), then the environment for Prefect and MLflow."""
+    from flows import session, settings
+
+    session.check_home()
+    session.check_servers()
+    settings.configure_environment()
+
+
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     from configs.loader import ConfigError
+    from flows.session import SessionError
 
     try:
         return args.func(args)
     except ConfigError as err:
+        print(f"error: {err}", file=sys.stderr)
+        return 2
+    except SessionError as err:
         print(f"error: {err}", file=sys.stderr)
         return 2
 

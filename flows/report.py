@@ -31,6 +31,10 @@ EXTRA = ("eval_val/pct_any", "eval_testbest/pct_any", "sm/precision", "sm/recall
 FRAMEWORK_ORDER = ("eps-lsr", "ab-lsr", "a-lsr", "c-lsr", "eb-lsr", "e-lsr", "ace-lsr")
 
 
+class NoExperiment(ValueError):
+    """The experiment to report on does not exist (the message lists those that do)."""
+
+
 def paper_results() -> dict:
     return yaml.safe_load(PAPER_FILE.read_text())
 
@@ -41,7 +45,9 @@ def collect_runs(experiment: str, profile: str | None = None, parent_run_id: str
     c = tracking.client()
     exp = c.get_experiment_by_name(experiment)
     if exp is None:
-        raise ValueError(f"no MLflow experiment named {experiment!r} at {c.tracking_uri}")
+        known = ", ".join(sorted(e.name for e in c.search_experiments())) or "none"
+        raise NoExperiment(f"no MLflow experiment named {experiment!r} at {c.tracking_uri} (experiments there: "
+                           f"{known}); run `ace run default` first, or pick one with --experiment")
     rows = []
     query = "attributes.status = 'FINISHED'"
     if parent_run_id:

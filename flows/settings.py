@@ -66,13 +66,18 @@ def mlflow_artifacts_dir() -> Path:
 
 
 def configure_environment() -> None:
-    """Set Prefect and MLflow defaults before either is imported; never overrides the user."""
+    """Set Prefect and MLflow defaults before either is imported; never overrides the user.
+    Creates nothing (``flows/session.py`` creates what a command needs, after validating it)."""
     defaults = {
         "PREFECT_SERVER_EPHEMERAL_STARTUP_TIMEOUT_SECONDS": EPHEMERAL_STARTUP_TIMEOUT_S,
         "PREFECT_SERVER_ANALYTICS_ENABLED": "false",
         "MLFLOW_DISABLE_TELEMETRY": "true",
         # against an MLflow server, MLflow writes "View run ..." links to stdout: keep stdout for results
         "MLFLOW_SUPPRESS_PRINTING_URL_TO_STDOUT": "true",
+        # a server that stops answering mid-run: fail within about a minute, not MLflow's 7 retries of 120 s
+        "MLFLOW_HTTP_REQUEST_MAX_RETRIES": "3",
+        "MLFLOW_HTTP_REQUEST_BACKOFF_FACTOR": "1",
+        "MLFLOW_HTTP_REQUEST_TIMEOUT": "20",
     }
     if "PREFECT_API_URL" not in os.environ:
         defaults["PREFECT_HOME"] = str(ace_home() / "prefect")
@@ -80,6 +85,3 @@ def configure_environment() -> None:
         defaults["TQDM_MININTERVAL"] = "10"  # progress bars in log files: a line every 10 s, not every 0.1 s
     for key, value in defaults.items():
         os.environ.setdefault(key, value)
-    if home := os.environ.get("PREFECT_HOME"):
-        # Prefect creates only the last level itself and fails on a fresh ACE_HOME.
-        Path(home).expanduser().mkdir(parents=True, exist_ok=True)

@@ -191,7 +191,7 @@ def ace_sweep(sweep: SweepConfig) -> dict[str, Any]:
     summary: dict[str, Any] = {"mlflow_run_id": parent, "cells": len(cells), "failed": failures, **metrics}
     if not failures:
         summary["report"] = report.write_sweep_report(sweep, parent)
-    tracking.finish_run(parent, not failures)
+    tracking.finish_run(parent, "FAILED" if failures else "FINISHED")
     if failures:
         lines = "\n".join(f"  {k}: {v}" for k, v in failures.items())
         raise SweepFailed(f"sweep {sweep.name}: {len(failures)} of {len(cells)} cells failed "

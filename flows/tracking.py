@@ -20,6 +20,7 @@ from __future__ import annotations
 import functools
 import hashlib
 import json
+import os
 from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
@@ -27,12 +28,28 @@ from typing import Any
 from flows import settings
 
 KEY_TAG = "ace.key"
+PROCESS_TAG = "ace.process"  # host:pid of the process that last set the run RUNNING (flows/session.py)
+_open_runs: set[str] = set()  # runs this process set RUNNING and has not finished
 
 
 def client():
     from mlflow.tracking import MlflowClient
 
     return MlflowClient(tracking_uri=settings.tracking_uri())
+
+
+def ensure_store() -> None:
+    """Touch the tracking store once under a lock: an embedded SQLite store creates its tables on
+    first use, and two processes doing that at once make one of them fail."""
+    from flows.caching import key_lock
+
+    with key_lock("mlflow-store"):
+        client().search_experiments(max_results=1)
+
+
+def open_runs() -> list[str]:
+    """The runs this process set RUNNING and has not finished (to mark them killed on a signal)."""
+    return sorted(_open_runs)
 
 
 def run_key(kind: str, payload: Any) -> str:
@@ -79,14 +96,20 @@ def get_or_create_run(
     from flows.caching import key_lock
 
     c = client()
+    from flows.session import HOST
+
+    process = f"{HOST}:{os.getpid()}"
     with key_lock(f"mlflow-run-{key}"):
         if (run_id := find_run(exp_id, key)) is not None:
             c.update_run(run_id, status="RUNNING")
+            c.set_tag(run_id, PROCESS_TAG, process)
+            _open_runs.add(run_id)
             return run_id, False
-        all_tags = {KEY_TAG: key, **(tags or {})}
+        all_tags = {KEY_TAG: key, PROCESS_TAG: process, **(tags or {})}
         if parent_run_id:
             all_tags["mlflow.parentRunId"] = parent_run_id
         run = c.create_run(exp_id, run_name=run_name, tags=all_tags)
+        _open_runs.add(run.info.run_id)
         if params:
             log_params(run.info.run_id, params)
         return run.info.run_id, True
@@ -136,8 +159,10 @@ def set_tags(run_id: str, tags: Mapping[str, str]) -> None:
         c.set_tag(run_id, k, v)
 
 
-def finish_run(run_id: str, ok: bool) -> None:
-    client().set_terminated(run_id, "FINISHED" if ok else "FAILED")
+def finish_run(run_id: str, status: str) -> None:
+    """End a run: ``FINISHED``, ``FAILED`` or ``KILLED``."""
+    client().set_terminated(run_id, status)
+    _open_runs.discard(run_id)
 
 
 def flatten(d: Mapping[str, Any], prefix: str = "") -> dict[str, Any]:

@@ -1,0 +1,386 @@
+"""What one ``ace`` command sets up before any work and tears down after it.
+
+In this order, each step only after the inputs before it were validated (nothing is
+created for a command that fails on its input):
+
+1. :func:`check_home`: ``ACE_HOME`` is (or can be made) a writable folder, else a one-line
+   error naming the path.
+2. :func:`check_servers`: a configured MLflow server or Prefect API answers within a few
+   seconds, else a one-line error naming the URL (and later calls retry only briefly).
+3. :func:`home_lock`: with the embedded services (no Prefect API configured), one process
+   at a time works in an ``ACE_HOME``; a second one refuses at once and says which
+   process holds it. Against servers, several processes share a home safely (per-key
+   locks in ``flows/caching.py``, runs got or created under a lock in ``flows/tracking.py``).
+4. :func:`embedded_prefect`: the Prefect API server for this process alone, started in its
+   own session (Ctrl-C in the terminal reaches this process, which stops it) and with a
+   parent-death signal (a ``kill -9`` of this process takes it down too).
+5. :func:`crash_stale_runs`: Prefect flow and task runs and MLflow runs left RUNNING by an
+   earlier process of this home that no longer exists are marked crashed / killed.
+6. :func:`stop_on_signals`: SIGINT and SIGTERM mark this process's runs killed and end it
+   within seconds. Every file the project writes is committed atomically (temporary file,
+   fsync, rename), so ending at any instant leaves a state the same command resumes from.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import ctypes
+import fcntl
+import hashlib
+import logging
+import os
+import signal
+import socket
+import subprocess
+import sys
+import threading
+import time
+import urllib.request
+from collections.abc import Iterator
+from pathlib import Path
+
+from flows import settings
+
+log = logging.getLogger(__name__)
+HOST = socket.gethostname()
+SERVER_STARTUP_TIMEOUT_S = 180  # a fresh Prefect database takes about 30 s to create here
+
+
+class SessionError(RuntimeError):
+    """A problem with the environment (home, servers, another process): one line for the user."""
+
+
+# --- 1. ACE_HOME ---------------------------------------------------------------------
+
+
+def check_home() -> Path:
+    """Create ``ACE_HOME`` if needed and prove it writable; a :class:`SessionError` otherwise."""
+    home = settings.ace_home()
+    if home.exists() and not home.is_dir():
+        raise SessionError(f"ACE_HOME={home} is a file, not a folder; point ACE_HOME at a folder")
+    try:
+        home.mkdir(parents=True, exist_ok=True)
+        probe = home / f".write-test-{os.getpid()}"
+        probe.write_text("ok")
+        probe.unlink()
+    except OSError as err:
+        raise SessionError(f"ACE_HOME={home} is not a writable folder ({err.strerror or err}); "
+                           "point ACE_HOME at one you can write") from None
+    return home
+
+
+# --- 2. servers --------------------------------------------------------------------------
+
+
+def _answers(url: str, timeout: float) -> str | None:
+    """None when ``url`` answers with HTTP 200, else what went wrong."""
+    try:
+        with urllib.request.urlopen(url, timeout=timeout) as r:
+            return None if r.status == 200 else f"HTTP {r.status}"
+    except OSError as err:
+        return str(getattr(err, "reason", None) or err)
+
+
+def check_servers(timeout: float = 4.0) -> None:
+    """A configured MLflow server and Prefect API must answer now (two tries each)."""
+    checks = []
+    uri = settings.tracking_uri()
+    if uri.startswith(("http://", "https://")):
+        checks.append(("MLflow server", "MLFLOW_TRACKING_URI", uri, uri.rstrip("/") + "/health"))
+    if api := os.environ.get("PREFECT_API_URL"):
+        checks.append(("Prefect API", "PREFECT_API_URL", api, api.rstrip("/") + "/health"))
+    for what, var, url, health in checks:
+        problem = _answers(health, timeout)
+        if problem is not None:
+            time.sleep(0.5)
+            problem = _answers(health, timeout)
+        if problem is not None:
+            raise SessionError(f"the {what} at {url} ({var}) does not answer: {problem}; start it, or unset "
+                               f"{var} to use the embedded one")
+
+
+# --- 3. one process per embedded home -------------------------------------------------------
+
+
+def embedded() -> bool:
+    """Whether this process runs the embedded services (no Prefect API configured)."""
+    return not os.environ.get("PREFECT_API_URL")
+
+
+@contextlib.contextmanager
+def home_lock() -> Iterator[None]:
+    """Hold ``$ACE_HOME/.lock`` for the command (embedded mode only); refuse if another holds it."""
+    if not embedded():
+        yield
+        return
+    path = settings.ace_home() / ".lock"
+    f = open(path, "a+")
+    try:
+        fcntl.flock(f, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except BlockingIOError:
+        f.seek(0)
+        holder = f.read().strip() or "another process"
+        f.close()
+        raise SessionError(f"ACE_HOME={settings.ace_home()} is in use by {holder}; wait for it to finish, or set "
+                           "ACE_HOME to another folder (or use a Prefect server: docs/stack.md)") from None
+    try:
+        f.seek(0)
+        f.truncate()
+        f.write(f"pid {os.getpid()} on {HOST} ({' '.join(['ace', *sys.argv[1:]])[:200]})\n")
+        f.flush()
+        yield
+    finally:
+        f.close()  # releases the lock
+
+
+# --- 4. the embedded Prefect server -------------------------------------------------------
+
+
+def _die_with_parent() -> None:
+    """In the child before exec: SIGTERM when the parent dies (Linux prctl PR_SET_PDEATHSIG)."""
+    with contextlib.suppress(Exception):
+        ctypes.CDLL("libc.so.6", use_errno=True).prctl(1, signal.SIGTERM, 0, 0, 0)
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+@contextlib.contextmanager
+def embedded_prefect() -> Iterator[str | None]:
+    """Run this process's own Prefect API server (embedded mode) and point Prefect at it.
+
+    The same server Prefect's "ephemeral" mode starts (its API app under uvicorn, no UI),
+    but in a session of its own with a parent-death signal: Prefect's own one is orphaned by
+    a ``kill -9`` and killed by a terminal's Ctrl-C before this process could mark its runs.
+    Yields the API URL (None when a Prefect API is configured: nothing is started).
+    """
+    if not embedded():
+        yield None
+        return
+    home = Path(os.environ.get("PREFECT_HOME") or settings.ace_home() / "prefect")
+    home.mkdir(parents=True, exist_ok=True)
+    log_path = home / "server.log"
+    import importlib.util  # find Prefect without importing it: it reads its settings once, at import
+
+    prefect_dir = Path(importlib.util.find_spec("prefect").origin).parent  # type: ignore[union-attr,arg-type]
+
+    env = {**os.environ, "PREFECT_HOME": str(home), "PREFECT_UI_ENABLED": "0", "PREFECT__SERVER_EPHEMERAL": "1",
+           "PREFECT__SERVER_FINAL": "1"}
+    proc = url = None
+    with open(log_path, "ab") as out:
+        for _ in range(3):  # a port taken between choosing and binding: choose again
+            port = _free_port()
+            url = f"http://127.0.0.1:{port}/api"
+            proc = subprocess.Popen(
+                [sys.executable, "-m", "uvicorn", "--app-dir", str(prefect_dir.parent), "--factory",
+                 "prefect.server.api.server:create_app", "--host", "127.0.0.1", "--port", str(port), "--log-level",
+                 "error", "--lifespan", "on"],
+                env=env, stdout=out, stderr=subprocess.STDOUT, start_new_session=True, preexec_fn=_die_with_parent)
+            deadline = time.time() + SERVER_STARTUP_TIMEOUT_S
+            while time.time() < deadline and proc.poll() is None and _answers(f"{url}/health", 2) is not None:
+                time.sleep(0.2)
+            if proc.poll() is None:
+                break
+    if proc is None or proc.poll() is not None or _answers(f"{url}/health", 5) is not None:
+        _stop(proc)
+        raise SessionError(f"the embedded Prefect server did not start within {SERVER_STARTUP_TIMEOUT_S} s; "
+                           f"see {log_path}")
+    if "prefect" in sys.modules:
+        raise RuntimeError("Prefect was imported before its embedded server was started: it would not use it")
+    os.environ["PREFECT_API_URL"] = url
+    _state.server = proc
+    try:
+        yield url
+    finally:
+        _drain_prefect()
+        os.environ.pop("PREFECT_API_URL", None)
+        _state.server = None
+        _stop(proc)
+
+
+def _drain_prefect(timeout: float = 5) -> None:
+    """Let Prefect send its queued logs and events while the server still listens (it would
+    otherwise retry against a stopped one at exit)."""
+    if "prefect" not in sys.modules:
+        return
+    from prefect.events.worker import EventsWorker
+    from prefect.logging.handlers import APILogWorker
+
+    for service in (APILogWorker, EventsWorker):
+        with contextlib.suppress(Exception):
+            service.drain_all(timeout=timeout)
+
+
+def _stop(proc: subprocess.Popen | None) -> None:
+    if proc is None or proc.poll() is not None:
+        return
+    proc.terminate()
+    try:
+        proc.wait(timeout=5)
+    except subprocess.TimeoutExpired:
+        proc.kill()
+        proc.wait()
+
+
+# --- 5. runs left behind by a process that died -------------------------------------------
+
+
+def home_tag() -> str:
+    return "ace-home:" + hashlib.sha256(str(settings.ace_home()).encode()).hexdigest()[:12]
+
+
+def process_tag() -> str:
+    return f"ace-process:{HOST}:{os.getpid()}"
+
+
+def run_tags() -> list[str]:
+    """Prefect tags of every flow and task run this process creates (see :func:`crash_stale_runs`)."""
+    return [home_tag(), process_tag()]
+
+
+def _dead(process: str) -> bool:
+    """Whether ``host:pid`` names a process of this host that no longer runs."""
+    host, _, pid = process.rpartition(":")
+    if host != HOST or not pid.isdigit():
+        return False  # another machine's: not ours to judge
+    try:
+        os.kill(int(pid), 0)
+    except ProcessLookupError:
+        return True
+    except PermissionError:
+        return False
+    return False
+
+
+def crash_stale_runs() -> dict[str, int]:
+    """Mark the runs of this home that a dead process left RUNNING: Prefect flow and task runs
+    as Crashed, MLflow runs as KILLED. Returns the counts."""
+    counts = {"prefect_flow_runs": 0, "prefect_task_runs": 0, "mlflow_runs": 0}
+    from prefect.client.orchestration import get_client
+    from prefect.client.schemas.filters import (
+        FlowRunFilter,
+        FlowRunFilterId,
+        FlowRunFilterState,
+        FlowRunFilterStateType,
+        FlowRunFilterTags,
+        TaskRunFilter,
+        TaskRunFilterState,
+        TaskRunFilterStateType,
+    )
+    from prefect.client.schemas.objects import StateType
+    from prefect.states import Crashed
+
+    live = [StateType.RUNNING, StateType.PENDING]
+    with get_client(sync_client=True) as client:
+        in_flight = FlowRunFilterState(type=FlowRunFilterStateType(any_=live))
+        flow_runs = client.read_flow_runs(flow_run_filter=FlowRunFilter(tags=FlowRunFilterTags(all_=[home_tag()]),
+                                                                        state=in_flight))
+        stale = [r for r in flow_runs
+                 if any(t.startswith("ace-process:") and _dead(t.removeprefix("ace-process:")) for t in r.tags)]
+        for r in stale:
+            client.set_flow_run_state(r.id, Crashed(message="its process ended without finishing it"), force=True)
+        counts["prefect_flow_runs"] = len(stale)
+        if stale:
+            tasks = client.read_task_runs(
+                flow_run_filter=FlowRunFilter(id=FlowRunFilterId(any_=[r.id for r in stale])),
+                task_run_filter=TaskRunFilter(state=TaskRunFilterState(type=TaskRunFilterStateType(any_=live))))
+            for t in tasks:
+                client.set_task_run_state(t.id, Crashed(message="its process ended without finishing it"), force=True)
+            counts["prefect_task_runs"] = len(tasks)
+    from flows import tracking
+
+    c = tracking.client()
+    exps = [e.experiment_id for e in c.search_experiments()]
+    if exps:
+        for run in c.search_runs(exps, "attributes.status = 'RUNNING'", max_results=10000):
+            if _dead(run.data.tags.get(tracking.PROCESS_TAG, "")):
+                c.set_terminated(run.info.run_id, "KILLED")
+                counts["mlflow_runs"] += 1
+    if any(counts.values()):
+        log.warning("marked runs an interrupted earlier process left running: %s", counts)
+    return counts
+
+
+# --- 6. SIGINT and SIGTERM ----------------------------------------------------------------------
+
+
+class _State:
+    server: subprocess.Popen | None = None
+    stopping = False
+
+
+_state = _State()
+
+
+def _mark_killed(signame: str) -> None:
+    """This process's MLflow runs -> KILLED, its Prefect flow runs -> Cancelled (best effort)."""
+    from flows import tracking
+
+    for run_id in tracking.open_runs():
+        with contextlib.suppress(Exception):
+            tracking.finish_run(run_id, "KILLED")
+    try:
+        from prefect.client.orchestration import get_client
+        from prefect.client.schemas.filters import (
+            FlowRunFilter,
+            FlowRunFilterState,
+            FlowRunFilterStateType,
+            FlowRunFilterTags,
+        )
+        from prefect.client.schemas.objects import StateType
+        from prefect.states import Cancelled
+
+        with get_client(sync_client=True) as client:
+            runs = client.read_flow_runs(flow_run_filter=FlowRunFilter(
+                tags=FlowRunFilterTags(all_=[process_tag()]),
+                state=FlowRunFilterState(type=FlowRunFilterStateType(any_=[StateType.RUNNING, StateType.PENDING]))))
+            for r in runs:
+                client.set_flow_run_state(r.id, Cancelled(message=f"stopped by {signame}"), force=True)
+    except Exception:  # noqa: BLE001, S110 - the server may be gone already; the next start tidies up
+        pass
+
+
+def _on_signal(signum: int, frame) -> None:  # noqa: ARG001 - the signal module's signature
+    signame = signal.Signals(signum).name
+    if _state.stopping:  # a second Ctrl-C: now
+        os._exit(128 + signum)
+    _state.stopping = True
+    print(f"\n{signame}: stopping; finished steps are kept, and the same command resumes from them.",
+          file=sys.stderr, flush=True)
+    marker = threading.Thread(target=_mark_killed, args=(signame,), daemon=True)
+    marker.start()
+    marker.join(timeout=6)
+    _stop(_state.server)
+    sys.stdout.flush()
+    sys.stderr.flush()
+    os._exit(128 + signum)  # the cells' threads are inside torch: end them with the process
+
+
+def stop_on_signals() -> None:
+    """Install the SIGINT/SIGTERM handlers (call from the main thread)."""
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, _on_signal)
+
+
+@contextlib.contextmanager
+def work_session() -> Iterator[None]:
+    """Steps 1-6 of the module docstring, for a command that runs flows."""
+    check_home()
+    check_servers()
+    settings.configure_environment()
+    with home_lock(), embedded_prefect():
+        from flows import tracking
+
+        tracking.ensure_store()
+        try:
+            crash_stale_runs()
+        except Exception as err:  # noqa: BLE001 - tidying up must not stop the work
+            log.warning("could not check for runs left running by an earlier process: %s", err)
+        stop_on_signals()
+        from prefect import tags
+
+        with tags(*run_tags()):
+            yield
