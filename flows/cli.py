@@ -34,9 +34,6 @@ def cmd_run(args: argparse.Namespace) -> int:
     cfg = _load(args)  # fails here, before anything is created, on a broken config
     from flows import session, settings
 
-    if session.embedded():
-        print("Starting the embedded Prefect API server (no PREFECT_API_URL set); on a fresh machine its "
-              "first start takes about 30 s.", file=sys.stderr)
     with session.work_session():
         from flows.ace_flow import ace_run
 
@@ -166,6 +163,8 @@ def cmd_report(args: argparse.Namespace) -> int:
     if args.config:
         return _sweep_report(args)
     _prepare()
+    if not _has_store():
+        return 1
     try:
         df = report.collect_runs(args.experiment, args.profile)
     except report.NoExperiment as err:
@@ -191,6 +190,8 @@ def _sweep_report(args: argparse.Namespace) -> int:
 
     sweep, cells = _load_sweep(args)
     _prepare()
+    if not _has_store():
+        return 1
     exp = tracking.client().get_experiment_by_name(cells[0].mlflow.experiment)
     parent = tracking.find_run(exp.experiment_id, sweep_key(sweep, cells)) if exp else None
     if parent is None:
@@ -260,6 +261,18 @@ def _prepare() -> None:
     session.check_home()
     session.check_servers()
     settings.configure_environment()
+
+
+def _has_store() -> bool:
+    """Whether there is a tracking store to read (an embedded one is not created just to find it empty)."""
+    from flows import settings
+
+    uri = settings.tracking_uri()
+    if uri.startswith("sqlite:///") and not Path(uri.removeprefix("sqlite:///")).exists():
+        print(f"error: nothing has run in ACE_HOME={settings.ace_home()} yet (no {uri}); run `ace run default` "
+              "(or `ace run smoke`, a minute) first", file=sys.stderr)
+        return False
+    return True
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -163,6 +163,8 @@ def embedded_prefect() -> Iterator[str | None]:
     home = Path(os.environ.get("PREFECT_HOME") or settings.ace_home() / "prefect")
     home.mkdir(parents=True, exist_ok=True)
     log_path = home / "server.log"
+    print("Starting the embedded Prefect API server (no PREFECT_API_URL set); on a fresh machine its first start "
+          "takes about 30 s.", file=sys.stderr)
     import importlib.util  # find Prefect without importing it: it reads its settings once, at import
 
     prefect_dir = Path(importlib.util.find_spec("prefect").origin).parent  # type: ignore[union-attr,arg-type]
@@ -255,10 +257,9 @@ def _dead(process: str) -> bool:
     return False
 
 
-def crash_stale_runs() -> dict[str, int]:
-    """Mark the runs of this home that a dead process left RUNNING: Prefect flow and task runs
-    as Crashed, MLflow runs as KILLED. Returns the counts."""
-    counts = {"prefect_flow_runs": 0, "prefect_task_runs": 0, "mlflow_runs": 0}
+def _end_prefect_runs(tag: str, state: str, message: str, only_dead: bool) -> tuple[int, int]:
+    """Set the RUNNING or PENDING flow runs tagged ``tag`` (``only_dead``: those whose process
+    tag names a dead process), and their live task runs, to ``state``; returns the counts."""
     from prefect.client.orchestration import get_client
     from prefect.client.schemas.filters import (
         FlowRunFilter,
@@ -271,25 +272,35 @@ def crash_stale_runs() -> dict[str, int]:
         TaskRunFilterStateType,
     )
     from prefect.client.schemas.objects import StateType
-    from prefect.states import Crashed
+    from prefect.states import Cancelled, Crashed
 
+    make = {"crashed": Crashed, "cancelled": Cancelled}[state]
     live = [StateType.RUNNING, StateType.PENDING]
     with get_client(sync_client=True) as client:
         in_flight = FlowRunFilterState(type=FlowRunFilterStateType(any_=live))
-        flow_runs = client.read_flow_runs(flow_run_filter=FlowRunFilter(tags=FlowRunFilterTags(all_=[home_tag()]),
-                                                                        state=in_flight))
-        stale = [r for r in flow_runs
-                 if any(t.startswith("ace-process:") and _dead(t.removeprefix("ace-process:")) for t in r.tags)]
-        for r in stale:
-            client.set_flow_run_state(r.id, Crashed(message="its process ended without finishing it"), force=True)
-        counts["prefect_flow_runs"] = len(stale)
-        if stale:
-            tasks = client.read_task_runs(
-                flow_run_filter=FlowRunFilter(id=FlowRunFilterId(any_=[r.id for r in stale])),
-                task_run_filter=TaskRunFilter(state=TaskRunFilterState(type=TaskRunFilterStateType(any_=live))))
-            for t in tasks:
-                client.set_task_run_state(t.id, Crashed(message="its process ended without finishing it"), force=True)
-            counts["prefect_task_runs"] = len(tasks)
+        runs = client.read_flow_runs(flow_run_filter=FlowRunFilter(tags=FlowRunFilterTags(all_=[tag]),
+                                                                   state=in_flight))
+        if only_dead:
+            runs = [r for r in runs
+                    if any(t.startswith("ace-process:") and _dead(t.removeprefix("ace-process:")) for t in r.tags)]
+        if not runs:
+            return 0, 0
+        tasks = client.read_task_runs(
+            flow_run_filter=FlowRunFilter(id=FlowRunFilterId(any_=[r.id for r in runs])),
+            task_run_filter=TaskRunFilter(state=TaskRunFilterState(type=TaskRunFilterStateType(any_=live))))
+        for t in tasks:
+            client.set_task_run_state(t.id, make(message=message), force=True)
+        for r in runs:
+            client.set_flow_run_state(r.id, make(message=message), force=True)
+    return len(runs), len(tasks)
+
+
+def crash_stale_runs() -> dict[str, int]:
+    """Mark the runs of this home that a dead process left RUNNING: Prefect flow and task runs
+    as Crashed, MLflow runs as KILLED. Returns the counts."""
+    flows_n, tasks_n = _end_prefect_runs(home_tag(), "crashed", "its process ended without finishing it",
+                                         only_dead=True)
+    counts = {"prefect_flow_runs": flows_n, "prefect_task_runs": tasks_n, "mlflow_runs": 0}
     from flows import tracking
 
     c = tracking.client()
@@ -316,31 +327,14 @@ _state = _State()
 
 
 def _mark_killed(signame: str) -> None:
-    """This process's MLflow runs -> KILLED, its Prefect flow runs -> Cancelled (best effort)."""
+    """This process's MLflow runs -> KILLED, its Prefect runs -> Cancelled (best effort)."""
     from flows import tracking
 
     for run_id in tracking.open_runs():
         with contextlib.suppress(Exception):
             tracking.finish_run(run_id, "KILLED")
-    try:
-        from prefect.client.orchestration import get_client
-        from prefect.client.schemas.filters import (
-            FlowRunFilter,
-            FlowRunFilterState,
-            FlowRunFilterStateType,
-            FlowRunFilterTags,
-        )
-        from prefect.client.schemas.objects import StateType
-        from prefect.states import Cancelled
-
-        with get_client(sync_client=True) as client:
-            runs = client.read_flow_runs(flow_run_filter=FlowRunFilter(
-                tags=FlowRunFilterTags(all_=[process_tag()]),
-                state=FlowRunFilterState(type=FlowRunFilterStateType(any_=[StateType.RUNNING, StateType.PENDING]))))
-            for r in runs:
-                client.set_flow_run_state(r.id, Cancelled(message=f"stopped by {signame}"), force=True)
-    except Exception:  # noqa: BLE001, S110 - the server may be gone already; the next start tidies up
-        pass
+    with contextlib.suppress(Exception):  # the server may be gone already; the next start tidies up
+        _end_prefect_runs(process_tag(), "cancelled", f"stopped by {signame}", only_dead=False)
 
 
 def _on_signal(signum: int, frame) -> None:  # noqa: ARG001 - the signal module's signature
