@@ -276,23 +276,31 @@ def _end_prefect_runs(tag: str, state: str, message: str, only_dead: bool) -> tu
 
     make = {"crashed": Crashed, "cancelled": Cancelled}[state]
     live = [StateType.RUNNING, StateType.PENDING]
+    page = 200  # the API's largest page; runs that got their new state drop out of the next query
     with get_client(sync_client=True) as client:
         in_flight = FlowRunFilterState(type=FlowRunFilterStateType(any_=live))
-        runs = client.read_flow_runs(flow_run_filter=FlowRunFilter(tags=FlowRunFilterTags(all_=[tag]),
-                                                                   state=in_flight))
+        runs, offset = [], 0
+        while batch := client.read_flow_runs(flow_run_filter=FlowRunFilter(
+                tags=FlowRunFilterTags(all_=[tag]), state=in_flight), limit=page, offset=offset):
+            offset += len(batch)
+            runs += batch
         if only_dead:
             runs = [r for r in runs
                     if any(t.startswith("ace-process:") and _dead(t.removeprefix("ace-process:")) for t in r.tags)]
-        if not runs:
-            return 0, 0
-        tasks = client.read_task_runs(
-            flow_run_filter=FlowRunFilter(id=FlowRunFilterId(any_=[r.id for r in runs])),
-            task_run_filter=TaskRunFilter(state=TaskRunFilterState(type=TaskRunFilterStateType(any_=live))))
-        for t in tasks:
-            client.set_task_run_state(t.id, make(message=message), force=True)
+        n_tasks = 0
+        for i in range(0, len(runs), page):
+            of_runs = FlowRunFilter(id=FlowRunFilterId(any_=[r.id for r in runs[i : i + page]]))
+            live_tasks = TaskRunFilter(state=TaskRunFilterState(type=TaskRunFilterStateType(any_=live)))
+            for _ in range(100):  # bounded: a run whose state would not change must not loop forever
+                if not (tasks := client.read_task_runs(flow_run_filter=of_runs, task_run_filter=live_tasks,
+                                                       limit=page)):
+                    break
+                for t in tasks:
+                    client.set_task_run_state(t.id, make(message=message), force=True)
+                n_tasks += len(tasks)
         for r in runs:
             client.set_flow_run_state(r.id, make(message=message), force=True)
-    return len(runs), len(tasks)
+    return len(runs), n_tasks
 
 
 def crash_stale_runs() -> dict[str, int]:

@@ -102,7 +102,7 @@ def live_prefect_runs(home: Path, live_only: bool = True) -> list:
         flows = client.read_flow_runs(flow_run_filter=FlowRunFilter(
             tags=FlowRunFilterTags(all_=[tag]), state=FlowRunFilterState(type=FlowRunFilterStateType(any_=live))))
         tasks = client.read_task_runs(flow_run_filter=of_home, task_run_filter=TaskRunFilter(
-            state=TaskRunFilterState(type=TaskRunFilterStateType(any_=live))), limit=10000)
+            state=TaskRunFilterState(type=TaskRunFilterStateType(any_=live))), limit=200)
     return [*flows, *tasks]
 
 
