@@ -137,9 +137,11 @@ def home_lock() -> Iterator[None]:
 
 
 def _die_with_parent() -> None:
-    """In the child before exec: SIGTERM when the parent dies (Linux prctl PR_SET_PDEATHSIG)."""
+    """In the child before exec: SIGKILL when the parent dies (Linux prctl PR_SET_PDEATHSIG). Not
+    SIGTERM: uvicorn takes that for a graceful shutdown, which waits on the dead parent's
+    connections; the server holds nothing a kill can damage (SQLite commits atomically)."""
     with contextlib.suppress(Exception):
-        ctypes.CDLL("libc.so.6", use_errno=True).prctl(1, signal.SIGTERM, 0, 0, 0)
+        ctypes.CDLL("libc.so.6", use_errno=True).prctl(1, int(signal.SIGKILL), 0, 0, 0)
 
 
 def _free_port() -> int:

@@ -22,10 +22,6 @@ from pathlib import Path
 
 _REPO = Path(__file__).resolve().parents[1]
 
-# Prefect's embedded API server needs about 26 s to create its database on a fresh
-# machine, over Prefect's default start-up timeout of 20 s: give it room.
-EPHEMERAL_STARTUP_TIMEOUT_S = "180"
-
 
 def ace_home() -> Path:
     """Root of all local state (read at call time, so tests can relocate it)."""
@@ -69,7 +65,6 @@ def configure_environment() -> None:
     """Set Prefect and MLflow defaults before either is imported; never overrides the user.
     Creates nothing (``flows/session.py`` creates what a command needs, after validating it)."""
     defaults = {
-        "PREFECT_SERVER_EPHEMERAL_STARTUP_TIMEOUT_SECONDS": EPHEMERAL_STARTUP_TIMEOUT_S,
         "PREFECT_SERVER_ANALYTICS_ENABLED": "false",
         "MLFLOW_DISABLE_TELEMETRY": "true",
         # against an MLflow server, MLflow writes "View run ..." links to stdout: keep stdout for results

@@ -21,11 +21,12 @@ def test_standard_variables_take_precedence(ace_home, monkeypatch, tmp_path):
 def test_configure_environment_sets_defaults_without_overriding(ace_home, monkeypatch):
     monkeypatch.delenv("PREFECT_API_URL", raising=False)
     monkeypatch.delenv("PREFECT_HOME", raising=False)
-    monkeypatch.setenv("PREFECT_SERVER_EPHEMERAL_STARTUP_TIMEOUT_SECONDS", "77")
+    monkeypatch.setenv("MLFLOW_HTTP_REQUEST_TIMEOUT", "77")
     settings.configure_environment()
-    assert os.environ["PREFECT_SERVER_EPHEMERAL_STARTUP_TIMEOUT_SECONDS"] == "77"
+    assert os.environ["MLFLOW_HTTP_REQUEST_TIMEOUT"] == "77"  # the user's value is kept
+    assert os.environ["MLFLOW_HTTP_REQUEST_MAX_RETRIES"] == "3"  # a dead server fails fast
     assert os.environ["PREFECT_HOME"] == str(ace_home / "prefect")
-    assert (ace_home / "prefect").is_dir()  # Prefect itself cannot create nested homes
+    assert not ace_home.exists()  # creates nothing: flows/session.py does, after validating
     monkeypatch.setenv("PREFECT_API_URL", "http://127.0.0.1:4200/api")
     monkeypatch.delenv("PREFECT_HOME")
     settings.configure_environment()

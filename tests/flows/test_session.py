@@ -1,0 +1,103 @@
+"""What an ``ace`` command does before and around its work: bad input answered in one line within
+seconds with nothing created, one process per embedded home, an embedded Prefect server that
+dies with its parent."""
+
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+from flows import session
+
+REPO = Path(__file__).resolve().parents[2]
+
+
+def ace(args: list[str], env: dict, timeout: float = 60) -> tuple[subprocess.CompletedProcess, float]:
+    started = time.time()
+    out = subprocess.run([sys.executable, "-m", "flows.cli", *args], env=env, cwd=REPO, capture_output=True,
+                         text=True, timeout=timeout)
+    return out, time.time() - started
+
+
+def clean_env(home: Path, **extra: str) -> dict:
+    env = {k: v for k, v in os.environ.items() if not k.startswith(("PREFECT_", "MLFLOW_"))}
+    return {**env, "ACE_HOME": str(home), **extra}
+
+
+def test_bad_input_is_one_line_within_seconds_and_creates_nothing(tmp_path):
+    home = tmp_path / "home"
+    empty, listing = tmp_path / "empty.yaml", tmp_path / "list.yaml"
+    empty.write_text("")
+    listing.write_text("- a\n- b\n")
+    afile = tmp_path / "a-file"
+    afile.write_text("x")
+    cases = [
+        (["run", str(empty)], {}, "the file is empty"),
+        (["run", str(listing)], {}, "must be a mapping"),
+        (["run", "smoke", "--set", "vae.max_epochs=0"], {}, "vae.max_epochs"),
+        (["run", "smoke"], {"ACE_HOME": str(afile)}, "is a file, not a folder"),
+        (["run", "smoke"], {"ACE_HOME": "/proc/ace-nope/home"}, "is not a writable folder"),
+        (["run", "smoke"], {"MLFLOW_TRACKING_URI": "http://127.0.0.1:1"}, "MLflow server at http://127.0.0.1:1"),
+        (["run", "smoke"], {"PREFECT_API_URL": "http://127.0.0.1:1/api"}, "Prefect API at http://127.0.0.1:1/api"),
+        (["report"], {}, "nothing has run"),
+        (["plan", "smoke"], {"MLFLOW_TRACKING_URI": "http://127.0.0.1:1"}, "does not answer"),
+    ]
+    for args, extra, expected in cases:
+        out, seconds = ace(args, clean_env(home, **extra))
+        lines = out.stderr.strip().splitlines()
+        assert out.returncode != 0 and seconds < 15, (args, out.returncode, seconds)
+        assert lines[0].startswith("error: ") and expected in out.stderr and "Traceback" not in out.stderr, (
+            args, out.stderr)
+        assert len(lines) == 1 or (len(lines) == 2 and "invalid config" in lines[0])  # a config: one line a problem
+        assert not any(home.rglob("*")), f"{args} created {list(home.rglob('*'))}"
+
+
+def test_a_second_process_on_an_embedded_home_refuses_at_once(ace_home, monkeypatch):
+    monkeypatch.delenv("PREFECT_API_URL", raising=False)
+    session.check_home()
+    with session.home_lock():
+        out, seconds = ace(["run", "smoke"], clean_env(ace_home))
+    assert out.returncode == 2 and seconds < 15
+    assert f"ACE_HOME={ace_home} is in use by pid {os.getpid()}" in out.stderr
+    with session.home_lock():  # released: the next one gets it
+        pass
+
+
+def _children(pid: int) -> list[int]:
+    out = subprocess.run(["ps", "-o", "pid=", "--ppid", str(pid)], capture_output=True, text=True)
+    return [int(p) for p in out.stdout.split()]
+
+
+def _alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    stat = Path(f"/proc/{pid}/stat")
+    return stat.exists() and stat.read_text().split()[2] != "Z"
+
+
+@pytest.mark.flow
+def test_the_embedded_server_dies_with_a_killed_parent(ace_home):
+    proc = subprocess.Popen([sys.executable, "-m", "flows.cli", "run", "smoke"], env=clean_env(ace_home), cwd=REPO,
+                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
+    deadline, server = time.time() + 120, None
+    while time.time() < deadline and server is None and proc.poll() is None:
+        kids = _children(proc.pid)
+        if kids and (ace_home / "prefect" / "prefect.db").exists():
+            server = kids[0]
+        time.sleep(0.2)
+    assert server is not None, "no embedded server was started"
+    os.kill(proc.pid, signal.SIGKILL)
+    proc.wait()
+    deadline = time.time() + 10
+    while time.time() < deadline and _alive(server):
+        time.sleep(0.2)
+    alive = _alive(server)
+    if alive:
+        os.kill(server, signal.SIGKILL)
+    assert not alive, "the embedded Prefect server outlived its parent"
