@@ -21,6 +21,10 @@ COPY flows ./flows
 COPY prefect.yaml ./
 RUN pip install --no-cache-dir -e .
 
+# Run as an unprivileged user: the code and the shared data volume belong to it.
+RUN useradd --create-home --uid 1000 ace && mkdir -p /data/ace && chown -R ace:ace /app /data
+USER ace
+
 ENV ACE_HOME=/data/ace \
     PREFECT_RESULTS_LOCAL_STORAGE_PATH=/data/ace/prefect-results \
     ACE_PROJECT_DIR=/app \

@@ -6,13 +6,17 @@
 #   docker compose up -d --scale worker=2
 #   docker compose run --rm worker ace run smoke_table1       # or through a deployment:
 #   docker compose run --rm worker prefect deployment run 'ace-sweep-config/smoke'
-#   UIs: Prefect http://localhost:4200, MLflow http://localhost:5000
+#   UIs: Prefect http://localhost:4200, MLflow http://localhost:5000 (on this machine only)
+#
+# Secrets come from .env (copy .env.example and fill it in); ports are published on
+# 127.0.0.1 only. docs/stack.md says what is exposed and how to open it deliberately.
 #
 # Optional S3-compatible artifact store: `docker compose --profile s3 up -d` (see mlflow-s3).
 
 x-project-env: &project-env
   PREFECT_API_URL: http://prefect-server:4200/api
   MLFLOW_TRACKING_URI: http://mlflow:5000
+  PREFECT_API_AUTH_STRING: ${PREFECT_AUTH_STRING:?set PREFECT_AUTH_STRING in .env (see .env.example)}
   ACE_HOME: /data/ace
   PREFECT_RESULTS_LOCAL_STORAGE_PATH: /data/ace/prefect-results
   ACE_PROJECT_DIR: /app
@@ -26,7 +30,7 @@ services:
     image: postgres:16.4
     environment:
       POSTGRES_USER: ace
-      POSTGRES_PASSWORD: ace
+      POSTGRES_PASSWORD: ${POSTGRES_PASSWORD:?set POSTGRES_PASSWORD in .env (see .env.example)}
       POSTGRES_DB: ace
     volumes:
       - pgdata:/var/lib/postgresql/data
@@ -41,11 +45,13 @@ services:
     image: prefecthq/prefect:3.9.4-python3.11
     command: prefect server start --host 0.0.0.0 --port 4200
     environment:
-      PREFECT_SERVER_DATABASE_CONNECTION_URL: postgresql+asyncpg://ace:ace@postgres:5432/prefect
+      PREFECT_SERVER_DATABASE_CONNECTION_URL: postgresql+asyncpg://ace:${POSTGRES_PASSWORD}@postgres:5432/prefect
+      PREFECT_SERVER_API_AUTH_STRING: ${PREFECT_AUTH_STRING:?set PREFECT_AUTH_STRING in .env (see .env.example)}
+      PREFECT_SERVER_CORS_ALLOWED_ORIGINS: http://localhost:4200,http://127.0.0.1:4200
       PREFECT_SERVER_ANALYTICS_ENABLED: "false"
       PREFECT_UI_API_URL: http://localhost:4200/api
     ports:
-      - "4200:4200"
+      - "127.0.0.1:4200:4200"
     depends_on:
       postgres: {condition: service_healthy}
     healthcheck:
@@ -58,7 +64,7 @@ services:
     image: ghcr.io/mlflow/mlflow:v3.18.0-full
     command: >-
       mlflow server --host 0.0.0.0 --port 5000 --workers 2
-      --backend-store-uri postgresql+psycopg2://ace:ace@postgres:5432/mlflow
+      --backend-store-uri postgresql+psycopg2://ace:${POSTGRES_PASSWORD}@postgres:5432/mlflow
       --serve-artifacts --artifacts-destination /mlartifacts
       --allowed-hosts "mlflow:5000,localhost:5000,127.0.0.1:5000"
     environment:
@@ -66,7 +72,7 @@ services:
     volumes:
       - mlartifacts:/mlartifacts
     ports:
-      - "5000:5000"
+      - "127.0.0.1:5000:5000"
     depends_on:
       postgres: {condition: service_healthy}
     healthcheck:
@@ -110,7 +116,7 @@ services:
     command: server /data --console-address ":9001"
     environment:
       MINIO_ROOT_USER: ace
-      MINIO_ROOT_PASSWORD: ace-secret
+      MINIO_ROOT_PASSWORD: ${MINIO_ROOT_PASSWORD:-}
     volumes:
       - objectdata:/data
     healthcheck:
@@ -124,16 +130,16 @@ services:
     image: ghcr.io/mlflow/mlflow:v3.18.0-full
     command: >-
       mlflow server --host 0.0.0.0 --port 5000 --workers 2
-      --backend-store-uri postgresql+psycopg2://ace:ace@postgres:5432/mlflow
+      --backend-store-uri postgresql+psycopg2://ace:${POSTGRES_PASSWORD}@postgres:5432/mlflow
       --serve-artifacts --artifacts-destination s3://mlflow
       --allowed-hosts "mlflow-s3:5000,mlflow:5000,localhost:5001,127.0.0.1:5001"
     environment:
       MLFLOW_S3_ENDPOINT_URL: http://objectstore:9000
       AWS_ACCESS_KEY_ID: ace
-      AWS_SECRET_ACCESS_KEY: ace-secret
+      AWS_SECRET_ACCESS_KEY: ${MINIO_ROOT_PASSWORD:-}
       MLFLOW_DISABLE_TELEMETRY: "true"
     ports:
-      - "5001:5000"
+      - "127.0.0.1:5001:5000"
     depends_on:
       postgres: {condition: service_healthy}
       objectstore: {condition: service_healthy}

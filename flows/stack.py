@@ -103,10 +103,29 @@ def _pg_dir() -> Path:
     return Path(tempfile.gettempdir()) / f"ace-stack-pg-{key}"
 
 
+def secrets_() -> dict[str, str]:
+    """The stack's generated secrets (PostgreSQL password, Prefect API user:password), made once
+    and kept in ``$ACE_HOME/stack/secrets.json`` with mode 0600 (readable by this user only)."""
+    path = stack_dir() / "secrets.json"
+    try:
+        return json.loads(path.read_text())
+    except FileNotFoundError:
+        pass
+    import secrets
+
+    doc = {"postgres": secrets.token_urlsafe(24), "prefect_auth": f"ace:{secrets.token_urlsafe(24)}"}
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o600)
+    with os.fdopen(fd, "w") as f:
+        json.dump(doc, f)
+    return doc
+
+
 def _pg(cmd: list[str], **kw) -> subprocess.CompletedProcess:
     if _as_root():
         cmd = ["runuser", "-u", "postgres", "--", *cmd]
-    return subprocess.run(cmd, capture_output=True, text=True, **kw)
+    env = {**os.environ, "PGPASSWORD": secrets_()["postgres"]}  # never on a command line
+    return subprocess.run(cmd, capture_output=True, text=True, env=env, **kw)
 
 
 def _start_postgres(port: int) -> dict:
@@ -118,7 +137,17 @@ def _start_postgres(port: int) -> dict:
         if _as_root():
             shutil.chown(pgdir, "postgres", "postgres")
             shutil.chown(sock, "postgres", "postgres")
-        out = _pg([str(bindir / "initdb"), "-D", str(data), "-U", "postgres", "--auth=trust", "-E", "UTF8"])
+        pwfile = pgdir / "pwfile"  # read by initdb, then removed
+        fd = os.open(pwfile, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o600)
+        with os.fdopen(fd, "w") as f:
+            f.write(secrets_()["postgres"] + "\n")
+        if _as_root():
+            shutil.chown(pwfile, "postgres", "postgres")
+        try:  # password (SCRAM) authentication for every connection, local ones too
+            out = _pg([str(bindir / "initdb"), "-D", str(data), "-U", "postgres", "--auth=scram-sha-256",
+                       f"--pwfile={pwfile}", "-E", "UTF8"])
+        finally:
+            pwfile.unlink(missing_ok=True)
         if out.returncode:
             raise StackError(f"initdb failed: {out.stderr.strip()}")
     opts = f"-p {port} -k {sock} -c listen_addresses=127.0.0.1"
@@ -159,6 +188,7 @@ def client_env(state: dict) -> dict[str, str]:
         "ACE_HOME": str(settings.ace_home()),
         "PREFECT_RESULTS_LOCAL_STORAGE_PATH": str(settings.results_dir()),
         "ACE_DISPATCH": "deployment",
+        "PREFECT_API_AUTH_STRING": secrets_()["prefect_auth"],
     }
 
 
@@ -178,12 +208,15 @@ def up(n_workers: int = 2) -> dict:
     state: dict = {"workers": []}
     try:
         state["pg"] = _start_postgres(_free_port())
-        pg_url = f"postgres@127.0.0.1:{state['pg']['port']}"
+        pg_url = f"postgres:{secrets_()['postgres']}@127.0.0.1:{state['pg']['port']}"
         _write_state(state)
 
         port = _free_port()
         env = {**_base_env(), "PREFECT_HOME": str(stack_dir() / "prefect-server"),
-               "PREFECT_SERVER_DATABASE_CONNECTION_URL": f"postgresql+asyncpg://{pg_url}/prefect"}
+               "PREFECT_SERVER_DATABASE_CONNECTION_URL": f"postgresql+asyncpg://{pg_url}/prefect",
+               # basic auth on the API, and browsers may call it only from its own UI's origin
+               "PREFECT_SERVER_API_AUTH_STRING": secrets_()["prefect_auth"],
+               "PREFECT_SERVER_CORS_ALLOWED_ORIGINS": f"http://127.0.0.1:{port}"}
         proc, log = _spawn("prefect-server", [sys.executable, "-m", "prefect", "server", "start", "--host",
                                               "127.0.0.1", "--port", str(port)], env)
         state["prefect"] = {"port": port, "pid": proc.pid}
@@ -193,10 +226,10 @@ def up(n_workers: int = 2) -> dict:
         port = _free_port()
         artifacts = stack_dir() / "mlartifacts"
         artifacts.mkdir(parents=True, exist_ok=True)
-        env = {**_base_env(), "MLFLOW_SERVER_ENABLE_JOB_EXECUTION": "false"}
+        env = {**_base_env(), "MLFLOW_SERVER_ENABLE_JOB_EXECUTION": "false",
+               "MLFLOW_BACKEND_STORE_URI": f"postgresql+psycopg2://{pg_url}/mlflow"}  # not on the command line
         proc, log = _spawn("mlflow", [sys.executable, "-m", "mlflow", "server", "--host", "127.0.0.1", "--port",
-                                      str(port), "--workers", "1", "--backend-store-uri",
-                                      f"postgresql+psycopg2://{pg_url}/mlflow", "--serve-artifacts",
+                                      str(port), "--workers", "1", "--serve-artifacts",
                                       "--artifacts-destination", str(artifacts)], env)
         state["mlflow"] = {"port": port, "pid": proc.pid}
         _write_state(state)

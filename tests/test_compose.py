@@ -73,3 +73,21 @@ def test_databases_exist_and_the_workers_get_the_documented_settings():
     assert set(native) <= set(env)
     assert env["ACE_DISPATCH"] == native["ACE_DISPATCH"] == "deployment"
     assert env["PREFECT_API_URL"].split(":")[-1] == native["PREFECT_API_URL"].split(":")[-1]  # port/api
+
+
+def test_published_ports_are_local_secrets_come_from_env_and_the_image_is_unprivileged():
+    text = (REPO / "docker-compose.yml").read_text()
+    for name, svc in compose()["services"].items():
+        for port in svc.get("ports", []):
+            assert str(port).startswith("127.0.0.1:"), f"{name} publishes {port} on every interface"
+    assert "ace:ace@" not in text and "ace-secret" not in text and "PASSWORD: ace\n" not in text
+    used = set(re.findall(r"\$\{([A-Z_]+)", text))
+    example = (REPO / ".env.example").read_text()
+    listed = set(re.findall(r"^([A-Z_]+)=", example, re.M))
+    assert used and used <= listed, f"not in .env.example: {used - listed}"
+    assert ".env" in (REPO / ".gitignore").read_text().split()
+    env = compose()["services"]["prefect-server"]["environment"]
+    assert "PREFECT_SERVER_API_AUTH_STRING" in env and "PREFECT_SERVER_CORS_ALLOWED_ORIGINS" in env
+    assert "*" not in env["PREFECT_SERVER_CORS_ALLOWED_ORIGINS"]
+    dockerfile = (REPO / "Dockerfile").read_text()
+    assert re.search(r"^USER ace$", dockerfile, re.M)

@@ -55,10 +55,15 @@ def run_ace(args, env, timeout=600) -> subprocess.CompletedProcess:
                           text=True, timeout=timeout)
 
 
-def worker_events(api: str) -> list[tuple[str, str, str]]:
+def _auth(env) -> tuple[str, str]:
+    user, _, password = env["PREFECT_API_AUTH_STRING"].partition(":")
+    return user, password
+
+
+def worker_events(api: str, env) -> list[tuple[str, str, str]]:
     """(event, worker, flow-run name) for every worker event the Prefect server recorded."""
     resp = httpx.post(f"{api}/events/filter", json={"filter": {"event": {"prefix": ["prefect.worker."]}},
-                                                     "limit": 50})
+                                                     "limit": 50}, auth=_auth(env))
     resp.raise_for_status()
     out = []
     for e in resp.json()["events"]:
@@ -83,7 +88,7 @@ def test_sweep_runs_on_two_workers_and_matches_the_embedded_run(stack, tmp_path)
     summary = json.loads(out.stdout)
 
     # Prefect: every cell ran once, as a flow run of the cell deployment, on one of the workers.
-    events = [e for e in worker_events(env["PREFECT_API_URL"]) if e[2].startswith("stacked-")]
+    events = [e for e in worker_events(env["PREFECT_API_URL"], env) if e[2].startswith("stacked-")]
     submitted = Counter(name for ev, _, name in events if ev == "prefect.worker.submitted-flow-run")
     assert submitted == Counter({f"stacked-{fw}__T50__seed{s}": 1 for fw in ("eps-lsr", "c-lsr") for s in (0, 1)})
     workers = {w for _, w, _ in events}
@@ -103,8 +108,9 @@ def test_sweep_runs_on_two_workers_and_matches_the_embedded_run(stack, tmp_path)
     # The same sweep embedded (no servers): the same numbers.
     embedded_env = {k: v for k, v in os.environ.items() if not k.startswith(("MLFLOW_", "ACE_DISPATCH"))}
     embedded_env.update(ACE_HOME=str(tmp_path / "embedded"), PREFECT_API_URL=os.environ.get("PREFECT_API_URL", ""))
-    if not embedded_env["PREFECT_API_URL"]:
+    if not embedded_env["PREFECT_API_URL"]:  # the stack's Prefect API, with its credentials
         embedded_env["PREFECT_API_URL"] = env["PREFECT_API_URL"]
+        embedded_env["PREFECT_API_AUTH_STRING"] = env["PREFECT_API_AUTH_STRING"]
     out = run_ace(["run", str(path)], embedded_env)
     assert out.returncode == 0, out.stderr[-3000:]
     from mlflow.tracking import MlflowClient
@@ -127,7 +133,7 @@ def test_killing_a_worker_mid_sweep_then_rerunning_finishes_without_duplicates(s
     deadline = time.time() + 240
     victim = None
     while time.time() < deadline and victim is None:
-        for ev, worker, name in worker_events(env["PREFECT_API_URL"]):
+        for ev, worker, name in worker_events(env["PREFECT_API_URL"], env):
             if ev == "prefect.worker.submitted-flow-run" and name.startswith("killworker-"):
                 victim = worker
                 break
@@ -149,3 +155,28 @@ def test_killing_a_worker_mid_sweep_then_rerunning_finishes_without_duplicates(s
     ledger = [json.loads(x) for x in (stack["home"] / "ledger.jsonl").read_text().splitlines()]
     keys = [(e["step"], e["key"]) for e in ledger]
     assert len(keys) == len(set(keys)), "a finished step ran twice"
+
+
+@needs_postgres
+def test_the_stack_is_locked_down(stack):
+    """PostgreSQL wants its password, the Prefect API its auth string, browsers only its own origin."""
+    from flows import stack as stack_mod
+
+    env, state = stack["env"], stack["state"]
+    secrets_path = stack["home"] / "stack" / "secrets.json"
+    assert secrets_path.stat().st_mode & 0o777 == 0o600
+    psql = Path(state["pg"]["bin"]) / "psql"
+    cmd = [str(psql), "-h", "127.0.0.1", "-p", str(state["pg"]["port"]), "-U", "postgres", "-w", "-tAc", "SELECT 1"]
+    if os.geteuid() == 0:
+        cmd = ["runuser", "-u", "postgres", "--", *cmd]
+    no_password = subprocess.run(cmd, capture_output=True, text=True, env={k: v for k, v in os.environ.items()
+                                                                            if k != "PGPASSWORD"})
+    assert no_password.returncode != 0 and "password" in no_password.stderr
+    api = env["PREFECT_API_URL"]
+    assert httpx.post(f"{api}/flows/filter", json={}).status_code == 401
+    assert httpx.post(f"{api}/flows/filter", json={}, auth=_auth(env)).status_code == 200
+    evil = httpx.options(f"{api}/flows/filter", headers={"Origin": "http://evil.example",
+                                                          "Access-Control-Request-Method": "POST"})
+    assert evil.headers.get("access-control-allow-origin") not in ("*", "http://evil.example")
+    assert stack_mod.secrets_()["postgres"] not in " ".join(
+        Path(f"/proc/{state['mlflow']['pid']}/cmdline").read_text().split("\0"))  # not on a command line
