@@ -62,6 +62,7 @@ from typing import Any
 
 from pydantic import BaseModel
 
+from ace_tasks.compute import write_atomic
 from flows import settings
 from flows.artifacts import ArtifactRef, ArtifactStore, collect_refs
 
@@ -328,7 +329,7 @@ class Step:
         doc = {"step": self.name, "key": base, "outputs": [r.model_dump() for r in collect_refs(result)],
                "result": base64.b64encode(pickle.dumps(result)).decode(), "seconds": round(seconds, 3),
                "at": time.time(), "cell": current_cell()}
-        write_durably(self._record_path(base), json.dumps(doc).encode())
+        write_atomic(self._record_path(base), json.dumps(doc).encode())
 
     # --- execution ------------------------------------------------------------------
 
@@ -449,23 +450,6 @@ def step(
     return deco
 
 
-def write_durably(path: Path, data: bytes) -> None:
-    """Write ``data`` to ``path`` so that a kill or crash at any instant leaves the old content or
-    the new, never a part: a temporary file in the same folder, fsynced, renamed, folder fsynced."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.tmp{os.getpid()}.{threading.get_ident()}")
-    with open(tmp, "wb") as f:
-        f.write(data)
-        f.flush()
-        os.fsync(f.fileno())
-    os.replace(tmp, path)
-    fd = os.open(path.parent, os.O_RDONLY)
-    try:
-        os.fsync(fd)
-    finally:
-        os.close(fd)
-
-
 def scratch_path(kind: str, **inputs: Any) -> Path:
     """A deterministic working file for a step (e.g. a training checkpoint), keyed by its inputs."""
     key = hashlib.sha256(json.dumps(canonical(inputs, kind), sort_keys=True).encode()).hexdigest()[:32]
@@ -536,7 +520,7 @@ def _manifest_update(cell: str, step_name: str, entry: dict) -> None:
         if entry not in entries:
             entries.append(entry)
             del entries[:-8]  # a step may run several times per cell (train_mm twice in ace-lsr)
-        write_durably(_manifest_path(cell), json.dumps(doc).encode())
+        write_atomic(_manifest_path(cell), json.dumps(doc).encode())
 
 
 def _why_new(cell: str | None, step_name: str, key: str, code: str, inputs: str) -> str:

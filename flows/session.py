@@ -189,7 +189,7 @@ def embedded_prefect() -> Iterator[str | None]:
             if proc.poll() is None:
                 break
     if proc is None or proc.poll() is not None or _answers(f"{url}/health", 5) is not None:
-        _stop(proc)
+        stop_process(proc)
         raise SessionError(f"the embedded Prefect server did not start within {SERVER_STARTUP_TIMEOUT_S} s; "
                            f"see {log_path}")
     if "prefect" in sys.modules:
@@ -202,7 +202,7 @@ def embedded_prefect() -> Iterator[str | None]:
         _drain_prefect()
         os.environ.pop("PREFECT_API_URL", None)
         _state.server = None
-        _stop(proc)
+        stop_process(proc)
 
 
 def _drain_prefect(timeout: float = 5) -> None:
@@ -218,7 +218,8 @@ def _drain_prefect(timeout: float = 5) -> None:
             service.drain_all(timeout=timeout)
 
 
-def _stop(proc: subprocess.Popen | None) -> None:
+def stop_process(proc: subprocess.Popen | None) -> None:
+    """SIGTERM, then SIGKILL after 5 s, and reap."""
     if proc is None or proc.poll() is not None:
         return
     proc.terminate()
@@ -357,7 +358,7 @@ def _on_signal(signum: int, frame) -> None:  # noqa: ARG001 - the signal module'
     marker = threading.Thread(target=_mark_killed, args=(signame,), daemon=True)
     marker.start()
     marker.join(timeout=6)
-    _stop(_state.server)
+    stop_process(_state.server)
     sys.stdout.flush()
     sys.stderr.flush()
     os._exit(128 + signum)  # the cells' threads are inside torch: end them with the process

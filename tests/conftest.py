@@ -61,11 +61,9 @@ def prefect_api():
         with temporary_settings({PREFECT_API_URL: url}):
             yield url
     finally:
-        proc.terminate()
-        try:
-            proc.wait(timeout=20)
-        except subprocess.TimeoutExpired:
-            proc.kill()
+        from flows.session import stop_process
+
+        stop_process(proc)
         log.close()
 
 
