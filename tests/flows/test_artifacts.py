@@ -1,3 +1,5 @@
+import logging
+
 import numpy as np
 import pytest
 
@@ -75,7 +77,7 @@ def _refs_step(text: str) -> dict:
     return {"ref": ArtifactStore().save_text("t.txt", text), "n": len(text)}
 
 
-def test_one_record_per_key_a_damaged_one_recomputes_and_the_plan_checks_it(prefect_api, ace_home, capfd):
+def test_one_record_per_key_a_damaged_one_recomputes_and_the_plan_checks_it(prefect_api, ace_home):
     """The step's record is its only cache: Prefect keeps none; a truncated record (a kill in
     the middle of a write, or a damaged disk) is a miss with a warning naming the file."""
     from prefect import flow
@@ -98,10 +100,17 @@ def test_one_record_per_key_a_damaged_one_recomputes_and_the_plan_checks_it(pref
     assert [(p.step, p.status) for p in plan.steps] == [("_refs_step", "cached")]
 
     record.write_bytes(record.read_bytes()[:40])  # cut short
-    with planning() as plan:
-        _refs_step("hello")
+    warnings: list[str] = []
+    handler = logging.Handler()
+    handler.emit = lambda r: warnings.append(r.getMessage())  # Prefect owns the root handlers' streams
+    logging.getLogger("flows.caching").addHandler(handler)
+    try:
+        with planning() as plan:
+            _refs_step("hello")
+    finally:
+        logging.getLogger("flows.caching").removeHandler(handler)
     assert plan.steps[0].status == "compute" and "damaged" in plan.steps[0].reason
-    assert str(record) in capfd.readouterr().err
+    assert any(str(record) in w for w in warnings)
     assert once() == first and len(read_ledger()) == 2  # recomputed, same result, record whole again
     hit, value, _ = _refs_step.lookup(base)
     assert hit and value == first
