@@ -21,6 +21,7 @@ import numpy as np
 import torch
 
 from ace_tasks import vae
+from ace_tasks.compute import init_parameters
 from configs.loader import load_config
 
 
@@ -32,8 +33,8 @@ def plain_loop(data: vae.PairTensors, image_size: int, cfg, seed: int, epochs: i
     with early stopping does; without it, training batches only.
     """
     dev = vae.device()
-    torch.manual_seed(seed)
-    model = vae.build_vae(image_size, cfg).to(dev)
+    noise = torch.Generator().manual_seed(seed)  # as train_vae: initial weights, then sampling noise
+    model = init_parameters(vae.build_vae(image_size, cfg), noise).to(dev)
     opt = torch.optim.Adam(model.parameters(), lr=1e-3)
     gen = torch.Generator().manual_seed(seed)
     n = len(data)
@@ -46,7 +47,7 @@ def plain_loop(data: vae.PairTensors, image_size: int, cfg, seed: int, epochs: i
         perm = torch.randperm(train_n, generator=gen)
         for b in range(train_n // cfg.batch_size):
             x1, x2, a = data.batch(perm[b * cfg.batch_size : (b + 1) * cfg.batch_size], dev)
-            loss, _, _ = vae.pair_loss(model, x1, x2, a, 1.0, cfg.gamma, 1.0, rec_scale)
+            loss, _, _ = vae.pair_loss(model, x1, x2, a, 1.0, cfg.gamma, 1.0, rec_scale, noise)
             opt.zero_grad(set_to_none=True)
             loss.backward()
             opt.step()
@@ -55,7 +56,7 @@ def plain_loop(data: vae.PairTensors, image_size: int, cfg, seed: int, epochs: i
             with torch.no_grad():
                 for b in range(0, len(val), cfg.batch_size):
                     x1, x2, a = data.batch(val[b : b + cfg.batch_size], dev)
-                    vae.pair_loss(model, x1, x2, a, 1.0, cfg.gamma, 1.0, rec_scale)
+                    vae.pair_loss(model, x1, x2, a, 1.0, cfg.gamma, 1.0, rec_scale, noise)
     return time.perf_counter() - t0
 
 
