@@ -341,9 +341,7 @@ def _mark_killed(signame: str) -> None:
     """This process's MLflow runs -> KILLED, its Prefect runs -> Cancelled (best effort)."""
     from flows import tracking
 
-    for run_id in tracking.open_runs():
-        with contextlib.suppress(Exception):
-            tracking.finish_run(run_id, "KILLED")
+    tracking.close_runs("KILLED")
     with contextlib.suppress(Exception):  # the server may be gone already; the next start tidies up
         _end_prefect_runs(process_tag(), "cancelled", f"stopped by {signame}", only_dead=False)
 

@@ -17,10 +17,13 @@
 
 from __future__ import annotations
 
+import contextlib
 import functools
 import hashlib
 import json
 import os
+import threading
+import time
 from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
@@ -30,6 +33,13 @@ from flows import settings
 KEY_TAG = "ace.key"
 PROCESS_TAG = "ace.process"  # host:pid of the process that last set the run RUNNING (flows/session.py)
 _open_runs: set[str] = set()  # runs this process set RUNNING and has not finished
+_guard = threading.Lock()  # guards the three below: a stop must see every run that is RUNNING
+_starting = 0  # get_or_create_run calls in flight (a run may be RUNNING but not yet in _open_runs)
+_closed = False  # set by close_runs: no run is set RUNNING any more
+
+
+class Stopping(RuntimeError):
+    """The process is stopping (a signal arrived): no new run is started."""
 
 
 def client():
@@ -48,8 +58,50 @@ def ensure_store() -> None:
 
 
 def open_runs() -> list[str]:
-    """The runs this process set RUNNING and has not finished (to mark them killed on a signal)."""
+    """The runs this process set RUNNING and has not finished."""
     return sorted(_open_runs)
+
+
+@contextlib.contextmanager
+def _starting_run():
+    global _starting
+    with _guard:
+        if _closed:
+            raise Stopping("stopping: no new MLflow run is started")
+        _starting += 1
+    try:
+        yield
+    finally:
+        with _guard:
+            _starting -= 1
+
+
+def close_runs(status: str = "KILLED", wait: float = 3.0) -> list[str]:
+    """Stop starting runs, wait (up to ``wait`` s) for the starts in flight, then end every run
+    this process has RUNNING with ``status``. Returns the runs it ended.
+
+    Without the wait a run set RUNNING by another thread a moment after the stop began would
+    stay RUNNING (the signal handler in flows/session.py ends the process right after).
+    """
+    global _closed
+    with _guard:
+        _closed = True
+    deadline = time.monotonic() + wait
+    while time.monotonic() < deadline:
+        with _guard:
+            if _starting == 0:
+                break
+        time.sleep(0.02)
+    ended = []
+    for run_id in open_runs():
+        for attempt in range(3):  # a busy SQLite store may refuse once
+            try:
+                finish_run(run_id, status)
+                ended.append(run_id)
+                break
+            except Exception:  # noqa: BLE001 - best effort; the next start tidies up what is left
+                time.sleep(0.2 * (attempt + 1))
+    return ended
 
 
 def run_key(kind: str, payload: Any) -> str:
@@ -99,7 +151,7 @@ def get_or_create_run(
     from flows.session import HOST
 
     process = f"{HOST}:{os.getpid()}"
-    with key_lock(f"mlflow-run-{key}"):
+    with _starting_run(), key_lock(f"mlflow-run-{key}"):
         if (run_id := find_run(exp_id, key)) is not None:
             c.update_run(run_id, status="RUNNING")
             c.set_tag(run_id, PROCESS_TAG, process)

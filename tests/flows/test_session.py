@@ -101,3 +101,47 @@ def test_the_embedded_server_dies_with_a_killed_parent(ace_home):
     if alive:
         os.kill(server, signal.SIGKILL)
     assert not alive, "the embedded Prefect server outlived its parent"
+
+
+def test_a_stop_ends_runs_that_another_thread_is_starting_at_that_moment(ace_home, monkeypatch):
+    """The SIGINT handler's close_runs must see a run a worker thread is setting RUNNING right then
+    (the race CI once hit: a cell's run left RUNNING after Ctrl-C), and no run starts after it."""
+    import threading
+
+    from flows import tracking
+
+    monkeypatch.setattr(tracking, "_open_runs", set())
+    monkeypatch.setattr(tracking, "_closed", False)
+    tracking.ensure_store()
+    exp = tracking.client().create_experiment("race")
+    created = threading.Event()
+    real_create = tracking.client
+
+    class SlowClient:  # create_run returns, then the thread stalls before the run is registered
+        def __init__(self):
+            self._c = real_create()
+
+        def __getattr__(self, name):
+            attr = getattr(self._c, name)
+            if name != "create_run":
+                return attr
+
+            def create_run(*a, **kw):
+                run = attr(*a, **kw)
+                created.set()
+                time.sleep(0.5)
+                return run
+            return create_run
+
+    monkeypatch.setattr(tracking, "client", SlowClient)
+    result = {}
+    worker = threading.Thread(target=lambda: result.update(run=tracking.get_or_create_run(exp, "k1", "r1")))
+    worker.start()
+    assert created.wait(10)
+    ended = tracking.close_runs("KILLED")
+    worker.join(10)
+    run_id = result["run"][0]
+    assert ended == [run_id]
+    assert real_create().get_run(run_id).info.status == "KILLED"
+    with pytest.raises(tracking.Stopping):
+        tracking.get_or_create_run(exp, "k2", "r2")
