@@ -19,6 +19,15 @@ runs in the process):
 - Checkpoints are written to a temporary file, fsynced and renamed (:func:`save_atomic`);
   one that does not load is discarded with a warning naming it (:func:`load_checkpoint`).
 
+Precision (``compute.precision``): ``fp32``, or ``bf16`` mixed precision: the convolutions and
+matrix products of the MM and SM run under ``torch.autocast`` in bfloat16 on a channels-last
+model, while the weights, the optimiser, the latent heads (mu, log-variance), the sampling
+noise, the losses and their sums, and the d_m gap statistics stay float32. ``auto`` is bf16 where
+the hardware has native bf16 units (a CUDA GPU that supports it; a CPU with the ``amx_bf16`` or
+``avx512_bf16`` flags) and fp32 elsewhere; flows resolve it before any key is computed
+(:func:`resolve_precision`), so a cache key or MLflow param never says ``auto``. Inference
+(encoding the latents written to the store, SM embeddings) is always float32.
+
 Tiny models (the LPM, batch-of-one encoding while exploring) run many small operations;
 with more than one thread each pays a synchronisation cost (measured on the 2-core
 machine while another training ran: 60 LPM epochs took 40.7 s with 2 threads and 0.53 s
@@ -27,6 +36,7 @@ with 1), so they always use one thread.
 
 from __future__ import annotations
 
+import contextlib
 import io
 import logging
 import math
@@ -41,6 +51,56 @@ import torch
 from torch import nn
 
 log = logging.getLogger(__name__)
+
+PRECISIONS = ("auto", "fp32", "bf16")
+
+
+def cpu_has_native_bf16(cpuinfo: str | None = None) -> bool:
+    """Whether this CPU has bf16 units (Linux ``/proc/cpuinfo`` flags ``amx_bf16`` or
+    ``avx512_bf16``). oneDNN runs bf16 on other x86 CPUs too, emulated and slower than fp32."""
+    if cpuinfo is None:
+        try:
+            cpuinfo = Path("/proc/cpuinfo").read_text()
+        except OSError:
+            return False
+    flags = set()
+    for line in cpuinfo.splitlines():
+        if line.startswith("flags"):
+            flags.update(line.partition(":")[2].split())
+    return bool(flags & {"amx_bf16", "avx512_bf16"})
+
+
+def resolve_precision(precision: str, dev: torch.device | None = None) -> str:
+    """``fp32`` or ``bf16`` for a configured precision on device ``dev`` (default: the one the
+    models use). ``auto`` is bf16 where the hardware has native bf16, else fp32."""
+    if precision not in PRECISIONS:
+        raise ValueError(f"precision must be one of {', '.join(PRECISIONS)}, got {precision!r}")
+    if precision != "auto":
+        return precision
+    dev = dev or torch.device("cuda" if torch.cuda.is_available() else "cpu")
+    if dev.type == "cuda":
+        return "bf16" if torch.cuda.is_bf16_supported() else "fp32"
+    return "bf16" if cpu_has_native_bf16() else "fp32"
+
+
+def autocast(precision: str, dev: torch.device):
+    """The mixed-precision context of a model's forward pass (a no-op for fp32)."""
+    if precision == "bf16":
+        return torch.autocast(dev.type, dtype=torch.bfloat16)
+    if precision != "fp32":
+        raise ValueError(f"autocast needs a resolved precision (fp32 or bf16), got {precision!r}")
+    return contextlib.nullcontext()
+
+
+def full_precision(dev: torch.device):
+    """Inside :func:`autocast`, run a block in float32 (cast its inputs with ``.float()``)."""
+    return torch.autocast(dev.type, enabled=False)
+
+
+def memory_format(precision: str) -> torch.memory_format:
+    """Channels-last for bf16 (oneDNN's fast layout for bf16 convolutions); fp32 keeps the
+    default layout, so its floats are exactly those of a plain model."""
+    return torch.channels_last if precision == "bf16" else torch.contiguous_format
 
 
 @contextmanager

@@ -29,7 +29,7 @@ from sklearn.cluster import HDBSCAN
 from torch import nn
 from tqdm.auto import tqdm
 
-from ace_tasks.compute import init_parameters, save_bytes
+from ace_tasks.compute import autocast, init_parameters, memory_format, save_bytes
 from ace_tasks.vae import device
 from configs.schema import SMConfig
 from sim.state import N_ACTIONS, reverse_action_id
@@ -150,15 +150,19 @@ class SuggestionModule:
 
 
 def train_sm(img1: np.ndarray, img2: np.ndarray, is_action: np.ndarray, action_id: np.ndarray, cfg: SMConfig,
-             seed: int, progress: bool = False) -> SuggestionModule:
-    """Build the SM from a pair dataset's action pairs (steps 1-4 of the module docstring)."""
+             seed: int, precision: str = "fp32", progress: bool = False) -> SuggestionModule:
+    """Build the SM from a pair dataset's action pairs (steps 1-4 of the module docstring).
+
+    ``precision="bf16"`` trains the network under autocast on a channels-last model (the
+    contrastive loss in float32); the embeddings that are clustered are computed in float32.
+    """
     images, ids = records(img1, img2, is_action, action_id, cfg.use_reverse)
     if len(ids) < 2:
         raise ValueError("the SM needs at least two action pairs")
     first, second, similar = sample_pairs(ids, cfg.max_pairs, seed)
-    dev = device()
+    dev, layout = device(), memory_format(precision)
     model = init_parameters(Siamese(images.shape[1], cfg.channels, cfg.latent_dim),
-                            torch.Generator().manual_seed(seed)).to(dev)
+                            torch.Generator().manual_seed(seed)).to(dev, memory_format=layout)
     opt = torch.optim.Adam(model.parameters(), lr=cfg.lr)
     x = torch.from_numpy(np.ascontiguousarray(images)).permute(0, 3, 1, 2)  # uint8, converted per batch
     gen = torch.Generator().manual_seed(seed)
@@ -170,17 +174,19 @@ def train_sm(img1: np.ndarray, img2: np.ndarray, is_action: np.ndarray, action_i
         total = 0.0
         for b in range(0, len(perm), cfg.batch_size):
             idx = perm[b : b + cfg.batch_size].numpy()
-            x1 = x[first[idx]].to(dev).float().div_(255.0)
-            x2 = x[second[idx]].to(dev).float().div_(255.0)
+            x1 = x[first[idx]].to(dev).float().div_(255.0).contiguous(memory_format=layout)
+            x2 = x[second[idx]].to(dev).float().div_(255.0).contiguous(memory_format=layout)
             s = torch.from_numpy(similar[idx]).to(dev)
-            loss = contrastive_loss(model(x1), model(x2), s, cfg.margin)
+            with autocast(precision, dev):
+                e1, e2 = model(x1), model(x2)
+            loss = contrastive_loss(e1.float(), e2.float(), s, cfg.margin)
             opt.zero_grad(set_to_none=True)
             loss.backward()
             opt.step()
             total += loss.item() * len(idx)
         history.append(total / len(perm))
         bar.set_postfix(loss=f"{history[-1]:.4f}")
-    model = model.cpu().eval()
+    model = model.cpu().to(memory_format=torch.contiguous_format).eval()
     emb = embed(model, images)
     labels = HDBSCAN(min_cluster_size=cfg.min_cluster_size, min_samples=cfg.min_samples, copy=True).fit(emb).labels_
     if (labels < 0).all():  # no structure found: one cluster of everything

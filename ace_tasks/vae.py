@@ -31,7 +31,17 @@ import torch
 from torch import nn
 from tqdm.auto import tqdm
 
-from ace_tasks.compute import SeededDropout, init_parameters, load_checkpoint, save_atomic, save_bytes, set_generator
+from ace_tasks.compute import (
+    SeededDropout,
+    autocast,
+    full_precision,
+    init_parameters,
+    load_checkpoint,
+    memory_format,
+    save_atomic,
+    save_bytes,
+    set_generator,
+)
 from configs.schema import VAEConfig
 
 
@@ -72,7 +82,9 @@ class VAE(nn.Module):
 
     def encode(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         h = self.encoder(x)  # (B, 3, H, W) -> (B, fc_dim)
-        return self.mu(h), self.logvar(h)  # (B, latent_dim) each
+        with full_precision(x.device):  # the latent heads stay fp32 under bf16 autocast
+            h = h.float()
+            return self.mu(h), self.logvar(h)  # (B, latent_dim) each
 
     def decode(self, z: torch.Tensor) -> torch.Tensor:
         h = self.dec_fc(z).view(-1, self._top, 4, 4)  # (B, latent_dim) -> (B, C, 4, 4)
@@ -135,8 +147,10 @@ class PairTensors:
     def __len__(self) -> int:
         return len(self.is_action)
 
-    def batch(self, idx: torch.Tensor, dev: torch.device):
-        f = lambda t: t[idx].to(dev, non_blocking=True).float().div_(255.0)  # noqa: E731
+    def batch(self, idx: torch.Tensor, dev: torch.device, layout: torch.memory_format = torch.contiguous_format):
+        def f(t: torch.Tensor) -> torch.Tensor:
+            return t[idx].to(dev, non_blocking=True).float().div_(255.0).contiguous(memory_format=layout)
+
         return f(self.x1), f(self.x2), self.is_action[idx].to(dev)
 
 
@@ -152,11 +166,14 @@ def split_train_val(n: int, val_fraction: float, seed: int) -> tuple[np.ndarray,
 
 
 def pair_loss(model: VAE, x1, x2, a, beta: float, gamma: float, dm: float, rec_scale: float,
-              gen: torch.Generator | None = None):
+              gen: torch.Generator | None = None, precision: str = "fp32"):
     """The MM loss of a batch (sampling noise from ``gen`` in training mode); returns (total,
-    parts dict, d per pair)."""
-    r1, mu1, lv1, z1 = model(x1, gen)
-    r2, mu2, lv2, z2 = model(x2, gen)
+    parts dict, d per pair). With ``precision="bf16"`` the networks run under autocast; the
+    loss and everything it sums are computed in float32."""
+    with autocast(precision, x1.device):
+        r1, mu1, lv1, z1 = model(x1, gen)
+        r2, mu2, lv2, z2 = model(x2, gen)
+    r1, r2 = r1.float(), r2.float()  # no-ops in fp32
 
     def rec_kl(x, r, mu, lv):
         rec = 0.5 * (x - r).pow(2).flatten(1).sum(1).mean() * rec_scale  # (B, 3, H, W) -> scalar
@@ -208,6 +225,7 @@ def train_vae(
     *,
     checkpoint: Path | None = None,
     init: WarmStart | None = None,
+    precision: str = "fp32",
     progress: bool = False,
     on_epoch_end: Callable[[int, dict[str, float]], None] = lambda epoch, metrics: None,
 ) -> TrainResult:
@@ -225,18 +243,21 @@ def train_vae(
             weights, d_m and schedule position; epochs then run from ``init.epoch`` up to
             ``cfg.max_epochs`` (``min_epochs`` counts from epoch 0 as well). The optimiser
             starts afresh.
+        precision: ``fp32`` or ``bf16`` (mixed precision on a channels-last model; see
+            ace_tasks/compute.py). fp32 gives exactly the floats of a plain fp32 loop.
         progress: show a progress bar with the losses.
         on_epoch_end: called with (epoch, metrics) after every epoch.
 
     Returns:
-        The final model in eval mode, the per-epoch history and why training stopped.
+        The final model in eval mode (default memory layout), the per-epoch history and why training stopped.
     """
     dev = device()
     train_idx, val_idx = split_train_val(len(pairs), cfg.val_fraction, cfg.split_seed)
     rec_scale = (cfg.rec_reference_size / image_size) ** 2 if cfg.rec_reference_size else 1.0
     n_steps = steps_per_epoch(len(train_idx), cfg)
     noise = torch.Generator().manual_seed(seed)  # initial weights, then sampling noise and dropout
-    model = init_parameters(build_vae(image_size, cfg), noise).to(dev)
+    layout = memory_format(precision)
+    model = init_parameters(build_vae(image_size, cfg), noise).to(dev, memory_format=layout)
     set_generator(model, noise)
     first = 0
     dm, best_val, since_best, start = cfg.dm_start, math.inf, 0, 0
@@ -271,8 +292,8 @@ def train_vae(
         perm = _epoch_order(train_idx, n_take, gen)
         for b in range(-(-len(perm) // cfg.batch_size)):
             idx = perm[b * cfg.batch_size : (b + 1) * cfg.batch_size]
-            x1, x2, a = pairs.batch(idx, dev)
-            loss, parts, d = pair_loss(model, x1, x2, a, beta, cfg.gamma, dm, rec_scale, noise)
+            x1, x2, a = pairs.batch(idx, dev, layout)
+            loss, parts, d = pair_loss(model, x1, x2, a, beta, cfg.gamma, dm, rec_scale, noise, precision)
             opt.zero_grad(set_to_none=True)
             loss.backward()
             opt.step()
@@ -286,7 +307,7 @@ def train_vae(
         d_act_t, d_sim_t = torch.cat(d_act), torch.cat(d_sim)
         gap = _gap(d_act_t, d_sim_t, cfg.dm_gap_percentile)
         metrics.update(
-            val_loss=_validate(model, pairs, val_idx, dev, beta, cfg, dm, rec_scale),
+            val_loss=_validate(model, pairs, val_idx, dev, beta, cfg, dm, rec_scale, precision),
             beta=beta, lr=lr, dm=dm, gap=gap,
             mean_action_dist=float(d_act_t.mean()) if len(d_act_t) else math.nan,
             mean_similar_dist=float(d_sim_t.mean()) if len(d_sim_t) else math.nan,
@@ -317,7 +338,7 @@ def train_vae(
         if stop_reason != "max_epochs":
             break
     bar.close()
-    model.eval()
+    model.to(memory_format=torch.contiguous_format).eval()
     return TrainResult(model, history, stop_reason, end_epoch=first + len(history), dm=dm)
 
 
@@ -348,7 +369,7 @@ def _gap(d_act: torch.Tensor, d_sim: torch.Tensor, percentile: float) -> float:
 
 
 @torch.no_grad()
-def _validate(model, pairs, val_idx, dev, beta, cfg, dm, rec_scale) -> float:
+def _validate(model, pairs, val_idx, dev, beta, cfg, dm, rec_scale, precision) -> float:
     if len(val_idx) == 0:
         return math.nan
     model.eval()
@@ -356,8 +377,8 @@ def _validate(model, pairs, val_idx, dev, beta, cfg, dm, rec_scale) -> float:
     idx_all = torch.from_numpy(val_idx)
     for b in range(0, len(idx_all), cfg.batch_size):
         idx = idx_all[b : b + cfg.batch_size]
-        x1, x2, a = pairs.batch(idx, dev)
-        loss, _, _ = pair_loss(model, x1, x2, a, beta, cfg.gamma, dm, rec_scale)
+        x1, x2, a = pairs.batch(idx, dev, memory_format(precision))
+        loss, _, _ = pair_loss(model, x1, x2, a, beta, cfg.gamma, dm, rec_scale, precision=precision)
         total += loss.item() * len(idx)
         n += len(idx)
     return total / n
@@ -396,7 +417,7 @@ def decode_latents(model: VAE, z: np.ndarray, batch_size: int = 256) -> np.ndarr
 def save_vae(model: VAE, path: Path, image_size: int, cfg: VAEConfig) -> None:
     """Write the weights; equal weights give equal bytes (:func:`ace_tasks.compute.save_bytes`)."""
     Path(path).write_bytes(save_bytes({"image_size": image_size, "config": cfg.model_dump(mode="json"),
-                                       "state_dict": {k: v.cpu() for k, v in model.state_dict().items()}}))
+                                       "state_dict": {k: v.cpu().contiguous() for k, v in model.state_dict().items()}}))
 
 
 def load_vae(path: Path) -> VAE:

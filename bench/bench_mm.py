@@ -1,11 +1,17 @@
-"""Benchmark: MM training throughput of the project's training step vs a plain PyTorch loop.
+"""Benchmark: MM (and SM) training throughput: fp32 against bf16 mixed precision, and the
+project's training step against a plain PyTorch loop.
 
-All run the same model, loss and batches (images per second, two images per pair). The
-target ratio compares the step with a plain loop doing the same work (training batches,
-then the validation pass the step's early stopping needs): what the step adds is its
-bookkeeping (schedules, d_m gap, per-epoch metrics, progress). The cost of the validation
-pass itself is printed too, from a third loop with training batches only.
-Runs alternate, several repetitions, medians quoted. Target ratio >= 0.95.
+All run the same model, loss and batches (images per second, two images per pair). Two ratios:
+
+- bf16 / fp32: the project step with ``precision="bf16"`` (autocast, channels-last; see
+  ace_tasks/compute.py) against the same step in fp32. Target >= 1.8 on a CPU with AMX.
+- step / plain: the step against a plain loop doing the same work (training batches, then the
+  validation pass the step's early stopping needs): what the step adds is its bookkeeping
+  (schedules, d_m gap, per-epoch metrics, progress). Target >= 0.95, in each precision.
+
+The cost of the validation pass itself is printed too, from a loop with training batches only.
+The SM's training (the Siamese network, contrastive loss) is timed in both precisions as well.
+Runs alternate, several repetitions, medians quoted.
 
     python bench/bench_mm.py           # default profile image size, T_100-sized data
     python bench/bench_mm.py --tiny    # seconds, for CI
@@ -20,21 +26,22 @@ import time
 import numpy as np
 import torch
 
-from ace_tasks import vae
-from ace_tasks.compute import init_parameters
+from ace_tasks import suggestion, vae
+from ace_tasks.compute import cpu_has_native_bf16, init_parameters, memory_format
 from configs.loader import load_config
 
 
-def plain_loop(data: vae.PairTensors, image_size: int, cfg, seed: int, epochs: int, validate: bool) -> float:
+def plain_loop(data: vae.PairTensors, image_size: int, cfg, seed: int, epochs: int, validate: bool,
+               precision: str = "fp32") -> float:
     """The same training as train_vae with nothing else: returns seconds.
 
     With ``validate``, each epoch also runs the forward pass over the validation pairs that
     ``train_vae`` runs (its early stopping needs the validation loss), as any training loop
     with early stopping does; without it, training batches only.
     """
-    dev = vae.device()
+    dev, layout = vae.device(), memory_format(precision)
     noise = torch.Generator().manual_seed(seed)  # as train_vae: initial weights, then sampling noise
-    model = init_parameters(vae.build_vae(image_size, cfg), noise).to(dev)
+    model = init_parameters(vae.build_vae(image_size, cfg), noise).to(dev, memory_format=layout)
     opt = torch.optim.Adam(model.parameters(), lr=1e-3)
     gen = torch.Generator().manual_seed(seed)
     n = len(data)
@@ -46,8 +53,8 @@ def plain_loop(data: vae.PairTensors, image_size: int, cfg, seed: int, epochs: i
         model.train()
         perm = torch.randperm(train_n, generator=gen)
         for b in range(train_n // cfg.batch_size):
-            x1, x2, a = data.batch(perm[b * cfg.batch_size : (b + 1) * cfg.batch_size], dev)
-            loss, _, _ = vae.pair_loss(model, x1, x2, a, 1.0, cfg.gamma, 1.0, rec_scale, noise)
+            x1, x2, a = data.batch(perm[b * cfg.batch_size : (b + 1) * cfg.batch_size], dev, layout)
+            loss, _, _ = vae.pair_loss(model, x1, x2, a, 1.0, cfg.gamma, 1.0, rec_scale, noise, precision)
             opt.zero_grad(set_to_none=True)
             loss.backward()
             opt.step()
@@ -55,8 +62,14 @@ def plain_loop(data: vae.PairTensors, image_size: int, cfg, seed: int, epochs: i
             model.eval()
             with torch.no_grad():
                 for b in range(0, len(val), cfg.batch_size):
-                    x1, x2, a = data.batch(val[b : b + cfg.batch_size], dev)
-                    vae.pair_loss(model, x1, x2, a, 1.0, cfg.gamma, 1.0, rec_scale, noise)
+                    x1, x2, a = data.batch(val[b : b + cfg.batch_size], dev, layout)
+                    vae.pair_loss(model, x1, x2, a, 1.0, cfg.gamma, 1.0, rec_scale, noise, precision)
+    return time.perf_counter() - t0
+
+
+def sm_seconds(img1, img2, act, aid, cfg, seed: int, precision: str) -> float:
+    t0 = time.perf_counter()
+    suggestion.train_sm(img1, img2, act, aid, cfg, seed, precision=precision)
     return time.perf_counter() - t0
 
 
@@ -64,36 +77,69 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--tiny", action="store_true")
     ap.add_argument("--repeats", type=int, default=3)
-    ap.add_argument("--epochs", type=int, default=3)
+    ap.add_argument("--epochs", type=int, default=2)
+    ap.add_argument("--threads", type=int, default=1, help="torch intra-op threads (compute.threads)")
     args = ap.parse_args()
+    torch.set_num_threads(args.threads)
     cfg = load_config("smoke" if args.tiny else "default")
     size, n = cfg.sim.image_size, (64 if args.tiny else 2500)
     epochs = 1 if args.tiny else args.epochs
     vcfg = cfg.vae.model_copy(update={"max_epochs": epochs, "min_epochs": epochs})
+    smcfg = cfg.ace.sm.model_copy(update={"epochs": 1 if args.tiny else 5})
     rng = np.random.default_rng(0)
     img = rng.integers(0, 256, (n, size, size, 3), dtype=np.uint8)
-    data = vae.PairTensors.from_arrays(img, img[::-1].copy(), np.arange(n) % 3 != 0)
+    act = np.arange(n) % 3 != 0
+    aid = rng.integers(0, 48, n)
+    data = vae.PairTensors.from_arrays(img, img[::-1].copy(), act)
     train_n = n - int(round(vcfg.val_fraction * n))
     images = 2 * (train_n // vcfg.batch_size) * vcfg.batch_size * epochs
-    step_t, plain_t, bare_t = [], [], []
-    for r in range(args.repeats):  # alternating, so a change in the machine's load hits all three
-        t0 = time.perf_counter()
-        vae.train_vae(data, size, vcfg, seed=r)
-        step_t.append(time.perf_counter() - t0)
-        plain_t.append(plain_loop(data, size, vcfg, r, epochs, validate=True))
-        bare_t.append(plain_loop(data, size, vcfg, r, epochs, validate=False))
-    s, p, b = (statistics.median(t) for t in (step_t, plain_t, bare_t))
-    ratios = [pt / st for st, pt in zip(step_t, plain_t)]
-    print(f"device {vae.device()}, torch threads {torch.get_num_threads()}, image {size} px, {n} pairs, "
-          f"{epochs} epochs x {args.repeats} repeats (medians)")
-    print("| loop | median s | training images / s | s / epoch | epochs / min |")
-    print("|---|---|---|---|---|")
-    for name, t in (("project step (train_vae: training + validation pass)", s),
-                    ("plain PyTorch loop, same training + validation pass", p),
-                    ("plain PyTorch loop, training batches only", b)):
-        print(f"| {name} | {t:.2f} | {images / t:.0f} | {t / epochs:.2f} | {60 * epochs / t:.2f} |")
-    print(f"throughput ratio step / plain = {statistics.median(ratios):.3f} (median of per-repeat ratios; "
-          f"target >= 0.95); the validation pass itself costs {100 * (p - b) / b:.1f} % of the training time")
+    loops = {
+        "project step, fp32 (train_vae: training + validation pass)":
+            lambda r: _timed(vae.train_vae, data, size, vcfg, seed=r, precision="fp32"),
+        "project step, bf16": lambda r: _timed(vae.train_vae, data, size, vcfg, seed=r, precision="bf16"),
+        "plain PyTorch loop, fp32, same training + validation pass":
+            lambda r: plain_loop(data, size, vcfg, r, epochs, validate=True),
+        "plain PyTorch loop, bf16, same training + validation pass":
+            lambda r: plain_loop(data, size, vcfg, r, epochs, validate=True, precision="bf16"),
+        "plain PyTorch loop, fp32, training batches only":
+            lambda r: plain_loop(data, size, vcfg, r, epochs, validate=False),
+        "SM training, fp32": lambda r: sm_seconds(img, img[::-1], act, aid, smcfg, r, "fp32"),
+        "SM training, bf16": lambda r: sm_seconds(img, img[::-1], act, aid, smcfg, r, "bf16"),
+    }
+    for run in loops.values():  # warm-up: first calls pay for oneDNN's kernel selection
+        run(0)
+    times: dict[str, list[float]] = {k: [] for k in loops}
+    for r in range(args.repeats):  # alternating, so a change in the machine's load hits all of them
+        for name, run in loops.items():
+            times[name].append(run(r))
+    med = {k: statistics.median(v) for k, v in times.items()}
+    names = list(loops)
+    step32, step16, plain32, plain16, bare, sm32, sm16 = names
+
+    def ratio(num: str, den: str) -> float:  # median of per-repeat ratios of throughput (den time / num time)
+        return statistics.median(d / u for u, d in zip(times[num], times[den]))
+
+    print(f"device {vae.device()}, torch threads {torch.get_num_threads()}, native bf16 "
+          f"{cpu_has_native_bf16()}, image {size} px, {n} pairs, {epochs} MM epochs, {smcfg.epochs} SM epochs, "
+          f"{args.repeats} repeats (medians)")
+    print("| loop | median s | training images / s | s / epoch |")
+    print("|---|---|---|---|")
+    for name in names[:5]:
+        t = med[name]
+        print(f"| {name} | {t:.2f} | {images / t:.0f} | {t / epochs:.2f} |")
+    for name in names[5:]:
+        print(f"| {name} | {med[name]:.2f} | | {med[name] / smcfg.epochs:.2f} |")
+    print(f"MM throughput ratio bf16 / fp32 (project step) = {ratio(step16, step32):.3f} (target >= 1.8)")
+    print(f"MM throughput ratio step / plain = {ratio(step32, plain32):.3f} fp32, {ratio(step16, plain16):.3f} bf16 "
+          f"(target >= 0.95); the validation pass costs {100 * (med[plain32] - med[bare]) / med[bare]:.1f} % "
+          f"of the fp32 training time")
+    print(f"SM throughput ratio bf16 / fp32 = {ratio(sm16, sm32):.3f}")
+
+
+def _timed(fn, *args, **kwargs) -> float:
+    t0 = time.perf_counter()
+    fn(*args, **kwargs)
+    return time.perf_counter() - t0
 
 
 if __name__ == "__main__":

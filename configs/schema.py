@@ -271,6 +271,12 @@ class ComputeConfig(_Model):
         1, ge=1, le=256,
         description="Torch intra-op threads of each model step (a sweep runs cores // threads cells at once).",
     )
+    precision: Literal["auto", "fp32", "bf16"] = Field(
+        "fp32",
+        description="MM and SM training: fp32, or bf16 mixed precision (autocast, channels-last; weights, "
+        "losses and latents stay fp32); auto = bf16 where the GPU or CPU has native bf16 units, else fp32 "
+        "(resolved before any cache key, see ace_tasks/compute.py).",
+    )
 
 
 class MlflowConfig(_Model):

@@ -17,11 +17,25 @@ import yaml
 from prefect import flow, get_run_logger
 from prefect.context import FlowRunContext
 
+from ace_tasks.compute import resolve_precision
 from ace_tasks.datasets import subsample_name
 from configs.schema import FRAMEWORKS, ExperimentConfig
 from flows import tasks, tracking
 from flows.artifacts import ArtifactStore
 from flows.caching import active_plan, cell_scope
+
+
+def on_this_machine(cfg: ExperimentConfig) -> ExperimentConfig:
+    """The config with ``compute.precision: auto`` resolved for this machine (fp32 or bf16).
+
+    Every key (step cache keys, MLflow run and sweep keys) and every logged param is taken from
+    the resolved config, so two machines that would compute different floats never share a
+    cached result or a run. Idempotent.
+    """
+    precision = resolve_precision(cfg.compute.precision)
+    if precision == cfg.compute.precision:
+        return cfg
+    return cfg.model_copy(update={"compute": cfg.compute.model_copy(update={"precision": precision})})
 
 
 def run_name(cfg: ExperimentConfig) -> str:
@@ -38,7 +52,7 @@ def cell_tags(cfg: ExperimentConfig) -> dict[str, str]:
 
 
 def _identity(cfg: ExperimentConfig) -> dict[str, Any]:
-    return {k: v for k, v in cfg.model_dump(mode="json").items() if k not in ("mlflow", "name")}
+    return {k: v for k, v in on_this_machine(cfg).model_dump(mode="json").items() if k not in ("mlflow", "name")}
 
 
 def run_key(cfg: ExperimentConfig, parent_run_id: str | None = None) -> str:
@@ -53,7 +67,7 @@ def open_run(cfg: ExperimentConfig, parent_run_id: str | None = None) -> str:
     Standalone runs are keyed by the config; a sweep's cell also by its parent run, so each
     sweep has its own child runs (grouped under it in the UI) while sharing the computation.
     """
-    resolved = cfg.model_dump(mode="json")
+    resolved = on_this_machine(cfg).model_dump(mode="json")
     identity = _identity(cfg)
     exp_id = tracking.experiment_id(cfg.mlflow.experiment)
     tags = {**cell_tags(cfg), **tracking.code_version_tags()}
@@ -102,6 +116,7 @@ def pipeline(config: ExperimentConfig, run_id: str) -> dict[str, Any]:
 
     Plain Python over cached steps, so :func:`flows.caching.planning` can walk it too.
     """
+    config = on_this_machine(config)
     summary: dict[str, Any] = {"mlflow_run_id": run_id}
     data = tasks.generate_dataset(config.sim, config.dataset)
     card = tasks.describe_dataset(data)

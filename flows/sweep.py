@@ -35,7 +35,7 @@ from prefect import flow, get_run_logger
 from configs.loader import expand
 from configs.schema import ExperimentConfig, SweepConfig
 from flows import report, tracking
-from flows.ace_flow import ace_run, pipeline, run_key, run_name
+from flows.ace_flow import ace_run, on_this_machine, pipeline, run_key, run_name
 from flows.caching import Plan, cell_scope, planning, step_counts
 
 log = logging.getLogger(__name__)
@@ -88,7 +88,7 @@ class Progress:
 
 
 def sweep_key(sweep: SweepConfig, cells: list[ExperimentConfig]) -> str:
-    ident = [c.model_dump(mode="json", exclude={"name", "mlflow"}) for c in cells]
+    ident = [on_this_machine(c).model_dump(mode="json", exclude={"name", "mlflow"}) for c in cells]
     return tracking.run_key("sweep", {"name": sweep.name, "cells": ident})
 
 

@@ -200,7 +200,8 @@ def train_mm(train: TrainingSet, image_size: int, vae_cfg: VAEConfig, seed: int,
     started = time.time()
     with torch_threads(compute.threads):
         result = vae.train_vae(vae.PairTensors.from_arrays(pairs.img1, pairs.img2, pairs.is_action), image_size,
-                               vae_cfg, seed, checkpoint=checkpoint, progress=progress)
+                               vae_cfg, seed, checkpoint=checkpoint, precision=_precision(compute),
+                               progress=progress)
     return _save_mm(store, result, image_size, vae_cfg, checkpoint, started)
 
 
@@ -219,8 +220,16 @@ def update_mm(train: TrainingSet, image_size: int, vae_cfg: VAEConfig, mm: MMRef
     started = time.time()
     with torch_threads(compute.threads):
         result = vae.train_vae(vae.PairTensors.from_arrays(pairs.img1, pairs.img2, pairs.is_action), image_size,
-                               cfg, seed, checkpoint=checkpoint, init=init, progress=progress)
+                               cfg, seed, checkpoint=checkpoint, init=init, precision=_precision(compute),
+                               progress=progress)
     return _save_mm(store, result, image_size, vae_cfg, checkpoint, started)
+
+
+def _precision(compute: ComputeConfig) -> str:
+    if compute.precision == "auto":  # the key would not say which floats the step computes
+        raise ValueError("compute.precision 'auto' reached a step unresolved; flows resolve it first "
+                         "(flows.ace_flow.on_this_machine)")
+    return compute.precision
 
 
 def _save_mm(store: ArtifactStore, result: vae.TrainResult, image_size: int, vae_cfg: VAEConfig,
@@ -383,7 +392,7 @@ def train_sm(train: TrainingSet, sm_cfg: SMConfig, seed: int, compute: ComputeCo
     started = time.time()
     with torch_threads(compute.threads):
         sm = suggestion.train_sm(pairs.img1, pairs.img2, pairs.is_action, pairs.action_id, sm_cfg, seed,
-                                 progress=progress)
+                                 precision=_precision(compute), progress=progress)
     return SMRefs(weights=store.write("sm.pt", lambda p: suggestion.save_sm(sm, p)), stats=sm.stats(),
                   seconds=round(time.time() - started, 2))
 

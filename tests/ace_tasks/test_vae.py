@@ -141,3 +141,74 @@ def test_an_epoch_is_a_fixed_number_of_steps_when_a_reference_size_is_set():
     order = _epoch_order(np.arange(10), 25, torch.Generator().manual_seed(0)).numpy()
     assert len(order) == 25
     assert sorted(order[:10]) == list(range(10)) and sorted(order[10:20]) == list(range(10))
+
+
+def test_precision_selection_is_bf16_only_where_the_hardware_has_it(monkeypatch):
+    from ace_tasks import compute
+
+    assert compute.cpu_has_native_bf16("flags\t: fpu sse avx512f amx_bf16 amx_tile\n")
+    assert compute.cpu_has_native_bf16("flags\t: fpu avx512f avx512_bf16\n")
+    assert not compute.cpu_has_native_bf16("flags\t: fpu sse avx2 avx512f avx512bw\n")  # emulated bf16 only
+    assert not compute.cpu_has_native_bf16("")
+    assert compute.resolve_precision("fp32") == "fp32" and compute.resolve_precision("bf16") == "bf16"
+    monkeypatch.setattr(compute, "cpu_has_native_bf16", lambda cpuinfo=None: False)
+    assert compute.resolve_precision("auto", torch.device("cpu")) == "fp32"
+    monkeypatch.setattr(compute, "cpu_has_native_bf16", lambda cpuinfo=None: True)
+    assert compute.resolve_precision("auto", torch.device("cpu")) == "bf16"
+    with pytest.raises(ValueError, match="precision must be one of"):
+        compute.resolve_precision("fp16")
+    with pytest.raises(ValueError, match="resolved precision"):
+        compute.autocast("auto", torch.device("cpu"))
+
+
+def test_bf16_training_is_deterministic_close_to_fp32_and_keeps_fp32_where_it_matters():
+    img1, img2, is_action = tiny_pairs(n=24)
+    data = vae.PairTensors.from_arrays(img1, img2, is_action)
+    cfg = TINY.model_copy(update={"max_epochs": 4, "min_epochs": 4})
+    a = vae.train_vae(data, 16, cfg, seed=2, precision="bf16")
+    b = vae.train_vae(data, 16, cfg, seed=2, precision="bf16")
+    f = vae.train_vae(data, 16, cfg, seed=2, precision="fp32")
+    sa, sb, sf = (r.model.state_dict() for r in (a, b, f))
+    assert all(torch.equal(sa[k], sb[k]) for k in sa)  # the same seed, the same floats
+    assert any(not torch.equal(sa[k], sf[k]) for k in sa)  # bf16 really ran
+    assert all(v.dtype == torch.float32 and v.is_contiguous() for v in sa.values() if v.is_floating_point())
+    assert a.history[-1]["train_loss"] == pytest.approx(f.history[-1]["train_loss"], rel=0.05)
+    # the latents written downstream come from an fp32 forward pass
+    z = vae.encode_images(a.model, img1)
+    assert z.dtype == np.float32
+    # under autocast the latent heads and the loss stay fp32
+    x1, x2, act = data.batch(torch.arange(8), torch.device("cpu"), torch.channels_last)
+    model = a.model.train().to(memory_format=torch.channels_last)
+    with torch.autocast("cpu", dtype=torch.bfloat16):
+        recon, mu, logvar, zz = model(x1, torch.Generator().manual_seed(0))
+    assert recon.dtype == torch.bfloat16 and mu.dtype == logvar.dtype == zz.dtype == torch.float32
+    loss, _, d = vae.pair_loss(model, x1, x2, act, 1.0, 1.0, 1.0, 1.0, torch.Generator().manual_seed(0), "bf16")
+    assert loss.dtype == torch.float32 and d.dtype == torch.float32
+
+
+# Recorded with the code before mixed precision existed (commit 496d9f4): fp32 must keep today's
+# floats bit for bit. oneDNN picks its fp32 kernels by instruction set, so the value is that of
+# the AVX-512 machines this project runs on; elsewhere the test says so instead of failing.
+FP32_REFERENCE = {"AVX512": 8815.468359375}
+
+
+def test_fp32_gives_todays_numbers_bit_for_bit_on_the_smoke_profile():
+    from configs.loader import load_config
+
+    isa = torch.backends.cpu.get_cpu_capability()
+    if isa not in FP32_REFERENCE or torch.cuda.is_available():
+        pytest.skip(f"reference recorded on AVX512 CPUs, this is {isa}")
+    cfg = load_config("smoke")
+    rng = np.random.default_rng(0)
+    n, size = 96, cfg.sim.image_size
+    img1 = rng.integers(0, 256, (n, size, size, 3), dtype=np.uint8)
+    img2 = rng.integers(0, 256, (n, size, size, 3), dtype=np.uint8)
+    act = np.arange(n) % 3 != 0
+    vcfg = cfg.vae.model_copy(update={"max_epochs": 3, "min_epochs": 3})
+    before = torch.get_num_threads()
+    torch.set_num_threads(1)
+    try:
+        r = vae.train_vae(vae.PairTensors.from_arrays(img1, img2, act), size, vcfg, seed=0, precision="fp32")
+    finally:
+        torch.set_num_threads(before)
+    assert r.history[-1]["train_loss"] == FP32_REFERENCE[isa]

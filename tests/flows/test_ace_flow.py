@@ -106,6 +106,28 @@ def test_eps_lsr_flow_logs_every_metric_and_reuses_the_mm(prefect_api, ace_home)
     assert len(c.get_metric_history(run.info.run_id, "eval/pct_any")) == 1
 
 
+def test_precision_is_part_of_the_key_and_auto_resolves_per_machine(prefect_api, ace_home, monkeypatch):
+    from ace_tasks import compute
+    from flows.ace_flow import ace_run
+
+    fp32 = ace_run(load_config("smoke", ["compute.precision=fp32"]))
+    bf16 = ace_run(load_config("smoke", ["compute.precision=bf16"]))
+    # the model steps recompute, nothing upstream of the MM does
+    assert executed("train_mm") == 2 and executed("encode_latents") == 2
+    assert executed("generate_dataset") == 1 and executed("describe_dataset") == 1
+    assert bf16["mlflow_run_id"] != fp32["mlflow_run_id"]
+    params = tracking.client().get_run(bf16["mlflow_run_id"]).data.params
+    assert params["compute.precision"] == "bf16"
+
+    # auto is never a key: on a machine with bf16 units it is the bf16 run, elsewhere the fp32 one
+    n_steps = len(read_ledger())
+    monkeypatch.setattr(compute, "cpu_has_native_bf16", lambda cpuinfo=None: True)
+    assert ace_run(load_config("smoke", ["compute.precision=auto"]))["mlflow_run_id"] == bf16["mlflow_run_id"]
+    monkeypatch.setattr(compute, "cpu_has_native_bf16", lambda cpuinfo=None: False)
+    assert ace_run(load_config("smoke", ["compute.precision=auto"]))["mlflow_run_id"] == fp32["mlflow_run_id"]
+    assert len(read_ledger()) == n_steps  # both fully cached
+
+
 FRAMEWORK_NAMES = ("eps-lsr", "ab-lsr", "a-lsr", "c-lsr", "eb-lsr", "e-lsr", "ace-lsr")
 
 
