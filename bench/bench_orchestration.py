@@ -5,7 +5,7 @@ its own Python process (so both pay imports and start-up):
 
 - orchestrated: ``ace run SWEEP`` with ``max_concurrency: 1``: Prefect (embedded server),
   the step cache, the ledgers, MLflow runs, metrics, artifacts and the sweep report;
-- plain: the same pipeline under :func:`flows.caching.direct`: each step function called
+- plain: the same pipeline under :func:`flows.plan.direct`: each step function called
   directly, a step with the same inputs run once (an in-memory memo), nothing logged.
 
 Repetitions alternate the two; medians are quoted. The overhead per step call is
@@ -80,7 +80,7 @@ def _plain_loop(sweep_file: str) -> None:
     from configs.loader import load_sweep
     from flows import settings
     from flows.ace_flow import pipeline
-    from flows.caching import direct
+    from flows.plan import direct
 
     settings.configure_environment()
     _, cells = load_sweep(sweep_file)

@@ -22,7 +22,8 @@ from ace_tasks.datasets import subsample_name
 from configs.schema import FRAMEWORKS, ExperimentConfig
 from flows import tasks, tracking
 from flows.artifacts import ArtifactStore
-from flows.caching import active_plan, cell_scope
+from flows.ledger import cell_scope
+from flows.plan import active_plan
 
 
 def on_this_machine(cfg: ExperimentConfig) -> ExperimentConfig:
@@ -114,7 +115,7 @@ def ace_run(config: ExperimentConfig, parent_run_id: str | None = None, cell: st
 def pipeline(config: ExperimentConfig, run_id: str) -> dict[str, Any]:
     """The steps of one run: the dataset and its card, then the framework (if any).
 
-    Plain Python over cached steps, so :func:`flows.caching.planning` can walk it too.
+    Plain Python over cached steps, so :func:`flows.plan.planning` can walk it too.
     """
     config = on_this_machine(config)
     summary: dict[str, Any] = {"mlflow_run_id": run_id}

@@ -10,7 +10,7 @@ created for a command that fails on its input):
 3. :func:`home_lock`: with the embedded services (no Prefect API configured), one process
    at a time works in an ``ACE_HOME``; a second one refuses at once and says which
    process holds it. Against servers, several processes share a home safely (per-key
-   locks in ``flows/caching.py``, runs got or created under a lock in ``flows/tracking.py``).
+   locks in ``flows/ledger.py``, runs got or created under a lock in ``flows/tracking.py``).
 4. :func:`embedded_prefect`: the Prefect API server for this process alone, started in its
    own session (Ctrl-C in the terminal reaches this process, which stops it) and with a
    parent-death signal (a ``kill -9`` of this process takes it down too).

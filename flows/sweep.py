@@ -36,7 +36,8 @@ from configs.loader import expand
 from configs.schema import ExperimentConfig, SweepConfig
 from flows import report, tracking
 from flows.ace_flow import ace_run, on_this_machine, pipeline, run_key, run_name
-from flows.caching import Plan, cell_scope, planning, step_counts
+from flows.ledger import cell_scope, step_counts
+from flows.plan import Plan, planning
 
 log = logging.getLogger(__name__)
 

@@ -34,7 +34,8 @@ from configs.schema import (
 )
 from flows import tracking
 from flows.artifacts import ArtifactRef, ArtifactStore
-from flows.caching import scratch_path, step
+from flows.caching import step
+from flows.keys import scratch_path
 
 
 class DatasetRefs(BaseModel):
@@ -58,7 +59,7 @@ class CardRefs(BaseModel):
     samples: ArtifactRef
 
 
-@step(version="1", code=["sim", "ace_tasks.datasets"], ignore=["progress"])
+@step(version="1", ignore=["progress"])
 def generate_dataset(sim: SimConfig, dataset: DatasetConfig, progress: bool = True) -> DatasetRefs:
     """Render T_100 and the holdout and draw the nested subsamples."""
     store = ArtifactStore()
@@ -73,7 +74,7 @@ def generate_dataset(sim: SimConfig, dataset: DatasetConfig, progress: bool = Tr
     )
 
 
-@step(version="1", code=["ace_tasks.datasets", "ace_tasks.plots"])
+@step(version="1")
 def describe_dataset(data: DatasetRefs) -> CardRefs:
     """The dataset card (counts per state and action, transition coverage) and sample pairs."""
     store = ArtifactStore()
@@ -189,7 +190,7 @@ class SMRefs(BaseModel):
     seconds: float
 
 
-@step(version="1", code=["ace_tasks.vae"], ignore=["progress"])
+@step(version="1", ignore=["progress"])
 def train_mm(train: TrainingSet, image_size: int, vae_cfg: VAEConfig, seed: int, compute: ComputeConfig,
              progress: bool = True) -> MMRefs:
     """Train the VAE on a training set; resumes from its checkpoint after an interruption."""
@@ -205,7 +206,7 @@ def train_mm(train: TrainingSet, image_size: int, vae_cfg: VAEConfig, seed: int,
     return _save_mm(store, result, image_size, vae_cfg, checkpoint, started)
 
 
-@step(version="1", code=["ace_tasks.vae"], ignore=["progress"])
+@step(version="1", ignore=["progress"])
 def update_mm(train: TrainingSet, image_size: int, vae_cfg: VAEConfig, mm: MMRefs, update: UpdateConfig,
               seed: int, compute: ComputeConfig, progress: bool = True) -> MMRefs:
     """Update the MM on an augmented set by continuing its training for ``update.mm_epochs``
@@ -241,7 +242,7 @@ def _save_mm(store: ArtifactStore, result: vae.TrainResult, image_size: int, vae
                   seconds=round(time.time() - started, 2), end_epoch=result.end_epoch, dm=result.dm)
 
 
-@step(version="1", code=["ace_tasks.vae"])
+@step(version="1")
 def encode_latents(train: TrainingSet, holdout: ArtifactRef, mm: MMRefs, compute: ComputeConfig) -> ArtifactRef:
     """Encoder means (eval mode) of both images of every training pair and of the holdout."""
     store = ArtifactStore()
@@ -285,8 +286,7 @@ def _connect_fn(store: ArtifactStore, connect: ConnectModels | None):
     return connect_fn
 
 
-@step(version="1", code=["ace_tasks.roadmap", "ace_tasks.scoring", "ace_tasks.planning", "ace_tasks.connect",
-                         "ace_tasks.lpm", "ace_tasks.suggestion"])
+@step(version="1")
 def evaluate_roadmaps(
     train: TrainingSet, holdout: ArtifactRef, latents: ArtifactRef, roadmap: RoadmapConfig, evaluation: EvalConfig,
     connect: ConnectModels | None = None,
@@ -312,8 +312,7 @@ def evaluate_roadmaps(
                     plot=store.save_bytes("w_grid.png", plots.w_grid_png(res["rows"], res["choices"])))
 
 
-@step(version="1", code=["ace_tasks.roadmap", "ace_tasks.planning", "ace_tasks.scoring", "ace_tasks.plots",
-                         "ace_tasks.vae", "ace_tasks.connect", "ace_tasks.lpm", "ace_tasks.suggestion"])
+@step(version="1")
 def draw_plans(
     train: TrainingSet, holdout: ArtifactRef, latents: ArtifactRef, mm: MMRefs, grid: GridRefs,
     roadmap: RoadmapConfig, evaluation: EvalConfig, compute: ComputeConfig, connect: ConnectModels | None = None,
@@ -371,7 +370,7 @@ class ExploreRefs(BaseModel):
     stats: dict[str, float]
 
 
-@step(version="1", code=["ace_tasks.lpm"])
+@step(version="1")
 def train_lpm(train: TrainingSet, latents: ArtifactRef, lpm_cfg: LPMConfig, seed: int) -> LPMRefs:
     """Fit the LPM on the training set's action pairs (encoder means of the given MM)."""
     store = ArtifactStore()
@@ -384,7 +383,7 @@ def train_lpm(train: TrainingSet, latents: ArtifactRef, lpm_cfg: LPMConfig, seed
                    final_l1=round(result.history[-1], 6), seconds=round(time.time() - started, 2))
 
 
-@step(version="1", code=["ace_tasks.suggestion"], ignore=["progress"])
+@step(version="1", ignore=["progress"])
 def train_sm(train: TrainingSet, sm_cfg: SMConfig, seed: int, compute: ComputeConfig, progress: bool = True) -> SMRefs:
     """Train the Siamese network on the action records, cluster with HDBSCAN, label the clusters."""
     store = ArtifactStore()
@@ -397,7 +396,7 @@ def train_sm(train: TrainingSet, sm_cfg: SMConfig, seed: int, compute: ComputeCo
                   seconds=round(time.time() - started, 2))
 
 
-@step(version="1", code=["ace_tasks.suggestion", "ace_tasks.scoring"])
+@step(version="1")
 def evaluate_sm(sm: SMRefs, holdout: ArtifactRef, compute: ComputeConfig) -> dict[str, float]:
     """SM suggestions on the holdout images against the truly valid actions (scoring only)."""
     store = ArtifactStore()
@@ -408,8 +407,7 @@ def evaluate_sm(sm: SMRefs, holdout: ArtifactRef, compute: ComputeConfig) -> dic
     return scoring.score_suggestions(suggested, hold.states)
 
 
-@step(version="1", code=["ace_tasks.augment", "ace_tasks.lpm", "ace_tasks.suggestion", "ace_tasks.scoring",
-                         "ace_tasks.datasets"])
+@step(version="1")
 def augment_data(
     train: TrainingSet, latents: ArtifactRef, grid: GridRefs, mode: str, augment_cfg: AugmentConfig,
     lpm_cfg: LPMConfig, compute: ComputeConfig, sm: SMRefs | None = None, lpm_refs: LPMRefs | None = None,
@@ -443,8 +441,7 @@ def augment_data(
     return AugmentRefs(pairs=store.save_npz("augmented_pairs.npz", new.arrays()), stats=stats)
 
 
-@step(version="1", code=["ace_tasks.explore", "ace_tasks.lpm", "ace_tasks.suggestion", "ace_tasks.vae", "sim"],
-      ignore=["progress"])
+@step(version="1", ignore=["progress"])
 def explore_data(
     train: TrainingSet, latents: ArtifactRef, mm: MMRefs, mode: str, sim: SimConfig, explore_cfg: ExploreConfig,
     seed: int, sm: SMRefs | None = None, lpm_refs: LPMRefs | None = None, progress: bool = True,

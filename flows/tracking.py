@@ -51,7 +51,7 @@ def client():
 def ensure_store() -> None:
     """Touch the tracking store once under a lock: an embedded SQLite store creates its tables on
     first use, and two processes doing that at once make one of them fail."""
-    from flows.caching import key_lock
+    from flows.ledger import key_lock
 
     with key_lock("mlflow-store"):
         client().search_experiments(max_results=1)
@@ -145,7 +145,7 @@ def get_or_create_run(
     Params are logged only when the run is created (MLflow params are immutable). A
     reused run is set back to RUNNING until :func:`finish_run`.
     """
-    from flows.caching import key_lock
+    from flows.ledger import key_lock
 
     c = client()
     from flows.session import HOST

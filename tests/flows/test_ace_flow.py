@@ -5,7 +5,7 @@ import pytest
 from configs.loader import load_config
 from flows import tracking
 from flows.artifacts import ArtifactRef, ArtifactStore
-from flows.caching import read_ledger
+from flows.ledger import read_ledger
 
 pytestmark = pytest.mark.flow
 
@@ -136,7 +136,7 @@ def test_seven_frameworks_run_end_to_end_and_share_steps(prefect_api, ace_home):
 
     from flows import settings
     from flows.ace_flow import ace_run, pipeline
-    from flows.caching import planning
+    from flows.plan import planning
 
     with planning() as plan:  # before anything exists: what will the seven runs call and compute?
         for fw in FRAMEWORK_NAMES:
@@ -208,7 +208,7 @@ def test_a_continued_mm_update_goes_on_from_the_first_mm(prefect_api, ace_home):
     from collections import Counter
 
     from flows.ace_flow import ace_run, pipeline
-    from flows.caching import planning
+    from flows.plan import planning
 
     over = ["framework=a-lsr", "ace.update.mm_epochs=3"]
     with planning() as plan:

@@ -5,7 +5,8 @@ import pytest
 
 from configs.schema import DatasetConfig, SimConfig
 from flows.artifacts import ArtifactError, ArtifactRef, ArtifactStore, collect_refs
-from flows.caching import canonical, step
+from flows.caching import step
+from flows.keys import canonical
 
 
 def test_store_is_content_addressed_and_detects_corruption(ace_home):
@@ -31,7 +32,7 @@ def test_collect_refs_walks_results(ace_home):
     assert collect_refs({"a": [ref, 3], "b": (ref,)}) == [ref, ref]
 
 
-@step(version="1", code=["sim.state"], ignore=["verbose"])
+@step(version="1", ignore=["verbose"])
 def _toy(cfg: SimConfig, data: ArtifactRef, n: int, verbose: bool = False) -> int:
     return n
 
@@ -58,21 +59,14 @@ def test_cache_key_rejects_unhashable_inputs():
     assert canonical(DatasetConfig()) == canonical(DatasetConfig())
 
 
-def test_code_hash_changes_with_the_declared_modules():
-    @step(version="1", code=["sim.state"])
-    def a(n: int) -> int:
-        return n
-
-    @step(version="1", code=["sim.render"])
-    def b(n: int) -> int:
-        return n
-
-    assert a.code_hash != b.code_hash
-    a2 = step(version="2", code=["sim.state"], name="a")(a.fn)
-    assert a.base_key({"n": 1}) != a2.base_key({"n": 1})  # the version salt is in the key
+def test_the_version_salt_is_in_the_key():
+    a = step(version="1", name="a")(_toy.fn)
+    a2 = step(version="2", name="a")(_toy.fn)
+    args = {"cfg": SimConfig(), "data": ArtifactRef.model_construct(sha256="0" * 64, name="x", size=0), "n": 1}
+    assert a.code_hash == a2.code_hash and a.base_key(args) != a2.base_key(args)
 
 
-@step(version="1", code=["sim.state"])
+@step(version="1")
 def _refs_step(text: str) -> dict:
     return {"ref": ArtifactStore().save_text("t.txt", text), "n": len(text)}
 
@@ -83,7 +77,8 @@ def test_one_record_per_key_a_damaged_one_recomputes_and_the_plan_checks_it(pref
     from prefect import flow
 
     from flows import settings
-    from flows.caching import planning, read_ledger
+    from flows.ledger import read_ledger
+    from flows.plan import planning
 
     @flow
     def once() -> dict:
@@ -135,7 +130,7 @@ def _logs(run_id: str, value: int) -> int:
 
 def test_direct_mode_calls_steps_once_per_input_and_skips_logging(ace_home):
     from flows import settings
-    from flows.caching import direct
+    from flows.plan import direct
 
     _direct_calls.clear()
     with direct() as memo:

@@ -15,7 +15,7 @@ import pytest
 
 from configs.loader import ConfigError, load_sweep
 from flows import tracking
-from flows.caching import read_ledger
+from flows.ledger import read_ledger
 
 pytestmark = pytest.mark.flow
 

@@ -1,0 +1,244 @@
+"""What a step's cache key is made of: its inputs, canonicalised, and its code, followed by itself.
+
+Inputs (:func:`canonical`): configs by value, :class:`ArtifactRef` by content hash (never
+by path), numbers and strings as they are; anything else (a tensor, a model, a path) is
+refused, because it does not hash stably across processes.
+
+Code (:func:`code_hash`): the step function plus everything of the project it reaches,
+found in the source, not listed by hand:
+
+- in the step's own module, every top-level function, class or assignment whose name the
+  step uses (its body and its annotations; the decorator is not part of it), and, in turn,
+  what those use;
+- every project module the step or those definitions import (module-level imports of a
+  name they use, and imports inside their bodies), with that module's whole import closure
+  inside the project (``sim``, ``ace_tasks``, ``configs``, ``flows``), package ``__init__``
+  files included.
+
+Everything is hashed as a normalised syntax tree (``ast.dump`` without line numbers, with
+docstrings removed), so a comment, a docstring or a reformatting changes no key, and any
+other edit of a reached module changes the key of exactly the steps that reach it. The hash
+is computed once per process (a running sweep keeps the keys it started with).
+"""
+
+from __future__ import annotations
+
+import ast
+import functools
+import hashlib
+import importlib.util
+import inspect
+import json
+import textwrap
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+from pydantic import BaseModel
+
+from flows import settings
+from flows.artifacts import ArtifactRef
+
+PROJECT = ("sim", "ace_tasks", "configs", "flows")
+PENDING = "0" * 63 + "p"  # the sha256 of a placeholder ArtifactRef (a result not computed yet)
+
+_Def = ast.FunctionDef | ast.AsyncFunctionDef | ast.ClassDef
+
+
+# --- inputs ------------------------------------------------------------------------------
+
+
+def canonical(value: Any, where: str = "argument") -> Any:
+    """A JSON-able form of a step input that is equal for equal inputs in any process."""
+    if isinstance(value, ArtifactRef):
+        if value.sha256 == PENDING:
+            return {"artifact": value.sha256, "pending": value.name}
+        return {"artifact": value.sha256}
+    if isinstance(value, BaseModel):
+        data = {name: getattr(value, name) for name in type(value).model_fields}
+        return {"model": type(value).__name__, "fields": canonical(data, where)}
+    if isinstance(value, dict):
+        return {str(k): canonical(v, f"{where}[{k!r}]") for k, v in sorted(value.items())}
+    if isinstance(value, (list, tuple)):
+        return [canonical(v, f"{where}[{i}]") for i, v in enumerate(value)]
+    if value is None or isinstance(value, (bool, int, float, str)):
+        return value
+    raise TypeError(
+        f"{where}: a {type(value).__name__} cannot be part of a cache key; pass configs, "
+        "numbers, strings or ArtifactRefs to steps (never tensors, models or paths)"
+    )
+
+
+def digest(doc: Any, n: int = 40) -> str:
+    """The first ``n`` hex digits of the sha256 of a JSON-able document."""
+    return hashlib.sha256(json.dumps(doc, sort_keys=True).encode()).hexdigest()[:n]
+
+
+def scratch_path(kind: str, **inputs: Any) -> Path:
+    """A deterministic working file for a step (e.g. a training checkpoint), keyed by its inputs."""
+    path = settings.ace_home() / "scratch" / f"{kind}-{digest(canonical(inputs, kind), 32)}"
+    path.parent.mkdir(parents=True, exist_ok=True)
+    return path
+
+
+# --- code ----------------------------------------------------------------------------------
+
+
+def normalised(node: ast.AST) -> str:
+    """``ast.dump`` of ``node`` without positions and without docstrings."""
+    node = _strip_docstrings(ast.parse(ast.unparse(node)))  # a copy: the caller's tree stays as it is
+    return ast.dump(node, include_attributes=False)
+
+
+def _strip_docstrings(tree: ast.AST) -> ast.AST:
+    for n in ast.walk(tree):
+        if isinstance(n, (ast.Module, ast.FunctionDef, ast.AsyncFunctionDef, ast.ClassDef)):
+            body = n.body
+            if body and isinstance(body[0], ast.Expr) and isinstance(body[0].value, ast.Constant) \
+                    and isinstance(body[0].value.value, str):
+                n.body = body[1:] or [ast.Pass()]
+    return tree
+
+
+@functools.cache
+def _parsed(module: str) -> tuple[Path, ast.Module] | None:
+    spec = importlib.util.find_spec(module)
+    if spec is None or not spec.origin or not spec.origin.endswith(".py"):
+        return None
+    path = Path(spec.origin)
+    return path, ast.parse(path.read_text(), str(path))
+
+
+def _is_project(module: str, project: tuple[str, ...]) -> bool:
+    return module.split(".")[0] in project
+
+
+def _resolve_from(module: str, node: ast.ImportFrom) -> str:
+    """The absolute module name of a ``from ... import`` (relative imports resolved)."""
+    if not node.level:
+        return node.module or ""
+    spec = importlib.util.find_spec(module)
+    package = module if spec and spec.submodule_search_locations else module.rpartition(".")[0]
+    for _ in range(node.level - 1):
+        package = package.rpartition(".")[0]
+    return f"{package}.{node.module}" if node.module else package
+
+
+def _is_module(name: str) -> bool:
+    try:
+        return importlib.util.find_spec(name) is not None
+    except (ImportError, ValueError):
+        return False
+
+
+def _imported(module: str, node: ast.Import | ast.ImportFrom) -> dict[str, str]:
+    """{bound name: the module it comes from} for one import statement."""
+    if isinstance(node, ast.Import):
+        return {(a.asname or a.name.partition(".")[0]): (a.name if a.asname else a.name) for a in node.names}
+    base = _resolve_from(module, node)
+    out = {}
+    for a in node.names:
+        sub = f"{base}.{a.name}"
+        out[a.asname or a.name] = sub if _is_module(sub) else base
+    return out
+
+
+@functools.cache
+def _module_imports(module: str, project: tuple[str, ...]) -> frozenset[str]:
+    """The project modules one module imports anywhere in its file (and their packages)."""
+    parsed = _parsed(module)
+    if parsed is None:
+        return frozenset()
+    found: set[str] = set()
+    for node in ast.walk(parsed[1]):
+        if isinstance(node, (ast.Import, ast.ImportFrom)):
+            found.update(m for m in _imported(module, node).values() if _is_project(m, project))
+    with_packages = set()
+    for m in found | {module}:
+        parts = m.split(".")
+        with_packages.update(".".join(parts[:i]) for i in range(1, len(parts) + 1))
+    return frozenset(m for m in with_packages if _parsed(m) is not None)
+
+
+@functools.cache
+def module_closure(module: str, project: tuple[str, ...] = PROJECT) -> frozenset[str]:
+    """``module`` and every project module it reaches through imports."""
+    seen, todo = set(), [module]
+    while todo:
+        m = todo.pop()
+        if m in seen:
+            continue
+        seen.add(m)
+        todo.extend(_module_imports(m, project) - seen)
+    return frozenset(seen)
+
+
+@functools.cache
+def _module_hash(module: str) -> str:
+    parsed = _parsed(module)
+    return hashlib.sha256(normalised(parsed[1]).encode()).hexdigest() if parsed else ""
+
+
+def _bindings(module: str) -> tuple[dict[str, ast.AST], dict[str, str]]:
+    """Of one module's top level: ({name: the def, class or assignment that binds it},
+    {name: the module it is imported from})."""
+    parsed = _parsed(module)
+    defs: dict[str, ast.AST] = {}
+    imports: dict[str, str] = {}
+    for node in parsed[1].body if parsed else []:
+        if isinstance(node, _Def):
+            defs[node.name] = node
+        elif isinstance(node, (ast.Import, ast.ImportFrom)):
+            imports.update(_imported(module, node))
+        elif isinstance(node, (ast.Assign, ast.AnnAssign, ast.AugAssign)):
+            targets = node.targets if isinstance(node, ast.Assign) else [node.target]
+            defs.update({n.id: node for t in targets for n in ast.walk(t) if isinstance(n, ast.Name)})
+    return defs, imports
+
+
+def _function_node(fn: Callable) -> ast.AST:
+    """The syntax tree of ``fn``'s definition, without its decorators."""
+    tree = ast.parse(textwrap.dedent(inspect.getsource(fn)))
+    node = next(n for n in tree.body if isinstance(n, (ast.FunctionDef, ast.AsyncFunctionDef)))
+    node.decorator_list = []
+    return node
+
+
+@functools.cache
+def _reach(fn: Callable, project: tuple[str, ...]) -> tuple[tuple[tuple[str, str], ...], frozenset[str]]:
+    """(the normalised definitions of fn's module that fn reaches, the project modules it reaches)."""
+    module = fn.__module__
+    defs, imports = _bindings(module)
+    local: dict[str, str] = {}
+    modules: set[str] = set()
+    todo: list[tuple[str, ast.AST]] = [(f"<step {fn.__qualname__}>", _function_node(fn))]
+    while todo:
+        name, node = todo.pop()
+        if name in local:
+            continue
+        local[name] = normalised(node)
+        for n in ast.walk(node):
+            if isinstance(n, (ast.Import, ast.ImportFrom)):  # imports inside the body
+                modules.update(m for m in _imported(module, n).values() if _is_project(m, project))
+            elif isinstance(n, ast.Name):
+                if n.id in defs:
+                    todo.append((n.id, defs[n.id]))
+                elif n.id in imports and _is_project(imports[n.id], project):
+                    modules.add(imports[n.id])
+    reached: set[str] = set()
+    for m in modules:
+        reached |= module_closure(m, project)
+    return tuple(sorted(local.items())), frozenset(reached)
+
+
+@functools.cache
+def code_hash(fn: Callable, project: tuple[str, ...] = PROJECT) -> str:
+    """The hash of ``fn`` and of all the project code it reaches (the module docstring)."""
+    local, modules = _reach(fn, project)
+    doc = {"local": local, "modules": sorted((m, _module_hash(m)) for m in modules)}
+    return hashlib.sha256(json.dumps(doc).encode()).hexdigest()
+
+
+def reached_modules(fn: Callable, project: tuple[str, ...] = PROJECT) -> list[str]:
+    """The project modules whose code is part of ``fn``'s code hash."""
+    return sorted(_reach(fn, project)[1])

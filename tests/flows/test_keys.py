@@ -1,0 +1,172 @@
+"""A step's code key follows the code by itself (flows/keys.py): what it reaches, and nothing else.
+
+On a throw-away package: the step module uses a helper of its own, which imports one module,
+which imports another; a second step uses nothing. Edits anywhere in the reached modules
+change the first key, not the second; a comment or docstring changes no key."""
+
+import importlib
+import sys
+import textwrap
+
+import pytest
+
+from flows import keys
+
+FILES = {
+    "__init__.py": "",
+    "deep.py": "SCALE = 2\n",
+    "algo.py": "from tkeys.deep import SCALE\n\n\ndef double(x):\n    return SCALE * x\n",
+    "other.py": "def unused():\n    return 0\n",
+    "steps.py": textwrap.dedent('''\
+        """The steps."""
+        from tkeys import algo
+        from tkeys.other import unused
+
+        LIMIT = 3
+
+
+        def _helper(x):
+            return algo.double(x) + LIMIT
+
+
+        def uses_helper(x: int) -> int:
+            """A step that reaches algo (and deep) through a helper."""
+            return _helper(x)
+
+
+        def plain(x: int) -> int:
+            return x + 1
+
+
+        def lazy(x: int) -> int:
+            from tkeys import other
+
+            return other.unused() + x
+    '''),
+}
+PROJECT = ("tkeys",)
+
+
+@pytest.fixture
+def pkg(tmp_path, monkeypatch):
+    root = tmp_path / "tkeys"
+    root.mkdir()
+    for name, text in FILES.items():
+        (root / name).write_text(text)
+    monkeypatch.syspath_prepend(str(tmp_path))
+    yield root
+    for name in [m for m in sys.modules if m.split(".")[0] == "tkeys"]:
+        del sys.modules[name]
+
+
+def hashes(root) -> dict[str, str]:
+    """The code hashes as a fresh process computes them (keys are computed once per process)."""
+    for cache in (keys._parsed, keys._module_imports, keys.module_closure, keys._module_hash, keys._reach,
+                  keys.code_hash):
+        cache.cache_clear()
+    for name in [m for m in sys.modules if m.split(".")[0] == "tkeys"]:
+        del sys.modules[name]
+    importlib.invalidate_caches()
+    steps = importlib.import_module("tkeys.steps")
+    return {name: keys.code_hash(getattr(steps, name), PROJECT) for name in ("uses_helper", "plain", "lazy")}
+
+
+def edit(path, old: str, new: str) -> None:
+    text = path.read_text()
+    assert old in text
+    path.write_text(text.replace(old, new))
+
+
+def test_the_key_covers_what_the_step_reaches_through_helpers_imports_and_lazy_imports(pkg):
+    importlib.invalidate_caches()
+    steps = importlib.import_module("tkeys.steps")
+    assert keys.reached_modules(steps.uses_helper, PROJECT) == ["tkeys", "tkeys.algo", "tkeys.deep"]
+    assert keys.reached_modules(steps.plain, PROJECT) == []
+    assert keys.reached_modules(steps.lazy, PROJECT) == ["tkeys", "tkeys.other"]
+
+    before = hashes(pkg)
+    edit(pkg / "deep.py", "SCALE = 2", "SCALE = 3")  # two imports away
+    after = hashes(pkg)
+    assert after["uses_helper"] != before["uses_helper"]
+    assert after["plain"] == before["plain"] and after["lazy"] == before["lazy"]
+
+    edit(pkg / "steps.py", "LIMIT = 3", "LIMIT = 4")  # a constant of the step's module the helper uses
+    again = hashes(pkg)
+    assert again["uses_helper"] != after["uses_helper"] and again["plain"] == after["plain"]
+
+    edit(pkg / "other.py", "return 0", "return 1")  # reached only through an import inside a body
+    lazy = hashes(pkg)
+    assert lazy["lazy"] != again["lazy"] and lazy["uses_helper"] == again["uses_helper"]
+
+
+def test_comments_docstrings_and_formatting_change_no_key(pkg):
+    before = hashes(pkg)
+    edit(pkg / "steps.py", '"""A step that reaches algo (and deep) through a helper."""',
+         '"""Reworded."""  # and a comment')
+    edit(pkg / "algo.py", "def double(x):\n    return SCALE * x",
+         'def double(x):\n    """Twice x."""\n    # scale it\n    return (SCALE *\n            x)')
+    edit(pkg / "steps.py", "def plain(x: int) -> int:\n    return x + 1",
+         "def plain(x: int) -> int:\n\n    return x + 1  # one more")
+    assert hashes(pkg) == before
+
+
+def test_the_project_steps_reach_the_modules_they_call():
+    """The gap of hand-written lists: evaluate_roadmaps decodes with the MM (through Connect's glue)."""
+    from flows import tasks
+
+    assert "ace_tasks.vae" in keys.reached_modules(tasks.evaluate_roadmaps.fn)
+    assert "ace_tasks.suggestion" in keys.reached_modules(tasks.augment_data.fn)
+    data = keys.reached_modules(tasks.generate_dataset.fn)
+    assert "sim.render" in data and "ace_tasks.vae" not in data
+
+
+def _plan(proj, env) -> list[dict]:
+    import subprocess
+
+    out = subprocess.run([sys.executable, "-m", "flows.cli", "plan", str(proj / "keys.yaml")], cwd=proj, env=env,
+                         capture_output=True, text=True, timeout=300)
+    assert out.returncode == 0, out.stderr[-3000:]
+    rows = [line.split("|")[1:-1] for line in out.stdout.splitlines() if line.startswith("| ") and "---" not in line]
+    return [dict(zip(("cell", "step", "status", "reason", "estimate"), map(str.strip, r))) for r in rows[1:]]
+
+
+@pytest.mark.flow
+def test_a_code_edit_in_a_copy_of_the_project_recomputes_exactly_the_steps_that_reach_it(prefect_api, tmp_path):
+    import os
+    import shutil
+    import subprocess
+    from pathlib import Path
+
+    from flows import tasks
+
+    repo = Path(__file__).resolve().parents[2]
+    proj = tmp_path / "proj"
+    for part in ("sim", "ace_tasks", "configs", "flows"):
+        shutil.copytree(repo / part, proj / part, ignore=shutil.ignore_patterns("__pycache__"))
+    env = {k: v for k, v in os.environ.items() if not k.startswith(("PREFECT_", "MLFLOW_"))}
+    env.update(ACE_HOME=str(tmp_path / "home"), PREFECT_API_URL=prefect_api, PYTHONPATH=str(proj))
+    (proj / "keys.yaml").write_text("sweep:\n  name: keys\n  profile: smoke\n  frameworks: [eps-lsr]\n"
+                                    "  ratios: [0.5]\n  seeds: [0]\n")
+    run = subprocess.run([sys.executable, "-m", "flows.cli", "run", str(proj / "keys.yaml")], cwd=proj, env=env,
+                         capture_output=True, text=True, timeout=600)
+    assert run.returncode == 0, run.stderr[-3000:]
+    assert {r["status"] for r in _plan(proj, env)} == {"cached"}
+
+    vae = proj / "ace_tasks" / "vae.py"
+    original = vae.read_text()
+    vae.write_text(original + "\n_EDITED = 1\n")
+    rows = _plan(proj, env)
+    reaches = {r["step"]: "ace_tasks.vae" in keys.reached_modules(getattr(tasks, r["step"]).fn) for r in rows}
+    assert reaches["evaluate_roadmaps"] and reaches["train_mm"] and not reaches["generate_dataset"]
+    for r in rows:
+        if reaches[r["step"]]:
+            assert "changed code" in r["reason"], r
+        else:
+            assert r["status"] == "cached" or r["reason"] == "upstream recomputes", r
+    assert any(r["status"] == "cached" for r in rows)
+
+    # a comment, a docstring and a blank line: nothing recomputes
+    vae.write_text(original.replace('"""Write the weights;', '"""Write the weights (reworded);', 1)
+                   .replace("def load_vae(path: Path) -> VAE:", "def load_vae(path: Path) -> VAE:  # a comment\n", 1))
+    assert vae.read_text() != original
+    assert {r["status"] for r in _plan(proj, env)} == {"cached"}
