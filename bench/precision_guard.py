@@ -20,6 +20,7 @@ import math
 import statistics
 
 from configs.loader import load_sweep
+from ace_tasks.statistics import confidence_interval as ci
 from flows import report, settings, tracking
 from flows.sweep import sweep_key
 
@@ -65,7 +66,7 @@ def main() -> None:
             b = [bf16[(f, s)][metric] for s in seeds]
             d = [y - x for x, y in zip(a, b)]
             sd = math.sqrt((statistics.variance(a) + statistics.variance(b)) / 2) if len(seeds) > 1 else math.nan
-            half = report.confidence_interval(statistics.stdev(d), len(d)) if len(d) > 1 else math.nan
+            half = ci(statistics.stdev(d), len(d)) if len(d) > 1 else math.nan
             mean = statistics.fmean(d)
             if metric == "eval/pct_any":
                 bound, ok = rule(d, sd)

@@ -1,8 +1,8 @@
 """Reproduced against published: Table I (and per-ratio eps-LSR / ACE-LSR) from MLflow runs.
 
-Reads the finished runs of an experiment, keeps the latest run per (profile, framework,
-ratio, seed), and summarises each metric over seeds as mean, sample std (ddof = 1) and
-the number of seeds, beside the paper's published value (``configs/paper_results.yaml``).
+Reads the finished runs of an experiment into a table and writes it up; the statistics
+(the latest run per cell, mean, sample std, intervals, verdicts) are the plain functions of
+``ace_tasks.statistics``, beside the paper's published values (``configs/paper_results.yaml``).
 """
 
 from __future__ import annotations
@@ -12,6 +12,8 @@ from pathlib import Path
 import pandas as pd
 import yaml
 
+from ace_tasks import statistics
+from configs.schema import FRAMEWORKS
 from flows import tracking
 
 PAPER_FILE = Path(__file__).resolve().parent.parent / "configs" / "paper_results.yaml"
@@ -28,7 +30,7 @@ COLUMNS = (
     ("eval/pct_any", "% any"),
 )
 EXTRA = ("eval_val/pct_any", "eval_testbest/pct_any", "sm/precision", "sm/recall", "mm/train_seconds")
-FRAMEWORK_ORDER = ("eps-lsr", "ab-lsr", "a-lsr", "c-lsr", "eb-lsr", "e-lsr", "ace-lsr")
+FRAMEWORK_ORDER = tuple(FRAMEWORKS)
 
 
 class NoExperiment(ValueError):
@@ -59,21 +61,12 @@ def collect_runs(experiment: str, profile: str | None = None, parent_run_id: str
         rows.append({"profile": tags.get("profile"), "framework": tags["framework"], "ratio": float(tags["ratio"]),
                      "seed": int(tags["seed"]), "start": run.info.start_time, "run_id": run.info.run_id,
                      **{k: run.data.metrics.get(k) for k, _ in COLUMNS}, **{k: run.data.metrics.get(k) for k in EXTRA}})
-    df = pd.DataFrame(rows)
-    if df.empty:
-        return df
-    df = df.sort_values("start").groupby(["profile", "framework", "ratio", "seed"], as_index=False).last()
-    return df.drop(columns="start")
+    return statistics.latest_per_cell(pd.DataFrame(rows))
 
 
 def summarise(df: pd.DataFrame, ratio: float) -> pd.DataFrame:
-    """Mean, std and seed count per framework and metric at one ratio."""
-    sub = df[(df["ratio"] - ratio).abs() < 1e-9]
-    metrics = [k for k, _ in COLUMNS] + list(EXTRA)
-    g = sub.groupby("framework")[metrics]
-    out = pd.concat({"mean": g.mean(), "std": g.std(ddof=1), "n": g.count()}, axis=1)
-    order = [f for f in FRAMEWORK_ORDER if f in out.index]
-    return out.loc[order]
+    """Mean, std and seed count per framework of every reported metric at one ratio."""
+    return statistics.summarise(df, ratio, [k for k, _ in COLUMNS] + list(EXTRA), FRAMEWORK_ORDER)
 
 
 def _cell(mean, std, n, paper) -> str:
@@ -109,48 +102,23 @@ def extra_markdown(summary: pd.DataFrame) -> str:
     return "\n".join(lines)
 
 
-def confidence_interval(std: float, n: int, level: float = 0.95) -> float:
-    """Half-width of the t-interval of a mean over ``n`` seeds (nan for one seed)."""
-    from scipy import stats
-
-    if n < 2 or pd.isna(std):
-        return float("nan")
-    return float(stats.t.ppf(0.5 + level / 2, n - 1) * std / n**0.5)
-
-
-def verdict(mean: float, half_width: float, published: float | None) -> str:
-    """Whether the published mean lies inside our 95% interval ("agrees"), or above / below it."""
-    if published is None or pd.isna(mean):
-        return "-"
-    if pd.isna(half_width):
-        return "one seed"
-    if abs(mean - published) <= half_width:
-        return "agrees"
-    return "ours higher" if mean > published else "ours lower"
+def published_values() -> dict[tuple[str, float, str], float]:
+    """{(framework, ratio, metric key): the paper's value}: Table I at its ratio, and the ratio
+    figure's % any."""
+    paper = paper_results()
+    out = {}
+    ratio = float(paper["table1"]["ratio"])
+    for fw, cells in paper["table1"]["frameworks"].items():
+        out.update({(fw, ratio, key): value[0] for key, value in cells.items()})
+    for fw, points in paper["ratio_figure"].items():
+        for r, value in points.items():
+            out.setdefault((fw, float(r), "eval/pct_any"), value)
+    return out
 
 
 def comparison(df: pd.DataFrame) -> pd.DataFrame:
     """Long table: framework, ratio, metric, mean, std, n, CI half-width, published, verdict."""
-    paper = paper_results()
-    table1 = paper["table1"]["frameworks"]
-    rows = []
-    for ratio in sorted(df["ratio"].unique()):
-        summary = summarise(df, ratio)
-        for fw in summary.index:
-            for key, header in COLUMNS:
-                n = int(summary.loc[fw, ("n", key)])
-                if n == 0:
-                    continue
-                mean, std = summary.loc[fw, ("mean", key)], summary.loc[fw, ("std", key)]
-                pub = None
-                if abs(ratio - paper["table1"]["ratio"]) < 1e-9 and key in table1.get(fw, {}):
-                    pub = table1[fw][key][0]
-                elif key == "eval/pct_any":
-                    pub = {float(k): v for k, v in paper["ratio_figure"].get(fw, {}).items()}.get(float(ratio))
-                hw = confidence_interval(std, n)
-                rows.append({"framework": fw, "ratio": ratio, "metric": header, "key": key, "mean": mean,
-                             "std": std, "n": n, "ci95": hw, "published": pub, "verdict": verdict(mean, hw, pub)})
-    return pd.DataFrame(rows)
+    return statistics.comparison(df, COLUMNS, FRAMEWORK_ORDER, published_values())
 
 
 def comparison_markdown(comp: pd.DataFrame) -> str:

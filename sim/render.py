@@ -18,6 +18,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from configs.schema import SimConfig
 from sim.world import SettledScene
 
 # Visible window of the world (cell pitch = 1, table top at y = 0).
@@ -41,21 +42,6 @@ TABLE_COLOUR = np.array([0.52, 0.36, 0.22])
 
 
 @dataclass(frozen=True)
-class RenderParams:
-    """Image and appearance constants (copied from ``SimConfig`` by the caller)."""
-
-    image_size: int = 64
-    supersample: int = 2
-    box_size: float = 0.64
-    distinctness: float = 1.0
-    brightness: tuple[float, float] = (0.75, 1.15)
-    temperature: tuple[float, float] = (-0.08, 0.12)
-    gradient: float = 0.25
-    shadow: tuple[float, float] = (0.15, 0.35)
-    noise_std: float = 0.02
-
-
-@dataclass(frozen=True)
 class Lighting:
     """The random lighting of one image."""
 
@@ -66,13 +52,13 @@ class Lighting:
     shadow: float  # darkening under a box's shadow
 
 
-def sample_lighting(rng: np.random.Generator, params: RenderParams) -> Lighting:
+def sample_lighting(rng: np.random.Generator, cfg: SimConfig) -> Lighting:
     return Lighting(
-        brightness=float(rng.uniform(*params.brightness)),
-        temperature=float(rng.uniform(*params.temperature)),
-        gradient=float(rng.uniform(0.0, params.gradient)),
+        brightness=float(rng.uniform(*cfg.brightness)),
+        temperature=float(rng.uniform(*cfg.temperature)),
+        gradient=float(rng.uniform(0.0, cfg.gradient)),
         angle=float(rng.uniform(-np.pi / 3, np.pi / 3) + (np.pi if rng.random() < 0.5 else 0.0)),
-        shadow=float(rng.uniform(*params.shadow)),
+        shadow=float(rng.uniform(*cfg.shadow)),
     )
 
 
@@ -130,23 +116,23 @@ def _window(xs: np.ndarray, ys: np.ndarray, cx: float, cy: float, r: float):
     return slice(rows[0], rows[-1] + 1), slice(cols[0], cols[-1] + 1)
 
 
-def render_scene(scene: SettledScene, rng: np.random.Generator, params: RenderParams) -> np.ndarray:
+def render_scene(scene: SettledScene, rng: np.random.Generator, cfg: SimConfig) -> np.ndarray:
     """Render a settled scene with random lighting and sensor noise.
 
     Args:
         scene: box positions and angles from :func:`sim.world.settle_state`.
         rng: source of the lighting and the sensor noise.
-        params: image size and appearance.
+        cfg: image size and appearance.
 
     Returns:
         ``uint8`` array of shape (H, W, 3).
     """
-    light = sample_lighting(rng, params)
-    xs, ys, X, Y, background, ax, ay = _canvas(params.image_size * params.supersample)
+    light = sample_lighting(rng, cfg)
+    xs, ys, X, Y, background, ax, ay = _canvas(cfg.image_size * cfg.supersample)
     img = background.copy()
 
     # --- soft shadows, cast away from the light onto wall and table
-    half = params.box_size / 2
+    half = cfg.box_size / 2
     dx, dy = -0.12 * np.cos(light.angle), -0.05
     for cx, cy in scene.positions:
         sl = _window(xs, ys, cx + dx, cy + dy, half + 0.25)
@@ -156,16 +142,16 @@ def render_scene(scene: SettledScene, rng: np.random.Generator, params: RenderPa
         img[sl] *= (1.0 - light.shadow / (1.0 + np.exp(dist / 0.04)))[..., None]
 
     # --- boxes: textured faces, lighter top bevel, darker sides
-    colours = box_colours(params.distinctness)
-    contrast = 0.05 + 0.15 * min(params.distinctness, 1.5)
+    colours = box_colours(cfg.distinctness)
+    contrast = 0.05 + 0.15 * min(cfg.distinctness, 1.5)
     for box_id, (cx, cy), angle in zip(scene.box_ids, scene.positions, scene.angles):
         sl = _window(xs, ys, cx, cy, half * 1.5)  # holds the box at any small tilt
         if sl is None:
             continue
         c, s = np.cos(-angle), np.sin(-angle)
         px, py = X[sl] - cx, Y[sl] - cy
-        u = (c * px - s * py) / params.box_size  # box-local coordinates in [-0.5, 0.5]
-        v = (s * px + c * py) / params.box_size
+        u = (c * px - s * py) / cfg.box_size  # box-local coordinates in [-0.5, 0.5]
+        v = (s * px + c * py) / cfg.box_size
         inside = (np.abs(u) < 0.5) & (np.abs(v) < 0.5)
         face = 1.0 + contrast * _texture(int(box_id), u, v)
         face = np.where(v > 0.38, face * 1.18, face)  # top face seen in slight perspective
@@ -180,8 +166,8 @@ def render_scene(scene: SettledScene, rng: np.random.Generator, params: RenderPa
     img *= ramp[..., None] * tint.astype(np.float32)
 
     # --- down-sample (box filter), sensor noise, quantise
-    k = params.supersample
-    size = params.image_size
+    k = cfg.supersample
+    size = cfg.image_size
     img = img.reshape(size, k, size, k, 3).sum(axis=(1, 3)) / (k * k)
-    img += rng.normal(0.0, params.noise_std, img.shape).astype(np.float32)
+    img += rng.normal(0.0, cfg.noise_std, img.shape).astype(np.float32)
     return np.clip(np.rint(img * 255.0), 0, 255).astype(np.uint8)

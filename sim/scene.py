@@ -6,33 +6,9 @@ from __future__ import annotations
 import numpy as np
 
 from configs.schema import SimConfig
-from sim.render import RenderParams, render_scene
+from sim.render import render_scene
 from sim.state import BoxState
-from sim.world import PhysicsParams, SettledScene, SettlingError, settle_state
-
-
-def physics_params(cfg: SimConfig) -> PhysicsParams:
-    return PhysicsParams(
-        box_size=cfg.box_size,
-        jitter=cfg.jitter,
-        dt=cfg.dt,
-        max_steps=cfg.max_steps,
-        friction=cfg.friction,
-    )
-
-
-def render_params(cfg: SimConfig) -> RenderParams:
-    return RenderParams(
-        image_size=cfg.image_size,
-        supersample=cfg.supersample,
-        box_size=cfg.box_size,
-        distinctness=cfg.distinctness,
-        brightness=cfg.brightness,
-        temperature=cfg.temperature,
-        gradient=cfg.gradient,
-        shadow=cfg.shadow,
-        noise_std=cfg.noise_std,
-    )
+from sim.world import SettledScene, SettlingError, settle_state
 
 
 def settle_with_retries(
@@ -46,11 +22,10 @@ def settle_with_retries(
     Raises:
         SettlingError: no attempt in ``cfg.max_settle_attempts`` settled.
     """
-    params = physics_params(cfg)
     errors = []
     for attempt in range(cfg.max_settle_attempts):
         try:
-            return settle_state(state, rng, params), attempt
+            return settle_state(state, rng, cfg), attempt
         except SettlingError as err:
             errors.append(str(err))
     raise SettlingError(
@@ -61,4 +36,4 @@ def settle_with_retries(
 def observe(state: BoxState, rng: np.random.Generator, cfg: SimConfig) -> tuple[np.ndarray, int]:
     """Render one noisy observation of ``state``; returns (image, redone drops)."""
     scene, redone = settle_with_retries(state, rng, cfg)
-    return render_scene(scene, rng, render_params(cfg)), redone
+    return render_scene(scene, rng, cfg), redone

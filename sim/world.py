@@ -19,23 +19,15 @@ from dataclasses import dataclass
 import numpy as np
 import pymunk
 
+from configs.schema import SimConfig
 from sim.state import N_LEVELS, BoxState
 
-
-@dataclass(frozen=True)
-class PhysicsParams:
-    """Physical constants of the scene (copied from ``SimConfig`` by the caller)."""
-
-    box_size: float = 0.64  # box edge, in cell pitches (boxes are square in the front view)
-    jitter: float = 0.17  # max horizontal drop offset, in cell pitches
-    drop_gap: float = 0.002  # gap under each box at drop time, in cell pitches
-    dt: float = 1.0 / 240.0  # fixed physics time step, seconds
-    max_steps: int = 600  # give up settling after this many steps
-    rest_speed: float = 0.01  # a body at rest moves slower than this (pitches/s)
-    rest_steps: int = 6  # ... for this many consecutive steps
-    friction: float = 0.9
-    gravity: float = 9.81 * 4  # pitches/s^2 (a cell pitch of about 25 cm)
-    max_tilt_deg: float = 8.0  # a settled box tilted more than this is a failure
+# Physical constants that are not configuration (the configurable ones are in SimConfig).
+DROP_GAP = 0.002  # gap under each box at drop time, in cell pitches
+REST_SPEED = 0.01  # a body at rest moves slower than this (pitches/s) ...
+REST_STEPS = 6  # ... for this many consecutive steps
+GRAVITY = 9.81 * 4  # pitches/s^2 (a cell pitch of about 25 cm)
+MAX_TILT_DEG = 8.0  # a settled box tilted more than this is a failure
 
 
 class SettlingError(RuntimeError):
@@ -65,26 +57,26 @@ def column_centre(col: int) -> float:
     return float(col - 1)
 
 
-def settle_state(state: BoxState, rng: np.random.Generator, params: PhysicsParams) -> SettledScene:
+def settle_state(state: BoxState, rng: np.random.Generator, cfg: SimConfig) -> SettledScene:
     """Drop the boxes of ``state`` into their cells with random offsets and let them settle.
 
     Args:
         state: the symbolic state to build.
         rng: source of the horizontal drop offsets.
-        params: physical constants.
+        cfg: the configurable physics (box size, jitter, time step, step limit, friction).
 
     Returns:
         The settled scene.
 
     Raises:
-        SettlingError: the world did not come to rest in ``params.max_steps`` steps, or a
+        SettlingError: the world did not come to rest in ``cfg.max_steps`` steps, or a
             box left its cell, its stack order or its support.
     """
-    size = params.box_size
+    size = cfg.box_size
     space = pymunk.Space()
-    space.gravity = (0.0, -params.gravity)
+    space.gravity = (0.0, -GRAVITY)
     ground = pymunk.Segment(space.static_body, (-5.0, -0.05), (5.0, -0.05), 0.05)
-    ground.friction = params.friction
+    ground.friction = cfg.friction
     space.add(ground)
 
     bodies, box_ids, cells = [], [], []
@@ -93,11 +85,11 @@ def settle_state(state: BoxState, rng: np.random.Generator, params: PhysicsParam
     for col, stack in enumerate(state.columns):
         for level, box in enumerate(stack):
             body = pymunk.Body(mass, moment)
-            x = column_centre(col) + rng.uniform(-params.jitter, params.jitter)
-            y = level * (size + params.drop_gap) + params.drop_gap + size / 2
+            x = column_centre(col) + rng.uniform(-cfg.jitter, cfg.jitter)
+            y = level * (size + DROP_GAP) + DROP_GAP + size / 2
             body.position = (x, y)
             shape = pymunk.Poly.create_box(body, (size, size))
-            shape.friction = params.friction
+            shape.friction = cfg.friction
             shape.elasticity = 0.0
             space.add(body, shape)
             bodies.append(body)
@@ -106,21 +98,21 @@ def settle_state(state: BoxState, rng: np.random.Generator, params: PhysicsParam
 
     calm = 0
     steps = 0
-    while steps < params.max_steps:
-        space.step(params.dt)
+    while steps < cfg.max_steps:
+        space.step(cfg.dt)
         steps += 1
         fastest = max(
             max(abs(b.velocity.x), abs(b.velocity.y), abs(b.angular_velocity) * size) for b in bodies
         )
-        calm = calm + 1 if fastest < params.rest_speed else 0
-        if calm >= params.rest_steps:
+        calm = calm + 1 if fastest < REST_SPEED else 0
+        if calm >= REST_STEPS:
             break
     else:
-        raise SettlingError(f"state {state}: not at rest after {params.max_steps} steps")
+        raise SettlingError(f"state {state}: not at rest after {cfg.max_steps} steps")
 
     positions = np.array([[b.position.x, b.position.y] for b in bodies], dtype=np.float64)
     angles = np.array([b.angle for b in bodies], dtype=np.float64)
-    _check_settled(state, cells, positions, angles, params)
+    _check_settled(state, cells, positions, angles, cfg)
     return SettledScene(state, np.array(box_ids, dtype=np.int8), positions, angles, steps)
 
 
@@ -129,15 +121,15 @@ def _check_settled(
     cells: list[tuple[int, int]],
     positions: np.ndarray,
     angles: np.ndarray,
-    params: PhysicsParams,
+    cfg: SimConfig,
 ) -> None:
-    size = params.box_size
+    size = cfg.box_size
     tol = 0.05 * size
     for (col, level), (x, y), angle in zip(cells, positions, angles):
         where = f"state {state}: box at column {col}, level {level}"
         if abs(x - column_centre(col)) > 0.5:
             raise SettlingError(f"{where} left its cell (x offset {x - column_centre(col):+.2f})")
-        if abs(math.degrees(angle)) > params.max_tilt_deg:
+        if abs(math.degrees(angle)) > MAX_TILT_DEG:
             raise SettlingError(f"{where} tilted by {math.degrees(angle):.1f} degrees")
         if not level * size - tol <= y - size / 2 <= level * size + tol:
             raise SettlingError(f"{where} is not resting on its support (bottom at {y - size / 2:.3f})")

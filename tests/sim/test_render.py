@@ -1,7 +1,7 @@
 import numpy as np
 
 from configs.schema import SimConfig
-from sim.render import RenderParams, box_colours
+from sim.render import box_colours
 from sim.scene import observe
 from sim.state import STATES
 
@@ -34,4 +34,3 @@ def test_distinctness_controls_how_alike_the_boxes_look():
     assert np.allclose(box_colours(0.0), box_colours(0.0).mean(axis=0))
     spread = [np.ptp(box_colours(d), axis=0).sum() for d in (0.2, 0.5, 1.0)]
     assert spread[0] < spread[1] < spread[2]
-    assert RenderParams().distinctness == SimConfig().distinctness

@@ -1,0 +1,65 @@
+"""The report's statistics on a hand-made 3-seed table (values chosen to be checked by hand)."""
+
+import math
+
+import pandas as pd
+import pytest
+
+from ace_tasks import statistics
+
+COLUMNS = (("eval/pct_any", "% any"), ("eval/pct_all", "% all"))
+ORDER = ("eps-lsr", "ace-lsr")
+
+
+def table() -> pd.DataFrame:
+    rows = []
+    for seed, (eps, ace) in enumerate([(40.0, 80.0), (50.0, 82.0), (60.0, 84.0)]):
+        rows.append({"profile": "default", "framework": "eps-lsr", "ratio": 0.5, "seed": seed, "start": 10 + seed,
+                     "eval/pct_any": eps, "eval/pct_all": eps / 2})
+        rows.append({"profile": "default", "framework": "ace-lsr", "ratio": 0.5, "seed": seed, "start": 10 + seed,
+                     "eval/pct_any": ace, "eval/pct_all": math.nan if seed == 2 else ace / 2})
+    # an earlier run of one cell, replaced by the re-run above (start 10 > 1)
+    rows.append({"profile": "default", "framework": "eps-lsr", "ratio": 0.5, "seed": 0, "start": 1,
+                 "eval/pct_any": 99.0, "eval/pct_all": 99.0})
+    return pd.DataFrame(rows)
+
+
+def test_re_runs_are_reduced_to_the_latest():
+    df = statistics.latest_per_cell(table())
+    assert len(df) == 6 and "start" not in df.columns
+    assert df.set_index(["framework", "seed"]).loc[("eps-lsr", 0), "eval/pct_any"] == 40.0
+
+
+def test_mean_sample_std_and_count_per_framework():
+    s = statistics.summarise(statistics.latest_per_cell(table()), 0.5, [k for k, _ in COLUMNS], ORDER)
+    assert list(s.index) == ["eps-lsr", "ace-lsr"]
+    assert s.loc["eps-lsr", ("mean", "eval/pct_any")] == 50.0
+    assert s.loc["eps-lsr", ("std", "eval/pct_any")] == pytest.approx(10.0)  # ddof = 1, not 8.165
+    assert s.loc["ace-lsr", ("std", "eval/pct_any")] == pytest.approx(2.0)
+    assert s.loc["ace-lsr", ("n", "eval/pct_all")] == 2  # a missing value is not a seed
+    assert statistics.summarise(table(), 0.3, ["eval/pct_any"], ORDER).empty
+
+
+def test_interval_and_verdict():
+    # t(0.975, 2) = 4.3027: half-width 4.3027 * 10 / sqrt(3) = 24.84
+    assert statistics.confidence_interval(10.0, 3) == pytest.approx(24.842, abs=1e-3)
+    assert statistics.confidence_interval(10.0, 2) == pytest.approx(12.706 * 10 / 2**0.5, rel=1e-4)
+    assert math.isnan(statistics.confidence_interval(10.0, 1))
+    assert statistics.verdict(50.0, 24.84, 49.6) == "agrees"
+    assert statistics.verdict(50.0, 24.84, 80.0) == "ours lower"
+    assert statistics.verdict(83.0, 2.0, 63.0) == "ours higher"
+    assert statistics.verdict(50.0, math.nan, 49.6) == "one seed"
+    assert statistics.verdict(50.0, 1.0, None) == "-"
+
+
+def test_comparison_puts_every_number_beside_the_published_one():
+    published = {("eps-lsr", 0.5, "eval/pct_any"): 49.6, ("ace-lsr", 0.5, "eval/pct_any"): 82.6}
+    comp = statistics.comparison(statistics.latest_per_cell(table()), COLUMNS, ORDER, published)
+    rows = comp.set_index(["framework", "key"])
+    eps = rows.loc[("eps-lsr", "eval/pct_any")]
+    assert (eps["mean"], eps["n"], eps["published"], eps["verdict"]) == (50.0, 3, 49.6, "agrees")
+    assert eps["ci95"] == pytest.approx(24.842, abs=1e-3)
+    ace = rows.loc[("ace-lsr", "eval/pct_any")]
+    assert ace["verdict"] == "agrees"  # 82.0 +- 4.97 holds 82.6
+    assert pd.isna(rows.loc[("ace-lsr", "eval/pct_all"), "published"])
+    assert rows.loc[("ace-lsr", "eval/pct_all"), "n"] == 2
