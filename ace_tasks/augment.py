@@ -19,6 +19,8 @@ import numpy as np
 from scipy.spatial.distance import cdist
 
 from ace_tasks import lpm as lpm_mod
+from ace_tasks.roadmap import epsilon_for
+from configs.schema import AugmentConfig
 
 
 def partner(i: np.ndarray | int):
@@ -79,3 +81,22 @@ def augment_baseline(points: np.ndarray) -> np.ndarray:
         for i, j in zip(b + rows, d.argmin(1)):
             found.add((min(int(i), int(j)), max(int(i), int(j))))
     return np.array(sorted(found), dtype=np.int64).reshape(-1, 2)
+
+
+def augment_points(mode: str, points: np.ndarray, mu0: float, sigma0: float, w: float | None, cfg: AugmentConfig,
+                   reliability_factor: float, suggested: np.ndarray | None = None, model: lpm_mod.LPM | None = None
+                   ) -> tuple[np.ndarray, dict[str, float]]:
+    """New similar point pairs and the settings used: Algorithm 1 (``mode="ace"``; LPM-R's
+    reliability epsilon = reliability_factor x (mu_0 + w sigma_0) at the eps-LSR's label-free w,
+    search radius r = radius_factor x mu_0) or A_b (``mode="baseline"``)."""
+    if mode == "baseline":
+        return augment_baseline(points), {}
+    if mode != "ace":
+        raise ValueError(f"unknown augment mode {mode!r}")
+    if w is None:
+        raise ValueError("Augment needs an epsilon, but no w of the grid gave a roadmap")
+    if suggested is None or model is None:
+        raise ValueError("Augment (ace) needs the SM's suggestions and the LPM")
+    eps = epsilon_for(mu0, sigma0, w) * reliability_factor
+    radius = cfg.radius_factor * mu0
+    return augment(points, suggested, model, eps, radius, cfg.order), {"epsilon": eps, "radius": radius}

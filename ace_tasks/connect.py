@@ -9,13 +9,17 @@ joins i and j. One shortcut per node pair: the first action id that finds it.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from typing import NamedTuple
 
 import numpy as np
 from scipy.spatial.distance import cdist
 
 from ace_tasks import lpm as lpm_mod
+from ace_tasks.compute import torch_threads
 from ace_tasks.roadmap import Roadmap
+from ace_tasks.suggestion import SuggestionModule
+from ace_tasks.vae import VAE, decode_latents
 
 
 class Shortcut(NamedTuple):
@@ -46,3 +50,18 @@ def find_shortcuts(roadmap: Roadmap, suggested: np.ndarray, model: lpm_mod.LPM) 
         seen.add(key)
         out.append(Shortcut(a, b, int(u)))
     return out
+
+
+def shortcut_finder(decoder: VAE, sm: SuggestionModule, model: lpm_mod.LPM, threads: int = 1
+                    ) -> Callable[[Roadmap], list[Shortcut]]:
+    """Algorithm 2 as a function of a roadmap: decode its nodes with the MM, suggest their
+    actions with the SM, link them with the LPM (:func:`find_shortcuts`)."""
+
+    def connect(roadmap: Roadmap) -> list[Shortcut]:
+        if len(roadmap.nodes) < 2:
+            return []
+        with torch_threads(threads):
+            suggested = sm.suggest(decode_latents(decoder, roadmap.centroids[roadmap.nodes]))
+        return find_shortcuts(roadmap, suggested, model)
+
+    return connect

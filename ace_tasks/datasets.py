@@ -175,6 +175,25 @@ def generate_holdout(sim: SimConfig, cfg: DatasetConfig, progress: bool = False)
     return Holdout(images=images, states=states, grids=_grids(states)), redone
 
 
+@dataclass(frozen=True)
+class Dataset:
+    """Everything ``dataset`` config describes: T_100, the holdout, the nested subsamples."""
+
+    pairs: PairDataset
+    holdout: Holdout
+    subsamples: dict[str, np.ndarray]
+    redone_drops: int
+
+
+def build_dataset(sim: SimConfig, cfg: DatasetConfig, progress: bool = False) -> Dataset:
+    """Render T_100 and the holdout and draw the nested subsamples (the step, ``ace dataset``
+    and bench/calibrate.py all build data with this)."""
+    pairs, redone_pairs = generate_pairs(sim, cfg, progress)
+    holdout, redone_holdout = generate_holdout(sim, cfg, progress)
+    subsamples = draw_subsamples(cfg.n_pairs, cfg.ratios, cfg.subsample_seed)
+    return Dataset(pairs, holdout, subsamples, redone_pairs + redone_holdout)
+
+
 def subsample_name(ratio: float) -> str:
     """``0.5`` -> ``"T50"``."""
     return f"T{round(ratio * 100)}"

@@ -50,11 +50,16 @@ def epsilon_for(mu0: float, sigma0: float, w: float) -> float:
     return eps
 
 
+def interleave(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Pair order: ``a[i]`` at row 2i, ``b[i]`` at row 2i + 1 (latents, images, states)."""
+    out = np.empty((2 * len(a), *a.shape[1:]), dtype=np.result_type(a, b))
+    out[0::2], out[1::2] = a, b
+    return out
+
+
 def points_of(z1: np.ndarray, z2: np.ndarray) -> np.ndarray:
-    """T_z: the latent of O_1 of pair i at index 2i, of O_2 at 2i + 1."""
-    pts = np.empty((2 * len(z1), z1.shape[1]), dtype=np.float64)
-    pts[0::2], pts[1::2] = z1, z2
-    return pts
+    """T_z: the latent of O_1 of pair i at index 2i, of O_2 at 2i + 1 (float64)."""
+    return interleave(z1, z2).astype(np.float64, copy=False)
 
 
 def _canonical_labels(raw: np.ndarray) -> np.ndarray:

@@ -22,7 +22,16 @@ from functools import cache
 import numpy as np
 
 from ace_tasks.planning import PathFinder, nearest_nodes
-from ace_tasks.roadmap import LinkageTree, Roadmap, action_id_or_none, build_roadmap, with_shortcuts
+from ace_tasks.roadmap import (
+    LinkageTree,
+    Roadmap,
+    RoadmapError,
+    action_id_or_none,
+    build_roadmap,
+    epsilon_for,
+    interleave,
+    with_shortcuts,
+)
 from sim.state import N_STATES, transition_table
 
 METRICS = ("pct_any", "pct_all", "pct_trans", "pct_trans_strict")
@@ -64,9 +73,7 @@ def sample_eval_pairs(n_holdout: int, n_test: int, n_val: int, seed: int) -> Eva
 
 def point_states(state1: np.ndarray, state2: np.ndarray) -> np.ndarray:
     """True state of every point of T_z, in :func:`ace_tasks.roadmap.points_of`'s order (2i, 2i + 1)."""
-    states = np.empty(2 * len(state1), dtype=np.int64)
-    states[0::2], states[1::2] = state1, state2
-    return states
+    return interleave(np.asarray(state1), np.asarray(state2)).astype(np.int64)
 
 
 def node_states(labels: np.ndarray, point_states: np.ndarray, n_components: int) -> tuple[np.ndarray, np.ndarray]:
@@ -217,6 +224,7 @@ def evaluate_w_grid(
     max_components: int,
     directed: bool = False,
     connect: Callable[[Roadmap], list] | None = None,
+    keep_plans: int = 0,
 ) -> dict:
     """Build and score the roadmap at every w; choose w three ways.
 
@@ -227,13 +235,17 @@ def evaluate_w_grid(
     maximises % any on the test pairs (what the paper most likely did; comparison only).
     ``connect``, if given, returns shortcut edges (src, dst, action id) for a roadmap
     (Algorithm 2); they are added before scoring, and scored as ``connect_*``.
+    ``keep_plans``: the first that many test cases at the label-free w, as ``"plans"`` (see
+    :func:`example_plans`), so a picture of them needs no second roadmap.
     """
     tree = LinkageTree(points)
     rows = []
+    roadmaps: dict[float, tuple[Roadmap, np.ndarray]] = {}
     for w in w_values:
-        eps = mu0 + w * sigma0
-        if not eps > 0:
-            rows.append({"w": w, "epsilon": eps, "skipped": "epsilon <= 0"})
+        try:
+            eps = epsilon_for(mu0, sigma0, w)
+        except RoadmapError:
+            rows.append({"w": w, "epsilon": mu0 + w * sigma0, "skipped": "epsilon <= 0"})
             continue
         labels = tree.cut(eps)
         rm = build_roadmap(points, labels, is_action, action, eps, directed)
@@ -252,7 +264,59 @@ def evaluate_w_grid(
                                holdout_states[s_idx], holdout_states[g_idx], max_paths)
             row.update({f"{split}_{k}": v for k, v in m.items()})
         rows.append(row)
-    return {"rows": rows, "choices": choose_w(rows, max_components)}
+        roadmaps[w] = (rm, ns)
+    choices = choose_w(rows, max_components)
+    plans = []
+    if keep_plans and choices["label_free"] is not None:
+        rm, ns = roadmaps[choices["label_free"]]
+        plans = example_plans(rm, ns, holdout_z, holdout_states, pairs, max_paths, keep_plans)
+    return {"rows": rows, "choices": choices, "plans": plans}
+
+
+def example_plans(rm: Roadmap, node_state: np.ndarray, holdout_z: np.ndarray, holdout_states: np.ndarray,
+                  pairs: EvalPairs, max_paths: int, n: int) -> list[dict]:
+    """The first ``n`` test cases, each with its first plan: start and goal holdout indices, the
+    latent centroids along the path (empty without a path), its actions and whether it is correct."""
+    s_idx, g_idx = pairs.test_start[:n], pairs.test_goal[:n]
+    _, kept = score_cases(rm, node_state, nearest_nodes(rm, holdout_z[s_idx]), nearest_nodes(rm, holdout_z[g_idx]),
+                          holdout_states[s_idx], holdout_states[g_idx], max_paths, keep_cases=len(s_idx))
+    out = []
+    for s, g, case in zip(s_idx, g_idx, kept):
+        path = case["paths"][0] if case["paths"] else []
+        out.append({"start": int(s), "goal": int(g), "path": rm.centroids[path].tolist() if path else [],
+                    "actions": [[int(x) for x in np.ravel(a)] if a is not None else None for a in case["actions"][0]]
+                    if path else [],
+                    "correct": bool(case["correct"][0]) if path else None})
+    return out
+
+
+HEADLINE = ("pct_any", "pct_all", "pct_trans", "pct_trans_strict", "plans_per_case", "plans_per_case_std",
+            "no_path_cases", "truncated_cases")
+_ROADMAP_STATS = ("n_nodes", "n_edges", "node_purity", "states_covered", "true_transitions_covered",
+                  "collapsed_pairs", "n_graph_components")
+
+
+def headline_metrics(res: dict) -> dict[str, float]:
+    """The scores of a w grid (:func:`evaluate_w_grid`) that a run reports: ``eval/*`` at the
+    label-free w (the headline), ``eval_val/*`` and ``eval_testbest/*`` (diagnostics) beside it,
+    and ``connect/*`` at the headline w."""
+    rows = {r["w"]: r for r in res["rows"] if "skipped" not in r}
+    out: dict[str, float] = {}
+    for prefix, choice in (("eval", "label_free"), ("eval_val", "validation"), ("eval_testbest", "test_best")):
+        w = res["choices"][choice]
+        if w is None:
+            continue
+        row = rows[w]
+        out[f"{prefix}/w"] = w
+        out[f"{prefix}/epsilon"] = row["epsilon"]
+        out.update({f"{prefix}/{k}": row[f"test_{k}"] for k in HEADLINE})
+        out.update({f"{prefix}/lsr_{k}": row[k] for k in _ROADMAP_STATS})
+        for k in ("n_edges", "pct_edges"):
+            if f"connect_{k}" in row:
+                out[f"{prefix}/connect_{k}"] = row[f"connect_{k}"]
+                if prefix == "eval":
+                    out[f"connect/{k}"] = row[f"connect_{k}"]
+    return out
 
 
 def choose_w(rows: list[dict], max_components: int) -> dict[str, float | None]:

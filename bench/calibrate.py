@@ -5,6 +5,7 @@ setting can be tried in one command (see docs/calibration.md for what was tried)
 
     ace dataset default --out /tmp/ds64
     python bench/calibrate.py --data /tmp/ds64 --ratio 1.0 --seed 0 [--set vae.max_epochs=40]
+    python bench/calibrate.py --ratio 1.0      # without --data: builds the profile's data first
 """
 
 from __future__ import annotations
@@ -37,19 +38,27 @@ def knn_state_purity(z1: np.ndarray, z2: np.ndarray, s1: np.ndarray, s2: np.ndar
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--data", required=True, help="folder written by `ace dataset`")
+    ap.add_argument("--data", help="folder written by `ace dataset` (default: build the profile's data)")
     ap.add_argument("--profile", default="default")
+    ap.add_argument("--tiny", action="store_true", help="the smoke profile (seconds, for CI)")
     ap.add_argument("--ratio", type=float, default=1.0)
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--set", action="append", default=[])
     ap.add_argument("--json", help="write the results here")
     ap.add_argument("--latents", help="save the latents (and their true states) to this .npz")
     args = ap.parse_args()
+    if args.tiny:
+        args.profile, args.ratio = "smoke", 0.5
     cfg = load_config(args.profile, [f"ratio={args.ratio}", f"seed={args.seed}", *args.set])
-    data = Path(args.data)
-    pairs = datasets.load_pairs(data / "train.npz")
-    holdout = datasets.load_holdout(data / "holdout.npz")
-    subset = pairs.subset(datasets.load_npz(data / "subsamples.npz")[datasets.subsample_name(args.ratio)])
+    if args.data:
+        data = Path(args.data)
+        pairs = datasets.load_pairs(data / "train.npz")
+        holdout = datasets.load_holdout(data / "holdout.npz")
+        subsamples = datasets.load_npz(data / "subsamples.npz")
+    else:
+        built = datasets.build_dataset(cfg.sim, cfg.dataset, progress=True)
+        pairs, holdout, subsamples = built.pairs, built.holdout, built.subsamples
+    subset = pairs.subset(subsamples[datasets.subsample_name(args.ratio)])
     print(f"{len(subset)} pairs, image {pairs.img1.shape[1]} px, torch threads {torch.get_num_threads()}")
 
     t0 = time.time()

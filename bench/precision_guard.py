@@ -19,8 +19,8 @@ import argparse
 import math
 import statistics
 
-from configs.loader import load_sweep
 from ace_tasks.statistics import confidence_interval as ci
+from configs.loader import load_sweep
 from flows import report, settings, tracking
 from flows.sweep import sweep_key
 

@@ -17,6 +17,7 @@ import yaml
 from prefect import flow, get_run_logger
 from prefect.context import FlowRunContext
 
+from ace_tasks import scoring
 from ace_tasks.compute import resolve_precision
 from ace_tasks.datasets import subsample_name
 from configs.schema import FRAMEWORKS, ExperimentConfig
@@ -190,13 +191,13 @@ def framework(cfg: ExperimentConfig, data: tasks.DatasetRefs, run_id: str) -> di
             connect = tasks.ConnectModels(mm=mm, sm=sm, lpm=lpm, compute=cfg.compute)
     if extends_lsr:
         grid = tasks.evaluate_roadmaps(train, data.holdout, latents, cfg.roadmap, cfg.eval, connect)
-    plans = tasks.draw_plans(train, data.holdout, latents, mm, grid, cfg.roadmap, cfg.eval, cfg.compute, connect)
+    plans = tasks.draw_plans(data.holdout, mm, grid, cfg.compute)
     tasks.log_lsr(run_id, mm, grid, plans)
     if extends_lsr:  # (not ``if scores``: while planning, a component's stats are still placeholders)
         tasks.log_components(run_id, scores)
     if planning:
         return {}
-    return {**tasks.headline_metrics(ArtifactStore().load_json(grid.results)), **scores}
+    return {**scoring.headline_metrics(ArtifactStore().load_json(grid.results)), **scores}
 
 
 def _prefixed(prefix: str, d: dict[str, float]) -> dict[str, float]:

@@ -129,17 +129,15 @@ def cmd_dataset(args: argparse.Namespace) -> int:
 
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
-    pairs, redone_p = datasets.generate_pairs(cfg.sim, cfg.dataset, progress=True)
-    holdout, redone_h = datasets.generate_holdout(cfg.sim, cfg.dataset, progress=True)
-    subsamples = datasets.draw_subsamples(cfg.dataset.n_pairs, cfg.dataset.ratios, cfg.dataset.subsample_seed)
-    datasets.save_npz(out / "train.npz", pairs.arrays())
-    datasets.save_npz(out / "holdout.npz", holdout.arrays())
-    datasets.save_npz(out / "subsamples.npz", subsamples)
-    card = datasets.describe_dataset(pairs, holdout, subsamples)
-    card["redone_drops"] = redone_p + redone_h
+    data = datasets.build_dataset(cfg.sim, cfg.dataset, progress=True)
+    datasets.save_npz(out / "train.npz", data.pairs.arrays())
+    datasets.save_npz(out / "holdout.npz", data.holdout.arrays())
+    datasets.save_npz(out / "subsamples.npz", data.subsamples)
+    card = datasets.describe_dataset(data.pairs, data.holdout, data.subsamples)
+    card["redone_drops"] = data.redone_drops
     (out / "card.json").write_text(json.dumps(card, indent=1, sort_keys=True))
     (out / "card.md").write_text(datasets.card_markdown(card))
-    (out / "sample_pairs.png").write_bytes(plots.pair_grid_png(pairs))
+    (out / "sample_pairs.png").write_bytes(plots.pair_grid_png(data.pairs))
     print(datasets.card_markdown(card))
     print(f"Wrote train.npz, holdout.npz, subsamples.npz, card.json, card.md, sample_pairs.png to {out}")
     return 0

@@ -16,9 +16,8 @@ from pydantic import BaseModel, ConfigDict
 
 from ace_tasks import augment, datasets, explore, lpm, plots, scoring, suggestion, vae
 from ace_tasks.compute import torch_threads
-from ace_tasks.connect import find_shortcuts
-from ace_tasks.planning import nearest_nodes
-from ace_tasks.roadmap import LinkageTree, build_roadmap, points_of, similar_pair_stats, with_shortcuts
+from ace_tasks.connect import shortcut_finder
+from ace_tasks.roadmap import interleave, points_of, similar_pair_stats
 from configs.schema import (
     AugmentConfig,
     ComputeConfig,
@@ -63,14 +62,12 @@ class CardRefs(BaseModel):
 def generate_dataset(sim: SimConfig, dataset: DatasetConfig, progress: bool = True) -> DatasetRefs:
     """Render T_100 and the holdout and draw the nested subsamples."""
     store = ArtifactStore()
-    pairs, redone_pairs = datasets.generate_pairs(sim, dataset, progress=progress)
-    holdout, redone_holdout = datasets.generate_holdout(sim, dataset, progress=progress)
-    subsamples = datasets.draw_subsamples(dataset.n_pairs, dataset.ratios, dataset.subsample_seed)
+    data = datasets.build_dataset(sim, dataset, progress=progress)
     return DatasetRefs(
-        pairs=store.save_npz("pairs.npz", pairs.arrays()),
-        holdout=store.save_npz("holdout.npz", holdout.arrays()),
-        subsamples=store.save_npz("subsamples.npz", subsamples),
-        redone_drops=redone_pairs + redone_holdout,
+        pairs=store.save_npz("pairs.npz", data.pairs.arrays()),
+        holdout=store.save_npz("holdout.npz", data.holdout.arrays()),
+        subsamples=store.save_npz("subsamples.npz", data.subsamples),
+        redone_drops=data.redone_drops,
     )
 
 
@@ -268,22 +265,12 @@ class ConnectModels(BaseModel):
 
 
 def _connect_fn(store: ArtifactStore, connect: ConnectModels | None):
-    """Algorithm 2 as a function of a roadmap: decode its nodes, suggest, predict, link."""
+    """Algorithm 2 as a function of a roadmap, from the stored models (None: no Connect)."""
     if connect is None:
         return None
-    decoder = vae.load_vae(store.open(connect.mm.weights))
-    sm = suggestion.load_sm(store.open(connect.sm.weights))
-    lpm_model = lpm.load_lpm(store.open(connect.lpm.weights))
-
-    def connect_fn(rm):
-        if len(rm.nodes) < 2:
-            return []
-        with torch_threads(connect.compute.threads):
-            images = vae.decode_latents(decoder, rm.centroids[rm.nodes])
-            suggested = sm.suggest(images)
-        return find_shortcuts(rm, suggested, lpm_model)
-
-    return connect_fn
+    return shortcut_finder(vae.load_vae(store.open(connect.mm.weights)),
+                           suggestion.load_sm(store.open(connect.sm.weights)),
+                           lpm.load_lpm(store.open(connect.lpm.weights)), connect.compute.threads)
 
 
 @step(version="1")
@@ -305,7 +292,7 @@ def evaluate_roadmaps(
     res = scoring.evaluate_w_grid(
         points_of(z["z1"], z["z2"]), states, pairs.is_action, pairs.action, mu0, sigma0, roadmap.w_grid.values,
         z["holdout"], hold.states, eval_pairs, evaluation.max_paths, roadmap.max_components, roadmap.directed,
-        connect=connect_fn,
+        connect=connect_fn, keep_plans=evaluation.n_plan_images,
     )
     res.update(mu0=mu0, sigma0=sigma0)
     return GridRefs(results=store.save_json("w_grid.json", res),
@@ -313,41 +300,20 @@ def evaluate_roadmaps(
 
 
 @step(version="1")
-def draw_plans(
-    train: TrainingSet, holdout: ArtifactRef, latents: ArtifactRef, mm: MMRefs, grid: GridRefs,
-    roadmap: RoadmapConfig, evaluation: EvalConfig, compute: ComputeConfig, connect: ConnectModels | None = None,
-) -> ArtifactRef:
-    """A picture of a few test plans on the roadmap at the headline (label-free) w."""
+def draw_plans(holdout: ArtifactRef, mm: MMRefs, grid: GridRefs, compute: ComputeConfig) -> ArtifactRef:
+    """A picture of the grid's example test plans (at the headline, label-free w), nodes decoded by the MM."""
     store = ArtifactStore()
-    pairs = train.load(store)
     hold = datasets.load_holdout(store.open(holdout))
-    z = datasets.load_npz(store.open(latents))
-    res = store.load_json(grid.results)
-    w = res["choices"]["label_free"]
+    model = vae.load_vae(store.open(mm.weights))
     cases = []
-    if w is not None:
-        eps = res["mu0"] + w * res["sigma0"]
-        pts = points_of(z["z1"], z["z2"])
-        rm = build_roadmap(pts, LinkageTree(pts).cut(eps), pairs.is_action, pairs.action, eps, roadmap.directed)
-        connect_fn = _connect_fn(store, connect)
-        if connect_fn is not None:
-            rm = with_shortcuts(rm, connect_fn(rm))
-        states = scoring.point_states(pairs.state1, pairs.state2)
-        node_state, _ = scoring.node_states(rm.labels, states, rm.n_components)
-        model = vae.load_vae(store.open(mm.weights))
-        ep = scoring.sample_eval_pairs(len(hold), evaluation.n_test_pairs, 0, evaluation.seed)
-        s_idx, g_idx = ep.test_start[: evaluation.n_plan_images], ep.test_goal[: evaluation.n_plan_images]
-        _, kept = scoring.score_cases(rm, node_state, nearest_nodes(rm, z["holdout"][s_idx]),
-                                      nearest_nodes(rm, z["holdout"][g_idx]), hold.states[s_idx],
-                                      hold.states[g_idx], evaluation.max_paths, keep_cases=len(s_idx))
-        for s, g, case in zip(s_idx, g_idx, kept):
-            path = case["paths"][0] if case["paths"] else []
-            with torch_threads(compute.threads):
-                nodes = list(vae.decode_latents(model, rm.centroids[path])) if path else []
-            cases.append({"start": hold.images[s], "goal": hold.images[g], "nodes": nodes,
-                          "actions": case["actions"][0] if path else [],
-                          "correct": case["correct"][0] if path else None})
+    for case in store.load_json(grid.results)["plans"]:
+        with torch_threads(compute.threads):
+            nodes = list(vae.decode_latents(model, np.array(case["path"]))) if case["path"] else []
+        cases.append({"start": hold.images[case["start"]], "goal": hold.images[case["goal"]], "nodes": nodes,
+                      "actions": [tuple(a) if a is not None else None for a in case["actions"]],
+                      "correct": case["correct"]})
     return store.save_bytes("plans.png", plots.plans_png(cases))
+
 
 # --- ACE: the models (SM, LPM), Augment, Explore (Connect runs inside evaluate_roadmaps) ---
 
@@ -412,30 +378,20 @@ def augment_data(
     train: TrainingSet, latents: ArtifactRef, grid: GridRefs, mode: str, augment_cfg: AugmentConfig,
     lpm_cfg: LPMConfig, compute: ComputeConfig, sm: SMRefs | None = None, lpm_refs: LPMRefs | None = None,
 ) -> AugmentRefs:
-    """New similar pairs: Algorithm 1 (``mode="ace"``, r = mu_0, LPM-R at the eps-LSR's label-free
-    epsilon) or A_b (``mode="baseline"``, nearest latent states)."""
+    """New similar pairs: Algorithm 1 (``mode="ace"``) or A_b (``mode="baseline"``), at the eps-LSR's
+    label-free w (:func:`ace_tasks.augment.augment_points`)."""
     store = ArtifactStore()
     pairs = train.load(store)
     z = datasets.load_npz(store.open(latents))
-    pts = points_of(z["z1"], z["z2"]).astype(np.float64)
     res = store.load_json(grid.results)
-    stats: dict[str, float] = {}
-    if mode == "ace":
-        w = res["choices"]["label_free"]
-        if w is None:
-            raise ValueError("Augment needs an epsilon, but no w of the grid gave a roadmap")
-        eps = (res["mu0"] + w * res["sigma0"]) * lpm_cfg.reliability_factor
-        radius = augment_cfg.radius_factor * res["mu0"]
-        images = np.concatenate([pairs.img1[:, None], pairs.img2[:, None]], 1).reshape(-1, *pairs.img1.shape[1:])
+    suggested = model = None
+    if mode == "ace" and sm is not None and lpm_refs is not None:
         with torch_threads(compute.threads):
-            suggested = suggestion.load_sm(store.open(sm.weights)).suggest(images)
-        found = augment.augment(pts, suggested, lpm.load_lpm(store.open(lpm_refs.weights)), eps, radius,
-                                augment_cfg.order)
-        stats.update(epsilon=eps, radius=radius)
-    elif mode == "baseline":
-        found = augment.augment_baseline(pts)
-    else:
-        raise ValueError(f"unknown augment mode {mode!r}")
+            suggested = suggestion.load_sm(store.open(sm.weights)).suggest(interleave(pairs.img1, pairs.img2))
+        model = lpm.load_lpm(store.open(lpm_refs.weights))
+    found, stats = augment.augment_points(mode, points_of(z["z1"], z["z2"]), res["mu0"], res["sigma0"],
+                                          res["choices"]["label_free"], augment_cfg, lpm_cfg.reliability_factor,
+                                          suggested, model)
     new = datasets.similar_pairs_from_points(pairs, found)
     stats.update(scoring.score_new_pairs(new.state1, new.state2))
     return AugmentRefs(pairs=store.save_npz("augmented_pairs.npz", new.arrays()), stats=stats)
@@ -465,34 +421,6 @@ def log_components(run_id: str, metrics: dict[str, float]) -> int:
     return len(metrics)
 
 
-HEADLINE = ("pct_any", "pct_all", "pct_trans", "pct_trans_strict", "plans_per_case", "plans_per_case_std",
-            "no_path_cases", "truncated_cases")
-
-
-def headline_metrics(res: dict) -> dict[str, float]:
-    """``eval/*`` at the label-free w (headline), ``eval_val/*`` and ``eval_testbest/*`` beside it."""
-    rows = {r["w"]: r for r in res["rows"] if "skipped" not in r}
-    out: dict[str, float] = {}
-    for prefix, choice in (("eval", "label_free"), ("eval_val", "validation"), ("eval_testbest", "test_best")):
-        w = res["choices"][choice]
-        if w is None:
-            continue
-        row = rows[w]
-        out[f"{prefix}/w"] = w
-        out[f"{prefix}/epsilon"] = row["epsilon"]
-        for k in HEADLINE:
-            out[f"{prefix}/{k}"] = row[f"test_{k}"]
-        for k in ("n_nodes", "n_edges", "node_purity", "states_covered", "true_transitions_covered",
-                  "collapsed_pairs", "n_graph_components"):
-            out[f"{prefix}/lsr_{k}"] = row[k]
-        for k in ("n_edges", "pct_edges"):
-            if f"connect_{k}" in row:
-                out[f"{prefix}/connect_{k}"] = row[f"connect_{k}"]
-                if prefix == "eval":
-                    out[f"connect/{k}"] = row[f"connect_{k}"]
-    return out
-
-
 @step(version="1")
 def log_lsr(run_id: str, mm: MMRefs, grid: GridRefs, plans: ArtifactRef) -> int:
     """Log the MM curves, the headline scores, the w-grid curves and the pictures to a run."""
@@ -502,7 +430,7 @@ def log_lsr(run_id: str, mm: MMRefs, grid: GridRefs, plans: ArtifactRef) -> int:
     for epoch, metrics in enumerate(history, start=first):
         tracking.log_metrics(run_id, {f"mm/{k}": v for k, v in metrics.items() if _finite(v)}, step=epoch)
     res = store.load_json(grid.results)
-    headline = headline_metrics(res)
+    headline = scoring.headline_metrics(res)
     headline.update({"mm/epochs": mm.epochs, "mm/train_seconds": mm.seconds, "lsr/mu0": res["mu0"],
                      "lsr/sigma0": res["sigma0"]})
     tracking.log_metrics(run_id, headline)

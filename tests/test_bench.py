@@ -14,7 +14,8 @@ BENCH = Path(__file__).resolve().parents[1] / "bench"
     [
         (["bench_dataset.py"], "| physics (pymunk settle) |"),
         (["bench_roadmap.py"], "partitions equal"),
-        (["bench_mm.py"], "throughput ratio step / plain"),
+        (["bench_mm.py"], "MM throughput ratio bf16 / fp32"),
+        (["calibrate.py"], "choices:"),
         (["bench_orchestration.py", "smoke_ratio"], "orchestration overhead per step call"),
     ],
 )

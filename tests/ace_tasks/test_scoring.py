@@ -159,3 +159,32 @@ def test_paths_equal_networkx_all_shortest_paths():
                 except nx.NetworkXNoPath:
                     ref = []
                 assert sorted(ours.paths) == ref
+
+
+def test_example_plans_carry_the_path_latents_actions_and_verdict():
+    from ace_tasks.scoring import EvalPairs, example_plans
+
+    rm, ns = hand_roadmap()
+    holdout_z = np.array([[0.1, 0.0], [20.2, 0.0], [30.0, 0.0]])  # near nodes 0, 2 and 3
+    holdout_states = np.array([S0, S2, S4])
+    pairs = EvalPairs(np.array([0, 1]), np.array([1, 2]), np.array([], int), np.array([], int))
+    plans = example_plans(rm, ns, holdout_z, holdout_states, pairs, max_paths=10, n=2)
+    assert [(p["start"], p["goal"]) for p in plans] == [(0, 1), (1, 2)]
+    assert plans[0]["path"] == [[0.0, 0.0], [10.0, 0.0], [20.0, 0.0]]  # nodes 0-1-2, their centroids
+    assert plans[0]["actions"] == [list(U01), list(U12)] and plans[0]["correct"] is True
+    assert plans[1]["correct"] is False  # 2-1-0-3 ends in S4, but 0 -> 3 is no single action
+
+
+def test_headline_metrics_report_the_label_free_row_and_the_diagnostics_beside_it():
+    from ace_tasks.scoring import HEADLINE, headline_metrics
+
+    def row(w, any_):
+        r = {"w": w, "epsilon": 1 + w, "n_nodes": 5, "n_edges": 7, "node_purity": 0.9, "states_covered": 4,
+             "true_transitions_covered": 3, "collapsed_pairs": 0, "n_graph_components": 2}
+        return r | {f"test_{k}": 0.0 for k in HEADLINE} | {"test_pct_any": any_}
+
+    res = {"rows": [row(-0.5, 40.0), row(0.0, 60.0), {"w": -2.0, "skipped": "epsilon <= 0"}],
+           "choices": {"label_free": -0.5, "validation": 0.0, "test_best": None}}
+    m = headline_metrics(res)
+    assert m["eval/w"] == -0.5 and m["eval/pct_any"] == 40.0 and m["eval_val/pct_any"] == 60.0
+    assert m["eval/lsr_n_graph_components"] == 2 and not any(k.startswith("eval_testbest") for k in m)
