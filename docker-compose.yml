@@ -20,7 +20,6 @@ x-project-env: &project-env
   ACE_HOME: /data/ace
   PREFECT_RESULTS_LOCAL_STORAGE_PATH: /data/ace/prefect-results
   ACE_PROJECT_DIR: /app
-  ACE_DISPATCH: deployment        # a sweep sends each cell to the work pool, so every worker takes cells
   PREFECT_SERVER_ANALYTICS_ENABLED: "false"
   MLFLOW_DISABLE_TELEMETRY: "true"
   DO_NOT_TRACK: "1"

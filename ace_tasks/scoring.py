@@ -34,8 +34,6 @@ from ace_tasks.roadmap import (
 )
 from sim.state import N_STATES, transition_table
 
-METRICS = ("pct_any", "pct_all", "pct_trans", "pct_trans_strict")
-
 
 @cache
 def linked_states() -> np.ndarray:

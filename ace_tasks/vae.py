@@ -22,7 +22,6 @@ eval mode (:func:`encode_images`).
 from __future__ import annotations
 
 import math
-from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -227,7 +226,6 @@ def train_vae(
     init: WarmStart | None = None,
     precision: str = "fp32",
     progress: bool = False,
-    on_epoch_end: Callable[[int, dict[str, float]], None] = lambda epoch, metrics: None,
 ) -> TrainResult:
     """Train the MM on pairs with the V2 loss and schedules.
 
@@ -246,7 +244,6 @@ def train_vae(
         precision: ``fp32`` or ``bf16`` (mixed precision on a channels-last model; see
             ace_tasks/compute.py). fp32 gives exactly the floats of a plain fp32 loop.
         progress: show a progress bar with the losses.
-        on_epoch_end: called with (epoch, metrics) after every epoch.
 
     Returns:
         The final model in eval mode (default memory layout), the per-epoch history and why training stopped.
@@ -313,7 +310,6 @@ def train_vae(
             mean_similar_dist=float(d_sim_t.mean()) if len(d_sim_t) else math.nan,
         )
         history.append(metrics)
-        on_epoch_end(epoch, metrics)
         bar.set_postfix(loss=f"{metrics['train_loss']:.1f}", rec=f"{metrics['train_rec']:.1f}",
                         dm=f"{dm:.1f}", gap=f"{gap:.2f}")
         # d_m grows while the classes still overlap (V2: checked every 5 epochs after 0).

@@ -257,8 +257,12 @@ FRAMEWORKS: dict[str, Components] = {
     "e-lsr": Components("none", "ace", False),
     "ace-lsr": Components("ace", "ace", True),
 }
-Framework = Literal["eps-lsr", "ab-lsr", "a-lsr", "c-lsr", "eb-lsr", "e-lsr", "ace-lsr"]
-assert typing.get_args(Framework) == tuple(FRAMEWORKS)
+if typing.TYPE_CHECKING:  # a type checker sees names; pydantic validates against the table above
+    Framework = str
+    Target = str
+else:
+    Framework = Literal[tuple(FRAMEWORKS)]
+    Target = Literal[("dataset", *FRAMEWORKS)]  # what a run runs: only the dataset, or a framework
 
 
 class ComputeConfig(_Model):
@@ -289,7 +293,7 @@ class ExperimentConfig(_Model):
     """Everything one run needs; the flow takes this model as its parameter."""
 
     name: str = Field("default", min_length=1, description="Profile name, shown in run names.")
-    framework: Literal["dataset", "eps-lsr", "ab-lsr", "a-lsr", "c-lsr", "eb-lsr", "e-lsr", "ace-lsr"] = Field(
+    framework: Target = Field(
         "eps-lsr", description="What to run: only the dataset, or a framework of the paper's Table I."
     )
     ratio: float = Field(0.5, gt=0.0, le=1.0, description="Subsample ratio of T_100 to train on (0.5 = T_50).")
@@ -345,6 +349,11 @@ class SweepConfig(_Model):
     overrides: tuple[str, ...] = Field((), description="key=value overrides applied to every cell.")
     max_concurrency: int | None = Field(
         None, ge=1, description="Cells run at once; null = one per CPU core (torch threads split between them)."
+    )
+    dispatch: Literal["local", "deployment"] = Field(
+        "local", description="Where cells run: local = in the sweep's process; deployment = each cell is a flow run "
+        "of the ace-run/cell deployment on the work pool, taken by any worker (ace stack, docker-compose). How a "
+        "sweep runs, not what it computes: not part of its key.",
     )
 
     @field_validator("frameworks", "ratios", "seeds")

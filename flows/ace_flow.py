@@ -180,7 +180,7 @@ def framework(cfg: ExperimentConfig, data: tasks.DatasetRefs, run_id: str) -> di
                 sm = tasks.train_sm(train.action_part(), ace.sm, cfg.seed, cfg.compute)  # same records: the cached SM
                 lpm = tasks.train_lpm(train, latents, ace.lpm, cfg.seed)
         if comp.explore != "none":
-            ex = tasks.explore_data(train, latents, mm, comp.explore, cfg.sim, ace.explore, cfg.seed, sm, lpm)
+            ex = tasks.explore_data(latents, mm, comp.explore, cfg.sim, ace.explore, cfg.seed, sm, lpm)
             scores.update(_prefixed(f"{prefix}explore/", ex.stats))
             if not planning:
                 logger.info("Explore (%s): %.1f%% of %d actions valid", comp.explore, ex.stats["pct_valid"],

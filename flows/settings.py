@@ -63,7 +63,7 @@ def mlflow_artifacts_dir() -> Path:
 
 def configure_environment() -> None:
     """Set Prefect and MLflow defaults before either is imported; never overrides the user.
-    Creates nothing (``flows/session.py`` creates what a command needs, after validating it)."""
+    Creates nothing (``ops/session.py`` creates what a command needs, after validating it)."""
     defaults = {
         "PREFECT_SERVER_ANALYTICS_ENABLED": "false",
         "MLFLOW_DISABLE_TELEMETRY": "true",

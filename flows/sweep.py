@@ -119,7 +119,7 @@ def ace_sweep(sweep: SweepConfig) -> dict[str, Any]:
     logger = get_run_logger()
     cells = expand(sweep)
     parent = open_parent(sweep, cells)
-    dispatch = os.environ.get("ACE_DISPATCH", "local")
+    dispatch = sweep.dispatch
     n_workers = concurrency(sweep, cells)
     if dispatch == "deployment":  # the workers do the work; keep them all busy
         n_workers = len(cells)
@@ -200,6 +200,9 @@ def ace_sweep(sweep: SweepConfig) -> dict[str, Any]:
     return summary
 
 
+CELL_DEPLOYMENT = "ace-run/cell"  # the deployment a worker runs cells from (ops/stack.py deploys it)
+
+
 class CellFailed(RuntimeError):
     """A cell's flow run on a worker did not complete."""
 
@@ -207,8 +210,6 @@ class CellFailed(RuntimeError):
 def run_on_worker(cfg: ExperimentConfig, parent: str, label: str, attempt: str) -> dict:
     """Run one cell as a flow run of the ``ace-run/cell`` deployment and wait for it."""
     from prefect.deployments import run_deployment
-
-    from flows.stack import CELL_DEPLOYMENT
 
     fr = run_deployment(CELL_DEPLOYMENT, parameters={"config": cfg.model_dump(mode="json"), "parent_run_id": parent,
                                                      "cell": label, "attempt": attempt},
@@ -294,9 +295,12 @@ def plan_markdown(plan: Plan) -> str:
 
 
 @flow(name="ace-sweep-config", flow_run_name="{config}", log_prints=True)
-def ace_sweep_from_config(config: str, overrides: list[str] | None = None) -> dict[str, Any]:
+def ace_sweep_from_config(config: str, overrides: list[str] | None = None, dispatch: str | None = None
+                          ) -> dict[str, Any]:
     """A sweep named by its config (``table1``, a path): what ``prefect.yaml``'s deployments run."""
     from configs.loader import load_sweep
 
     sweep, _ = load_sweep(config, overrides or [])
+    if dispatch is not None:
+        sweep = sweep.model_copy(update={"dispatch": dispatch})
     return ace_sweep(sweep)

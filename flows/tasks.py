@@ -399,8 +399,8 @@ def augment_data(
 
 @step(version="1", ignore=["progress"])
 def explore_data(
-    train: TrainingSet, latents: ArtifactRef, mm: MMRefs, mode: str, sim: SimConfig, explore_cfg: ExploreConfig,
-    seed: int, sm: SMRefs | None = None, lpm_refs: LPMRefs | None = None, progress: bool = True,
+    latents: ArtifactRef, mm: MMRefs, mode: str, sim: SimConfig, explore_cfg: ExploreConfig, seed: int,
+    sm: SMRefs | None = None, lpm_refs: LPMRefs | None = None, progress: bool = True,
 ) -> ExploreRefs:
     """Explore n_e steps in the simulator (Algorithm 3 or E_b); the new action pairs join the data."""
     store = ArtifactStore()

@@ -22,6 +22,7 @@ import functools
 import hashlib
 import json
 import os
+import socket
 import threading
 import time
 from collections.abc import Mapping
@@ -31,7 +32,8 @@ from typing import Any
 from flows import settings
 
 KEY_TAG = "ace.key"
-PROCESS_TAG = "ace.process"  # host:pid of the process that last set the run RUNNING (flows/session.py)
+HOST = socket.gethostname()
+PROCESS_TAG = "ace.process"  # host:pid of the process that last set the run RUNNING (ops/session.py)
 _open_runs: set[str] = set()  # runs this process set RUNNING and has not finished
 _guard = threading.Lock()  # guards the three below: a stop must see every run that is RUNNING
 _starting = 0  # get_or_create_run calls in flight (a run may be RUNNING but not yet in _open_runs)
@@ -81,7 +83,7 @@ def close_runs(status: str = "KILLED", wait: float = 3.0) -> list[str]:
     this process has RUNNING with ``status``. Returns the runs it ended.
 
     Without the wait a run set RUNNING by another thread a moment after the stop began would
-    stay RUNNING (the signal handler in flows/session.py ends the process right after).
+    stay RUNNING (the signal handler in ops/session.py ends the process right after).
     """
     global _closed
     with _guard:
@@ -148,8 +150,6 @@ def get_or_create_run(
     from flows.ledger import key_lock
 
     c = client()
-    from flows.session import HOST
-
     process = f"{HOST}:{os.getpid()}"
     with _starting_run(), key_lock(f"mlflow-run-{key}"):
         if (run_id := find_run(exp_id, key)) is not None:

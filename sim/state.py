@@ -107,9 +107,6 @@ class BoxState:
         cols[action.place_col].append(box)
         return BoxState(tuple(tuple(col) for col in cols))  # type: ignore[arg-type]
 
-    def valid_actions(self) -> list[Action]:
-        return [a for a in ACTIONS if self.is_valid(a)]
-
     def __str__(self) -> str:
         return "|".join("".join(str(b) for b in col) or "-" for col in self.columns)
 

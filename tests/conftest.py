@@ -55,13 +55,13 @@ def prefect_api():
         stderr=subprocess.STDOUT,
     )
     try:
-        from flows.stack import _wait_http  # the stack's own health wait (after ACE_HOME is set above)
+        from ops.stack import _wait_http  # the stack's own health wait (after ACE_HOME is set above)
 
         _wait_http(f"{url}/health", "the test Prefect server", proc, home / "server.log", timeout=180)
         with temporary_settings({PREFECT_API_URL: url}):
             yield url
     finally:
-        from flows.session import stop_process
+        from ops.session import stop_process
 
         stop_process(proc)
         log.close()

@@ -66,12 +66,12 @@ def test_databases_exist_and_the_workers_get_the_documented_settings():
     for var in ("ACE_HOME", "MLFLOW_TRACKING_URI", "PREFECT_API_URL", "PREFECT_RESULTS_LOCAL_STORAGE_PATH"):
         assert var in settings_src
     assert services["deploy"]["environment"] == env
-    # the same settings the native stack gives its clients and workers (flows/stack.py)
-    from flows.stack import client_env
+    # the same settings the native stack gives its clients and workers (ops/stack.py)
+    from ops.stack import client_env
 
     native = client_env({"prefect": {"port": 4200}, "mlflow": {"port": 5000}})
     assert set(native) <= set(env)
-    assert env["ACE_DISPATCH"] == native["ACE_DISPATCH"] == "deployment"
+    assert "ACE_DISPATCH" not in env and "ACE_DISPATCH" not in native  # dispatch is a sweep option now
     assert env["PREFECT_API_URL"].split(":")[-1] == native["PREFECT_API_URL"].split(":")[-1]  # port/api
 
 

@@ -1,6 +1,7 @@
 import pytest
 
-from configs.loader import ConfigError, available_profiles, load_config
+from configs.loader import CONFIG_DIR, ConfigError, available_profiles, is_sweep, load_config, load_sweep, read_profile
+from configs.schema import ExperimentConfig
 
 
 def test_profiles_load():
@@ -9,7 +10,31 @@ def test_profiles_load():
     smoke = load_config("smoke")
     assert default.dataset.n_pairs == 2500 and default.dataset.n_holdout == 2500
     assert smoke.sim.image_size == 32 and smoke.dataset.n_pairs < 100
-    assert smoke.sim.jitter == default.sim.jitter  # inherited through 'extends'
+
+
+def test_defaults_are_written_once_in_the_schema():
+    assert read_profile(CONFIG_DIR / "default.yaml") == {"name": "default"}
+    assert load_config("default") == ExperimentConfig()
+
+
+@pytest.mark.parametrize("name", [p for p in available_profiles() if p != "paper_results"])
+def test_every_shipped_profile_and_sweep_validates(name):
+    if is_sweep(name):
+        sweep, cells = load_sweep(name)
+        assert cells and len(cells) == len(sweep.frameworks) * len(sweep.ratios) * len(sweep.seeds)
+    else:
+        assert load_config(name).name == name
+
+
+def test_extends_inherits_what_a_profile_does_not_list(tmp_path):
+    (tmp_path / "base.yaml").write_text("extends: smoke\nname: base\nsim: {jitter: 0.1}\nvae: {max_epochs: 3}\n")
+    (tmp_path / "child.yaml").write_text("extends: base.yaml\nname: child\nvae: {max_epochs: 4}\n")
+    smoke, base, child = load_config("smoke"), load_config(tmp_path / "base.yaml"), load_config(tmp_path / "child.yaml")
+    assert ExperimentConfig().sim.jitter == 0.17 and smoke.sim.jitter == 0.17  # the schema's, through default
+    assert base.sim.jitter == child.sim.jitter == 0.1  # from base, two levels up
+    assert child.vae.max_epochs == 4 and base.vae.max_epochs == 3  # the nearest file wins
+    assert child.vae.base_channels == smoke.vae.base_channels == 8  # merged per key, not per section
+    assert child.sim.image_size == 32 and child.name == "child"
 
 
 def test_overrides():

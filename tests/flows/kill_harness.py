@@ -17,7 +17,8 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parents[2]))
 
 from ace_tasks import compute, vae  # noqa: E402
-from flows import caching, cli, tracking  # noqa: E402
+from flows import caching, tracking
+from ops import cli  # noqa: E402
 
 point, n, argv = sys.argv[1], int(sys.argv[2]), sys.argv[3:]
 seen = 0

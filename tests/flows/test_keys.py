@@ -123,7 +123,7 @@ def test_the_project_steps_reach_the_modules_they_call():
 def _plan(proj, env) -> list[dict]:
     import subprocess
 
-    out = subprocess.run([sys.executable, "-m", "flows.cli", "plan", str(proj / "keys.yaml")], cwd=proj, env=env,
+    out = subprocess.run([sys.executable, "-m", "ops.cli", "plan", str(proj / "keys.yaml")], cwd=proj, env=env,
                          capture_output=True, text=True, timeout=300)
     assert out.returncode == 0, out.stderr[-3000:]
     rows = [line.split("|")[1:-1] for line in out.stdout.splitlines() if line.startswith("| ") and "---" not in line]
@@ -141,13 +141,13 @@ def test_a_code_edit_in_a_copy_of_the_project_recomputes_exactly_the_steps_that_
 
     repo = Path(__file__).resolve().parents[2]
     proj = tmp_path / "proj"
-    for part in ("sim", "ace_tasks", "configs", "flows"):
+    for part in ("sim", "ace_tasks", "configs", "flows", "ops"):
         shutil.copytree(repo / part, proj / part, ignore=shutil.ignore_patterns("__pycache__"))
     env = {k: v for k, v in os.environ.items() if not k.startswith(("PREFECT_", "MLFLOW_"))}
     env.update(ACE_HOME=str(tmp_path / "home"), PREFECT_API_URL=prefect_api, PYTHONPATH=str(proj))
     (proj / "keys.yaml").write_text("sweep:\n  name: keys\n  profile: smoke\n  frameworks: [eps-lsr]\n"
                                     "  ratios: [0.5]\n  seeds: [0]\n")
-    run = subprocess.run([sys.executable, "-m", "flows.cli", "run", str(proj / "keys.yaml")], cwd=proj, env=env,
+    run = subprocess.run([sys.executable, "-m", "ops.cli", "run", str(proj / "keys.yaml")], cwd=proj, env=env,
                          capture_output=True, text=True, timeout=600)
     assert run.returncode == 0, run.stderr[-3000:]
     assert {r["status"] for r in _plan(proj, env)} == {"cached"}

@@ -89,7 +89,7 @@ def live_prefect_runs(home: Path, live_only: bool = True) -> list:
     )
     from prefect.client.schemas.objects import StateType
 
-    from flows import session
+    from ops import session
 
     os.environ["ACE_HOME"], before = str(home), os.environ["ACE_HOME"]
     try:

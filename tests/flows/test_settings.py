@@ -26,7 +26,7 @@ def test_configure_environment_sets_defaults_without_overriding(ace_home, monkey
     assert os.environ["MLFLOW_HTTP_REQUEST_TIMEOUT"] == "77"  # the user's value is kept
     assert os.environ["MLFLOW_HTTP_REQUEST_MAX_RETRIES"] == "3"  # a dead server fails fast
     assert os.environ["PREFECT_HOME"] == str(ace_home / "prefect")
-    assert not ace_home.exists()  # creates nothing: flows/session.py does, after validating
+    assert not ace_home.exists()  # creates nothing: ops/session.py does, after validating
     monkeypatch.setenv("PREFECT_API_URL", "http://127.0.0.1:4200/api")
     monkeypatch.delenv("PREFECT_HOME")
     settings.configure_environment()

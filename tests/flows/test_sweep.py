@@ -166,7 +166,7 @@ def _env(ace_home: Path, api: str) -> dict:
 
 def test_sweep_killed_with_sigkill_resumes_without_duplicates(prefect_api, ace_home, tmp_path):
     path = write_sweep(tmp_path, "killed", ["eps-lsr", "ab-lsr", "c-lsr"])
-    cmd = [sys.executable, "-m", "flows.cli", "run", str(path)]
+    cmd = [sys.executable, "-m", "ops.cli", "run", str(path)]
     proc = subprocess.Popen(cmd, env=_env(ace_home, prefect_api), cwd=REPO, stdout=subprocess.DEVNULL,
                             stderr=subprocess.DEVNULL, start_new_session=True)
     ledger = ace_home / "ledger.jsonl"
@@ -217,7 +217,7 @@ def test_scheduled_sweep_runs_through_a_deployment(prefect_api, ace_home, tmp_pa
     ace_sweep(sweep)  # everything cached before the scheduled run
     env = {**_env(ace_home, prefect_api), "PREFECT_RUNNER_POLL_FREQUENCY": "1"}
     serve_log = open(tmp_path / "serve.log", "w")
-    serve = subprocess.Popen([sys.executable, "-m", "flows.cli", "serve", str(path), "--cron", "0 3 * * *",
+    serve = subprocess.Popen([sys.executable, "-m", "ops.cli", "serve", str(path), "--cron", "0 3 * * *",
                               "--name", "nightly-test"], env=env, cwd=REPO, stdout=serve_log,
                              stderr=subprocess.STDOUT, start_new_session=True)
     try:

@@ -17,10 +17,23 @@ import pytest
 pytestmark = pytest.mark.flow
 
 REPO = Path(__file__).resolve().parents[2]
-needs_postgres = pytest.mark.skipif(
-    not (list(Path("/usr/lib/postgresql").glob("*/bin/initdb")) or shutil.which("initdb")),
-    reason="PostgreSQL server programs are not installed",
-)
+HAVE_POSTGRES = bool(list(Path("/usr/lib/postgresql").glob("*/bin/initdb")) or shutil.which("initdb"))
+
+
+@pytest.fixture(scope="module")
+def postgres_programs():
+    """Skip where PostgreSQL's server programs are missing, except on CI (``CI=true``): there the
+    scale-out path must be tested, so their absence fails."""
+    if HAVE_POSTGRES:
+        return
+    message = ("PostgreSQL server programs (initdb, postgres) are not installed; the native stack needs them "
+               "(README, 'Scale out')")
+    if os.environ.get("CI", "").lower() == "true":
+        pytest.fail(f"CI=true: {message}")
+    pytest.skip(message)
+
+
+needs_postgres = pytest.mark.usefixtures("postgres_programs")
 
 
 def sweep_file(tmp: Path, name: str, seeds) -> Path:
@@ -31,8 +44,8 @@ def sweep_file(tmp: Path, name: str, seeds) -> Path:
 
 
 @pytest.fixture(scope="module")
-def stack(tmp_path_factory):
-    from flows import stack as stack_mod
+def stack(postgres_programs, tmp_path_factory):
+    from ops import stack as stack_mod
 
     home = tmp_path_factory.mktemp("stack-home")
     old = os.environ.get("ACE_HOME")
@@ -51,7 +64,7 @@ def stack(tmp_path_factory):
 
 
 def run_ace(args, env, timeout=600) -> subprocess.CompletedProcess:
-    return subprocess.run([sys.executable, "-m", "flows.cli", *args], env=env, cwd=REPO, capture_output=True,
+    return subprocess.run([sys.executable, "-m", "ops.cli", *args], env=env, cwd=REPO, capture_output=True,
                           text=True, timeout=timeout)
 
 
@@ -83,7 +96,7 @@ def mlflow_client(env):
 def test_sweep_runs_on_two_workers_and_matches_the_embedded_run(stack, tmp_path):
     env = stack["env"]
     path = sweep_file(tmp_path, "stacked", seeds=(0, 1))
-    out = run_ace(["run", str(path)], env)
+    out = run_ace(["run", str(path), "--dispatch", "deployment"], env)
     assert out.returncode == 0, out.stderr[-3000:]
     summary = json.loads(out.stdout)
 
@@ -106,7 +119,7 @@ def test_sweep_runs_on_two_workers_and_matches_the_embedded_run(stack, tmp_path)
     stacked = {r.info.run_name: r.data.metrics["eval/pct_any"] for r in kids}
 
     # The same sweep embedded (no servers): the same numbers.
-    embedded_env = {k: v for k, v in os.environ.items() if not k.startswith(("MLFLOW_", "ACE_DISPATCH"))}
+    embedded_env = {k: v for k, v in os.environ.items() if not k.startswith("MLFLOW_")}
     embedded_env.update(ACE_HOME=str(tmp_path / "embedded"), PREFECT_API_URL=os.environ.get("PREFECT_API_URL", ""))
     if not embedded_env["PREFECT_API_URL"]:  # the stack's Prefect API, with its credentials
         embedded_env["PREFECT_API_URL"] = env["PREFECT_API_URL"]
@@ -124,12 +137,12 @@ def test_sweep_runs_on_two_workers_and_matches_the_embedded_run(stack, tmp_path)
 
 @needs_postgres
 def test_killing_a_worker_mid_sweep_then_rerunning_finishes_without_duplicates(stack, tmp_path):
-    from flows import stack as stack_mod
+    from ops import stack as stack_mod
 
     env = stack["env"]
     path = sweep_file(tmp_path, "killworker", seeds=(5, 6))
-    proc = subprocess.Popen([sys.executable, "-m", "flows.cli", "run", str(path)], env=env, cwd=REPO,
-                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
+    proc = subprocess.Popen([sys.executable, "-m", "ops.cli", "run", str(path), "--dispatch", "deployment"],
+                            env=env, cwd=REPO, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
     deadline = time.time() + 240
     victim = None
     while time.time() < deadline and victim is None:
@@ -143,7 +156,7 @@ def test_killing_a_worker_mid_sweep_then_rerunning_finishes_without_duplicates(s
     os.killpg(proc.pid, signal.SIGKILL)  # and the sweep waiting on it
     proc.wait()
 
-    out = run_ace(["run", str(path)], env)  # the surviving worker finishes the sweep
+    out = run_ace(["run", str(path), "--dispatch", "deployment"], env)  # the surviving worker finishes the sweep
     assert out.returncode == 0, out.stderr[-3000:]
     c = mlflow_client(env)
     exp = c.get_experiment_by_name("ace-lsr-smoke")
@@ -160,7 +173,7 @@ def test_killing_a_worker_mid_sweep_then_rerunning_finishes_without_duplicates(s
 @needs_postgres
 def test_the_stack_is_locked_down(stack):
     """PostgreSQL wants its password, the Prefect API its auth string, browsers only its own origin."""
-    from flows import stack as stack_mod
+    from ops import stack as stack_mod
 
     env, state = stack["env"], stack["state"]
     secrets_path = stack["home"] / "stack" / "secrets.json"

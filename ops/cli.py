@@ -25,14 +25,18 @@ def _is_sweep(args: argparse.Namespace) -> bool:
 def _load_sweep(args: argparse.Namespace):
     from configs.loader import load_sweep
 
-    return load_sweep(args.config, args.set or [])
+    sweep, cells = load_sweep(args.config, args.set or [])
+    if getattr(args, "dispatch", None):
+        sweep = sweep.model_copy(update={"dispatch": args.dispatch})
+    return sweep, cells
 
 
 def cmd_run(args: argparse.Namespace) -> int:
     if _is_sweep(args):
         return _run_sweep(args)
     cfg = _load(args)  # fails here, before anything is created, on a broken config
-    from flows import session, settings
+    from flows import settings
+    from ops import session
 
     with session.work_session():
         from flows.ace_flow import ace_run
@@ -50,7 +54,8 @@ def cmd_run(args: argparse.Namespace) -> int:
 
 def _run_sweep(args: argparse.Namespace) -> int:
     sweep, cells = _load_sweep(args)  # every cell validated before anything is created
-    from flows import session, settings
+    from flows import settings
+    from ops import session
 
     print(f"sweep {sweep.name}: {len(cells)} cells", file=sys.stderr)
     with session.work_session():
@@ -86,7 +91,7 @@ def cmd_plan(args: argparse.Namespace) -> int:
 
 def cmd_serve(args: argparse.Namespace) -> int:
     sweep, cells = _load_sweep(args)
-    from flows import session
+    from ops import session
 
     with session.work_session():
         from flows.sweep import ace_sweep
@@ -102,7 +107,7 @@ def cmd_serve(args: argparse.Namespace) -> int:
 
 
 def cmd_stack(args: argparse.Namespace) -> int:
-    from flows import stack
+    from ops import stack
 
     if args.action == "up":
         state = stack.up(args.workers)
@@ -215,6 +220,9 @@ def build_parser() -> argparse.ArgumentParser:
 
     run = sub.add_parser("run", help="run a config or a sweep (configs/experiments) through Prefect, logging to MLflow")
     with_config(run)
+    dispatch_help = ("sweeps: where cells run (default: the sweep's 'dispatch', local); deployment = on the work "
+                     "pool's workers (ace stack, docker-compose)")
+    run.add_argument("--dispatch", choices=("local", "deployment"), help=dispatch_help)
     run.set_defaults(func=cmd_run)
 
     ds = sub.add_parser("dataset", help="write the dataset (.npz per split, card) without Prefect")
@@ -231,6 +239,7 @@ def build_parser() -> argparse.ArgumentParser:
     serve.add_argument("--cron", required=True, help='e.g. "0 2 * * *" (nightly at 02:00)')
     serve.add_argument("--timezone", default="UTC", help="time zone of the cron schedule (default UTC)")
     serve.add_argument("--name", help="deployment name (default: <sweep>-scheduled)")
+    serve.add_argument("--dispatch", choices=("local", "deployment"), help=dispatch_help)
     serve.set_defaults(func=cmd_serve)
 
     rep = sub.add_parser("report", help="Table I from the finished MLflow runs, beside the paper's numbers")
@@ -254,7 +263,8 @@ def build_parser() -> argparse.ArgumentParser:
 def _prepare() -> None:
     """For a command that reads or writes the local state but runs no flow: a usable home and
     reachable servers (one-line errors), then the environment for Prefect and MLflow."""
-    from flows import session, settings
+    from flows import settings
+    from ops import session
 
     session.check_home()
     session.check_servers()
@@ -276,7 +286,7 @@ def _has_store() -> bool:
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     from configs.loader import ConfigError
-    from flows.session import SessionError
+    from ops.session import SessionError
 
     try:
         return args.func(args)

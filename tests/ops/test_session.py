@@ -11,14 +11,14 @@ from pathlib import Path
 
 import pytest
 
-from flows import session
+from ops import session
 
 REPO = Path(__file__).resolve().parents[2]
 
 
 def ace(args: list[str], env: dict, timeout: float = 60) -> tuple[subprocess.CompletedProcess, float]:
     started = time.time()
-    out = subprocess.run([sys.executable, "-m", "flows.cli", *args], env=env, cwd=REPO, capture_output=True,
+    out = subprocess.run([sys.executable, "-m", "ops.cli", *args], env=env, cwd=REPO, capture_output=True,
                          text=True, timeout=timeout)
     return out, time.time() - started
 
@@ -83,7 +83,7 @@ def _alive(pid: int) -> bool:
 
 @pytest.mark.flow
 def test_the_embedded_server_dies_with_a_killed_parent(ace_home):
-    proc = subprocess.Popen([sys.executable, "-m", "flows.cli", "run", "smoke"], env=clean_env(ace_home), cwd=REPO,
+    proc = subprocess.Popen([sys.executable, "-m", "ops.cli", "run", "smoke"], env=clean_env(ace_home), cwd=REPO,
                             stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
     deadline, server = time.time() + 120, None
     while time.time() < deadline and server is None and proc.poll() is None:

@@ -12,7 +12,8 @@ The same services as ``docker-compose.yml``, started natively on one machine:
 
 Clients switch to the stack through the environment only (``ace stack env`` prints it):
 ``PREFECT_API_URL``, ``MLFLOW_TRACKING_URI``, ``ACE_HOME`` (the shared artifact store and
-task results) and ``ACE_DISPATCH=deployment`` (a sweep sends each cell to the work pool).
+task results). A sweep sends its cells to the work pool with ``ace run <sweep> --dispatch deployment``
+(or ``dispatch: deployment`` in the sweep file).
 State and logs live in ``$ACE_HOME/stack/``.
 """
 
@@ -36,7 +37,6 @@ from flows import settings
 
 REPO = Path(__file__).resolve().parent.parent
 POOL = "ace-local"
-CELL_DEPLOYMENT = "ace-run/cell"
 
 
 class StackError(RuntimeError):
@@ -187,7 +187,6 @@ def client_env(state: dict) -> dict[str, str]:
         "MLFLOW_TRACKING_URI": f"http://127.0.0.1:{state['mlflow']['port']}",
         "ACE_HOME": str(settings.ace_home()),
         "PREFECT_RESULTS_LOCAL_STORAGE_PATH": str(settings.results_dir()),
-        "ACE_DISPATCH": "deployment",
         "PREFECT_API_AUTH_STRING": secrets_()["prefect_auth"],
     }
 
@@ -236,7 +235,7 @@ def up(n_workers: int = 2) -> dict:
         _wait_http(f"http://127.0.0.1:{port}/health", "the MLflow server", proc, log, 180)
 
         cenv = {**_base_env(), **client_env(state), "ACE_PROJECT_DIR": str(REPO)}
-        deploy = subprocess.run([sys.executable, "-m", "flows.stack", "_deploy"], env=cenv, cwd=REPO,
+        deploy = subprocess.run([sys.executable, "-m", "ops.stack", "_deploy"], env=cenv, cwd=REPO,
                                 capture_output=True, text=True, timeout=300)
         if deploy.returncode:
             raise StackError(f"applying the deployments failed:\n{deploy.stderr[-3000:]}")

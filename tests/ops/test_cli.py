@@ -4,13 +4,13 @@ import time
 
 import numpy as np
 
-from flows.cli import main
+from ops.cli import main
 
 
 def test_help_is_fast_and_light():
     code = (
         "import sys, contextlib, io\n"
-        "from flows.cli import main\n"
+        "from ops.cli import main\n"
         "with contextlib.redirect_stdout(io.StringIO()):\n"
         "    try: main(['--help'])\n"
         "    except SystemExit: pass\n"

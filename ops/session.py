@@ -40,9 +40,9 @@ from collections.abc import Iterator
 from pathlib import Path
 
 from flows import settings
+from flows.tracking import HOST
 
 log = logging.getLogger(__name__)
-HOST = socket.gethostname()
 SERVER_STARTUP_TIMEOUT_S = 180  # a fresh Prefect database takes about 30 s to create here
 
 
