@@ -110,8 +110,11 @@ def _explore(mode, mm, sm, lpm, covered, sim, cfg, seed, progress) -> ExploreRes
         nimg, _, _, _, next_info = env.step(u)
         if next_info["valid"]:
             nz = vae.encode_images(mm, nimg[None])[0].astype(np.float64)
-            img1.append(img), img2.append(nimg), acts.append(u)
-            s1.append(info["state_index"]), s2.append(next_info["state_index"])
+            img1.append(img)
+            img2.append(nimg)
+            acts.append(u)
+            s1.append(info["state_index"])
+            s2.append(next_info["state_index"])
             covered.append(np.stack([z, nz]))
             valid[t] = True
             img, info, z, last = nimg, next_info, nz, u

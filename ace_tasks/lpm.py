@@ -102,7 +102,7 @@ def train_lpm(z1: np.ndarray, z2: np.ndarray, action_id: np.ndarray, cfg: LPMCon
                 total += loss.item() * len(idx)
             history.append(total / len(perm))
     model.eval()
-    return LPMResult(model.cpu(), history)
+    return LPMResult(model.cpu(), history)  # type: ignore[arg-type]  # Module.cpu() returns self
 
 
 @torch.no_grad()

@@ -7,6 +7,7 @@ matplotlib is imported lazily and always with the headless Agg backend.
 from __future__ import annotations
 
 import io
+from typing import Any
 
 import numpy as np
 
@@ -36,7 +37,7 @@ def pair_grid_png(pairs: PairDataset, n_per_kind: int = 6, seed: int = 0) -> byt
     rng = np.random.default_rng(seed)
     similar = np.nonzero(~pairs.is_action)[0]
     action = np.nonzero(pairs.is_action)[0]
-    picks = [
+    picks: list[Any] = [
         rng.choice(similar, size=min(n_per_kind, len(similar)), replace=False) if len(similar) else [],
         rng.choice(action, size=min(n_per_kind, len(action)), replace=False) if len(action) else [],
     ]

@@ -18,6 +18,7 @@ from __future__ import annotations
 from collections.abc import Callable
 from dataclasses import dataclass
 from functools import cache
+from typing import Any
 
 import numpy as np
 
@@ -131,7 +132,7 @@ def score_cases(
     path_last: list[int] = []
     action_ids: dict[tuple[int, int], int] = {}
     n_plans, truncated = np.zeros(n, np.int64), 0
-    kept: list[dict] = []
+    kept: list[dict[str, Any]] = []
     for i in range(n):
         start = int(start_nodes[i])
         plans = finder.plan(start, int(goal_nodes[i]), max_paths, dist.get(start))
@@ -154,9 +155,9 @@ def score_cases(
             kept.append({"start_node": start, "goal_node": int(goal_nodes[i]), "paths": plans.paths,
                          "actions": plans.actions, "correct": []})
     s, t = node_state[np.array(edge_a, np.int64)], node_state[np.array(edge_b, np.int64)]
-    u = np.array(edge_u, np.int64)
+    edge_act = np.array(edge_u, np.int64)
     good = linked[s, t].astype(bool)
-    strict = good & (u >= 0) & (table[s, np.maximum(u, 0)] == t)
+    strict = good & (edge_act >= 0) & (table[s, np.maximum(edge_act, 0)] == t)
     case = np.array(path_case, np.int64)
     n_paths = len(case)
     bad_edges = np.bincount(np.array(edge_path, np.int64), weights=~good, minlength=n_paths)
@@ -169,7 +170,7 @@ def score_cases(
     offsets = np.concatenate([[0], np.cumsum(n_plans)])
     for i, k in enumerate(kept):
         k["correct"] = path_ok[offsets[i]:offsets[i + 1]].tolist()
-    trans = len(u)
+    trans = len(edge_act)
     metrics = {
         "pct_any": 100.0 * any_ok / n if n else 0.0,
         "pct_all": 100.0 * all_ok / n if n else 0.0,
@@ -237,7 +238,7 @@ def evaluate_w_grid(
     :func:`example_plans`), so a picture of them needs no second roadmap.
     """
     tree = LinkageTree(points)
-    rows = []
+    rows: list[dict[str, Any]] = []
     roadmaps: dict[float, tuple[Roadmap, np.ndarray]] = {}
     for w in w_values:
         try:

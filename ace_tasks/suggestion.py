@@ -81,7 +81,7 @@ def sample_pairs(action_ids: np.ndarray, max_pairs: int, seed: int) -> tuple[np.
     groups = [g for g in groups if len(g) >= 2]
     n_sim_possible = sum(len(g) * (len(g) - 1) // 2 for g in groups)
     n_sim = min(half, n_sim_possible)
-    sim = set()
+    sim: set[tuple[int, int]] = set()
     if n_sim:
         sizes = np.array([len(g) * (len(g) - 1) / 2 for g in groups])
         while len(sim) < n_sim:
@@ -90,7 +90,7 @@ def sample_pairs(action_ids: np.ndarray, max_pairs: int, seed: int) -> tuple[np.
                 sim.add((min(a, b), max(a, b)))
     n_dis_possible = n * (n - 1) // 2 - n_sim_possible
     n_dis = min(half, n_dis_possible)
-    dis = set()
+    dis: set[tuple[int, int]] = set()
     while len(dis) < n_dis:
         a, b = rng.integers(0, n, size=(2, 4 * (n_dis - len(dis))))
         for x, y in zip(a, b):
@@ -162,7 +162,7 @@ def train_sm(img1: np.ndarray, img2: np.ndarray, is_action: np.ndarray, action_i
     first, second, similar = sample_pairs(ids, cfg.max_pairs, seed)
     dev, layout = device(), memory_format(precision)
     model = init_parameters(Siamese(images.shape[1], cfg.channels, cfg.latent_dim),
-                            torch.Generator().manual_seed(seed)).to(dev, memory_format=layout)
+                            torch.Generator().manual_seed(seed)).to(dev).to(memory_format=layout)  # type: ignore[call-overload]
     opt = torch.optim.Adam(model.parameters(), lr=cfg.lr)
     x = torch.from_numpy(np.ascontiguousarray(images)).permute(0, 3, 1, 2)  # uint8, converted per batch
     gen = torch.Generator().manual_seed(seed)

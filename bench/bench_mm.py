@@ -26,12 +26,12 @@ import time
 import numpy as np
 import torch
 
-from ace_tasks import suggestion, vae
+from ace_tasks import suggestion, vae, vae_training
 from ace_tasks.compute import cpu_has_native_bf16, init_parameters, memory_format
 from configs.loader import load_config
 
 
-def plain_loop(data: vae.PairTensors, image_size: int, cfg, seed: int, epochs: int, validate: bool,
+def plain_loop(data: vae_training.PairTensors, image_size: int, cfg, seed: int, epochs: int, validate: bool,
                precision: str = "fp32") -> float:
     """The same training as train_vae with nothing else: returns seconds.
 
@@ -54,7 +54,7 @@ def plain_loop(data: vae.PairTensors, image_size: int, cfg, seed: int, epochs: i
         perm = torch.randperm(train_n, generator=gen)
         for b in range(train_n // cfg.batch_size):
             x1, x2, a = data.batch(perm[b * cfg.batch_size : (b + 1) * cfg.batch_size], dev, layout)
-            loss, _, _ = vae.pair_loss(model, x1, x2, a, 1.0, cfg.gamma, 1.0, rec_scale, noise, precision)
+            loss, _, _ = vae_training.pair_loss(model, x1, x2, a, 1.0, cfg.gamma, 1.0, rec_scale, noise, precision)
             opt.zero_grad(set_to_none=True)
             loss.backward()
             opt.step()
@@ -63,7 +63,7 @@ def plain_loop(data: vae.PairTensors, image_size: int, cfg, seed: int, epochs: i
             with torch.no_grad():
                 for b in range(0, len(val), cfg.batch_size):
                     x1, x2, a = data.batch(val[b : b + cfg.batch_size], dev, layout)
-                    vae.pair_loss(model, x1, x2, a, 1.0, cfg.gamma, 1.0, rec_scale, noise, precision)
+                    vae_training.pair_loss(model, x1, x2, a, 1.0, cfg.gamma, 1.0, rec_scale, noise, precision)
     return time.perf_counter() - t0
 
 
@@ -90,13 +90,13 @@ def main() -> None:
     img = rng.integers(0, 256, (n, size, size, 3), dtype=np.uint8)
     act = np.arange(n) % 3 != 0
     aid = rng.integers(0, 48, n)
-    data = vae.PairTensors.from_arrays(img, img[::-1].copy(), act)
+    data = vae_training.PairTensors.from_arrays(img, img[::-1].copy(), act)
     train_n = n - int(round(vcfg.val_fraction * n))
     images = 2 * (train_n // vcfg.batch_size) * vcfg.batch_size * epochs
     loops = {
         "project step, fp32 (train_vae: training + validation pass)":
-            lambda r: _timed(vae.train_vae, data, size, vcfg, seed=r, precision="fp32"),
-        "project step, bf16": lambda r: _timed(vae.train_vae, data, size, vcfg, seed=r, precision="bf16"),
+            lambda r: _timed(vae_training.train_vae, data, size, vcfg, seed=r, precision="fp32"),
+        "project step, bf16": lambda r: _timed(vae_training.train_vae, data, size, vcfg, seed=r, precision="bf16"),
         "plain PyTorch loop, fp32, same training + validation pass":
             lambda r: plain_loop(data, size, vcfg, r, epochs, validate=True),
         "plain PyTorch loop, bf16, same training + validation pass":

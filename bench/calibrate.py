@@ -18,7 +18,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from ace_tasks import datasets, scoring, vae
+from ace_tasks import datasets, scoring, vae, vae_training
 from ace_tasks.roadmap import points_of, similar_pair_stats
 from configs.loader import load_config
 
@@ -62,7 +62,7 @@ def main() -> None:
     print(f"{len(subset)} pairs, image {pairs.img1.shape[1]} px, torch threads {torch.get_num_threads()}")
 
     t0 = time.time()
-    result = vae.train_vae(vae.PairTensors.from_arrays(subset.img1, subset.img2, subset.is_action),
+    result = vae_training.train_vae(vae_training.PairTensors.from_arrays(subset.img1, subset.img2, subset.is_action),
                            pairs.img1.shape[1], cfg.vae, args.seed, progress=True)
     train_s = time.time() - t0
     last = result.history[-1]

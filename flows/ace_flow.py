@@ -21,7 +21,7 @@ from ace_tasks import scoring
 from ace_tasks.compute import resolve_precision
 from ace_tasks.datasets import subsample_name
 from configs.schema import FRAMEWORKS, ExperimentConfig
-from flows import tasks, tracking
+from flows import refs, tasks, tracking
 from flows.artifacts import ArtifactStore
 from flows.ledger import cell_scope
 from flows.plan import active_plan
@@ -129,7 +129,7 @@ def pipeline(config: ExperimentConfig, run_id: str) -> dict[str, Any]:
     return summary
 
 
-def framework(cfg: ExperimentConfig, data: tasks.DatasetRefs, run_id: str) -> dict[str, float]:
+def framework(cfg: ExperimentConfig, data: refs.DatasetRefs, run_id: str) -> dict[str, float]:
     """One framework of Table I on one subsample and seed: the Integration Algorithm (paper
     Algorithm 4) with the framework's components; returns the headline and component scores.
 
@@ -145,7 +145,7 @@ def framework(cfg: ExperimentConfig, data: tasks.DatasetRefs, run_id: str) -> di
     extends_lsr = comp != FRAMEWORKS["eps-lsr"]
     planning = active_plan() is not None
     logger = get_run_logger() if FlowRunContext.get() else logging.getLogger(__name__)
-    train = tasks.TrainingSet(pairs=data.pairs, subsamples=data.subsamples, subset=subsample_name(cfg.ratio))
+    train = refs.TrainingSet(pairs=data.pairs, subsamples=data.subsamples, subset=subsample_name(cfg.ratio))
     mm = tasks.train_mm(train, cfg.sim.image_size, cfg.vae, cfg.seed, cfg.compute)
     latents = tasks.encode_latents(train, data.holdout, mm, cfg.compute)
     grid = tasks.evaluate_roadmaps(train, data.holdout, latents, cfg.roadmap, cfg.eval)
@@ -188,7 +188,7 @@ def framework(cfg: ExperimentConfig, data: tasks.DatasetRefs, run_id: str) -> di
             train = train.plus(ex.pairs, has_actions=True)
             latents = tasks.encode_latents(train, data.holdout, mm, cfg.compute)
         if comp.connect:
-            connect = tasks.ConnectModels(mm=mm, sm=sm, lpm=lpm, compute=cfg.compute)
+            connect = refs.ConnectModels(mm=mm, sm=sm, lpm=lpm, compute=cfg.compute)
     if extends_lsr:
         grid = tasks.evaluate_roadmaps(train, data.holdout, latents, cfg.roadmap, cfg.eval, connect)
     plans = tasks.draw_plans(data.holdout, mm, grid, cfg.compute)

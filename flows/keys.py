@@ -153,7 +153,7 @@ def _module_imports(module: str, project: tuple[str, ...]) -> frozenset[str]:
     for node in ast.walk(parsed[1]):
         if isinstance(node, (ast.Import, ast.ImportFrom)):
             found.update(m for m in _imported(module, node).values() if _is_project(m, project))
-    with_packages = set()
+    with_packages: set[str] = set()
     for m in found | {module}:
         parts = m.split(".")
         with_packages.update(".".join(parts[:i]) for i in range(1, len(parts) + 1))

@@ -79,7 +79,8 @@ def direct() -> Iterator[dict[str, Any]]:
     of ``bench/bench_orchestration.py``; it also runs a pipeline in a notebook or debugger.
     Yields the memo (step key -> result).
     """
-    _direct_local.memo = memo = {}
+    memo: dict[str, Any] = {}
+    _direct_local.memo = memo
     try:
         yield memo
     finally:

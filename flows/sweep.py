@@ -20,6 +20,7 @@
 # model from ace_sweep's signature, which needs real (not string) annotations.
 import concurrent.futures
 import contextvars
+import inspect
 import logging
 import os
 import threading
@@ -177,7 +178,7 @@ def ace_sweep(sweep: SweepConfig) -> dict[str, Any]:
                     logger.error("cell %s failed:\n%s", label, "".join(traceback.format_exception(err))[-2000:])
                 finished = progress.done + progress.cached + progress.failed
             logger.info(progress.line())
-            update_progress_artifact(progress_id, 100.0 * finished / len(cells))
+            update_progress_artifact(progress_id, 100.0 * finished / len(cells))  # type: ignore[arg-type]  # sync
     counts = step_counts(labels - set(skip), attempt).values()
     naive, executed = sum(c["calls"] for c in counts), sum(c["executed"] for c in counts)
     naive += sum(p.cell in skip for p in plan.steps)  # a skipped cell's calls, all served by the cache
@@ -214,8 +215,11 @@ def run_on_worker(cfg: ExperimentConfig, parent: str, label: str, attempt: str) 
     fr = run_deployment(CELL_DEPLOYMENT, parameters={"config": cfg.model_dump(mode="json"), "parent_run_id": parent,
                                                      "cell": label, "attempt": attempt},
                         flow_run_name=label.replace("/", "-"), timeout=None, as_subflow=True)
-    if not fr.state.is_completed():
-        raise CellFailed(f"flow run {fr.name} ended {fr.state.type.value}: {fr.state.message}")
+    assert not inspect.isawaitable(fr)  # called from sync code: Prefect runs it to completion here
+    state = fr.state
+    if state is None or not state.is_completed():
+        ended = f"{state.type.value}: {state.message}" if state is not None else "without a state"
+        raise CellFailed(f"flow run {fr.name} ended {ended}")
     return {"flow_run_id": str(fr.id)}
 
 

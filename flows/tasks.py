@@ -10,11 +10,11 @@ from __future__ import annotations
 import math
 import time
 from pathlib import Path
+from typing import Literal
 
 import numpy as np
-from pydantic import BaseModel, ConfigDict
 
-from ace_tasks import augment, datasets, explore, lpm, plots, scoring, suggestion, vae
+from ace_tasks import augment, datasets, explore, lpm, plots, scoring, suggestion, vae, vae_training
 from ace_tasks.compute import torch_threads
 from ace_tasks.connect import shortcut_finder
 from ace_tasks.roadmap import interleave, points_of, similar_pair_stats
@@ -35,27 +35,18 @@ from flows import tracking
 from flows.artifacts import ArtifactRef, ArtifactStore
 from flows.caching import step
 from flows.keys import scratch_path
-
-
-class DatasetRefs(BaseModel):
-    """The generated data: T_100, the holdout and the nested subsample indices."""
-
-    model_config = ConfigDict(frozen=True)
-
-    pairs: ArtifactRef
-    holdout: ArtifactRef
-    subsamples: ArtifactRef
-    redone_drops: int
-
-
-class CardRefs(BaseModel):
-    """The dataset card as JSON and Markdown, and a picture of sample pairs."""
-
-    model_config = ConfigDict(frozen=True)
-
-    card: ArtifactRef
-    markdown: ArtifactRef
-    samples: ArtifactRef
+from flows.refs import (
+    AugmentRefs,
+    CardRefs,
+    ConnectModels,
+    DatasetRefs,
+    ExploreRefs,
+    GridRefs,
+    LPMRefs,
+    MMRefs,
+    SMRefs,
+    TrainingSet,
+)
 
 
 @step(version="1", ignore=["progress"])
@@ -106,87 +97,6 @@ def log_dataset_card(run_id: str, card: CardRefs) -> int:
 # --- eps-LSR: train the MM, encode, build and score the roadmaps, draw plans ----------
 
 
-class ExtraPairs(BaseModel):
-    """Pairs added to a subsample (by Augment or Explore), and whether they hold action pairs."""
-
-    model_config = ConfigDict(frozen=True)
-
-    pairs: ArtifactRef
-    has_actions: bool
-
-
-class TrainingSet(BaseModel):
-    """A subsample of T_100 plus any added pairs, by reference (T_o, or the augmented T_o-bar)."""
-
-    model_config = ConfigDict(frozen=True)
-
-    pairs: ArtifactRef
-    subsamples: ArtifactRef
-    subset: str  # "T50"
-    extra: tuple[ExtraPairs, ...] = ()
-
-    def load(self, store: ArtifactStore) -> datasets.PairDataset:
-        idx = datasets.load_npz(store.open(self.subsamples))[self.subset]
-        base = datasets.load_pairs(store.open(self.pairs)).subset(idx)
-        if not self.extra:
-            return base
-        return datasets.concat([base, *(datasets.load_pairs(store.open(e.pairs)) for e in self.extra)])
-
-    def plus(self, pairs: ArtifactRef, has_actions: bool) -> TrainingSet:
-        return self.model_copy(update={"extra": (*self.extra, ExtraPairs(pairs=pairs, has_actions=has_actions))})
-
-    def action_part(self) -> TrainingSet:
-        """The same set without added similar-only pairs: all the SM learns from (its records are
-        the action pairs), so an SM "updated" on augmented data is the cached one, exactly."""
-        return self.model_copy(update={"extra": tuple(e for e in self.extra if e.has_actions)})
-
-
-class MMRefs(BaseModel):
-    """A trained Mapping Module: weights, per-epoch history, how training ended.
-
-    ``epochs`` counts the epochs this training ran; ``end_epoch`` and ``dm`` are where its
-    schedules stopped, for :func:`update_mm` to continue from."""
-
-    model_config = ConfigDict(frozen=True)
-
-    weights: ArtifactRef
-    history: ArtifactRef
-    epochs: int
-    stop_reason: str
-    seconds: float
-    end_epoch: int
-    dm: float
-
-
-class GridRefs(BaseModel):
-    """Scores of the roadmap at every w, the three choices of w, and their picture."""
-
-    model_config = ConfigDict(frozen=True)
-
-    results: ArtifactRef
-    plot: ArtifactRef
-
-
-class LPMRefs(BaseModel):
-    """A trained Latent Prediction Model and its per-epoch training L1 error."""
-
-    model_config = ConfigDict(frozen=True)
-
-    weights: ArtifactRef
-    final_l1: float
-    seconds: float
-
-
-class SMRefs(BaseModel):
-    """A trained Suggestion Module (network, clustered records, cluster action sets)."""
-
-    model_config = ConfigDict(frozen=True)
-
-    weights: ArtifactRef
-    stats: dict[str, float]
-    seconds: float
-
-
 @step(version="1", ignore=["progress"])
 def train_mm(train: TrainingSet, image_size: int, vae_cfg: VAEConfig, seed: int, compute: ComputeConfig,
              progress: bool = True) -> MMRefs:
@@ -197,9 +107,8 @@ def train_mm(train: TrainingSet, image_size: int, vae_cfg: VAEConfig, seed: int,
                               compute=compute)
     started = time.time()
     with torch_threads(compute.threads):
-        result = vae.train_vae(vae.PairTensors.from_arrays(pairs.img1, pairs.img2, pairs.is_action), image_size,
-                               vae_cfg, seed, checkpoint=checkpoint, precision=_precision(compute),
-                               progress=progress)
+        result = vae_training.train_vae(_pair_tensors(pairs), image_size, vae_cfg, seed, checkpoint=checkpoint,
+                                        precision=_precision(compute), progress=progress)
     return _save_mm(store, result, image_size, vae_cfg, checkpoint, started)
 
 
@@ -210,17 +119,20 @@ def update_mm(train: TrainingSet, image_size: int, vae_cfg: VAEConfig, mm: MMRef
     epochs (Algorithm 4, ``ace.update.mm: continue``); resumes after an interruption."""
     store = ArtifactStore()
     pairs = train.load(store)
-    init = vae.WarmStart(vae.load_vae(store.open(mm.weights)).state_dict(), epoch=mm.end_epoch, dm=mm.dm)
+    init = vae_training.WarmStart(vae.load_vae(store.open(mm.weights)).state_dict(), epoch=mm.end_epoch, dm=mm.dm)
     end = mm.end_epoch + update.mm_epochs
     cfg = vae_cfg.model_copy(update={"min_epochs": end, "max_epochs": end})  # exactly mm_epochs more
     checkpoint = scratch_path("update_mm", train=train, image_size=image_size, vae=vae_cfg, mm=mm,
                               update=update, seed=seed, compute=compute)
     started = time.time()
     with torch_threads(compute.threads):
-        result = vae.train_vae(vae.PairTensors.from_arrays(pairs.img1, pairs.img2, pairs.is_action), image_size,
-                               cfg, seed, checkpoint=checkpoint, init=init, precision=_precision(compute),
-                               progress=progress)
+        result = vae_training.train_vae(_pair_tensors(pairs), image_size, cfg, seed, checkpoint=checkpoint,
+                                        init=init, precision=_precision(compute), progress=progress)
     return _save_mm(store, result, image_size, vae_cfg, checkpoint, started)
+
+
+def _pair_tensors(pairs: datasets.PairDataset) -> vae_training.PairTensors:
+    return vae_training.PairTensors.from_arrays(pairs.img1, pairs.img2, pairs.is_action)
 
 
 def _precision(compute: ComputeConfig) -> str:
@@ -230,7 +142,7 @@ def _precision(compute: ComputeConfig) -> str:
     return compute.precision
 
 
-def _save_mm(store: ArtifactStore, result: vae.TrainResult, image_size: int, vae_cfg: VAEConfig,
+def _save_mm(store: ArtifactStore, result: vae_training.TrainResult, image_size: int, vae_cfg: VAEConfig,
              checkpoint: Path, started: float) -> MMRefs:
     weights = store.write("mm.pt", lambda p: vae.save_vae(result.model, p, image_size, vae_cfg))
     history = store.save_json("mm_history.json", result.history)
@@ -250,18 +162,6 @@ def encode_latents(train: TrainingSet, holdout: ArtifactRef, mm: MMRefs, compute
         z = {"z1": vae.encode_images(model, pairs.img1), "z2": vae.encode_images(model, pairs.img2),
              "holdout": vae.encode_images(model, hold.images)}
     return store.save_npz("latents.npz", z)
-
-
-class ConnectModels(BaseModel):
-    """What Connect (Algorithm 2) needs: the MM to decode nodes, the SM and the LPM, and how
-    they compute."""
-
-    model_config = ConfigDict(frozen=True)
-
-    mm: MMRefs
-    sm: SMRefs
-    lpm: LPMRefs
-    compute: ComputeConfig
 
 
 def _connect_fn(store: ArtifactStore, connect: ConnectModels | None):
@@ -316,24 +216,6 @@ def draw_plans(holdout: ArtifactRef, mm: MMRefs, grid: GridRefs, compute: Comput
 
 
 # --- ACE: the models (SM, LPM), Augment, Explore (Connect runs inside evaluate_roadmaps) ---
-
-
-class AugmentRefs(BaseModel):
-    """New similar pairs (Algorithm 1 or A_b) and their scores."""
-
-    model_config = ConfigDict(frozen=True)
-
-    pairs: ArtifactRef
-    stats: dict[str, float]
-
-
-class ExploreRefs(BaseModel):
-    """New action pairs from exploration (Algorithm 3 or E_b) and what happened."""
-
-    model_config = ConfigDict(frozen=True)
-
-    pairs: ArtifactRef
-    stats: dict[str, float]
 
 
 @step(version="1")
@@ -399,8 +281,8 @@ def augment_data(
 
 @step(version="1", ignore=["progress"])
 def explore_data(
-    latents: ArtifactRef, mm: MMRefs, mode: str, sim: SimConfig, explore_cfg: ExploreConfig, seed: int,
-    sm: SMRefs | None = None, lpm_refs: LPMRefs | None = None, progress: bool = True,
+    latents: ArtifactRef, mm: MMRefs, mode: Literal["ace", "baseline"], sim: SimConfig, explore_cfg: ExploreConfig,
+    seed: int, sm: SMRefs | None = None, lpm_refs: LPMRefs | None = None, progress: bool = True,
 ) -> ExploreRefs:
     """Explore n_e steps in the simulator (Algorithm 3 or E_b); the new action pairs join the data."""
     store = ArtifactStore()

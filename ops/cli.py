@@ -118,11 +118,11 @@ def cmd_stack(args: argparse.Namespace) -> int:
         stack.down()
         print("stack stopped", file=sys.stderr)
     elif args.action == "env":
-        state = stack.read_state()
-        if state is None:
+        running = stack.read_state()
+        if running is None:
             print("no stack is running (ace stack up)", file=sys.stderr)
             return 1
-        print("\n".join(f"export {k}={v}" for k, v in stack.client_env(state).items()))
+        print("\n".join(f"export {k}={v}" for k, v in stack.client_env(running).items()))
     else:
         print(json.dumps(stack.status(), indent=1))
     return 0

@@ -194,6 +194,7 @@ def embedded_prefect() -> Iterator[str | None]:
                            f"see {log_path}")
     if "prefect" in sys.modules:
         raise RuntimeError("Prefect was imported before its embedded server was started: it would not use it")
+    assert url is not None  # the loop above ran at least once
     os.environ["PREFECT_API_URL"] = url
     _state.server = proc
     try:

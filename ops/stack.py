@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import glob
 import hashlib
+import inspect
 import json
 import os
 import shutil
@@ -84,8 +85,8 @@ def _wait_http(url: str, what: str, proc: subprocess.Popen | None, log: Path, ti
 
 def _pg_bin() -> Path:
     found = sorted(glob.glob("/usr/lib/postgresql/*/bin/initdb"))
-    if not found and shutil.which("initdb"):
-        return Path(shutil.which("initdb")).parent
+    if not found and (initdb := shutil.which("initdb")):
+        return Path(initdb).parent
     if not found:
         raise StackError("PostgreSQL server programs not found (Debian: apt-get install postgresql)")
     return Path(found[-1]).parent
@@ -200,8 +201,8 @@ def _base_env() -> dict[str, str]:
 
 def up(n_workers: int = 2) -> dict:
     """Start every service (or report the running stack); returns the state."""
-    if (state := read_state()) is not None and all(_alive(p) for p in _pids(state)):
-        return state
+    if (running := read_state()) is not None and all(_alive(p) for p in _pids(running)):
+        return running
     stack_dir().mkdir(parents=True, exist_ok=True)
     started = time.time()
     state: dict = {"workers": []}
@@ -272,8 +273,9 @@ def _deploy() -> None:
             pass
     for fl, name, entry in ((ace_run, "cell", "flows/ace_flow.py:ace_run"),
                             (ace_sweep_from_config, "sweep", "flows/sweep.py:ace_sweep_from_config")):
-        fl.from_source(source=str(REPO), entrypoint=entry).deploy(name=name, work_pool_name=POOL, build=False,
-                                                                 push=False, print_next_steps=False)
+        source = fl.from_source(source=str(REPO), entrypoint=entry)
+        assert not inspect.isawaitable(source)  # sync code: Prefect returns the flow itself
+        source.deploy(name=name, work_pool_name=POOL, build=False, push=False, print_next_steps=False)
 
 
 def _write_state(state: dict) -> None:

@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 import torch
 
-from ace_tasks import vae
+from ace_tasks import vae, vae_training
 from configs.schema import VAEConfig
 
 TINY = VAEConfig(base_channels=8, fc_dim=32, batch_size=8, max_epochs=12, min_epochs=12,
@@ -48,14 +48,15 @@ def test_shapes():
 def test_schedules():
     cfg = VAEConfig(beta_max=2.0, beta_max_epoch=400, beta_steps=100, lr_schedule=((0, 1e-3), (20, 1e-4), (300, 1e-5)),
                     max_epochs=1000, min_epochs=501)
-    assert vae.beta_at(0, cfg) == 0.0 and vae.beta_at(3, cfg) == 0.0
-    assert vae.beta_at(4, cfg) == pytest.approx(0.02) and vae.beta_at(400, cfg) == 2.0 and vae.beta_at(900, cfg) == 2.0
-    assert vae.lr_at(19, cfg) == 1e-3 and vae.lr_at(20, cfg) == 1e-4 and vae.lr_at(500, cfg) == 1e-5
+    beta_at, lr_at = vae_training.beta_at, vae_training.lr_at
+    assert beta_at(0, cfg) == 0.0 and beta_at(3, cfg) == 0.0
+    assert beta_at(4, cfg) == pytest.approx(0.02) and beta_at(400, cfg) == 2.0 and beta_at(900, cfg) == 2.0
+    assert lr_at(19, cfg) == 1e-3 and lr_at(20, cfg) == 1e-4 and lr_at(500, cfg) == 1e-5
 
 
 def test_loss_falls_and_action_pairs_end_farther_apart_than_similar_pairs():
     img1, img2, is_action = tiny_pairs()
-    res = vae.train_vae(vae.PairTensors.from_arrays(img1, img2, is_action), 16, TINY, seed=0)
+    res = vae_training.train_vae(vae_training.PairTensors.from_arrays(img1, img2, is_action), 16, TINY, seed=0)
     h = res.history
     assert h[-1]["train_rec"] < 0.5 * h[0]["train_rec"]
     model = res.model
@@ -68,17 +69,17 @@ def test_loss_falls_and_action_pairs_end_farther_apart_than_similar_pairs():
 
 def test_same_seed_same_numbers_and_resume_from_checkpoint(tmp_path):
     img1, img2, is_action = tiny_pairs(n=16)
-    data = vae.PairTensors.from_arrays(img1, img2, is_action)
+    data = vae_training.PairTensors.from_arrays(img1, img2, is_action)
     cfg = TINY.model_copy(update={"max_epochs": 4, "min_epochs": 4})
-    a = vae.train_vae(data, 16, cfg, seed=3)
-    b = vae.train_vae(data, 16, cfg, seed=3)
+    a = vae_training.train_vae(data, 16, cfg, seed=3)
+    b = vae_training.train_vae(data, 16, cfg, seed=3)
     assert a.history == b.history
-    c = vae.train_vae(data, 16, cfg, seed=4)
+    c = vae_training.train_vae(data, 16, cfg, seed=4)
     assert c.history != a.history
     # interrupted after 2 epochs, then resumed from the checkpoint: the same result
     ck = tmp_path / "ck.pt"
-    vae.train_vae(data, 16, cfg.model_copy(update={"max_epochs": 2, "min_epochs": 2}), seed=3, checkpoint=ck)
-    resumed = vae.train_vae(data, 16, cfg, seed=3, checkpoint=ck)
+    vae_training.train_vae(data, 16, cfg.model_copy(update={"max_epochs": 2, "min_epochs": 2}), seed=3, checkpoint=ck)
+    resumed = vae_training.train_vae(data, 16, cfg, seed=3, checkpoint=ck)
     assert len(resumed.history) == 4
     assert [round(h["train_loss"], 4) for h in resumed.history] == [round(h["train_loss"], 4) for h in a.history]
     sa, sr = a.model.state_dict(), resumed.model.state_dict()
@@ -87,47 +88,47 @@ def test_same_seed_same_numbers_and_resume_from_checkpoint(tmp_path):
 
 def test_warm_start_continues_weights_schedules_and_dm(tmp_path):
     img1, img2, is_action = tiny_pairs(n=16)
-    data = vae.PairTensors.from_arrays(img1, img2, is_action)
+    data = vae_training.PairTensors.from_arrays(img1, img2, is_action)
     cfg = TINY.model_copy(update={"max_epochs": 3, "min_epochs": 3, "lr_schedule": ((0, 3e-3), (3, 0.0))})
-    base = vae.train_vae(data, 16, cfg, seed=1)
+    base = vae_training.train_vae(data, 16, cfg, seed=1)
     assert base.end_epoch == 3 and base.dm == pytest.approx(2.0)  # grown after epochs 1 and 2
-    init = vae.WarmStart(base.model.state_dict(), epoch=base.end_epoch, dm=base.dm)
+    init = vae_training.WarmStart(base.model.state_dict(), epoch=base.end_epoch, dm=base.dm)
     more = cfg.model_copy(update={"max_epochs": 5, "min_epochs": 5})
-    cont = vae.train_vae(data, 16, more, seed=1, init=init)
+    cont = vae_training.train_vae(data, 16, more, seed=1, init=init)
     # two more epochs, at the schedules' epochs 3 and 4 (learning rate 0 there: weights stay)
     assert len(cont.history) == 2 and cont.end_epoch == 5
     assert [h["lr"] for h in cont.history] == [0.0, 0.0] and [h["dm"] for h in cont.history] == [2.0, 3.0]
-    assert cont.history[0]["beta"] == vae.beta_at(3, cfg) and cont.dm == pytest.approx(4.0)
+    assert cont.history[0]["beta"] == vae_training.beta_at(3, cfg) and cont.dm == pytest.approx(4.0)
     before, after = dict(base.model.named_parameters()), dict(cont.model.named_parameters())
     assert all(torch.equal(before[k], after[k]) for k in before)
     # with a learning rate the update moves the weights, deterministically, and resumes too
     moving = more.model_copy(update={"lr_schedule": ((0, 3e-3),)})
-    a = vae.train_vae(data, 16, moving, seed=1, init=init)
-    b = vae.train_vae(data, 16, moving, seed=1, init=init)
+    a = vae_training.train_vae(data, 16, moving, seed=1, init=init)
+    b = vae_training.train_vae(data, 16, moving, seed=1, init=init)
     assert a.history == b.history
     assert not torch.equal(dict(a.model.named_parameters())["mu.weight"], before["mu.weight"])
     ck = tmp_path / "ck.pt"
-    vae.train_vae(data, 16, moving.model_copy(update={"max_epochs": 4, "min_epochs": 4}), seed=1, init=init,
+    vae_training.train_vae(data, 16, moving.model_copy(update={"max_epochs": 4, "min_epochs": 4}), seed=1, init=init,
                   checkpoint=ck)
-    resumed = vae.train_vae(data, 16, moving, seed=1, init=init, checkpoint=ck)
+    resumed = vae_training.train_vae(data, 16, moving, seed=1, init=init, checkpoint=ck)
     assert [round(h["train_loss"], 4) for h in resumed.history] == [round(h["train_loss"], 4) for h in a.history]
     with pytest.raises(ValueError, match="warm start at epoch 5"):
-        vae.train_vae(data, 16, more, seed=1, init=vae.WarmStart(init.weights, epoch=5, dm=0.0))
+        vae_training.train_vae(data, 16, more, seed=1, init=vae_training.WarmStart(init.weights, epoch=5, dm=0.0))
 
 
 def test_stops_once_separated_after_min_epochs():
     img1, img2, is_action = tiny_pairs()
     cfg = TINY.model_copy(update={"max_epochs": 40, "min_epochs": 3})
-    res = vae.train_vae(vae.PairTensors.from_arrays(img1, img2, is_action), 16, cfg, seed=0)
+    res = vae_training.train_vae(vae_training.PairTensors.from_arrays(img1, img2, is_action), 16, cfg, seed=0)
     assert res.stop_reason == "separated" and res.history[-1]["gap"] > 0
     assert 3 <= len(res.history) < 40
 
 
 def test_split_and_gap():
-    tr, va = vae.split_train_val(100, 0.15, 1122)
+    tr, va = vae_training.split_train_val(100, 0.15, 1122)
     assert len(va) == 15 and len(tr) == 85 and not set(tr) & set(va)
-    assert vae._gap(torch.tensor([3.0, 4.0]), torch.tensor([1.0, 2.0]), 0) == 1.0
-    assert math.isnan(vae._gap(torch.tensor([]), torch.tensor([1.0]), 0))
+    assert vae_training._gap(torch.tensor([3.0, 4.0]), torch.tensor([1.0, 2.0]), 0) == 1.0
+    assert math.isnan(vae_training._gap(torch.tensor([]), torch.tensor([1.0]), 0))
 
 
 def test_an_epoch_is_a_fixed_number_of_steps_when_a_reference_size_is_set():
@@ -163,11 +164,11 @@ def test_precision_selection_is_bf16_only_where_the_hardware_has_it(monkeypatch)
 
 def test_bf16_training_is_deterministic_close_to_fp32_and_keeps_fp32_where_it_matters():
     img1, img2, is_action = tiny_pairs(n=24)
-    data = vae.PairTensors.from_arrays(img1, img2, is_action)
+    data = vae_training.PairTensors.from_arrays(img1, img2, is_action)
     cfg = TINY.model_copy(update={"max_epochs": 4, "min_epochs": 4})
-    a = vae.train_vae(data, 16, cfg, seed=2, precision="bf16")
-    b = vae.train_vae(data, 16, cfg, seed=2, precision="bf16")
-    f = vae.train_vae(data, 16, cfg, seed=2, precision="fp32")
+    a = vae_training.train_vae(data, 16, cfg, seed=2, precision="bf16")
+    b = vae_training.train_vae(data, 16, cfg, seed=2, precision="bf16")
+    f = vae_training.train_vae(data, 16, cfg, seed=2, precision="fp32")
     sa, sb, sf = (r.model.state_dict() for r in (a, b, f))
     assert all(torch.equal(sa[k], sb[k]) for k in sa)  # the same seed, the same floats
     assert any(not torch.equal(sa[k], sf[k]) for k in sa)  # bf16 really ran
@@ -182,7 +183,8 @@ def test_bf16_training_is_deterministic_close_to_fp32_and_keeps_fp32_where_it_ma
     with torch.autocast("cpu", dtype=torch.bfloat16):
         recon, mu, logvar, zz = model(x1, torch.Generator().manual_seed(0))
     assert recon.dtype == torch.bfloat16 and mu.dtype == logvar.dtype == zz.dtype == torch.float32
-    loss, _, d = vae.pair_loss(model, x1, x2, act, 1.0, 1.0, 1.0, 1.0, torch.Generator().manual_seed(0), "bf16")
+    loss, _, d = vae_training.pair_loss(model, x1, x2, act, 1.0, 1.0, 1.0, 1.0, torch.Generator().manual_seed(0),
+                                        "bf16")
     assert loss.dtype == torch.float32 and d.dtype == torch.float32
 
 
@@ -208,7 +210,8 @@ def test_fp32_gives_todays_numbers_bit_for_bit_on_the_smoke_profile():
     before = torch.get_num_threads()
     torch.set_num_threads(1)
     try:
-        r = vae.train_vae(vae.PairTensors.from_arrays(img1, img2, act), size, vcfg, seed=0, precision="fp32")
+        data = vae_training.PairTensors.from_arrays(img1, img2, act)
+        r = vae_training.train_vae(data, size, vcfg, seed=0, precision="fp32")
     finally:
         torch.set_num_threads(before)
     assert r.history[-1]["train_loss"] == FP32_REFERENCE[isa]

@@ -232,3 +232,23 @@ def test_a_continued_mm_update_goes_on_from_the_first_mm(prefect_api, ace_home):
     assert executed("train_mm") == 2 and executed("update_mm") == 1
     retrained_steps = [m.step for m in c.get_metric_history(retrained["mlflow_run_id"], "mm/train_loss")]
     assert retrained_steps[0] == 0  # a fresh training, logged from epoch 0
+
+
+def test_the_orchestrated_pipeline_and_direct_calls_run_the_same_steps_to_the_same_numbers(
+        prefect_api, ace_home, tmp_path, monkeypatch):
+    """Prefect, the result store and MLflow change how the steps run, never which or what they give."""
+    from collections import Counter
+
+    from flows.ace_flow import ace_run, pipeline
+    from flows.plan import direct
+
+    cfg = load_config("smoke", ["framework=ace-lsr"])
+    orchestrated = ace_run(cfg)
+    ran = Counter(e["step"] for e in read_ledger() if not e["step"].startswith("log_"))
+
+    monkeypatch.setenv("ACE_HOME", str(tmp_path / "direct"))
+    with direct() as memo:
+        plain = pipeline(cfg, run_id="(none)")
+    assert Counter(key.split("-")[0] for key in memo) == ran
+    assert {k: v for k, v in plain["eval"].items()} == orchestrated["eval"]
+    assert any(v > 0 for k, v in plain["eval"].items() if k.startswith("eval/lsr_n_nodes"))

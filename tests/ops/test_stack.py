@@ -142,7 +142,8 @@ def test_killing_a_worker_mid_sweep_then_rerunning_finishes_without_duplicates(s
     env = stack["env"]
     path = sweep_file(tmp_path, "killworker", seeds=(5, 6))
     proc = subprocess.Popen([sys.executable, "-m", "ops.cli", "run", str(path), "--dispatch", "deployment"],
-                            env=env, cwd=REPO, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
+                            env=env, cwd=REPO, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+                            start_new_session=True)
     deadline = time.time() + 240
     victim = None
     while time.time() < deadline and victim is None:
