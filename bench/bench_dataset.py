@@ -20,7 +20,6 @@ import numpy as np
 from ace_tasks import datasets
 from configs.loader import load_config
 from sim.render import render_scene
-from sim.scene import physics_params, render_params
 from sim.state import N_STATES, STATES
 from sim.world import SettlingError, settle_state
 
@@ -28,7 +27,6 @@ from sim.world import SettlingError, settle_state
 def time_parts(cfg, n: int, repeats: int) -> tuple[float, float]:
     """Median seconds per observation for physics and for rendering."""
     phys, rend = [], []
-    pp, rp = physics_params(cfg.sim), render_params(cfg.sim)
     for r in range(repeats):
         rng = np.random.default_rng(r)
         states = [STATES[i] for i in rng.integers(0, N_STATES, n)]
@@ -36,12 +34,12 @@ def time_parts(cfg, n: int, repeats: int) -> tuple[float, float]:
         scenes = []
         for s in states:
             try:
-                scenes.append(settle_state(s, rng, pp))
+                scenes.append(settle_state(s, rng, cfg.sim))
             except SettlingError:
                 pass
         t1 = time.perf_counter()
         for sc in scenes:
-            render_scene(sc, rng, rp)
+            render_scene(sc, rng, cfg.sim)
         t2 = time.perf_counter()
         phys.append((t1 - t0) / n)
         rend.append((t2 - t1) / len(scenes))

@@ -14,10 +14,14 @@ from configs.schema import ComputeConfig
 from flows.artifacts import ArtifactRef, ArtifactStore
 
 
-class DatasetRefs(BaseModel):
-    """The generated data: T_100, the holdout and the nested subsample indices."""
+class Ref(BaseModel):
+    """A value steps exchange: frozen, so a result handed out from the store cannot be changed."""
 
     model_config = ConfigDict(frozen=True)
+
+
+class DatasetRefs(Ref):
+    """The generated data: T_100, the holdout and the nested subsample indices."""
 
     pairs: ArtifactRef
     holdout: ArtifactRef
@@ -25,29 +29,23 @@ class DatasetRefs(BaseModel):
     redone_drops: int
 
 
-class CardRefs(BaseModel):
+class CardRefs(Ref):
     """The dataset card as JSON and Markdown, and a picture of sample pairs."""
-
-    model_config = ConfigDict(frozen=True)
 
     card: ArtifactRef
     markdown: ArtifactRef
     samples: ArtifactRef
 
 
-class ExtraPairs(BaseModel):
+class ExtraPairs(Ref):
     """Pairs added to a subsample (by Augment or Explore), and whether they hold action pairs."""
-
-    model_config = ConfigDict(frozen=True)
 
     pairs: ArtifactRef
     has_actions: bool
 
 
-class TrainingSet(BaseModel):
+class TrainingSet(Ref):
     """A subsample of T_100 plus any added pairs, by reference (T_o, or the augmented T_o-bar)."""
-
-    model_config = ConfigDict(frozen=True)
 
     pairs: ArtifactRef
     subsamples: ArtifactRef
@@ -70,13 +68,11 @@ class TrainingSet(BaseModel):
         return self.model_copy(update={"extra": tuple(e for e in self.extra if e.has_actions)})
 
 
-class MMRefs(BaseModel):
+class MMRefs(Ref):
     """A trained Mapping Module: weights, per-epoch history, how training ended.
 
     ``epochs`` counts the epochs this training ran; ``end_epoch`` and ``dm`` are where its
     schedules stopped, for :func:`update_mm` to continue from."""
-
-    model_config = ConfigDict(frozen=True)
 
     weights: ArtifactRef
     history: ArtifactRef
@@ -87,40 +83,32 @@ class MMRefs(BaseModel):
     dm: float
 
 
-class GridRefs(BaseModel):
+class GridRefs(Ref):
     """Scores of the roadmap at every w, the three choices of w, and their picture."""
-
-    model_config = ConfigDict(frozen=True)
 
     results: ArtifactRef
     plot: ArtifactRef
 
 
-class LPMRefs(BaseModel):
+class LPMRefs(Ref):
     """A trained Latent Prediction Model and its per-epoch training L1 error."""
-
-    model_config = ConfigDict(frozen=True)
 
     weights: ArtifactRef
     final_l1: float
     seconds: float
 
 
-class SMRefs(BaseModel):
+class SMRefs(Ref):
     """A trained Suggestion Module (network, clustered records, cluster action sets)."""
-
-    model_config = ConfigDict(frozen=True)
 
     weights: ArtifactRef
     stats: dict[str, float]
     seconds: float
 
 
-class ConnectModels(BaseModel):
+class ConnectModels(Ref):
     """What Connect (Algorithm 2) needs: the MM to decode nodes, the SM and the LPM, and how
     they compute."""
-
-    model_config = ConfigDict(frozen=True)
 
     mm: MMRefs
     sm: SMRefs
@@ -128,19 +116,15 @@ class ConnectModels(BaseModel):
     compute: ComputeConfig
 
 
-class AugmentRefs(BaseModel):
+class AugmentRefs(Ref):
     """New similar pairs (Algorithm 1 or A_b) and their scores."""
-
-    model_config = ConfigDict(frozen=True)
 
     pairs: ArtifactRef
     stats: dict[str, float]
 
 
-class ExploreRefs(BaseModel):
+class ExploreRefs(Ref):
     """New action pairs from exploration (Algorithm 3 or E_b) and what happened."""
-
-    model_config = ConfigDict(frozen=True)
 
     pairs: ArtifactRef
     stats: dict[str, float]

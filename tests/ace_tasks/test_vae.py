@@ -132,7 +132,7 @@ def test_split_and_gap():
 
 
 def test_an_epoch_is_a_fixed_number_of_steps_when_a_reference_size_is_set():
-    from ace_tasks.vae import _epoch_order, steps_per_epoch
+    from ace_tasks.vae_training import _epoch_order, steps_per_epoch
 
     one_pass = VAEConfig(steps_reference_pairs=None, batch_size=64)
     assert steps_per_epoch(1000, one_pass) == 15 and steps_per_epoch(10, one_pass) == 1

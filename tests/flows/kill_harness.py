@@ -16,7 +16,7 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[2]))
 
-from ace_tasks import compute, vae  # noqa: E402
+from ace_tasks import compute, vae_training  # noqa: E402
 from flows import caching, tracking
 from ops import cli  # noqa: E402
 
@@ -47,7 +47,7 @@ elif point == "checkpoint":
         _tick()
         compute.write_atomic(path, data)
 
-    vae.save_atomic = save_atomic
+    vae_training.save_atomic = save_atomic
 elif point == "commit":
     real_commit = caching.Step._commit
 
