@@ -5,10 +5,8 @@ name: faithful
 
 vae:
   lr_schedule: [[0, 1.0e-3], [20, 1.0e-4], [300, 1.0e-5]]
-  beta_max: 2.0
   beta_max_epoch: 400
   beta_steps: 100
-  gamma: 100.0
   dm_step: 0.1
   dm_every: 5
   dm_always_grow: false

@@ -26,6 +26,33 @@ def test_every_shipped_profile_and_sweep_validates(name):
         assert load_config(name).name == name
 
 
+def _repeats(raw: dict, inherited: dict, path: str = "") -> list[str]:
+    """Keys of a profile that only repeat what it inherits."""
+    out = []
+    for key, value in raw.items():
+        if key in ("extends", "name"):
+            continue
+        base = inherited.get(key)
+        if isinstance(value, dict) and isinstance(base, dict):
+            out += _repeats(value, base, f"{path}{key}.")
+        elif _same(value, base):
+            out.append(path + key)
+    return out
+
+
+def _same(a, b) -> bool:
+    norm = lambda v: [norm(x) for x in v] if isinstance(v, (list, tuple)) else v  # noqa: E731
+    return norm(a) == norm(b)
+
+
+@pytest.mark.parametrize("name", [p for p in available_profiles() if p != "paper_results" and not is_sweep(p)])
+def test_profiles_list_only_what_differs_from_what_they_extend(name):
+    raw = read_profile(CONFIG_DIR / f"{name}.yaml")
+    parent = load_config(raw["extends"]).model_dump(mode="json") if "extends" in raw else \
+        ExperimentConfig().model_dump(mode="json")
+    assert _repeats(raw, parent) == []
+
+
 def test_extends_inherits_what_a_profile_does_not_list(tmp_path):
     (tmp_path / "base.yaml").write_text("extends: smoke\nname: base\nsim: {jitter: 0.1}\nvae: {max_epochs: 3}\n")
     (tmp_path / "child.yaml").write_text("extends: base.yaml\nname: child\nvae: {max_epochs: 4}\n")
