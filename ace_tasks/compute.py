@@ -84,9 +84,16 @@ def resolve_precision(precision: str, dev: torch.device | None = None) -> str:
 
 
 def autocast(precision: str, dev: torch.device):
-    """The mixed-precision context of a model's forward pass (a no-op for fp32)."""
+    """The mixed-precision context of a model's forward pass (a no-op for fp32).
+
+    Autocast's cache of bf16 weight copies is off: it is emptied only when the outermost
+    autocast block of the *process* exits, so with two cells training in two threads it was
+    never emptied and a thread went on using bf16 copies of weights its optimiser had since
+    changed (measured: two concurrent bf16 trainings gave other weights than the same two
+    run one after the other; without the cache they give the same, and a single training
+    gives the same floats either way, since the cast is deterministic)."""
     if precision == "bf16":
-        return torch.autocast(dev.type, dtype=torch.bfloat16)
+        return torch.autocast(dev.type, dtype=torch.bfloat16, cache_enabled=False)
     if precision != "fp32":
         raise ValueError(f"autocast needs a resolved precision (fp32 or bf16), got {precision!r}")
     return contextlib.nullcontext()

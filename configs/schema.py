@@ -276,7 +276,7 @@ class ComputeConfig(_Model):
         description="Torch intra-op threads of each model step (a sweep runs cores // threads cells at once).",
     )
     precision: Literal["auto", "fp32", "bf16"] = Field(
-        "fp32",
+        "auto",  # bf16 passed its accuracy guard (docs/performance.md, "Precision")
         description="MM and SM training: fp32, or bf16 mixed precision (autocast, channels-last; weights, "
         "losses and latents stay fp32); auto = bf16 where the GPU or CPU has native bf16 units, else fp32 "
         "(resolved before any cache key, see ace_tasks/compute.py).",

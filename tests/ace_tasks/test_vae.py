@@ -215,3 +215,28 @@ def test_fp32_gives_todays_numbers_bit_for_bit_on_the_smoke_profile():
     finally:
         torch.set_num_threads(before)
     assert r.history[-1]["train_loss"] == FP32_REFERENCE[isa]
+
+
+def test_bf16_trainings_in_concurrent_threads_give_the_sequential_weights():
+    """Two sweep cells train at once as threads of one process: bf16 must not make them interfere."""
+    import threading
+
+    from ace_tasks.compute import torch_threads
+
+    img1, img2, is_action = tiny_pairs(n=24)
+    data = vae_training.PairTensors.from_arrays(img1, img2, is_action)
+    cfg = TINY.model_copy(update={"max_epochs": 3, "min_epochs": 3})
+
+    def train(seed: int) -> dict:
+        with torch_threads(1):
+            return vae_training.train_vae(data, 16, cfg, seed=seed, precision="bf16").model.state_dict()
+
+    alone = {seed: train(seed) for seed in (5, 6)}
+    together: dict = {}
+    threads = [threading.Thread(target=lambda s=seed: together.update({s: train(s)})) for seed in (5, 6)]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join()
+    for seed in (5, 6):
+        assert all(torch.equal(alone[seed][k], together[seed][k]) for k in alone[seed])

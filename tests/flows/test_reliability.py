@@ -25,8 +25,10 @@ HARNESS = Path(__file__).with_name("kill_harness.py")
 
 def sweep_file(tmp_path: Path) -> Path:
     path = tmp_path / "rel.yaml"
+    # fp32: on the smoke profile only fp32's plans happen to score above zero (bf16's are all 0.0,
+    # measured), and comparing zeros proves nothing; bf16 under concurrency is tested in test_vae.
     path.write_text("sweep:\n  name: rel\n  profile: smoke\n  frameworks: [eps-lsr, ace-lsr]\n  ratios: [0.5]\n"
-                    "  seeds: [0, 1]\n  max_concurrency: 2\n")
+                    "  seeds: [0, 1]\n  max_concurrency: 2\n  overrides: [compute.precision=fp32]\n")
     return path
 
 
