@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import argparse
 import math
+import os
 import statistics
 
 from ace_tasks.statistics import confidence_interval as ci
@@ -27,8 +28,10 @@ from flows.sweep import sweep_key
 METRICS = ("eval/pct_any", "eval/pct_all", "eval/pct_trans", "eval_val/pct_any", "mm/train_seconds")
 
 
-def arm(precision: str) -> dict[tuple[str, int], dict[str, float]]:
-    """{(framework, seed): metrics} of the sweep's cells run with ``precision``."""
+def arm(precision: str, home: str | None) -> dict[tuple[str, int], dict[str, float]]:
+    """{(framework, seed): metrics} of the sweep's cells run with ``precision`` (in ``home``, or ACE_HOME)."""
+    if home:
+        os.environ["ACE_HOME"] = home
     sweep, cells = load_sweep("experiments/precision_guard", [f"compute.precision={precision}"])
     c = tracking.client()
     exp = c.get_experiment_by_name(cells[0].mlflow.experiment)
@@ -51,9 +54,12 @@ def rule(d: list[float], sd_pooled: float) -> tuple[float, bool]:
 
 
 def main() -> None:
-    argparse.ArgumentParser(description=__doc__.splitlines()[0]).parse_args()
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--fp32-home", help="ACE_HOME of the fp32 arm (default: ACE_HOME)")
+    ap.add_argument("--bf16-home", help="ACE_HOME of the bf16 arm (default: ACE_HOME)")
+    args = ap.parse_args()
     settings.configure_environment()
-    fp32, bf16 = arm("fp32"), arm("bf16")
+    fp32, bf16 = arm("fp32", args.fp32_home), arm("bf16", args.bf16_home)
     frameworks = sorted({f for f, _ in fp32} & {f for f, _ in bf16})
     ok_all = True
     print("| framework | metric | fp32 mean +- sd | bf16 mean +- sd | paired d per seed | mean d | "
