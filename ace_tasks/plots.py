@@ -140,10 +140,14 @@ def plans_png(cases: list[dict]) -> bytes:
     return figure_png(fig)
 
 
-def ratio_figure_png(series: dict[str, list[tuple[float, float, float]]], published: dict[str, dict]) -> bytes:
-    """% any against the data ratio: mean over seeds with a +-1 std band, published points overlaid.
+def ratio_figure_png(series: dict[str, list[tuple[float, float, float]]], published: dict[str, dict],
+                     read_off: dict[str, dict] | None = None) -> bytes:
+    """% any against the data ratio: our mean over seeds with +-1 std error bars, the paper's
+    points beside them (values the text states as circles; values read off its figure, +-2 pp,
+    as circles with bars).
 
-    ``series``: framework -> [(ratio, mean, std)]; ``published``: framework -> {ratio: value}.
+    ``series``: framework -> [(ratio, mean, std)]; ``published`` and ``read_off``: framework ->
+    {ratio: value}.
     """
     plt = _pyplot()
     fig, ax = plt.subplots(figsize=(6.5, 4))
@@ -153,15 +157,20 @@ def ratio_figure_png(series: dict[str, list[tuple[float, float, float]]], publis
         m = np.array([p[1] for p in pts])
         s = np.nan_to_num(np.array([p[2] for p in pts]))
         colour = f"C{i}"
-        ax.plot(r, m, marker="x", color=colour, label=f"{fw} (ours)")
-        ax.fill_between(r, m - s, m + s, color=colour, alpha=0.2)
-        if fw in published:
-            pr = sorted(published[fw].items())
-            ax.plot([100 * float(k) for k, _ in pr], [v for _, v in pr], "o", mfc="none", color=colour, ls=":",
-                    label=f"{fw} (paper)")
+        ax.errorbar(r, m, yerr=s, marker="x", color=colour, capsize=3, label=f"{fw} (ours, mean +- std)")
+        paper = {float(k): v for k, v in {**(read_off or {}).get(fw, {}), **published.get(fw, {})}.items()}
+        if paper:
+            pr = sorted(paper.items())
+            ax.plot([100 * k for k, _ in pr], [v for _, v in pr], ":", color=colour, alpha=0.6)
+            ax.plot([100 * float(k) for k in published.get(fw, {})], list(published.get(fw, {}).values()), "o",
+                    mfc="none", color=colour, label=f"{fw} (paper)")
+            extra = (read_off or {}).get(fw, {})
+            if extra:
+                ax.errorbar([100 * float(k) for k in extra], list(extra.values()), yerr=2.0, fmt="o", mfc="none",
+                            color=colour, alpha=0.6, capsize=2, label=f"{fw} (paper, read off its figure)")
     ax.set_xlabel("training data (% of T_100)")
-    ax.set_ylabel("% any")
+    ax.set_ylabel("% any (label-free w)")
     ax.set_ylim(0, 100)
-    ax.legend(fontsize=8)
-    ax.set_title("planning success vs data: mean and std over seeds", fontsize=9)
+    ax.legend(fontsize=7, loc="lower right")
+    ax.set_title("planning success against data: ours beside the paper's Fig. 5", fontsize=9)
     return figure_png(fig)

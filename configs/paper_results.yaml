@@ -52,3 +52,8 @@ table1:
 ratio_figure:
   eps-lsr: {0.3: 6.5, 0.4: 55.5, 0.5: 49.6, 1.0: 93.0}
   ace-lsr: {0.3: 51.5, 0.4: 76.5, 0.5: 82.6, 1.0: 94.0}
+# Read off the paper's Fig. 5 by eye (+-2 pp), for the ratios the text gives no number for.
+# The report compares with them like the stated values and the figure draws them with +-2 bars.
+ratio_figure_read_off:
+  eps-lsr: {0.6: 62.0, 0.75: 76.0, 0.8: 77.0}
+  ace-lsr: {0.6: 85.0, 0.75: 90.0, 0.8: 94.0}

@@ -110,10 +110,18 @@ def published_values() -> dict[tuple[str, float, str], float]:
     ratio = float(paper["table1"]["ratio"])
     for fw, cells in paper["table1"]["frameworks"].items():
         out.update({(fw, ratio, key): value[0] for key, value in cells.items()})
-    for fw, points in paper["ratio_figure"].items():
-        for r, value in points.items():
-            out.setdefault((fw, float(r), "eval/pct_any"), value)
+    for figure in ("ratio_figure", "ratio_figure_read_off"):
+        for fw, points in paper.get(figure, {}).items():
+            for r, value in points.items():
+                out.setdefault((fw, float(r), "eval/pct_any"), value)
     return out
+
+
+def ratio_series(comp: pd.DataFrame) -> dict[str, list[tuple[float, float, float]]]:
+    """{framework: [(ratio, mean, std) of % any]} from a comparison table (the ratio figure's data)."""
+    rows = comp[comp["key"] == "eval/pct_any"]
+    return {fw: [(float(r.ratio), float(r.mean), float(r.std)) for r in g.sort_values("ratio").itertuples()]
+            for fw, g in rows.groupby("framework")}
 
 
 def comparison(df: pd.DataFrame) -> pd.DataFrame:
@@ -157,11 +165,11 @@ def write_sweep_report(sweep, parent_run_id: str) -> dict[str, str]:
     paths["markdown"].write_text("\n".join(parts))
     comp.to_csv(paths["csv"], index=False)
     df.to_csv(paths["runs_csv"], index=False)
-    any_rows = comp[comp["key"] == "eval/pct_any"]
-    if any_rows["ratio"].nunique() > 1:
-        series = {fw: [(r.ratio, r.mean, r.std) for r in g.itertuples()] for fw, g in any_rows.groupby("framework")}
+    if comp[comp["key"] == "eval/pct_any"]["ratio"].nunique() > 1:
+        paper = paper_results()
         paths["figure"] = out / "ratio_figure.png"
-        paths["figure"].write_bytes(plots.ratio_figure_png(series, paper_results()["ratio_figure"]))
+        paths["figure"].write_bytes(plots.ratio_figure_png(ratio_series(comp), paper["ratio_figure"],
+                                                           paper.get("ratio_figure_read_off", {})))
     for p in paths.values():
         tracking.log_artifact_as(parent_run_id, p, p.name, "report")
     return {k: str(v) for k, v in paths.items()}

@@ -63,3 +63,26 @@ def test_comparison_puts_every_number_beside_the_published_one():
     assert ace["verdict"] == "agrees"  # 82.0 +- 4.97 holds 82.6
     assert pd.isna(rows.loc[("ace-lsr", "eval/pct_all"), "published"])
     assert rows.loc[("ace-lsr", "eval/pct_all"), "n"] == 2
+
+
+def test_the_ratio_figure_is_drawn_from_a_two_ratio_two_seed_table():
+    from ace_tasks import plots
+    from flows import report
+
+    rows = [{"profile": "default", "framework": fw, "ratio": ratio, "seed": seed, "start": seed,
+             "eval/pct_any": value}
+            for fw, values in (("eps-lsr", {0.5: (40.0, 60.0), 1.0: (90.0, 94.0)}),
+                               ("ace-lsr", {0.5: (80.0, 84.0), 1.0: (92.0, 96.0)}))
+            for ratio, pair in values.items() for seed, value in enumerate(pair)]
+    comp = statistics.comparison(pd.DataFrame(rows), (("eval/pct_any", "% any"),), ("eps-lsr", "ace-lsr"),
+                                 report.published_values())
+    series = report.ratio_series(comp)
+    assert series["eps-lsr"] == [(0.5, 50.0, pytest.approx(14.142, abs=1e-3)),
+                                 (1.0, 92.0, pytest.approx(2.828, abs=1e-3))]
+    assert [m for _, m, _ in series["ace-lsr"]] == [82.0, 94.0]
+    # the paper's points: stated (T_50 49.6 / 82.6, T_100 93 / 94) and read off its figure (T_60 ...)
+    assert comp.set_index(["framework", "ratio"]).loc[("eps-lsr", 0.5), "published"] == 49.6
+    assert report.published_values()[("ace-lsr", 0.6, "eval/pct_any")] == 85.0
+    paper = report.paper_results()
+    png = plots.ratio_figure_png(series, paper["ratio_figure"], paper["ratio_figure_read_off"])
+    assert png[:8] == b"\x89PNG\r\n\x1a\n" and len(png) > 10_000
