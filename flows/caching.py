@@ -30,7 +30,6 @@ from __future__ import annotations
 import base64
 import contextlib
 import functools
-import hashlib
 import inspect
 import json
 import logging
@@ -45,7 +44,7 @@ from typing import Any
 from ace_tasks.compute import write_atomic
 from flows import settings
 from flows.artifacts import ArtifactRef, ArtifactStore, collect_refs
-from flows.keys import canonical, code_hash
+from flows.keys import canonical, code_hash, digest
 from flows.ledger import (
     append,
     code_changed,
@@ -101,7 +100,7 @@ class Step:
             "code": self.code_hash,
             "inputs": canonical(inputs, f"step {self.name}"),
         }
-        return hashlib.sha256(json.dumps(doc, sort_keys=True).encode()).hexdigest()[:40]
+        return digest(doc, 40)
 
     def bind(self, *args: Any, **kwargs: Any) -> dict[str, Any]:
         bound = self._signature.bind(*args, **kwargs)
@@ -212,7 +211,7 @@ class Step:
 
     def _inputs_hash(self, parameters: dict[str, Any]) -> str:
         inputs = {k: v for k, v in parameters.items() if k not in self.ignore}
-        return hashlib.sha256(json.dumps(canonical(inputs, self.name), sort_keys=True).encode()).hexdigest()[:16]
+        return digest(canonical(inputs, self.name), 16)
 
     def _remember(self, base: str, parameters: dict[str, Any]) -> None:
         """Record, per cell, the key this step had, to explain later why it recomputes."""

@@ -134,7 +134,7 @@ def _is_module(name: str) -> bool:
 def _imported(module: str, node: ast.Import | ast.ImportFrom) -> dict[str, str]:
     """{bound name: the module it comes from} for one import statement."""
     if isinstance(node, ast.Import):
-        return {(a.asname or a.name.partition(".")[0]): (a.name if a.asname else a.name) for a in node.names}
+        return {(a.asname or a.name.partition(".")[0]): a.name for a in node.names}
     base = _resolve_from(module, node)
     out = {}
     for a in node.names:
