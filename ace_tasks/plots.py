@@ -85,7 +85,7 @@ def training_curves_png(history: list[dict[str, float]]) -> bytes:
     return figure_png(fig)
 
 
-def w_grid_png(rows: list[dict], choices: dict) -> bytes:
+def w_grid_png(rows: list[dict], choices: dict, method: str = "epsilon") -> bytes:
     """Planning scores and graph size along the w grid, with the chosen w marked."""
     plt = _pyplot()
     rows = [r for r in rows if "skipped" not in r]
@@ -95,7 +95,8 @@ def w_grid_png(rows: list[dict], choices: dict) -> bytes:
         ax.plot(w, [r.get(key, np.nan) for r in rows], marker="o", ms=3, label=f"test {label}")
     if any("val_pct_any" in r for r in rows):
         ax.plot(w, [r.get("val_pct_any", np.nan) for r in rows], ls="--", label="validation % any")
-    ax.set_xlabel("w  (epsilon = mu_0 + w sigma_0)")
+    ax.set_xlabel("w  (epsilon = mu_0 + w sigma_0)" if method == "epsilon" else
+                  "w  (average-linkage threshold t = mu_0 + w sigma_0)")
     ax.set_ylabel("%")
     ax.set_ylim(0, 100)
     ax2 = ax.twinx()

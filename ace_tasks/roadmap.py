@@ -1,4 +1,4 @@
-"""The Latent Space Roadmap, eps-LSR (paper Sec. III-B, built "as in [iros]"; reference section 3).
+"""The Latent Space Roadmap (paper Sec. III-B; reference section 3): eps-LSR and LSR-v2.
 
 - epsilon = mu_0 + w * sigma_0, from the L1 distances of the similar pairs' latents
   (population std). epsilon <= 0 is an error.
@@ -7,6 +7,14 @@
   same partition as DBSCAN(eps, min_samples=1, manhattan). The single-linkage tree is
   computed once per latent set (:class:`LinkageTree`), so cutting it at every w of a
   grid costs almost nothing.
+- ``method="v2"`` (the public V2 code, ``lsrv2.py``): average-linkage clustering of T_z under L1
+  cut at a distance threshold t (merge when the mean pairwise distance of two clusters <= t).
+  The threshold is written t = mu_0 + w * sigma_0 like epsilon, so one grid of w serves both
+  methods, and t is the roadmap's distance scale (``Roadmap.epsilon``: LPM-R's reliability,
+  Connect's radius): a point within t of a node's members, on average, belongs to it, as a
+  point within epsilon of one member joins a single-linkage component.
+  :func:`optimise_cut` is V2's label-free c_max optimisation, returning the best evaluated
+  cut (V2 returns the last one, a known bug).
 - Nodes: one per component, ordered by their smallest member index, placed at the
   centroid of their members.
 - Edges: directed evidence per action pair that crosses components, A -> B, with its
@@ -71,20 +79,35 @@ def _canonical_labels(raw: np.ndarray) -> np.ndarray:
     return remap[raw]
 
 
-class LinkageTree:
-    """Single-linkage tree of a point set under L1; cut it at any epsilon."""
+METHODS = {"epsilon": "single", "v2": "average"}  # roadmap.method -> the linkage it cuts
 
-    def __init__(self, points: np.ndarray):
+
+class LinkageTree:
+    """Hierarchical clustering of a point set under L1 (single or average linkage); cut it anywhere.
+
+    Single linkage (eps-LSR): :meth:`cut` gives the connected components of "L1 distance < eps".
+    Average linkage (LSR-v2): :meth:`cut` gives V2's ``fcluster(t, criterion="distance")``.
+    """
+
+    def __init__(self, points: np.ndarray, linkage_method: str = "single"):
+        if linkage_method not in ("single", "average"):
+            raise RoadmapError(f"unknown linkage {linkage_method!r} (single or average)")
         self.n = len(points)
-        self._z = linkage(pdist(points, "cityblock"), method="single") if self.n > 1 else None
+        self.method = linkage_method
+        self._z = linkage(pdist(points, "cityblock"), method=linkage_method) if self.n > 1 else None
+
+    @property
+    def heights(self) -> np.ndarray:
+        """The merge distances of the tree, ascending (empty for fewer than two points)."""
+        return np.zeros(0) if self._z is None else self._z[:, 2]
 
     def cut(self, eps: float) -> np.ndarray:
-        """Connected components of "L1 distance < eps", labels 0..K-1 by smallest member."""
+        """Clusters at threshold ``eps``, labels 0..K-1 by smallest member."""
         if self._z is None:
             return np.zeros(self.n, dtype=np.int64)
-        # fcluster merges at distance <= t; the LSR links only at distance < eps.
-        raw = fcluster(self._z, t=np.nextafter(eps, -np.inf), criterion="distance")
-        return _canonical_labels(raw)
+        # fcluster merges at distance <= t; the eps-LSR links only at distance < eps (V2 uses <= t).
+        t = np.nextafter(eps, -np.inf) if self.method == "single" else eps
+        return _canonical_labels(fcluster(self._z, t=t, criterion="distance"))
 
 
 def cluster_latents(points: np.ndarray, eps: float) -> np.ndarray:
@@ -220,6 +243,53 @@ def with_shortcuts(roadmap: Roadmap, shortcuts) -> Roadmap:
     return Roadmap(epsilon=roadmap.epsilon, labels=roadmap.labels, centroids=roadmap.centroids,
                    nodes=np.array(sorted(graph.nodes), dtype=np.int64), edges=edges,
                    collapsed_pairs=roadmap.collapsed_pairs, directed=roadmap.directed, graph=graph)
+
+
+@dataclass(frozen=True)
+class Cut:
+    """One evaluation of :func:`optimise_cut`: a threshold, its graph components and edges."""
+
+    threshold: float
+    n_graph_components: int
+    n_edges: int
+
+    def feasible(self, max_components: int) -> bool:
+        return 0 < self.n_graph_components <= max_components
+
+
+def optimise_cut(tree: LinkageTree, points: np.ndarray, is_action: np.ndarray, action: np.ndarray,
+                 max_components: int, bounds: tuple[float, float], max_evals: int = 60) -> tuple[Cut, list[Cut]]:
+    """V2's label-free threshold optimisation: most edges with at most ``max_components`` graph
+    components, by a bounded scalar minimiser (``minimize_scalar``, method "bounded", as V2).
+
+    Returns (the best evaluated cut, every evaluation in order). The best is the feasible cut
+    with the most edges (ties: the smaller threshold), else the one with the fewest components;
+    V2 returns the graph of the *last* evaluation instead, which need not be the best.
+    """
+    from scipy.optimize import minimize_scalar
+
+    lo, hi = bounds
+    if not hi > lo:
+        raise RoadmapError(f"optimise_cut needs bounds lo < hi, got {bounds}")
+    evals: list[Cut] = []
+
+    def objective(t: float) -> float:
+        rm = build_roadmap(points, tree.cut(t), is_action, action, t)
+        d = rm.diagnostics()
+        cut = Cut(float(t), int(d["n_graph_components"]), int(d["n_edges"]))
+        evals.append(cut)
+        return -cut.n_edges if cut.feasible(max_components) else np.inf
+
+    minimize_scalar(objective, bounds=(lo, hi), method="bounded", options={"maxiter": max_evals, "xatol": 1e-4})
+    return best_cut(evals, max_components), evals
+
+
+def best_cut(evals: list[Cut], max_components: int) -> Cut:
+    """The feasible cut with the most edges (then the smaller threshold), else the fewest components."""
+    ok = [c for c in evals if c.feasible(max_components)]
+    if ok:
+        return max(ok, key=lambda c: (c.n_edges, -c.threshold))
+    return min(evals, key=lambda c: (c.n_graph_components or np.inf, -c.n_edges, c.threshold))
 
 
 def action_id_or_none(action: tuple[int, int, int, int] | None) -> int | None:

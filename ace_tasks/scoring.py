@@ -7,31 +7,27 @@
   the true goal state, and every transition is correct. A zero-length plan (start and
   goal on one node) is correct iff start state = goal state = the node's state.
 - Per case: % any = some plan correct; % all = every plan correct (no plan = failure for
-  both). % trans. pools the transitions of every plan of every case.
+  both). % trans. pools the transitions of every plan of every case. The strict % any and
+  % all judge the plans by their actions too: every edge's action must be valid in its
+  node's state and give the next node's state (what executing the plan would need).
 
 Also here: the start/goal pairs (test pairs, and validation pairs from holdout images no
-test pair uses) and the evaluation of a whole w grid with its three choices of w.
+test pair uses). A whole grid of roadmaps is built and scored in :mod:`ace_tasks.grid`.
 """
 
 from __future__ import annotations
 
-from collections.abc import Callable
 from dataclasses import dataclass
 from functools import cache
 from typing import Any
 
 import numpy as np
 
-from ace_tasks.planning import PathFinder, nearest_nodes
+from ace_tasks.planning import PathFinder
 from ace_tasks.roadmap import (
-    LinkageTree,
     Roadmap,
-    RoadmapError,
     action_id_or_none,
-    build_roadmap,
-    epsilon_for,
     interleave,
-    with_shortcuts,
 )
 from sim.state import N_STATES, transition_table
 
@@ -160,13 +156,16 @@ def score_cases(
     strict = good & (edge_act >= 0) & (table[s, np.maximum(edge_act, 0)] == t)
     case = np.array(path_case, np.int64)
     n_paths = len(case)
-    bad_edges = np.bincount(np.array(edge_path, np.int64), weights=~good, minlength=n_paths)
-    path_ok = ((node_state[np.array(path_first, np.int64)] == np.asarray(start_states)[case])
+    paths = np.array(edge_path, np.int64)
+    bad_edges = np.bincount(paths, weights=~good, minlength=n_paths)
+    bad_actions = np.bincount(paths, weights=~strict, minlength=n_paths)
+    ends_ok = ((node_state[np.array(path_first, np.int64)] == np.asarray(start_states)[case])
                & (node_state[np.array(path_last, np.int64)] == np.asarray(goal_states)[case])
-               & (bad_edges == 0)) if n_paths else np.zeros(0, bool)
-    ok_per_case = np.bincount(case, weights=path_ok, minlength=n)
-    any_ok = int(((n_plans > 0) & (ok_per_case > 0)).sum())
-    all_ok = int(((n_plans > 0) & (ok_per_case == n_plans)).sum())
+               ) if n_paths else np.zeros(0, bool)
+    path_ok = ends_ok & (bad_edges == 0)
+    path_ok_strict = ends_ok & (bad_actions == 0)
+    any_ok, all_ok = _per_case(case, path_ok, n_plans)
+    any_strict, all_strict = _per_case(case, path_ok_strict, n_plans)
     offsets = np.concatenate([[0], np.cumsum(n_plans)])
     for i, k in enumerate(kept):
         k["correct"] = path_ok[offsets[i]:offsets[i + 1]].tolist()
@@ -174,6 +173,8 @@ def score_cases(
     metrics = {
         "pct_any": 100.0 * any_ok / n if n else 0.0,
         "pct_all": 100.0 * all_ok / n if n else 0.0,
+        "pct_any_strict": 100.0 * any_strict / n if n else 0.0,
+        "pct_all_strict": 100.0 * all_strict / n if n else 0.0,
         "pct_trans": 100.0 * float(good.sum()) / trans if trans else 0.0,
         "pct_trans_strict": 100.0 * float(strict.sum()) / trans if trans else 0.0,
         "plans_per_case": float(n_plans.mean()) if n else 0.0,
@@ -183,6 +184,12 @@ def score_cases(
         "n_cases": n,
     }
     return metrics, kept
+
+
+def _per_case(case: np.ndarray, path_ok: np.ndarray, n_plans: np.ndarray) -> tuple[int, int]:
+    """(cases with some correct plan, cases whose every plan is correct); no plan fails both."""
+    ok = np.bincount(case, weights=path_ok, minlength=len(n_plans))
+    return int(((n_plans > 0) & (ok > 0)).sum()), int(((n_plans > 0) & (ok == n_plans)).sum())
 
 
 def score_new_pairs(state1: np.ndarray, state2: np.ndarray) -> dict[str, float]:
@@ -206,132 +213,3 @@ def score_suggestions(suggested: np.ndarray, states: np.ndarray) -> dict[str, fl
     return {"precision": 100.0 * tp / max(sug.sum(), 1), "recall": 100.0 * tp / max(valid.sum(), 1),
             "exact": 100.0 * float((sug == valid).all(1).mean()) if len(sug) else 0.0,
             "mean_suggested": float(sug.sum(1).mean()) if len(sug) else 0.0}
-
-
-def evaluate_w_grid(
-    points: np.ndarray,
-    point_states: np.ndarray,
-    is_action: np.ndarray,
-    action: np.ndarray,
-    mu0: float,
-    sigma0: float,
-    w_values: tuple[float, ...],
-    holdout_z: np.ndarray,
-    holdout_states: np.ndarray,
-    pairs: EvalPairs,
-    max_paths: int,
-    max_components: int,
-    directed: bool = False,
-    connect: Callable[[Roadmap], list] | None = None,
-    keep_plans: int = 0,
-) -> dict:
-    """Build and score the roadmap at every w; choose w three ways.
-
-    Returns ``{"rows": [per-w dict], "choices": {"label_free": w, "validation": w,
-    "test_best": w}}``. ``label_free`` (headline) uses no labels and no test data: the most
-    edges with at most ``max_components`` graph components (V2's rule), else the fewest
-    components. ``validation`` maximises % any on the validation pairs; ``test_best``
-    maximises % any on the test pairs (what the paper most likely did; comparison only).
-    ``connect``, if given, returns shortcut edges (src, dst, action id) for a roadmap
-    (Algorithm 2); they are added before scoring, and scored as ``connect_*``.
-    ``keep_plans``: the first that many test cases at the label-free w, as ``"plans"`` (see
-    :func:`example_plans`), so a picture of them needs no second roadmap.
-    """
-    tree = LinkageTree(points)
-    rows: list[dict[str, Any]] = []
-    roadmaps: dict[float, tuple[Roadmap, np.ndarray]] = {}
-    for w in w_values:
-        try:
-            eps = epsilon_for(mu0, sigma0, w)
-        except RoadmapError:
-            rows.append({"w": w, "epsilon": mu0 + w * sigma0, "skipped": "epsilon <= 0"})
-            continue
-        labels = tree.cut(eps)
-        rm = build_roadmap(points, labels, is_action, action, eps, directed)
-        ns, purity = node_states(labels, point_states, rm.n_components)
-        extra = {}
-        if connect is not None:
-            shortcuts = connect(rm)
-            rm = with_shortcuts(rm, shortcuts)
-            extra = {f"connect_{k}": v for k, v in score_shortcuts(ns, shortcuts).items()}
-        row = {"w": w, **rm.diagnostics(), **truth_diagnostics(rm, ns, purity), **extra}
-        for split, (s_idx, g_idx) in {"test": (pairs.test_start, pairs.test_goal),
-                                      "val": (pairs.val_start, pairs.val_goal)}.items():
-            if len(s_idx) == 0:
-                continue
-            m, _ = score_cases(rm, ns, nearest_nodes(rm, holdout_z[s_idx]), nearest_nodes(rm, holdout_z[g_idx]),
-                               holdout_states[s_idx], holdout_states[g_idx], max_paths)
-            row.update({f"{split}_{k}": v for k, v in m.items()})
-        rows.append(row)
-        roadmaps[w] = (rm, ns)
-    choices = choose_w(rows, max_components)
-    plans = []
-    if keep_plans and choices["label_free"] is not None:
-        rm, ns = roadmaps[choices["label_free"]]
-        plans = example_plans(rm, ns, holdout_z, holdout_states, pairs, max_paths, keep_plans)
-    return {"rows": rows, "choices": choices, "plans": plans}
-
-
-def example_plans(rm: Roadmap, node_state: np.ndarray, holdout_z: np.ndarray, holdout_states: np.ndarray,
-                  pairs: EvalPairs, max_paths: int, n: int) -> list[dict]:
-    """The first ``n`` test cases, each with its first plan: start and goal holdout indices, the
-    latent centroids along the path (empty without a path), its actions and whether it is correct."""
-    s_idx, g_idx = pairs.test_start[:n], pairs.test_goal[:n]
-    _, kept = score_cases(rm, node_state, nearest_nodes(rm, holdout_z[s_idx]), nearest_nodes(rm, holdout_z[g_idx]),
-                          holdout_states[s_idx], holdout_states[g_idx], max_paths, keep_cases=len(s_idx))
-    out = []
-    for s, g, case in zip(s_idx, g_idx, kept):
-        path = case["paths"][0] if case["paths"] else []
-        out.append({"start": int(s), "goal": int(g), "path": rm.centroids[path].tolist() if path else [],
-                    "actions": [[int(x) for x in np.ravel(a)] if a is not None else None for a in case["actions"][0]]
-                    if path else [],
-                    "correct": bool(case["correct"][0]) if path else None})
-    return out
-
-
-HEADLINE = ("pct_any", "pct_all", "pct_trans", "pct_trans_strict", "plans_per_case", "plans_per_case_std",
-            "no_path_cases", "truncated_cases")
-_ROADMAP_STATS = ("n_nodes", "n_edges", "node_purity", "states_covered", "true_transitions_covered",
-                  "collapsed_pairs", "n_graph_components")
-
-
-def headline_metrics(res: dict) -> dict[str, float]:
-    """The scores of a w grid (:func:`evaluate_w_grid`) that a run reports: ``eval/*`` at the
-    label-free w (the headline), ``eval_val/*`` and ``eval_testbest/*`` (diagnostics) beside it,
-    and ``connect/*`` at the headline w."""
-    rows = {r["w"]: r for r in res["rows"] if "skipped" not in r}
-    out: dict[str, float] = {}
-    for prefix, choice in (("eval", "label_free"), ("eval_val", "validation"), ("eval_testbest", "test_best")):
-        w = res["choices"][choice]
-        if w is None:
-            continue
-        row = rows[w]
-        out[f"{prefix}/w"] = w
-        out[f"{prefix}/epsilon"] = row["epsilon"]
-        out.update({f"{prefix}/{k}": row[f"test_{k}"] for k in HEADLINE})
-        out.update({f"{prefix}/lsr_{k}": row[k] for k in _ROADMAP_STATS})
-        for k in ("n_edges", "pct_edges"):
-            if f"connect_{k}" in row:
-                out[f"{prefix}/connect_{k}"] = row[f"connect_{k}"]
-                if prefix == "eval":
-                    out[f"connect/{k}"] = row[f"connect_{k}"]
-    return out
-
-
-def choose_w(rows: list[dict], max_components: int) -> dict[str, float | None]:
-    valid = [r for r in rows if "skipped" not in r]
-    if not valid:
-        return {"label_free": None, "validation": None, "test_best": None}
-
-    def best(key: str) -> float | None:
-        scored = [r for r in valid if key in r]
-        if not scored:
-            return None
-        return max(scored, key=lambda r: (r[key], r[key.replace("pct_any", "pct_all")], -abs(r["w"])))["w"]
-
-    ok = [r for r in valid if 0 < r["n_graph_components"] <= max_components]
-    if ok:
-        label_free = max(ok, key=lambda r: (r["n_edges"], r["w"]))["w"]
-    else:
-        label_free = min(valid, key=lambda r: (r["n_graph_components"] or np.inf, -r["n_edges"]))["w"]
-    return {"label_free": label_free, "validation": best("val_pct_any"), "test_best": best("test_pct_any")}

@@ -19,6 +19,7 @@ import time
 
 import numpy as np
 
+from ace_tasks import grid as roadmap_grid
 from ace_tasks import scoring
 from ace_tasks.datasets import plan_pairs
 from ace_tasks.roadmap import LinkageTree, points_of, similar_pair_stats
@@ -69,8 +70,8 @@ def main() -> None:
     pairs = scoring.sample_eval_pairs(n_hold, n_test, 0, 2610)
 
     t0 = time.perf_counter()
-    res = scoring.evaluate_w_grid(pts, states, is_action, action, mu0, sigma0, grid, hz, hs, pairs,
-                                  cfg.eval.max_paths, cfg.roadmap.max_components)
+    res = roadmap_grid.evaluate_grid(pts, states, is_action, action, mu0, sigma0, hz, hs, pairs, cfg.roadmap,
+                                     cfg.eval.max_paths)
     total = time.perf_counter() - t0
 
     t0 = time.perf_counter()
@@ -88,7 +89,7 @@ def main() -> None:
     print(f"{len(pts)} latent points, {len(grid)} values of w, {n_test} test pairs (best % any {best:.1f})")
     print("| what | seconds |")
     print("|---|---|")
-    print(f"| whole grid: clustering + roadmaps + scoring (evaluate_w_grid) | {total:.2f} |")
+    print(f"| whole grid: clustering + roadmaps + scoring (evaluate_grid) | {total:.2f} |")
     print(f"| clustering only, project (one linkage tree, {len(grid)} cuts) | {ours_t:.3f} |")
     print(f"| clustering only, pairwise reference (x{len(grid)} w) | {ref_t:.2f} |")
     print(f"clustering speed-up {ref_t / ours_t:.0f}x (target >= 50x); grid + scoring {total:.2f} s (target < 5 s); "

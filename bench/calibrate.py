@@ -18,7 +18,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from ace_tasks import datasets, scoring, vae, vae_training
+from ace_tasks import datasets, grid, scoring, vae, vae_training
 from ace_tasks.roadmap import points_of, similar_pair_stats
 from configs.loader import load_config
 
@@ -76,19 +76,22 @@ def main() -> None:
     print(f"latent nearest-neighbour state purity: {knn_state_purity(z1, z2, subset.state1, subset.state2):.3f}")
     point_states = scoring.point_states(subset.state1, subset.state2)
     ev = cfg.eval
-    eval_pairs = scoring.sample_eval_pairs(len(holdout), ev.n_test_pairs, ev.n_val_pairs, ev.seed)
+    drawn = scoring.sample_eval_pairs(len(holdout), ev.n_test_pairs, ev.n_val_pairs, ev.seed)
+    # A tuning tool reads validation pairs only: the test pairs are not even scored here.
+    none = np.zeros(0, dtype=np.int64)
+    eval_pairs = scoring.EvalPairs(none, none, drawn.val_start, drawn.val_goal)
     t1 = time.time()
-    res = scoring.evaluate_w_grid(points_of(z1, z2), point_states, subset.is_action, subset.action, mu0, sigma0,
-                                  cfg.roadmap.w_grid.values, hz, holdout.states, eval_pairs, ev.max_paths,
-                                  cfg.roadmap.max_components, cfg.roadmap.directed)
+    res = grid.evaluate_grid(points_of(z1, z2), point_states, subset.is_action, subset.action, mu0, sigma0, hz,
+                             holdout.states, eval_pairs, cfg.roadmap, ev.max_paths)
+    res["choices"].pop("test_best")
     print(f"mu0 {mu0:.3f} sigma0 {sigma0:.3f}; grid evaluated in {time.time() - t1:.1f} s")
-    print("   w   nodes  edges comps purity states | test any  all trans | val any")
+    print("   w   nodes  edges comps purity states | val any  all trans")
     for r in res["rows"]:
         if "skipped" in r:
             continue
         print(f"{r['w']:5.2f} {r['n_nodes']:6d} {r['n_edges']:6d} {r['n_graph_components']:5d} "
-              f"{r['node_purity']:.3f} {r['states_covered']:6d} | {r['test_pct_any']:6.1f} {r['test_pct_all']:5.1f} "
-              f"{r['test_pct_trans']:5.1f} | {r.get('val_pct_any', float('nan')):5.1f}")
+              f"{r['node_purity']:.3f} {r['states_covered']:6d} | {r['val_pct_any']:6.1f} {r['val_pct_all']:5.1f} "
+              f"{r['val_pct_trans']:5.1f}")
     print("choices:", res["choices"])
     if args.latents:
         np.savez(args.latents, z1=z1, z2=z2, holdout=hz, state1=subset.state1, state2=subset.state2,

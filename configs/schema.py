@@ -144,16 +144,40 @@ class WGrid(_Model):
         return tuple(round(self.start + i * self.step, 6) for i in range(n))
 
 
+class SelectionConfig(_Model):
+    """The label-free rule that chooses w (ace_tasks/selection.py; chosen and frozen in docs/selection.md)."""
+
+    rule: Literal["cmax", "lcc", "hdbscan", "heldout"] = Field(
+        "cmax", description="cmax: V2's most edges with <= max_components graph components; lcc: smallest w whose "
+        "largest component holds lcc_share of T_z; hdbscan: best agreement with an HDBSCAN partition; heldout: "
+        "held-out training pairs land on one node (similar) or on an edge with their action (action pairs).",
+    )
+    max_components: int = Field(20, ge=1, description="cmax: at most this many graph components (V2: 20).")
+    lcc_share: float = Field(0.9, gt=0.0, le=1.0, description="lcc: share of T_z in the largest component.")
+    hdbscan_min_cluster_size: int = Field(10, ge=2, description="hdbscan: HDBSCAN's min_cluster_size.")
+    heldout_share: float = Field(0.2, gt=0.0, lt=1.0, description="heldout: share of the training pairs held out.")
+    heldout_weight: float = Field(
+        0.5, ge=0.0, le=1.0, description="heldout: weight of the action pairs' rate (1 - it: the similar pairs')."
+    )
+    seed: int = Field(0, ge=0, description="Seed of the held-out split.")
+
+
 class RoadmapConfig(_Model):
     """Building the LSR (reference section 3)."""
 
+    method: Literal["epsilon", "v2"] = Field(
+        "epsilon", description="epsilon: single-linkage eps-LSR (the paper, 'as in [iros]'); v2: the public V2 "
+        "code's average-linkage clustering. Both cut at mu_0 + w * sigma_0.",
+    )
     w_grid: WGrid = WGrid()
+    v2_grid: WGrid = Field(
+        WGrid(start=0.0, stop=4.0, step=0.25),
+        description="The w grid of method v2 (average-linkage thresholds are larger than single-linkage ones).",
+    )
     directed: bool = Field(
         False, description="Plan on directed evidence only; false plans on the undirected view, as LSR does."
     )
-    max_components: int = Field(
-        20, ge=1, description="Label-free w rule: most edges with at most this many components (V2: 20)."
-    )
+    selection: SelectionConfig = SelectionConfig()
 
 
 class EvalConfig(_Model):

@@ -17,7 +17,7 @@ import yaml
 from prefect import flow, get_run_logger
 from prefect.context import FlowRunContext
 
-from ace_tasks import scoring
+from ace_tasks import grid as roadmap_grid
 from ace_tasks.compute import resolve_precision
 from ace_tasks.datasets import subsample_name
 from configs.schema import FRAMEWORKS, ExperimentConfig
@@ -197,7 +197,7 @@ def framework(cfg: ExperimentConfig, data: refs.DatasetRefs, run_id: str) -> dic
         tasks.log_components(run_id, scores)
     if planning:
         return {}
-    return {**scoring.headline_metrics(ArtifactStore().load_json(grid.results)), **scores}
+    return {**roadmap_grid.headline_metrics(ArtifactStore().load_json(grid.results)), **scores}
 
 
 def _prefixed(prefix: str, d: dict[str, float]) -> dict[str, float]:

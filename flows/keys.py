@@ -15,6 +15,12 @@ found in the source, not listed by hand:
   inside the project (``sim``, ``ace_tasks``, ``configs``, ``flows``), package ``__init__``
   files included.
 
+In the config modules (:data:`CONFIG_MODULES`) a class's field declarations are data, not
+code: a config reaches a step as an input whose every field value (defaults included) is in
+the key, so adding a config field, or changing a default or a bound, recomputes only the steps
+whose inputs change. The classes' methods (validators, derived values such as a grid's
+points) stay code.
+
 Everything is hashed as a normalised syntax tree (``ast.dump`` without line numbers, with
 docstrings removed), so a comment, a docstring or a reformatting changes no key, and any
 other edit of a reached module changes the key of exactly the steps that reach it. The hash
@@ -40,6 +46,7 @@ from flows import settings
 from flows.artifacts import ArtifactRef
 
 PROJECT = ("sim", "ace_tasks", "configs", "flows")
+CONFIG_MODULES = frozenset({"configs.schema"})  # their classes' field declarations are data (see above)
 PENDING = "0" * 63 + "p"  # the sha256 of a placeholder ArtifactRef (a result not computed yet)
 
 _Def = ast.FunctionDef | ast.AsyncFunctionDef | ast.ClassDef
@@ -176,7 +183,19 @@ def module_closure(module: str, project: tuple[str, ...] = PROJECT) -> frozenset
 @functools.cache
 def _module_hash(module: str) -> str:
     parsed = _parsed(module)
-    return hashlib.sha256(normalised(parsed[1]).encode()).hexdigest() if parsed else ""
+    if not parsed:
+        return ""
+    tree = _without_fields(parsed[1]) if module in CONFIG_MODULES else parsed[1]
+    return hashlib.sha256(normalised(tree).encode()).hexdigest()
+
+
+def _without_fields(tree: ast.Module) -> ast.Module:
+    """A copy of a config module without its classes' annotated field declarations."""
+    tree = ast.parse(ast.unparse(tree))
+    for node in ast.walk(tree):
+        if isinstance(node, ast.ClassDef):
+            node.body = [n for n in node.body if not isinstance(n, ast.AnnAssign)] or [ast.Pass()]
+    return tree
 
 
 def _bindings(module: str) -> tuple[dict[str, ast.AST], dict[str, str]]:

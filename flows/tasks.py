@@ -15,6 +15,7 @@ from typing import Literal
 import numpy as np
 
 from ace_tasks import augment, datasets, explore, lpm, plots, scoring, suggestion, vae, vae_training
+from ace_tasks import grid as roadmap_grid
 from ace_tasks.compute import torch_threads
 from ace_tasks.connect import shortcut_finder
 from ace_tasks.roadmap import interleave, points_of, similar_pair_stats
@@ -178,7 +179,7 @@ def evaluate_roadmaps(
     train: TrainingSet, holdout: ArtifactRef, latents: ArtifactRef, roadmap: RoadmapConfig, evaluation: EvalConfig,
     connect: ConnectModels | None = None,
 ) -> GridRefs:
-    """Build and score the LSR at every w of the grid (with Connect's shortcuts if asked); choose w."""
+    """Build and score the LSR at every w of the method's grid (with Connect's shortcuts if asked); choose w."""
     store = ArtifactStore()
     connect_fn = _connect_fn(store, connect)
 
@@ -189,14 +190,13 @@ def evaluate_roadmaps(
     eval_pairs = scoring.sample_eval_pairs(len(hold), evaluation.n_test_pairs, evaluation.n_val_pairs,
                                            evaluation.seed)
     states = scoring.point_states(pairs.state1, pairs.state2)
-    res = scoring.evaluate_w_grid(
-        points_of(z["z1"], z["z2"]), states, pairs.is_action, pairs.action, mu0, sigma0, roadmap.w_grid.values,
-        z["holdout"], hold.states, eval_pairs, evaluation.max_paths, roadmap.max_components, roadmap.directed,
-        connect=connect_fn, keep_plans=evaluation.n_plan_images,
+    res = roadmap_grid.evaluate_grid(
+        points_of(z["z1"], z["z2"]), states, pairs.is_action, pairs.action, mu0, sigma0, z["holdout"], hold.states,
+        eval_pairs, roadmap, evaluation.max_paths, connect=connect_fn, keep_plans=evaluation.n_plan_images,
     )
     res.update(mu0=mu0, sigma0=sigma0)
     return GridRefs(results=store.save_json("w_grid.json", res),
-                    plot=store.save_bytes("w_grid.png", plots.w_grid_png(res["rows"], res["choices"])))
+                    plot=store.save_bytes("w_grid.png", plots.w_grid_png(res["rows"], res["choices"], roadmap.method)))
 
 
 @step(version="1")
@@ -260,8 +260,8 @@ def augment_data(
     train: TrainingSet, latents: ArtifactRef, grid: GridRefs, mode: str, augment_cfg: AugmentConfig,
     lpm_cfg: LPMConfig, compute: ComputeConfig, sm: SMRefs | None = None, lpm_refs: LPMRefs | None = None,
 ) -> AugmentRefs:
-    """New similar pairs: Algorithm 1 (``mode="ace"``) or A_b (``mode="baseline"``), at the eps-LSR's
-    label-free w (:func:`ace_tasks.augment.augment_points`)."""
+    """New similar pairs: Algorithm 1 (``mode="ace"``) or A_b (``mode="baseline"``), at the unaugmented
+    roadmap's label-free w (its distance scale, either method: :func:`ace_tasks.augment.augment_points`)."""
     store = ArtifactStore()
     pairs = train.load(store)
     z = datasets.load_npz(store.open(latents))
@@ -312,7 +312,7 @@ def log_lsr(run_id: str, mm: MMRefs, grid: GridRefs, plans: ArtifactRef) -> int:
     for epoch, metrics in enumerate(history, start=first):
         tracking.log_metrics(run_id, {f"mm/{k}": v for k, v in metrics.items() if _finite(v)}, step=epoch)
     res = store.load_json(grid.results)
-    headline = scoring.headline_metrics(res)
+    headline = roadmap_grid.headline_metrics(res)
     headline.update({"mm/epochs": mm.epochs, "mm/train_seconds": mm.seconds, "lsr/mu0": res["mu0"],
                      "lsr/sigma0": res["sigma0"]})
     tracking.log_metrics(run_id, headline)

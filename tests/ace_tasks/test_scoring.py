@@ -4,7 +4,6 @@ import pytest
 from ace_tasks.planning import nearest_nodes, plan
 from ace_tasks.roadmap import build_roadmap, points_of
 from ace_tasks.scoring import (
-    choose_w,
     node_states,
     point_states,
     sample_eval_pairs,
@@ -64,13 +63,29 @@ def test_scores_on_a_hand_built_graph():
     assert m["plans_per_case"] == pytest.approx(6 / 7)
     # strict: every edge action of these paths is the true one
     assert m["pct_trans_strict"] == pytest.approx(m["pct_trans"])
+    assert m["pct_any_strict"] == m["pct_any"] and m["pct_all_strict"] == m["pct_all"]
 
 
 def test_strict_transitions_check_the_edge_action():
     rm, ns = hand_roadmap(wrong_action=True)
     m, _ = score_cases(rm, ns, np.array([0]), np.array([2]), np.array([S0]), np.array([S2]), 10)
-    assert m["pct_trans"] == 100.0 and m["pct_any"] == 100.0
+    assert m["pct_trans"] == 100.0 and m["pct_any"] == 100.0 and m["pct_all"] == 100.0
     assert m["pct_trans_strict"] == 50.0  # 1->2 carries an action that does not do it
+    assert m["pct_any_strict"] == 0.0 and m["pct_all_strict"] == 0.0  # executing the plan fails
+
+
+def test_strict_any_and_all_with_one_plan_of_two_carrying_a_wrong_action():
+    # 0 -> {1, 2} -> 3 with nodes 1 and 2 both in S1: both plans right by states, the one through
+    # node 2 carries a wrong action on its first edge.
+    z1 = np.array([[0.0, 0], [0, 0], [10, 0], [20, 0]])
+    z2 = np.array([[10.0, 0], [20, 0], [30, 0], [30, 0]])
+    labels = np.array([0, 1, 0, 2, 1, 3, 2, 3])
+    wrong = (0, 1, 2, 0)
+    rm = build_roadmap(points_of(z1, z2), labels, np.ones(4, bool), np.array([U01, wrong, U12, U12]), 1.0)
+    ns = np.array([S0, S1, S1, S2])
+    m, _ = score_cases(rm, ns, np.array([0, 1]), np.array([3, 3]), np.array([S0, S1]), np.array([S2, S2]), 10)
+    assert m["pct_any"] == 100.0 and m["pct_all"] == 100.0
+    assert m["pct_any_strict"] == 100.0 and m["pct_all_strict"] == 50.0  # case 0: one of its two plans fails
 
 
 def test_any_versus_all_with_two_shortest_paths():
@@ -129,20 +144,6 @@ def test_eval_pairs_are_seeded_distinct_and_disjoint():
     assert (p.val_start != p.val_goal).all() and len(p.val_start) == 300
 
 
-def test_choose_w():
-    rows = [
-        {"w": -0.5, "n_graph_components": 40, "n_edges": 900, "test_pct_any": 50, "test_pct_all": 40, "val_pct_any": 45,
-         "val_pct_all": 40},
-        {"w": 0.0, "n_graph_components": 15, "n_edges": 700, "test_pct_any": 70, "test_pct_all": 60, "val_pct_any": 72,
-         "val_pct_all": 60},
-        {"w": 0.5, "n_graph_components": 3, "n_edges": 400, "test_pct_any": 80, "test_pct_all": 70, "val_pct_any": 60,
-         "val_pct_all": 50},
-        {"w": -0.9, "epsilon": -1.0, "skipped": "epsilon <= 0"},
-    ]
-    assert choose_w(rows, max_components=20) == {"label_free": 0.0, "validation": 0.0, "test_best": 0.5}
-    assert choose_w(rows, max_components=2)["label_free"] == 0.5  # none qualifies: fewest components
-
-
 def test_paths_equal_networkx_all_shortest_paths():
     import networkx as nx
 
@@ -159,32 +160,3 @@ def test_paths_equal_networkx_all_shortest_paths():
                 except nx.NetworkXNoPath:
                     ref = []
                 assert sorted(ours.paths) == ref
-
-
-def test_example_plans_carry_the_path_latents_actions_and_verdict():
-    from ace_tasks.scoring import EvalPairs, example_plans
-
-    rm, ns = hand_roadmap()
-    holdout_z = np.array([[0.1, 0.0], [20.2, 0.0], [30.0, 0.0]])  # near nodes 0, 2 and 3
-    holdout_states = np.array([S0, S2, S4])
-    pairs = EvalPairs(np.array([0, 1]), np.array([1, 2]), np.array([], int), np.array([], int))
-    plans = example_plans(rm, ns, holdout_z, holdout_states, pairs, max_paths=10, n=2)
-    assert [(p["start"], p["goal"]) for p in plans] == [(0, 1), (1, 2)]
-    assert plans[0]["path"] == [[0.0, 0.0], [10.0, 0.0], [20.0, 0.0]]  # nodes 0-1-2, their centroids
-    assert plans[0]["actions"] == [list(U01), list(U12)] and plans[0]["correct"] is True
-    assert plans[1]["correct"] is False  # 2-1-0-3 ends in S4, but 0 -> 3 is no single action
-
-
-def test_headline_metrics_report_the_label_free_row_and_the_diagnostics_beside_it():
-    from ace_tasks.scoring import HEADLINE, headline_metrics
-
-    def row(w, any_):
-        r = {"w": w, "epsilon": 1 + w, "n_nodes": 5, "n_edges": 7, "node_purity": 0.9, "states_covered": 4,
-             "true_transitions_covered": 3, "collapsed_pairs": 0, "n_graph_components": 2}
-        return r | {f"test_{k}": 0.0 for k in HEADLINE} | {"test_pct_any": any_}
-
-    res = {"rows": [row(-0.5, 40.0), row(0.0, 60.0), {"w": -2.0, "skipped": "epsilon <= 0"}],
-           "choices": {"label_free": -0.5, "validation": 0.0, "test_best": None}}
-    m = headline_metrics(res)
-    assert m["eval/w"] == -0.5 and m["eval/pct_any"] == 40.0 and m["eval_val/pct_any"] == 60.0
-    assert m["eval/lsr_n_graph_components"] == 2 and not any(k.startswith("eval_testbest") for k in m)

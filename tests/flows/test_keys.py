@@ -17,6 +17,15 @@ FILES = {
     "deep.py": "SCALE = 2\n",
     "algo.py": "from tkeys.deep import SCALE\n\n\ndef double(x):\n    return SCALE * x\n",
     "other.py": "def unused():\n    return 0\n",
+    "conf.py": textwrap.dedent('''\
+        class Grid:
+            start: float = 0.0
+            step: float = 0.5
+
+            @property
+            def values(self):
+                return (self.start, self.start + self.step)
+    '''),
     "steps.py": textwrap.dedent('''\
         """The steps."""
         from tkeys import algo
@@ -42,6 +51,12 @@ FILES = {
             from tkeys import other
 
             return other.unused() + x
+
+
+        def configured(grid) -> int:
+            from tkeys.conf import Grid
+
+            return len(Grid().values)
     '''),
 }
 PROJECT = ("tkeys",)
@@ -68,7 +83,8 @@ def hashes(root) -> dict[str, str]:
         del sys.modules[name]
     importlib.invalidate_caches()
     steps = importlib.import_module("tkeys.steps")
-    return {name: keys.code_hash(getattr(steps, name), PROJECT) for name in ("uses_helper", "plain", "lazy")}
+    return {name: keys.code_hash(getattr(steps, name), PROJECT)
+            for name in ("uses_helper", "plain", "lazy", "configured")}
 
 
 def edit(path, old: str, new: str) -> None:
@@ -170,3 +186,17 @@ def test_a_code_edit_in_a_copy_of_the_project_recomputes_exactly_the_steps_that_
                    .replace("def load_vae(path: Path) -> VAE:", "def load_vae(path: Path) -> VAE:  # a comment\n", 1))
     assert vae.read_text() != original
     assert {r["status"] for r in _plan(proj, env)} == {"cached"}
+
+
+def test_a_config_class_s_fields_are_data_and_its_methods_code(pkg, monkeypatch):
+    """A field's value reaches the key as the step's input; a new field or default changes no code
+    hash, while a method that derives values (a grid's points) does."""
+    monkeypatch.setattr(keys, "CONFIG_MODULES", frozenset({"tkeys.conf"}))
+    before = hashes(pkg)
+    edit(pkg / "conf.py", "    step: float = 0.5\n", "    step: float = 0.25\n    method: str = 'v2'\n")
+    assert hashes(pkg) == before
+    edit(pkg / "conf.py", "return (self.start, self.start + self.step)", "return (self.start,)")
+    after = hashes(pkg)
+    assert after["configured"] != before["configured"]
+    others = [k for k in after if k != "configured"]
+    assert [after[k] for k in others] == [before[k] for k in others]

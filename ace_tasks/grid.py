@@ -1,0 +1,216 @@
+"""A grid of roadmaps: build the LSR at every w, score it, and choose w three ways.
+
+The parameter is w, the distance threshold being mu_0 + w sigma_0 for both methods
+(``roadmap.method``: the eps-LSR's single linkage over ``roadmap.w_grid``, LSR-v2's average
+linkage over ``roadmap.v2_grid``, plus, for v2, the cut of V2's own c_max optimisation). At
+every w the roadmap (with Connect's shortcuts when asked) gets
+
+- its label-free structure and the features of the selection rules (:mod:`ace_tasks.selection`);
+- its ground-truth diagnostics and planning scores on the test and the validation pairs.
+
+Three choices of w: ``label_free`` (the headline: the configured rule, no labels, no test
+data), ``validation`` (best % any on validation pairs, which reads true states: a
+diagnostic) and ``test_best`` (best % any on the test pairs: what the paper most likely did;
+comparison only). ``candidates`` holds every rule's choice at every compared constant.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from typing import Any
+
+import numpy as np
+
+from ace_tasks import selection
+from ace_tasks.planning import nearest_nodes
+from ace_tasks.roadmap import (
+    METHODS,
+    LinkageTree,
+    Roadmap,
+    RoadmapError,
+    build_roadmap,
+    epsilon_for,
+    optimise_cut,
+    with_shortcuts,
+)
+from ace_tasks.scoring import EvalPairs, node_states, score_cases, score_shortcuts, truth_diagnostics
+from configs.schema import RoadmapConfig
+
+Connect = Callable[[Roadmap], list]
+
+
+class _Family:
+    """One method's trees (all pairs, and the fit part of the held-out split) and its features."""
+
+    def __init__(self, points: np.ndarray, is_action: np.ndarray, action: np.ndarray, cfg: RoadmapConfig,
+                 connect: Connect | None):
+        sel = cfg.selection
+        self.cfg, self.connect = cfg, connect
+        self.points, self.is_action, self.action = points, np.asarray(is_action, bool), np.asarray(action)
+        self.tree = LinkageTree(points, METHODS[cfg.method])
+        split = selection.split_pairs(len(self.is_action), sel.heldout_share, sel.seed)
+        fit_rows = np.stack([2 * split.fit, 2 * split.fit + 1], 1).ravel()
+        self.split = split
+        self.fit_points = points[fit_rows]
+        self.fit_tree = LinkageTree(self.fit_points, METHODS[cfg.method])
+        sizes = sorted({int(c) for c in selection.CANDIDATES["hdbscan"]} | {sel.hdbscan_min_cluster_size})
+        self.hdbscan = {m: selection.hdbscan_partition(points, m) for m in sizes}
+
+    def roadmap(self, eps: float) -> tuple[Roadmap, list]:
+        rm = build_roadmap(self.points, self.tree.cut(eps), self.is_action, self.action, eps, self.cfg.directed)
+        shortcuts = self.connect(rm) if self.connect is not None else []
+        return (with_shortcuts(rm, shortcuts) if shortcuts else rm), shortcuts
+
+    def features(self, rm: Roadmap, eps: float) -> dict[str, float]:
+        """The selection rules' label-free measurements of one roadmap (see :mod:`ace_tasks.selection`)."""
+        out = {"sel_lcc_share": selection.lcc_share(rm)}
+        out.update({f"sel_hdbscan_ami_{m}": selection.partition_agreement(rm.labels, ref)
+                    for m, ref in self.hdbscan.items()})
+        fit, held = self.split.fit, self.split.held
+        fit_rm = build_roadmap(self.fit_points, self.fit_tree.cut(eps), self.is_action[fit], self.action[fit], eps,
+                               self.cfg.directed)
+        if self.connect is not None:
+            fit_rm = with_shortcuts(fit_rm, self.connect(fit_rm))
+        similar, action = selection.heldout_rates(fit_rm, self.points[2 * held], self.points[2 * held + 1],
+                                                  self.is_action[held], self.action[held])
+        out.update(sel_heldout_similar=similar, sel_heldout_action=action)
+        return out
+
+    def optimised_w(self, mu0: float, sigma0: float) -> float | None:
+        """w of V2's c_max optimisation over the v2 grid's threshold range (None if it has no range)."""
+        lo = max(mu0 + self.cfg.v2_grid.start * sigma0, 1e-9)
+        hi = mu0 + self.cfg.v2_grid.stop * sigma0
+        if not hi > lo or sigma0 <= 0:
+            return None
+        best, _ = optimise_cut(self.tree, self.points, self.is_action, self.action,
+                               self.cfg.selection.max_components, (lo, hi))
+        return round((best.threshold - mu0) / sigma0, 6)
+
+
+def grid_values(cfg: RoadmapConfig) -> tuple[float, ...]:
+    """The w values a method's grid evaluates (before V2's optimised cut is added)."""
+    return cfg.w_grid.values if cfg.method == "epsilon" else cfg.v2_grid.values
+
+
+def evaluate_grid(
+    points: np.ndarray,
+    point_states: np.ndarray,
+    is_action: np.ndarray,
+    action: np.ndarray,
+    mu0: float,
+    sigma0: float,
+    holdout_z: np.ndarray,
+    holdout_states: np.ndarray,
+    pairs: EvalPairs,
+    cfg: RoadmapConfig,
+    max_paths: int,
+    connect: Connect | None = None,
+    keep_plans: int = 0,
+) -> dict:
+    """Build and score the roadmap at every w of the configured method's grid; choose w.
+
+    Returns ``{"method", "rows": [per-w dict], "choices": {"label_free", "validation",
+    "test_best"}, "candidates": {"rule:constant": w}, "plans": [...]}``. ``connect``, if
+    given, returns shortcut edges (src, dst, action id) for a roadmap (Algorithm 2); they are
+    added before scoring (and before the selection features), and scored as ``connect_*``.
+    ``keep_plans``: the first that many test cases at the label-free w (:func:`example_plans`).
+    """
+    family = _Family(np.asarray(points, np.float64), is_action, action, cfg, connect)
+    values = list(grid_values(cfg))
+    optimised = family.optimised_w(mu0, sigma0) if cfg.method == "v2" else None
+    if optimised is not None and optimised not in values:
+        values = sorted([*values, optimised])
+    rows: list[dict[str, Any]] = []
+    roadmaps: dict[float, tuple[Roadmap, np.ndarray]] = {}
+    for w in values:
+        try:
+            eps = epsilon_for(mu0, sigma0, w)
+        except RoadmapError:
+            rows.append({"w": w, "epsilon": mu0 + w * sigma0, "skipped": "threshold <= 0"})
+            continue
+        rm, shortcuts = family.roadmap(eps)
+        ns, purity = node_states(rm.labels, point_states, rm.n_components)
+        row: dict[str, Any] = {"w": w, **({"optimised": True} if w == optimised else {}), **rm.diagnostics(),
+                               **family.features(rm, eps), **truth_diagnostics(rm, ns, purity)}
+        if connect is not None:
+            row.update({f"connect_{k}": v for k, v in score_shortcuts(ns, shortcuts).items()})
+        for split, (s_idx, g_idx) in {"test": (pairs.test_start, pairs.test_goal),
+                                      "val": (pairs.val_start, pairs.val_goal)}.items():
+            if len(s_idx) == 0:
+                continue
+            m, _ = score_cases(rm, ns, nearest_nodes(rm, holdout_z[s_idx]), nearest_nodes(rm, holdout_z[g_idx]),
+                               holdout_states[s_idx], holdout_states[g_idx], max_paths)
+            row.update({f"{split}_{k}": v for k, v in m.items()})
+        rows.append(row)
+        roadmaps[w] = (rm, ns)
+    choices = choose_w(rows, cfg)
+    plans = []
+    if keep_plans and choices["label_free"] is not None:
+        rm, ns = roadmaps[choices["label_free"]]
+        plans = example_plans(rm, ns, holdout_z, holdout_states, pairs, max_paths, keep_plans)
+    return {"method": cfg.method, "rows": rows, "choices": choices, "candidates": selection.candidates(rows),
+            "plans": plans}
+
+
+def choose_w(rows: list[dict], cfg: RoadmapConfig) -> dict[str, float | None]:
+    """The three choices of w: the configured label-free rule, best validation and best test % any."""
+    valid = [r for r in rows if "skipped" not in r]
+
+    def best(key: str) -> float | None:
+        scored = [r for r in valid if key in r]
+        if not scored:
+            return None
+        return max(scored, key=lambda r: (r[key], r[key.replace("pct_any", "pct_all")], -abs(r["w"])))["w"]
+
+    sel = cfg.selection
+    constant = {"cmax": sel.max_components, "lcc": sel.lcc_share, "hdbscan": sel.hdbscan_min_cluster_size,
+                "heldout": sel.heldout_weight}[sel.rule]
+    return {"label_free": selection.choose(rows, sel.rule, constant), "validation": best("val_pct_any"),
+            "test_best": best("test_pct_any")}
+
+
+def example_plans(rm: Roadmap, node_state: np.ndarray, holdout_z: np.ndarray, holdout_states: np.ndarray,
+                  pairs: EvalPairs, max_paths: int, n: int) -> list[dict]:
+    """The first ``n`` test cases, each with its first plan: start and goal holdout indices, the
+    latent centroids along the path (empty without a path), its actions and whether it is correct."""
+    s_idx, g_idx = pairs.test_start[:n], pairs.test_goal[:n]
+    _, kept = score_cases(rm, node_state, nearest_nodes(rm, holdout_z[s_idx]), nearest_nodes(rm, holdout_z[g_idx]),
+                          holdout_states[s_idx], holdout_states[g_idx], max_paths, keep_cases=len(s_idx))
+    out = []
+    for s, g, case in zip(s_idx, g_idx, kept):
+        path = case["paths"][0] if case["paths"] else []
+        out.append({"start": int(s), "goal": int(g), "path": rm.centroids[path].tolist() if path else [],
+                    "actions": [[int(x) for x in np.ravel(a)] if a is not None else None for a in case["actions"][0]]
+                    if path else [],
+                    "correct": bool(case["correct"][0]) if path else None})
+    return out
+
+
+HEADLINE = ("pct_any", "pct_all", "pct_any_strict", "pct_all_strict", "pct_trans", "pct_trans_strict",
+            "plans_per_case", "plans_per_case_std",
+            "no_path_cases", "truncated_cases")
+_ROADMAP_STATS = ("n_nodes", "n_edges", "node_purity", "states_covered", "true_transitions_covered",
+                  "collapsed_pairs", "n_graph_components")
+
+
+def headline_metrics(res: dict) -> dict[str, float]:
+    """The scores of a w grid (:func:`evaluate_grid`) that a run reports: ``eval/*`` at the
+    label-free w (the headline), ``eval_val/*`` and ``eval_testbest/*`` (diagnostics) beside it,
+    and ``connect/*`` at the headline w."""
+    rows = {r["w"]: r for r in res["rows"] if "skipped" not in r}
+    out: dict[str, float] = {}
+    for prefix, choice in (("eval", "label_free"), ("eval_val", "validation"), ("eval_testbest", "test_best")):
+        w = res["choices"][choice]
+        if w is None:
+            continue
+        row = rows[w]
+        out[f"{prefix}/w"] = w
+        out[f"{prefix}/epsilon"] = row["epsilon"]
+        out.update({f"{prefix}/{k}": row[f"test_{k}"] for k in HEADLINE})
+        out.update({f"{prefix}/lsr_{k}": row[k] for k in _ROADMAP_STATS})
+        for k in ("n_edges", "pct_edges"):
+            if f"connect_{k}" in row:
+                out[f"{prefix}/connect_{k}"] = row[f"connect_{k}"]
+                if prefix == "eval":
+                    out[f"connect/{k}"] = row[f"connect_{k}"]
+    return out

@@ -1,0 +1,8 @@
+# The selection study's LSR-v2 arm (see selection_study.yaml).
+sweep:
+  name: selection_study_v2
+  profile: default
+  frameworks: [eps-lsr, c-lsr]
+  ratios: [0.5]
+  seeds: [0, 1, 2]
+  overrides: [roadmap.method=v2]
