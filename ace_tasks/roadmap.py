@@ -278,7 +278,9 @@ def optimise_cut(tree: LinkageTree, points: np.ndarray, is_action: np.ndarray, a
         d = rm.diagnostics()
         cut = Cut(float(t), int(d["n_graph_components"]), int(d["n_edges"]))
         evals.append(cut)
-        return -cut.n_edges if cut.feasible(max_components) else np.inf
+        # V2 returns +inf when infeasible; the component count (> 0 > any -edges) is as much worse than
+        # every feasible cut but keeps Brent's parabolas finite and points it towards feasibility.
+        return -cut.n_edges if cut.feasible(max_components) else float(cut.n_graph_components)
 
     minimize_scalar(objective, bounds=(lo, hi), method="bounded", options={"maxiter": max_evals, "xatol": 1e-4})
     return best_cut(evals, max_components), evals

@@ -3,9 +3,11 @@
 A results table has one row per run: ``framework``, ``ratio``, ``seed``, a ``start`` time and one
 column per metric. Re-runs of one cell are reduced to the latest (:func:`latest_per_cell`);
 each metric is summarised per framework as mean, sample standard deviation (ddof = 1) and the
-number of seeds (:func:`summarise`); a mean is compared with a published value by the
-t-interval of the mean (:func:`confidence_interval`, :func:`verdict`); :func:`comparison`
-puts every number beside the published one.
+number of seeds (:func:`summarise`); a mean is compared with a published value by
+t-intervals of the mean (:func:`interval`, clipped to the metric's range): equivalence within
++-5 pp, a difference, or inconclusive (:func:`verdict`); :func:`comparison` puts every number
+beside the published one. Runs of different configs are never pooled: ``config`` (a digest of
+a run's params without its framework, ratio and seed) is part of a cell.
 """
 
 from __future__ import annotations
@@ -16,7 +18,7 @@ from typing import Any
 import pandas as pd
 from scipy import stats
 
-CELL = ("profile", "framework", "ratio", "seed")
+CELL = ("profile", "config", "framework", "ratio", "seed")
 
 
 def latest_per_cell(df: pd.DataFrame, cell: Sequence[str] = CELL) -> pd.DataFrame:
@@ -30,6 +32,7 @@ def latest_per_cell(df: pd.DataFrame, cell: Sequence[str] = CELL) -> pd.DataFram
 def summarise(df: pd.DataFrame, ratio: float, metrics: Iterable[str], order: Sequence[str]) -> pd.DataFrame:
     """Mean, std (ddof = 1) and seed count per framework and metric at one ratio, frameworks in ``order``."""
     sub = df[(df["ratio"] - ratio).abs() < 1e-9]
+    sub = sub.reindex(columns=[*dict.fromkeys(["framework", *metrics])])  # a metric no run logged: nan
     g = sub.groupby("framework")[list(metrics)]
     out = pd.concat({"mean": g.mean(), "std": g.std(ddof=1), "n": g.count()}, axis=1)
     return out.loc[[f for f in order if f in out.index]]
@@ -42,20 +45,52 @@ def confidence_interval(std: float, n: int, level: float = 0.95) -> float:
     return float(stats.t.ppf(0.5 + level / 2, n - 1) * std / n**0.5)
 
 
-def verdict(mean: float, half_width: float, published: float | None) -> str:
-    """Whether the published mean lies inside our interval ("agrees"), or above / below it."""
-    if published is None or pd.isna(mean):
+def interval(mean: float, std: float, n: int, level: float = 0.95, percent: bool = True) -> tuple[float, float]:
+    """The t-interval of a mean, clipped to what the metric can be: [0, 100] for a percentage,
+    [0, inf) for a count (nan bounds for fewer than two seeds)."""
+    hw = confidence_interval(std, n, level)
+    if pd.isna(hw):
+        return float("nan"), float("nan")
+    return max(mean - hw, 0.0), (min(mean + hw, 100.0) if percent else mean + hw)
+
+
+EQUIVALENCE_PP = 5.0  # "agrees": the 90 % interval of ours minus the paper's within +-5 pp (+-5 % for counts)
+
+
+def verdict(mean: float, std: float, n: int, published: float | None, percent: bool = True) -> str:
+    """Our mean over ``n`` seeds against a published value (taken as a constant).
+
+    - "agrees": equivalence, the 90 % interval of our mean minus the paper's lies within
+      +-5 pp (for a count: +-5 % of the published value), i.e. two one-sided tests at 5 %;
+    - "ours higher" / "ours lower": the 95 % interval excludes the published value;
+    - "inconclusive": neither (too few seeds or too much spread to say).
+    Intervals are clipped to the metric's range (:func:`interval`).
+    """
+    if published is None or pd.isna(published) or pd.isna(mean):
         return "-"
-    if pd.isna(half_width):
+    if n < 2 or pd.isna(std):
         return "one seed"
-    if abs(mean - published) <= half_width:
+    margin = EQUIVALENCE_PP if percent else EQUIVALENCE_PP / 100 * abs(published)
+    lo90, hi90 = interval(mean, std, n, 0.90, percent)
+    if published - margin <= lo90 and hi90 <= published + margin:
         return "agrees"
-    return "ours higher" if mean > published else "ours lower"
+    lo95, hi95 = interval(mean, std, n, 0.95, percent)
+    if lo95 > published:
+        return "ours higher"
+    if hi95 < published:
+        return "ours lower"
+    return "inconclusive"
+
+
+def is_percent(key: str) -> bool:
+    """Whether a metric key is a percentage (``pct_`` in its name) rather than a count."""
+    return "pct_" in key
 
 
 def comparison(df: pd.DataFrame, columns: Sequence[tuple[str, str]], order: Sequence[str],
                published: Mapping[tuple[str, float, str], float]) -> pd.DataFrame:
-    """Long table: framework, ratio, metric, key, mean, std, n, ci95 (half-width), published, verdict.
+    """Long table: framework, ratio, metric, key, mean, std, n, the clipped 95 % interval
+    (ci95_low, ci95_high), published, verdict (:func:`verdict`).
 
     ``columns`` are (metric key, header) pairs; ``published`` maps (framework, ratio, key) to the
     paper's value where it has one.
@@ -70,7 +105,9 @@ def comparison(df: pd.DataFrame, columns: Sequence[tuple[str, str]], order: Sequ
                     continue
                 mean, std = summary.loc[fw, ("mean", key)], summary.loc[fw, ("std", key)]
                 pub = published.get((fw, float(ratio), key))
-                hw = confidence_interval(std, n)
+                pct = is_percent(key)
+                lo, hi = interval(mean, std, n, 0.95, pct)
                 rows.append({"framework": fw, "ratio": ratio, "metric": header, "key": key, "mean": mean,
-                             "std": std, "n": n, "ci95": hw, "published": pub, "verdict": verdict(mean, hw, pub)})
+                             "std": std, "n": n, "ci95_low": lo, "ci95_high": hi, "published": pub,
+                             "verdict": verdict(mean, std, n, pub, pct)})
     return pd.DataFrame(rows)

@@ -15,6 +15,7 @@ import yaml
 from ace_tasks import statistics
 from configs.schema import FRAMEWORKS
 from flows import tracking
+from flows.keys import digest
 
 PAPER_FILE = Path(__file__).resolve().parent.parent / "configs" / "paper_results.yaml"
 
@@ -29,7 +30,11 @@ COLUMNS = (
     ("eval/pct_all", "% all"),
     ("eval/pct_any", "% any"),
 )
-EXTRA = ("eval_val/pct_any", "eval_testbest/pct_any", "sm/precision", "sm/recall", "mm/train_seconds")
+EXTRA = ("eval/pct_any_strict", "eval/pct_all_strict", "eval_val/pct_any", "eval_testbest/pct_any", "sm/precision",
+         "sm/recall", "mm/train_seconds")
+EXTRA_HEADS = ("strict % any", "strict % all", "% any (validation w)", "% any (test-best w)", "SM precision",
+               "SM recall", "MM seconds")
+CELL_PARAMS = ("framework", "ratio", "seed")  # what varies inside one config group
 FRAMEWORK_ORDER = tuple(FRAMEWORKS)
 
 
@@ -50,7 +55,7 @@ def collect_runs(experiment: str, profile: str | None = None, parent_run_id: str
         known = ", ".join(sorted(e.name for e in c.search_experiments())) or "none"
         raise NoExperiment(f"no MLflow experiment named {experiment!r} at {c.tracking_uri} (experiments there: "
                            f"{known}); run `ace run default` first, or pick one with --experiment")
-    rows = []
+    rows, configs = [], {}
     query = "attributes.status = 'FINISHED'"
     if parent_run_id:
         query += f" and tags.mlflow.parentRunId = '{parent_run_id}'"
@@ -58,10 +63,37 @@ def collect_runs(experiment: str, profile: str | None = None, parent_run_id: str
         tags = run.data.tags
         if "seed" not in tags or (profile and tags.get("profile") != profile):
             continue
-        rows.append({"profile": tags.get("profile"), "framework": tags["framework"], "ratio": float(tags["ratio"]),
-                     "seed": int(tags["seed"]), "start": run.info.start_time, "run_id": run.info.run_id,
+        params = {k: v for k, v in run.data.params.items() if k not in CELL_PARAMS}
+        config = digest(params, 8)
+        configs[config] = params
+        rows.append({"profile": tags.get("profile"), "config": config, "framework": tags["framework"],
+                     "ratio": float(tags["ratio"]), "seed": int(tags["seed"]), "start": run.info.start_time,
+                     "run_id": run.info.run_id,
                      **{k: run.data.metrics.get(k) for k, _ in COLUMNS}, **{k: run.data.metrics.get(k) for k in EXTRA}})
-    return statistics.latest_per_cell(pd.DataFrame(rows))
+    df = statistics.latest_per_cell(pd.DataFrame(rows))
+    df.attrs["configs"] = configs
+    return df
+
+
+def config_groups(df: pd.DataFrame) -> list[tuple[str, pd.DataFrame, str]]:
+    """The runs split by config (never pooled): [(config digest, its runs, what differs)], the
+    group with most runs first; "what differs" names the params where a group departs from it."""
+    if df.empty:
+        return []
+    if "config" not in df.columns:
+        return [("-", df, "the main config")]
+    configs = df.attrs.get("configs", {})
+    order = df["config"].value_counts().index.tolist()
+    base = configs.get(order[0], {})
+    out = []
+    for config in order:
+        params = configs.get(config, {})
+        diff = sorted(k for k in set(base) | set(params) if base.get(k) != params.get(k))
+        what = ", ".join(f"{k}={params.get(k, '(unset)')}" for k in diff[:8]) + (" ..." if len(diff) > 8 else "")
+        sub = df[df["config"] == config].copy()
+        sub.attrs = df.attrs
+        out.append((config, sub, what or "the main config"))
+    return out
 
 
 def summarise(df: pd.DataFrame, ratio: float) -> pd.DataFrame:
@@ -92,8 +124,8 @@ def table1_markdown(summary: pd.DataFrame, ratio: float = 0.5) -> str:
 
 
 def extra_markdown(summary: pd.DataFrame) -> str:
-    """% any at the other two choices of w, SM quality and MM time, per framework."""
-    heads = ("% any (validation w)", "% any (test-best w)", "SM precision", "SM recall", "MM seconds")
+    """The strict scores, % any at the other two choices of w, SM quality and MM time, per framework."""
+    heads = EXTRA_HEADS
     lines = ["| Framework | " + " | ".join(heads) + " |", "|---" * (len(heads) + 1) + "|"]
     for fw in summary.index:
         cells = [_cell(summary.loc[fw, ("mean", k)], summary.loc[fw, ("std", k)], int(summary.loc[fw, ("n", k)]),
@@ -120,22 +152,49 @@ def published_values() -> dict[tuple[str, float, str], float]:
 def ratio_series(comp: pd.DataFrame) -> dict[str, list[tuple[float, float, float]]]:
     """{framework: [(ratio, mean, std) of % any]} from a comparison table (the ratio figure's data)."""
     rows = comp[comp["key"] == "eval/pct_any"]
+    if "config" in rows.columns and len(rows):
+        rows = rows[rows["config"] == rows["config"].value_counts().index[0]]  # one config, never pooled
     return {fw: [(float(r.ratio), float(r.mean), float(r.std)) for r in g.sort_values("ratio").itertuples()]
             for fw, g in rows.groupby("framework")}
 
 
 def comparison(df: pd.DataFrame) -> pd.DataFrame:
-    """Long table: framework, ratio, metric, mean, std, n, CI half-width, published, verdict."""
-    return statistics.comparison(df, COLUMNS, FRAMEWORK_ORDER, published_values())
+    """Long table per config group: config, framework, ratio, metric, mean, std, n, the 95 % interval,
+    published, verdict (:func:`ace_tasks.statistics.verdict`)."""
+    frames = []
+    for config, sub, _ in config_groups(df):
+        comp = statistics.comparison(sub, COLUMNS + tuple(zip(EXTRA[:2], EXTRA_HEADS[:2])), FRAMEWORK_ORDER,
+                                     published_values())
+        comp.insert(0, "config", config)
+        frames.append(comp)
+    return pd.concat(frames, ignore_index=True) if frames else pd.DataFrame(columns=["config", "key", "ratio"])
+
+
+def report_sections(df: pd.DataFrame) -> list[str]:
+    """Markdown lines: per config group (named by what differs when there are several), per ratio,
+    Table I and the extra columns."""
+    groups = config_groups(df)
+    parts: list[str] = []
+    for config, sub, what in groups:
+        level = "##"
+        if len(groups) > 1:
+            parts += [f"## Config {config}: {len(sub)} runs, {what}", ""]
+            level = "###"
+        for ratio in sorted(sub["ratio"].unique(), reverse=True):
+            summary = summarise(sub, ratio)
+            parts += [f"{level} T_{round(ratio * 100)}: ours mean ± std over seeds [paper]", "",
+                      table1_markdown(summary, ratio), "", extra_markdown(summary), ""]
+    return parts
 
 
 def comparison_markdown(comp: pd.DataFrame) -> str:
-    lines = ["| framework | ratio | metric | ours (mean ± std) | 95% CI | paper | verdict |", "|---" * 7 + "|"]
+    lines = ["| config | framework | ratio | metric | ours (mean ± std) | 95% CI | paper | verdict |",
+             "|---" * 8 + "|"]
     for r in comp.itertuples():
         std = "" if pd.isna(r.std) else f" ± {r.std:.1f}"
-        ci = "-" if pd.isna(r.ci95) else f"[{r.mean - r.ci95:.1f}, {r.mean + r.ci95:.1f}]"
+        ci = "-" if pd.isna(r.ci95_low) else f"[{r.ci95_low:.1f}, {r.ci95_high:.1f}]"
         pub = "-" if r.published is None or pd.isna(r.published) else f"{r.published:g}"
-        lines.append(f"| {r.framework} | T_{round(r.ratio * 100)} | {r.metric} | {r.mean:.1f}{std} (n={r.n}) | "
+        lines.append(f"| {r.config} | {r.framework} | T_{round(r.ratio * 100)} | {r.metric} | {r.mean:.1f}{std} (n={r.n}) | "
                      f"{ci} | {pub} | {r.verdict} |")
     return "\n".join(lines)
 
@@ -156,11 +215,11 @@ def write_sweep_report(sweep, parent_run_id: str) -> dict[str, str]:
     comp = comparison(df)
     parts = [f"# Sweep {sweep.name}: reproduced vs published", "",
              f"{len(df)} cells (child runs of MLflow run {parent_run_id}).", ""]
-    for ratio in sorted(df["ratio"].unique(), reverse=True):
-        summary = summarise(df, ratio)
-        parts += [f"## T_{round(ratio * 100)}: ours mean ± std over seeds [paper]", "",
-                  table1_markdown(summary, ratio), "", extra_markdown(summary), ""]
-    parts += ["## Every number beside the published one", "", comparison_markdown(comp), ""]
+    parts += report_sections(df)
+    parts += ["## Every number beside the published one", "",
+              "Verdicts: *agrees* = the 90 % interval of ours minus the paper's lies within ±5 pp (±5 % for "
+              "counts); *higher*/*lower* = the 95 % interval excludes the paper's value; *inconclusive* = "
+              "neither. Intervals are clipped to the metric's range.", "", comparison_markdown(comp), ""]
     paths = {"markdown": out / "report.md", "csv": out / "comparison.csv", "runs_csv": out / "runs.csv"}
     paths["markdown"].write_text("\n".join(parts))
     comp.to_csv(paths["csv"], index=False)

@@ -176,11 +176,7 @@ def cmd_report(args: argparse.Namespace) -> int:
     if df.empty:
         print(f"no finished runs in experiment {args.experiment!r}", file=sys.stderr)
         return 1
-    for ratio in sorted(df["ratio"].unique(), reverse=True):
-        summary = report.summarise(df, ratio)
-        print(f"\n## T_{round(ratio * 100)}: ours mean ± std over seeds [paper]\n")
-        print(report.table1_markdown(summary, ratio))
-        print("\n" + report.extra_markdown(summary))
+    print("\n" + "\n".join(report.report_sections(df)))
     if args.csv:
         df.to_csv(args.csv, index=False)
         print(f"\nper-run values written to {args.csv}", file=sys.stderr)

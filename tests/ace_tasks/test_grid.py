@@ -59,3 +59,79 @@ def test_headline_metrics_report_the_label_free_row_and_the_diagnostics_beside_i
     m = headline_metrics(res)
     assert m["eval/w"] == -0.5 and m["eval/pct_any"] == 40.0 and m["eval_val/pct_any"] == 60.0
     assert m["eval/lsr_n_graph_components"] == 2 and not any(k.startswith("eval_testbest") for k in m)
+
+
+# --- LSR-v2: average linkage and V2's cut optimisation -------------------------------------
+
+
+def test_average_linkage_on_a_hand_made_line():
+    # 0, 1 | 10, 11 | 30 on a line: pairs merge at 1; the two pairs at mean distance
+    # (10 + 11 + 9 + 10) / 4 = 10; the four with 30 at (30 + 29 + 20 + 19) / 4 = 24.5.
+    pts = np.array([[0.0], [1.0], [10.0], [11.0], [30.0]])
+    v2 = LinkageTree(pts, "average")
+    assert v2.heights.tolist() == [1.0, 1.0, 10.0, 24.5]
+    assert v2.cut(5.0).tolist() == [0, 0, 1, 1, 2]
+    assert v2.cut(9.5).tolist() == [0, 0, 1, 1, 2]
+    assert v2.cut(15.0).tolist() == [0, 0, 0, 0, 1]
+    assert v2.cut(10.0).tolist() == [0, 0, 0, 0, 1]  # V2's fcluster merges at distance <= t
+    assert LinkageTree(pts, "single").cut(9.5).tolist() == [0, 0, 0, 0, 1]  # single linkage chains at 9
+    with pytest.raises(ValueError, match="unknown linkage"):
+        LinkageTree(pts, "ward")
+
+
+def naive_average_linkage(points: np.ndarray, t: float) -> set[frozenset[int]]:
+    """UPGMA by hand: merge the two clusters of smallest mean pairwise L1 distance while it is <= t."""
+    d = cdist(points, points, "cityblock")
+    clusters = [[i] for i in range(len(points))]
+    while len(clusters) > 1:
+        (a, b), dist = min((((a, b), d[np.ix_(clusters[a], clusters[b])].mean())
+                            for a, b in itertools.combinations(range(len(clusters)), 2)), key=lambda x: x[1])
+        if dist > t:
+            break
+        clusters[a] = clusters[a] + clusters[b]
+        del clusters[b]
+    return {frozenset(c) for c in clusters}
+
+
+def test_average_linkage_equals_a_naive_upgma_on_random_points():
+    rng = np.random.default_rng(3)
+    for trial in range(3):
+        pts = rng.normal(size=(40, 3)) + rng.integers(0, 4, size=(40, 1)) * 4.0  # a few blobs
+        labels_at = LinkageTree(pts, "average").cut
+        for t in (0.5, 1.5, 3.0, 6.0, 20.0):
+            labels = labels_at(t)
+            ours = {frozenset(np.nonzero(labels == k)[0].tolist()) for k in np.unique(labels)}
+            assert ours == naive_average_linkage(pts, t), (trial, t)
+
+
+def random_pairs(seed: int, n: int = 120):
+    rng = np.random.default_rng(seed)
+    centres = rng.uniform(0, 20, size=(15, 2))
+    s1 = rng.integers(0, 15, n)
+    s2 = np.where(rng.random(n) < 0.6, rng.integers(0, 15, n), s1)
+    z1 = centres[s1] + rng.normal(0, 0.4, (n, 2))
+    z2 = centres[s2] + rng.normal(0, 0.4, (n, 2))
+    is_action = s1 != s2
+    action = np.array([U01 if a else (0, 0, 0, 0) for a in is_action])
+    return points_of(z1, z2), is_action, action
+
+
+def test_best_cut_is_the_best_evaluation_not_the_last():
+    evals = [Cut(1.0, 30, 500), Cut(2.0, 12, 420), Cut(1.5, 18, 460), Cut(3.0, 4, 300)]
+    assert best_cut(evals, 20) == Cut(1.5, 18, 460)  # V2 would return the last, Cut(3.0, ...)
+    assert best_cut(evals, 2) == Cut(3.0, 4, 300)  # none feasible: the fewest components
+    assert best_cut([Cut(2.0, 5, 100), Cut(1.0, 5, 100)], 20).threshold == 1.0  # a tie: the smaller threshold
+
+
+def test_the_c_max_optimisation_returns_its_best_evaluated_cut():
+    for seed in range(4):
+        pts, is_action, action = random_pairs(seed)
+        tree = LinkageTree(pts, "average")
+        best, evals = optimise_cut(tree, pts, is_action, action, max_components=3, bounds=(0.1, 30.0))
+        assert len(evals) > 3 and best in evals and best.feasible(3)
+        assert best.n_edges == max(c.n_edges for c in evals if c.feasible(3))
+        rm = build_roadmap(pts, tree.cut(best.threshold), is_action, action, best.threshold)
+        assert (rm.diagnostics()["n_edges"], rm.diagnostics()["n_graph_components"]) == (best.n_edges,
+                                                                                        best.n_graph_components)
+    with pytest.raises(ValueError, match="lo < hi"):
+        optimise_cut(tree, pts, is_action, action, 3, (2.0, 1.0))

@@ -40,16 +40,40 @@ def test_mean_sample_std_and_count_per_framework():
     assert statistics.summarise(table(), 0.3, ["eval/pct_any"], ORDER).empty
 
 
-def test_interval_and_verdict():
+def test_interval_is_the_t_interval_clipped_to_the_metric_s_range():
     # t(0.975, 2) = 4.3027: half-width 4.3027 * 10 / sqrt(3) = 24.84
     assert statistics.confidence_interval(10.0, 3) == pytest.approx(24.842, abs=1e-3)
     assert statistics.confidence_interval(10.0, 2) == pytest.approx(12.706 * 10 / 2**0.5, rel=1e-4)
     assert math.isnan(statistics.confidence_interval(10.0, 1))
-    assert statistics.verdict(50.0, 24.84, 49.6) == "agrees"
-    assert statistics.verdict(50.0, 24.84, 80.0) == "ours lower"
-    assert statistics.verdict(83.0, 2.0, 63.0) == "ours higher"
-    assert statistics.verdict(50.0, math.nan, 49.6) == "one seed"
-    assert statistics.verdict(50.0, 1.0, None) == "-"
+    assert statistics.interval(50.0, 10.0, 3) == pytest.approx((25.158, 74.842), abs=1e-3)
+    assert statistics.interval(95.0, 10.0, 3) == pytest.approx((70.158, 100.0), abs=1e-3)  # not 119.8
+    assert statistics.interval(5.0, 10.0, 3)[0] == 0.0
+    assert statistics.interval(1000.0, 100.0, 3, percent=False)[1] == pytest.approx(1248.42, abs=0.01)
+
+
+def three_seeds(*values: float) -> tuple[float, float, int]:
+    s = pd.Series(values)
+    return float(s.mean()), float(s.std(ddof=1)), len(s)
+
+
+@pytest.mark.parametrize(("seeds", "published", "percent", "expected"), [
+    ((49.0, 50.0, 51.0), 49.6, True, "agrees"),  # 90 %: 50 +- 1.69, inside 49.6 +- 5
+    ((80.0, 82.0, 84.0), 63.0, True, "ours higher"),  # 95 %: [77.0, 87.0] above 63
+    ((48.0, 50.0, 52.0), 80.0, True, "ours lower"),
+    ((40.0, 50.0, 60.0), 49.6, True, "inconclusive"),  # holds 49.6, but 90 %: [33.1, 66.9] is no equivalence
+    ((90.0, 97.0, 100.0), 98.0, True, "inconclusive"),  # clipped at 100, still wider than +-5
+    ((1650.0, 1654.0, 1658.0), 1654.0, False, "agrees"),  # a count: +-5 % of 1654
+    ((20.0, 22.0, 24.0), 15.0, False, "ours higher"),
+])
+def test_each_verdict_on_a_hand_made_three_seed_table(seeds, published, percent, expected):
+    mean, std, n = three_seeds(*seeds)
+    assert statistics.verdict(mean, std, n, published, percent) == expected
+
+
+def test_verdicts_without_a_comparison():
+    assert statistics.verdict(50.0, math.nan, 1, 49.6) == "one seed"
+    assert statistics.verdict(50.0, 1.0, 3, None) == "-"
+    assert statistics.is_percent("eval/pct_any") and not statistics.is_percent("augment/n_pairs")
 
 
 def test_comparison_puts_every_number_beside_the_published_one():
@@ -57,10 +81,10 @@ def test_comparison_puts_every_number_beside_the_published_one():
     comp = statistics.comparison(statistics.latest_per_cell(table()), COLUMNS, ORDER, published)
     rows = comp.set_index(["framework", "key"])
     eps = rows.loc[("eps-lsr", "eval/pct_any")]
-    assert (eps["mean"], eps["n"], eps["published"], eps["verdict"]) == (50.0, 3, 49.6, "agrees")
-    assert eps["ci95"] == pytest.approx(24.842, abs=1e-3)
+    assert (eps["mean"], eps["n"], eps["published"], eps["verdict"]) == (50.0, 3, 49.6, "inconclusive")
+    assert (eps["ci95_low"], eps["ci95_high"]) == pytest.approx((25.158, 74.842), abs=1e-3)
     ace = rows.loc[("ace-lsr", "eval/pct_any")]
-    assert ace["verdict"] == "agrees"  # 82.0 +- 4.97 holds 82.6
+    assert ace["verdict"] == "agrees"  # 90 %: 82.0 +- 3.37 lies inside 82.6 +- 5
     assert pd.isna(rows.loc[("ace-lsr", "eval/pct_all"), "published"])
     assert rows.loc[("ace-lsr", "eval/pct_all"), "n"] == 2
 
@@ -86,3 +110,24 @@ def test_the_ratio_figure_is_drawn_from_a_two_ratio_two_seed_table():
     paper = report.paper_results()
     png = plots.ratio_figure_png(series, paper["ratio_figure"], paper["ratio_figure_read_off"])
     assert png[:8] == b"\x89PNG\r\n\x1a\n" and len(png) > 10_000
+
+
+def test_the_report_never_pools_runs_of_different_configs_and_names_what_differs():
+    from flows import report
+
+    rows = [{"profile": "default", "config": cfg, "framework": "eps-lsr", "ratio": 0.5, "seed": seed, "start": seed,
+             "eval/pct_any": value}
+            for cfg, values in (("aaaa", (40.0, 50.0, 60.0)), ("bbbb", (90.0, 91.0)))
+            for seed, value in enumerate(values)]
+    df = statistics.latest_per_cell(pd.DataFrame(rows))
+    df.attrs["configs"] = {"aaaa": {"vae.max_epochs": "40", "roadmap.method": "epsilon"},
+                           "bbbb": {"vae.max_epochs": "60", "roadmap.method": "epsilon"}}
+    groups = report.config_groups(df)
+    assert [(c, len(sub), what) for c, sub, what in groups] == [("aaaa", 3, "the main config"),
+                                                                 ("bbbb", 2, "vae.max_epochs=60")]
+    comp = report.comparison(df)
+    anys = comp[comp["key"] == "eval/pct_any"].set_index("config")
+    assert anys.loc["aaaa", "mean"] == 50.0 and anys.loc["aaaa", "n"] == 3  # not (40+50+60+90+91)/5
+    assert anys.loc["bbbb", "mean"] == 90.5 and anys.loc["bbbb", "n"] == 2
+    text = "\n".join(report.report_sections(df))
+    assert "## Config bbbb: 2 runs, vae.max_epochs=60" in text

@@ -1,0 +1,125 @@
+"""The selection study: which label-free rule (and constant) chooses w best, on validation pairs only.
+
+Reads the ``w_grid.json`` of every child run of the latest ``selection_study`` and
+``selection_study_v2`` sweeps (or the sweeps named with ``--sweeps``) and applies the decision
+rule written in docs/selection.md before the study ran: per cell, a candidate's gap is the
+best validation % any of the grid minus the validation % any at the w it picks; the
+candidate with the smallest mean gap over all cells wins (ties within 0.5 pp: the earlier
+rule in cmax, lcc, heldout, hdbscan order, then the first constant). Only ``val_*`` fields
+are read: the test pairs play no part.
+
+    ace run experiments/selection_study
+    ace run experiments/selection_study_v2
+    python bench/selection_study.py [--out docs/selection-study.md]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import statistics
+import tempfile
+from pathlib import Path
+
+from ace_tasks import selection
+from flows import tracking
+
+RULE_ORDER = ("cmax", "lcc", "heldout", "hdbscan")
+TIE_PP = 0.5
+METHOD_TIE_PP = 2.0
+
+
+def latest_sweep_children(name: str) -> list[tuple[dict[str, str], dict]]:
+    """(tags, w_grid.json) of every finished child run of the latest finished sweep called ``name``."""
+    c = tracking.client()
+    exps = [e.experiment_id for e in c.search_experiments()]
+    parents = c.search_runs(exps, f"tags.`ace.sweep` = '{name}' and attributes.status = 'FINISHED'",
+                            order_by=["attributes.start_time DESC"], max_results=1)
+    if not parents:
+        raise SystemExit(f"no finished sweep {name!r} at {c.tracking_uri}: run `ace run experiments/{name}`")
+    parent = parents[0]
+    kids = c.search_runs([parent.info.experiment_id],
+                         f"tags.mlflow.parentRunId = '{parent.info.run_id}' and attributes.status = 'FINISHED'",
+                         max_results=1000)
+    out = []
+    with tempfile.TemporaryDirectory() as tmp:
+        for run in kids:
+            path = c.download_artifacts(run.info.run_id, "lsr/w_grid.json", tmp)
+            out.append((run.data.tags, json.loads(Path(path).read_text())))
+    return out
+
+
+def validation_view(grid: dict) -> tuple[dict[str, float | None], dict[float, float]]:
+    """(the candidates' picks, {w: validation % any}): the only parts of a grid the study reads."""
+    rows = {r["w"]: r["val_pct_any"] for r in grid["rows"] if "skipped" not in r and "val_pct_any" in r}
+    return grid["candidates"], rows
+
+
+def gaps(cells: list[tuple[dict[str, str], dict]]) -> dict[str, list[float]]:
+    """{candidate: [gap per cell]} in pp (best validation % any minus the candidate's)."""
+    out: dict[str, list[float]] = {}
+    for _, grid in cells:
+        picks, val = validation_view(grid)
+        best = max(val.values())
+        for cand, w in picks.items():
+            out.setdefault(cand, []).append(best - (val[w] if w is not None else 0.0))
+    return out
+
+
+def choose(mean_gap: dict[str, float]) -> str:
+    """The decision rule: the smallest mean gap; ties (within TIE_PP) by rule order, then constant order."""
+    smallest = min(mean_gap.values())
+    tied = [c for c, g in mean_gap.items() if g <= smallest + TIE_PP]
+
+    def order(cand: str) -> tuple[int, int]:
+        rule, const = cand.split(":")
+        return RULE_ORDER.index(rule), [f"{c:g}" for c in selection.CANDIDATES[rule]].index(const)
+
+    return min(tied, key=order)
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--sweeps", nargs="+", default=["selection_study", "selection_study_v2"])
+    ap.add_argument("--out", help="also write the Markdown tables to this file")
+    args = ap.parse_args()
+    by_sweep = {name: latest_sweep_children(name) for name in args.sweeps}
+    cells = [cell for kids in by_sweep.values() for cell in kids]
+    all_gaps = gaps(cells)
+    mean_gap = {c: statistics.fmean(g) for c, g in all_gaps.items()}
+    winner = choose(mean_gap)
+    lines = [f"{len(cells)} cells ({', '.join(f'{n}: {len(k)}' for n, k in by_sweep.items())}); "
+             "validation pairs only.", "",
+             "| candidate | mean gap (pp) | max gap | " + " | ".join(f"{n} mean gap" for n in by_sweep) + " |",
+             "|---" * (3 + len(by_sweep)) + "|"]
+    per_sweep = {n: gaps(k) for n, k in by_sweep.items()}
+    for cand in sorted(mean_gap, key=mean_gap.get):
+        lines.append(f"| {cand} | {mean_gap[cand]:.1f} | {max(all_gaps[cand]):.1f} | "
+                     + " | ".join(f"{statistics.fmean(per_sweep[n][cand]):.1f}" for n in by_sweep) + " |")
+    lines += ["", f"Chosen by the decision rule: **{winner}** (mean gap {mean_gap[winner]:.1f} pp).", ""]
+    lines += ["| sweep | framework | seed | best validation % any | at the chosen rule's w |", "|---" * 5 + "|"]
+    method_means = {}
+    for name, kids in by_sweep.items():
+        chosen = []
+        for tags, grid in sorted(kids, key=lambda k: (k[0].get("framework", ""), k[0].get("seed", ""))):
+            picks, val = validation_view(grid)
+            at = val[picks[winner]] if picks[winner] is not None else 0.0
+            chosen.append(at)
+            lines.append(f"| {name} | {tags.get('framework')} | {tags.get('seed')} | {max(val.values()):.1f} | "
+                         f"{at:.1f} |")
+        method_means[name] = statistics.fmean(chosen)
+    lines += ["", "Mean validation % any at the chosen rule: "
+              + ", ".join(f"{n} {m:.1f}" for n, m in method_means.items()) + "."]
+    if len(method_means) == 2:
+        (a, ma), (b, mb) = method_means.items()
+        pick = b if mb > ma + METHOD_TIE_PP else a
+        lines.append(f"Default method by the decision rule (the first unless the second is > {METHOD_TIE_PP:g} pp "
+                     f"higher): **{pick}**.")
+    text = "\n".join(lines)
+    print(text)
+    if args.out:
+        Path(args.out).write_text(text + "\n")
+
+
+if __name__ == "__main__":
+    main()
