@@ -46,15 +46,19 @@ class _Family:
                  connect: Connect | None):
         sel = cfg.selection
         self.cfg, self.connect = cfg, connect
+        self.rules = selection.RULES if sel.compare else (sel.rule,)
         self.points, self.is_action, self.action = points, np.asarray(is_action, bool), np.asarray(action)
         self.tree = LinkageTree(points, METHODS[cfg.method])
-        split = selection.split_pairs(len(self.is_action), sel.heldout_share, sel.seed)
-        fit_rows = np.stack([2 * split.fit, 2 * split.fit + 1], 1).ravel()
-        self.split = split
-        self.fit_points = points[fit_rows]
-        self.fit_tree = LinkageTree(self.fit_points, METHODS[cfg.method])
-        sizes = sorted({int(c) for c in selection.CANDIDATES["hdbscan"]} | {sel.hdbscan_min_cluster_size})
-        self.hdbscan = {m: selection.hdbscan_partition(points, m) for m in sizes}
+        if "heldout" in self.rules:
+            self.split = selection.split_pairs(len(self.is_action), sel.heldout_share, sel.seed)
+            fit_rows = np.stack([2 * self.split.fit, 2 * self.split.fit + 1], 1).ravel()
+            self.fit_points = points[fit_rows]
+            self.fit_tree = LinkageTree(self.fit_points, METHODS[cfg.method])
+        self.hdbscan = {}
+        if "hdbscan" in self.rules:
+            sizes = {sel.hdbscan_min_cluster_size} | ({int(c) for c in selection.CANDIDATES["hdbscan"]}
+                                                      if sel.compare else set())
+            self.hdbscan = {m: selection.hdbscan_partition(points, m) for m in sorted(sizes)}
 
     def roadmap(self, eps: float) -> tuple[Roadmap, list]:
         rm = build_roadmap(self.points, self.tree.cut(eps), self.is_action, self.action, eps, self.cfg.directed)
@@ -66,6 +70,8 @@ class _Family:
         out = {"sel_lcc_share": selection.lcc_share(rm)}
         out.update({f"sel_hdbscan_ami_{m}": selection.partition_agreement(rm.labels, ref)
                     for m, ref in self.hdbscan.items()})
+        if "heldout" not in self.rules:
+            return out
         fit, held = self.split.fit, self.split.held
         fit_rm = build_roadmap(self.fit_points, self.fit_tree.cut(eps), self.is_action[fit], self.action[fit], eps,
                                self.cfg.directed)
@@ -148,8 +154,8 @@ def evaluate_grid(
     if keep_plans and choices["label_free"] is not None:
         rm, ns = roadmaps[choices["label_free"]]
         plans = example_plans(rm, ns, holdout_z, holdout_states, pairs, max_paths, keep_plans)
-    return {"method": cfg.method, "rows": rows, "choices": choices, "candidates": selection.candidates(rows),
-            "plans": plans}
+    return {"method": cfg.method, "rows": rows, "choices": choices,
+            "candidates": selection.candidates(rows, family.rules), "plans": plans}
 
 
 def choose_w(rows: list[dict], cfg: RoadmapConfig) -> dict[str, float | None]:

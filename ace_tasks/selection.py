@@ -124,6 +124,9 @@ def choose(rows: list[dict], rule: str, constant: float) -> float | None:
     raise ValueError(f"unknown selection rule {rule!r} (one of {', '.join(RULES)})")
 
 
-def candidates(rows: list[dict]) -> dict[str, float | None]:
-    """{"rule:constant": the w it picks} for every rule and constant of :data:`CANDIDATES`."""
-    return {f"{rule}:{c:g}": choose(rows, rule, c) for rule, consts in CANDIDATES.items() for c in consts}
+def candidates(rows: list[dict], rules: tuple[str, ...] = RULES) -> dict[str, float | None]:
+    """{"rule:constant": the w it picks} for every constant of :data:`CANDIDATES` of the given rules
+    (those whose features the rows carry: cmax and lcc always do)."""
+    rules = tuple(dict.fromkeys(("cmax", "lcc", *rules)))
+    return {f"{rule}:{c:g}": choose(rows, rule, c) for rule in rules for c in CANDIDATES[rule]
+            if rule != "hdbscan" or all(f"sel_hdbscan_ami_{int(c)}" in r for r in rows if "skipped" not in r)}

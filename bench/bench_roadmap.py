@@ -7,7 +7,8 @@ plan (1625 action pairs; similar pairs share a state), each of the 288 states a 
 The reference clusters point by point as the public IROS code does (grow a component by
 every point at L1 distance < eps), vectorised per point with numpy, once per w. The
 project cuts one single-linkage tree at every w. Partitions are asserted equal.
-Targets: grid + scoring < 5 s; clustering >= 50x faster than the reference.
+Targets: grid + scoring < 5 s, for each roadmap method (the v2 grid includes V2's c_max
+optimisation); clustering >= 50x faster than the reference.
 
     python bench/bench_roadmap.py [--tiny]
 """
@@ -73,6 +74,11 @@ def main() -> None:
     res = roadmap_grid.evaluate_grid(pts, states, is_action, action, mu0, sigma0, hz, hs, pairs, cfg.roadmap,
                                      cfg.eval.max_paths)
     total = time.perf_counter() - t0
+    v2_cfg = cfg.roadmap.model_copy(update={"method": "v2"})
+    t0 = time.perf_counter()
+    v2 = roadmap_grid.evaluate_grid(pts, states, is_action, action, mu0, sigma0, hz, hs, pairs, v2_cfg,
+                                    cfg.eval.max_paths)
+    v2_total = time.perf_counter() - t0
 
     t0 = time.perf_counter()
     tree = LinkageTree(pts)
@@ -89,10 +95,14 @@ def main() -> None:
     print(f"{len(pts)} latent points, {len(grid)} values of w, {n_test} test pairs (best % any {best:.1f})")
     print("| what | seconds |")
     print("|---|---|")
-    print(f"| whole grid: clustering + roadmaps + scoring (evaluate_grid) | {total:.2f} |")
+    print(f"| whole grid, epsilon: clustering + roadmaps + selection features + scoring ({len(grid)} w) | "
+          f"{total:.2f} |")
+    print(f"| whole grid, v2: average linkage + V2's c_max optimisation + the same ({len(v2['rows'])} w) | "
+          f"{v2_total:.2f} |")
     print(f"| clustering only, project (one linkage tree, {len(grid)} cuts) | {ours_t:.3f} |")
     print(f"| clustering only, pairwise reference (x{len(grid)} w) | {ref_t:.2f} |")
-    print(f"clustering speed-up {ref_t / ours_t:.0f}x (target >= 50x); grid + scoring {total:.2f} s (target < 5 s); "
+    print(f"clustering speed-up {ref_t / ours_t:.0f}x (target >= 50x); grid + scoring {total:.2f} s, v2 "
+          f"{v2_total:.2f} s (target < 5 s each); "
           "partitions equal")
 
 

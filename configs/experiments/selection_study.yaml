@@ -7,3 +7,4 @@ sweep:
   frameworks: [eps-lsr, c-lsr]
   ratios: [0.5]
   seeds: [0, 1, 2]
+  overrides: [roadmap.selection.compare=true]

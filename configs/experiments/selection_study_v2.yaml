@@ -5,4 +5,4 @@ sweep:
   frameworks: [eps-lsr, c-lsr]
   ratios: [0.5]
   seeds: [0, 1, 2]
-  overrides: [roadmap.method=v2]
+  overrides: [roadmap.method=v2, roadmap.selection.compare=true]
