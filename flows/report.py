@@ -194,8 +194,8 @@ def comparison_markdown(comp: pd.DataFrame) -> str:
         std = "" if pd.isna(r.std) else f" ± {r.std:.1f}"
         ci = "-" if pd.isna(r.ci95_low) else f"[{r.ci95_low:.1f}, {r.ci95_high:.1f}]"
         pub = "-" if r.published is None or pd.isna(r.published) else f"{r.published:g}"
-        lines.append(f"| {r.config} | {r.framework} | T_{round(r.ratio * 100)} | {r.metric} | {r.mean:.1f}{std} (n={r.n}) | "
-                     f"{ci} | {pub} | {r.verdict} |")
+        lines.append(f"| {r.config} | {r.framework} | T_{round(r.ratio * 100)} | {r.metric} | "
+                     f"{r.mean:.1f}{std} (n={r.n}) | {ci} | {pub} | {r.verdict} |")
     return "\n".join(lines)
 
 

@@ -135,3 +135,59 @@ def test_the_c_max_optimisation_returns_its_best_evaluated_cut():
                                                                                         best.n_graph_components)
     with pytest.raises(ValueError, match="lo < hi"):
         optimise_cut(tree, pts, is_action, action, 3, (2.0, 1.0))
+
+
+# --- the label-free selection rules ---------------------------------------------------------
+
+
+def test_lcc_share_counts_the_points_of_the_largest_component():
+    rm, _ = hand_roadmap()  # nodes 0-1-2, 0-3, 2-4: one component holding every point
+    assert selection.lcc_share(rm) == 1.0
+    z1 = np.array([[0.0, 0], [10, 0], [50, 0]])
+    z2 = np.array([[10.0, 0], [0, 0], [60, 0]])
+    labels = np.array([0, 1, 1, 0, 2, 3])  # 0-1 twice (4 points), 2-3 once (2 points)
+    two = build_roadmap(points_of(z1, z2), labels, np.ones(3, bool), np.array([U01, U01, U12]), 1.0)
+    assert selection.lcc_share(two) == pytest.approx(4 / 6)
+
+
+def test_held_out_pairs_score_one_node_for_similar_and_an_edge_with_their_action():
+    rm, _ = hand_roadmap()  # node n at (10 n, 0); 0-1 carries U01, 1-2 U12
+    z1 = np.array([[0.2, 0], [0.1, 0], [10.1, 0], [0.0, 0], [19.8, 0]])
+    z2 = np.array([[0.3, 0], [20.0, 0], [19.9, 0], [10.2, 0], [10.1, 0]])
+    is_action = np.array([False, False, True, True, True])
+    action = np.array([(0, 0, 0, 0), (0, 0, 0, 0), U12, U12, (1, 1, 0, 1)])
+    similar, act = selection.heldout_rates(rm, z1, z2, is_action, action)
+    assert similar == 0.5  # pair 0 on node 0; pair 1 on nodes 0 and 2
+    assert act == pytest.approx(1 / 3)  # 1 -> 2 with U12: yes; 0 -> 1 carries U01; 2 -> 1 carries (2, 1, 1, 1)
+
+
+def test_split_pairs_is_seeded_disjoint_and_complete():
+    a, b = selection.split_pairs(100, 0.2, 0), selection.split_pairs(100, 0.2, 0)
+    assert np.array_equal(a.held, b.held) and len(a.held) == 20 and len(a.fit) == 80
+    assert sorted(np.concatenate([a.fit, a.held]).tolist()) == list(range(100))
+    assert not np.array_equal(a.held, selection.split_pairs(100, 0.2, 1).held)
+
+
+def test_partition_agreement_ignores_noise_and_is_one_for_the_same_partition():
+    ref = np.array([0, 0, 1, 1, -1, 2, 2])
+    assert selection.partition_agreement(np.array([5, 5, 7, 7, 0, 9, 9]), ref) == pytest.approx(1.0)
+    assert selection.partition_agreement(np.array([0, 1, 0, 1, 0, 0, 1]), ref) < 0.2
+
+
+def test_each_rule_picks_from_hand_made_rows():
+    def row(w, comps, edges, lcc, ami, hs, ha):
+        return {"w": w, "n_graph_components": comps, "n_edges": edges, "sel_lcc_share": lcc,
+                "sel_hdbscan_ami_10": ami, "sel_heldout_similar": hs, "sel_heldout_action": ha}
+
+    rows = [row(0.0, 60, 900, 0.40, 0.3, 0.5, 0.6), row(0.5, 30, 800, 0.85, 0.6, 0.8, 0.5),
+            row(1.0, 10, 600, 0.97, 0.5, 0.9, 0.2), {"w": -1.0, "skipped": "threshold <= 0"}]
+    assert selection.choose(rows, "cmax", 20) == 1.0 and selection.choose(rows, "cmax", 40) == 0.5
+    assert selection.choose(rows, "lcc", 0.8) == 0.5 and selection.choose(rows, "lcc", 0.99) == 1.0  # none: most
+    assert selection.choose(rows, "hdbscan", 10) == 0.5
+    assert selection.choose(rows, "heldout", 0.5) == 0.5  # 0.55, 0.65, 0.55
+    assert selection.choose(rows, "heldout", 1.0) == 0.0 and selection.choose(rows, "heldout", 0.0) == 1.0
+    assert selection.choose([rows[-1]], "lcc", 0.9) is None
+    with pytest.raises(ValueError, match="unknown selection rule"):
+        selection.choose(rows, "oracle", 1)
+    picks = selection.candidates(rows, ("cmax",))
+    assert set(picks) == {f"{r}:{c:g}" for r in ("cmax", "lcc") for c in selection.CANDIDATES[r]}
