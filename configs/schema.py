@@ -145,15 +145,20 @@ class WGrid(_Model):
 
 
 class SelectionConfig(_Model):
-    """The label-free rule that chooses w (ace_tasks/selection.py; chosen and frozen in docs/selection.md)."""
+    """The label-free rule that chooses w (ace_tasks/selection.py). Frozen by the selection study
+    (docs/selection.md, validation pairs only): lcc with 0.8, the smallest mean gap to the
+    validation-best w over 12 cells (3.9 pp)."""
 
     rule: Literal["cmax", "lcc", "hdbscan", "heldout"] = Field(
-        "cmax", description="cmax: V2's most edges with <= max_components graph components; lcc: smallest w whose "
+        "lcc", description="cmax: V2's most edges with <= max_components graph components; lcc: smallest w whose "
         "largest component holds lcc_share of T_z; hdbscan: best agreement with an HDBSCAN partition; heldout: "
         "held-out training pairs land on one node (similar) or on an edge with their action (action pairs).",
     )
     max_components: int = Field(20, ge=1, description="cmax: at most this many graph components (V2: 20).")
-    lcc_share: float = Field(0.9, gt=0.0, le=1.0, description="lcc: share of T_z in the largest component.")
+    lcc_share: float = Field(
+        0.8, gt=0.0, le=1.0, description="lcc: share of T_z in the largest component (0.8: the selection study, "
+        "docs/selection.md).",
+    )
     hdbscan_min_cluster_size: int = Field(10, ge=2, description="hdbscan: HDBSCAN's min_cluster_size.")
     heldout_share: float = Field(0.2, gt=0.0, lt=1.0, description="heldout: share of the training pairs held out.")
     heldout_weight: float = Field(
@@ -170,13 +175,15 @@ class RoadmapConfig(_Model):
     """Building the LSR (reference section 3)."""
 
     method: Literal["epsilon", "v2"] = Field(
-        "epsilon", description="epsilon: single-linkage eps-LSR (the paper, 'as in [iros]'); v2: the public V2 "
-        "code's average-linkage clustering. Both cut at mu_0 + w * sigma_0.",
+        "v2", description="v2: the public V2 code's average-linkage clustering (the default since the selection "
+        "study, docs/selection.md); epsilon: single-linkage eps-LSR (the ACE paper's, 'as in [iros]'). Both cut "
+        "at mu_0 + w * sigma_0.",
     )
     w_grid: WGrid = WGrid()
     v2_grid: WGrid = Field(
         WGrid(start=0.0, stop=4.0, step=0.25),
-        description="The w grid of method v2 (average-linkage thresholds are larger than single-linkage ones).",
+        description="The w grid of method v2 (average-linkage thresholds are larger than single-linkage ones); "
+        "a profile that sets part of it keeps these values for the rest.",
     )
     directed: bool = Field(
         False, description="Plan on directed evidence only; false plans on the undirected view, as LSR does."

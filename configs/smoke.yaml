@@ -23,6 +23,7 @@ vae:
 
 roadmap:
   w_grid: {start: -0.5, stop: 1.5, step: 0.5}
+  v2_grid: {stop: 3.0, step: 1.0}
 
 eval:
   n_test_pairs: 20

@@ -1,5 +1,5 @@
 # The selection study of the label-free rule (docs/selection.md): eps-LSR and C-LSR at T_50,
-# data seed 0, model seeds 0-2, eps-LSR's roadmap method; its twin selection_study_v2 runs LSR-v2.
+# data seed 0, model seeds 0-2, roadmap.method epsilon; its twin selection_study_v2 runs LSR-v2.
 # bench/selection_study.py reads the validation rows of both (never the test rows).
 sweep:
   name: selection_study
@@ -7,4 +7,4 @@ sweep:
   frameworks: [eps-lsr, c-lsr]
   ratios: [0.5]
   seeds: [0, 1, 2]
-  overrides: [roadmap.selection.compare=true]
+  overrides: [roadmap.method=epsilon, roadmap.selection.compare=true]

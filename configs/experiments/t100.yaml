@@ -1,4 +1,4 @@
-# eps-LSR and ACE-LSR on the full data (T_100), 3 MM seeds, eps-LSR's roadmap method.
+# eps-LSR and ACE-LSR on the full data (T_100), 3 MM seeds, with the default roadmap (LSR-v2).
 sweep:
   name: t100
   profile: default

@@ -8,7 +8,7 @@ import pytest
 from scipy.spatial.distance import cdist
 
 from ace_tasks import selection
-from ace_tasks.grid import HEADLINE, choose_w, evaluate_grid, example_plans, headline_metrics
+from ace_tasks.grid import HEADLINE, choose_w, example_plans, headline_metrics
 from ace_tasks.roadmap import Cut, LinkageTree, best_cut, build_roadmap, optimise_cut, points_of
 from ace_tasks.scoring import EvalPairs
 from configs.schema import RoadmapConfig, SelectionConfig

@@ -1,5 +1,8 @@
 """End to end through a real Prefect API server and an embedded MLflow store."""
 
+import json
+from pathlib import Path
+
 import pytest
 
 from configs.loader import load_config
@@ -71,7 +74,7 @@ def test_changed_config_is_a_new_run_and_recomputes(prefect_api, ace_home):
     assert executed("generate_dataset") == 2
 
 
-def test_eps_lsr_flow_logs_every_metric_and_reuses_the_mm(prefect_api, ace_home):
+def test_eps_lsr_flow_logs_every_metric_and_reuses_the_mm(prefect_api, ace_home, tmp_path):
     from flows.ace_flow import ace_run
 
     cfg = load_config("smoke")
@@ -82,7 +85,8 @@ def test_eps_lsr_flow_logs_every_metric_and_reuses_the_mm(prefect_api, ace_home)
     assert run.data.tags["framework"] == "eps-lsr" and run.data.tags["subset"] == "T50"
     m = run.data.metrics
     for prefix in ("eval", "eval_testbest"):
-        for k in ("pct_trans", "pct_all", "pct_any", "pct_trans_strict", "plans_per_case", "no_path_cases", "w"):
+        for k in ("pct_trans", "pct_all", "pct_any", "pct_trans_strict", "pct_any_strict", "pct_all_strict",
+                  "plans_per_case", "no_path_cases", "w"):
             assert f"{prefix}/{k}" in m, f"{prefix}/{k} not logged"
     assert 0 <= m["eval/pct_all"] <= m["eval/pct_any"] <= 100
     assert m["eval/pct_any"] == out["eval"]["eval/pct_any"]
@@ -90,13 +94,18 @@ def test_eps_lsr_flow_logs_every_metric_and_reuses_the_mm(prefect_api, ace_home)
     assert len(c.get_metric_history(run.info.run_id, "mm/train_loss")) == cfg.vae.max_epochs
     for key in ("mm/beta", "mm/dm", "mm/gap", "mm/val_loss"):
         assert key in m
-    assert len(c.get_metric_history(run.info.run_id, "grid/test_pct_any")) == len(cfg.roadmap.w_grid.values)
+    assert cfg.roadmap.method == "v2"
+    grid = json.loads(Path(c.download_artifacts(run.info.run_id, "lsr/w_grid.json", str(tmp_path))).read_text())
+    rows = [r for r in grid["rows"] if "skipped" not in r]
+    assert {r["w"] for r in rows} >= set(cfg.roadmap.v2_grid.values)
+    assert sum(r.get("optimised", False) for r in rows) <= 1  # V2's optimised cut, unless already on the grid
+    assert len(c.get_metric_history(run.info.run_id, "grid/test_pct_any")) == len(rows)
     logged = {a.path for a in c.list_artifacts(run.info.run_id, "lsr")}
     assert logged == {"lsr/w_grid.json", "lsr/w_grid.png", "lsr/plans.png"}
     assert executed("train_mm") == 1
 
-    # Another roadmap setting on the same data, MM config and seed: the MM is reused.
-    other = ace_run(load_config("smoke", ["roadmap.w_grid.step=1.0"]))
+    # Another roadmap method on the same data, MM config and seed: the MM is reused.
+    other = ace_run(load_config("smoke", ["roadmap.method=epsilon"]))
     assert other["mlflow_run_id"] != out["mlflow_run_id"]
     assert executed("train_mm") == 1 and executed("encode_latents") == 1
     assert executed("evaluate_roadmaps") == 2
