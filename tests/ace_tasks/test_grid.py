@@ -8,7 +8,7 @@ import pytest
 from scipy.spatial.distance import cdist
 
 from ace_tasks import selection
-from ace_tasks.grid import HEADLINE, choose_w, example_plans, headline_metrics
+from ace_tasks.grid import HEADLINE, choose_w, evaluate_grid, example_plans, headline_metrics
 from ace_tasks.roadmap import Cut, LinkageTree, best_cut, build_roadmap, optimise_cut, points_of
 from ace_tasks.scoring import EvalPairs
 from configs.schema import RoadmapConfig, SelectionConfig
@@ -191,3 +191,63 @@ def test_each_rule_picks_from_hand_made_rows():
         selection.choose(rows, "oracle", 1)
     picks = selection.candidates(rows, ("cmax",))
     assert set(picks) == {f"{r}:{c:g}" for r in ("cmax", "lcc") for c in selection.CANDIDATES[r]}
+
+
+def cloud_latents(seed: int, n_bridges: int = 6, spacing: float = 2.0):
+    """Latents from a real pair plan (ace_tasks.datasets.plan_pairs): every state a tight cloud in
+    16-d; ``n_bridges`` chains of glitched observations (similar pairs) each joining two states
+    that no action links, spaced ``spacing`` apart: single linkage chains the two once epsilon
+    passes the spacing, long after the clouds are whole."""
+    from ace_tasks.datasets import plan_pairs
+    from configs.schema import DatasetConfig
+    from sim.state import ACTIONS, N_STATES, transition_table
+
+    table = transition_table()
+    is_action, s1, aid = plan_pairs(DatasetConfig(n_pairs=1500))
+    s2 = np.where(is_action, table[s1, np.maximum(aid, 0)], s1)
+    action = np.array([ACTIONS[u] if u >= 0 else (-1, -1, -1, -1) for u in aid])
+    rng = np.random.default_rng(seed)
+    centres = rng.normal(0, 1.0, (N_STATES, 16))
+    z1 = centres[s1] + rng.normal(0, 0.08, (len(s1), 16))
+    z2 = centres[s2] + rng.normal(0, 0.08, (len(s2), 16))
+    bridge, bridge_states = [], []
+    while len(bridge_states) < n_bridges:
+        a, b = (int(x) for x in rng.integers(N_STATES, size=2))
+        if a == b or (table[a] == b).any():
+            continue
+        n = int(np.ceil(np.abs(centres[a] - centres[b]).sum() / spacing))
+        bridge += [centres[a] + (centres[b] - centres[a]) * k / n for k in range(1, n)]
+        bridge_states.append([a if k < n / 2 else b for k in range(1, n)])
+    p, st = np.array(bridge), np.concatenate(bridge_states)
+    hold = rng.integers(0, N_STATES, 600)
+    return (np.concatenate([z1, p]), np.concatenate([z2, p + rng.normal(0, 0.01, p.shape)]),
+            np.concatenate([is_action, np.zeros(len(p), bool)]), np.concatenate([action, np.full((len(p), 4), -1)]),
+            np.concatenate([s1, st]), np.concatenate([s2, st]), centres[hold] + rng.normal(0, 0.08, (600, 16)), hold)
+
+
+@pytest.mark.parametrize("method", ["epsilon", "v2"])
+def test_the_frozen_rule_stops_before_a_planted_bridge_chains_states(method):
+    from ace_tasks.roadmap import similar_pair_stats
+    from ace_tasks.scoring import point_states, sample_eval_pairs
+    from configs.schema import WGrid
+
+    z1, z2, is_action, action, s1, s2, hz, hs = cloud_latents(seed=0)
+    mu0, sigma0 = similar_pair_stats(z1, z2, is_action)
+    cfg = RoadmapConfig(method=method, w_grid=WGrid(start=-1.5, stop=6.0, step=0.25),
+                        v2_grid={"start": -1.5, "stop": 6.0, "step": 0.25})
+    assert (cfg.selection.rule, cfg.selection.lcc_share) == ("lcc", 0.8)  # the frozen rule
+    res = evaluate_grid(points_of(z1, z2), point_states(s1, s2), is_action, action, mu0, sigma0, hz, hs,
+                        sample_eval_pairs(len(hz), 0, 300, seed=1), cfg, max_paths=100)
+    rows = {r["w"]: r for r in res["rows"] if "skipped" not in r}
+    pick = rows[res["choices"]["label_free"]]
+    # The rule as defined: the smallest w whose largest component holds >= 80 % of T_z.
+    assert pick["w"] == min(w for w, r in rows.items() if r["sel_lcc_share"] >= 0.8)
+    assert pick["node_purity"] == 1.0  # no state chained to another at the chosen w ...
+    best = max(r["val_pct_any"] for r in rows.values())
+    # ... and planning close to the best of the grid: on these clean clouds the v2 pick is early
+    # (89.3 against 99.7: 20 % of T_z may stay outside the largest component; docs/selection.md).
+    assert pick["val_pct_any"] >= best - (2.0 if method == "epsilon" else 12.0)
+    if method == "epsilon":  # single linkage does chain the bridged states further up the grid
+        assert rows[max(rows)]["node_purity"] < 1.0 and rows[max(rows)]["val_pct_any"] < best
+    else:  # average linkage resists the bridges: the reason it is the default (docs/selection.md)
+        assert rows[max(rows)]["node_purity"] == 1.0
