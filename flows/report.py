@@ -35,6 +35,7 @@ EXTRA = ("eval/pct_any_strict", "eval/pct_all_strict", "eval_val/pct_any", "eval
 EXTRA_HEADS = ("strict % any", "strict % all", "% any (validation w)", "% any (test-best w)", "SM precision",
                "SM recall", "MM seconds")
 CELL_PARAMS = ("framework", "ratio", "seed")  # what varies inside one config group
+ALSO = ("eval/w",)  # collected per run (runs.csv, the end-of-sweep table), not tabulated
 FRAMEWORK_ORDER = tuple(FRAMEWORKS)
 
 
@@ -69,7 +70,8 @@ def collect_runs(experiment: str, profile: str | None = None, parent_run_id: str
         rows.append({"profile": tags.get("profile"), "config": config, "framework": tags["framework"],
                      "ratio": float(tags["ratio"]), "seed": int(tags["seed"]), "start": run.info.start_time,
                      "run_id": run.info.run_id,
-                     **{k: run.data.metrics.get(k) for k, _ in COLUMNS}, **{k: run.data.metrics.get(k) for k in EXTRA}})
+                     **{k: run.data.metrics.get(k) for k, _ in COLUMNS},
+                     **{k: run.data.metrics.get(k) for k in (*EXTRA, *ALSO)}})
     df = statistics.latest_per_cell(pd.DataFrame(rows))
     df.attrs["configs"] = configs
     return df

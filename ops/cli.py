@@ -9,6 +9,8 @@ import sys
 import time
 from pathlib import Path
 
+STARTED = time.time()  # the command's start: the wall-clock printed at the end counts from here
+
 
 def _load(args: argparse.Namespace):
     from configs.loader import load_config
@@ -41,14 +43,16 @@ def cmd_run(args: argparse.Namespace) -> int:
     with session.work_session():
         from flows.ace_flow import ace_run
 
-        started = time.time()
         summary = ace_run(cfg)
-    print(json.dumps(summary, indent=1))
-    print(
-        f"\nDone in {time.time() - started:.1f} s. Browse the runs with:\n"
-        f"  mlflow ui --backend-store-uri {settings.tracking_uri()}",
-        file=sys.stderr,
-    )
+    if args.json:
+        print(json.dumps(summary, indent=1))
+        return 0
+    from ops import display
+
+    rows = display.run_rows(cfg, summary)
+    table = display.cells_table(rows, f"{cfg.name}: {cfg.framework}") if rows else None
+    display.finish(table, [f"MLflow run {summary['mlflow_run_id']}; browse: "
+                           f"{display.ui_hint(settings.tracking_uri())}"], time.time() - STARTED)
     return 0
 
 
@@ -61,15 +65,24 @@ def _run_sweep(args: argparse.Namespace) -> int:
     with session.work_session():
         from flows.sweep import SweepFailed, ace_sweep
 
-        started = time.time()
         try:
             summary = ace_sweep(sweep)
         except SweepFailed as err:
             print(f"\n{err}", file=sys.stderr)
             return 1
-    print(json.dumps(summary, indent=1, default=str))
-    print(f"\nDone in {time.time() - started:.1f} s. Report: {summary.get('report', {}).get('markdown')}\n"
-          f"Browse the runs with:\n  mlflow ui --backend-store-uri {settings.tracking_uri()}", file=sys.stderr)
+    if args.json:
+        print(json.dumps(summary, indent=1, default=str))
+        return 0
+    from ops import display
+
+    report = summary.get("report", {})
+    rows = display.sweep_rows(report.get("runs_csv"))
+    counts = (f"{summary.get('cells', len(cells))} cells, {summary.get('sweep/cells_cached', 0)} fully cached, "
+              f"{summary.get('sweep/steps_executed', '?')} of {summary.get('sweep/steps_naive', '?')} step calls "
+              "computed")
+    display.finish(display.cells_table(rows, f"sweep {sweep.name}: {counts}") if rows else None,
+                   [f"Report: {report.get('markdown', '-')}", f"MLflow parent run {summary.get('mlflow_run_id')}; "
+                    f"browse: {display.ui_hint(settings.tracking_uri())}"], time.time() - STARTED)
     return 0
 
 
@@ -168,17 +181,33 @@ def cmd_report(args: argparse.Namespace) -> int:
     _prepare()
     if not _has_store():
         return 1
-    try:
-        df = report.collect_runs(args.experiment, args.profile)
-    except report.NoExperiment as err:
-        print(f"error: {err}", file=sys.stderr)
+    from flows import tracking
+
+    names = [args.experiment] if args.experiment else \
+        sorted(e.name for e in tracking.client().search_experiments() if e.name != "Default")
+    shown = 0
+    for name in names:
+        try:
+            df = report.collect_runs(name, args.profile)
+        except report.NoExperiment as err:
+            print(f"error: {err}", file=sys.stderr)
+            return 1
+        if df.empty:
+            continue
+        shown += 1
+        profiles = sorted(str(p) for p in df["profile"].dropna().unique())
+        print(f"\n# Experiment {name} ({len(df)} runs; profiles: {', '.join(profiles)})")
+        if "smoke" in profiles:
+            print("\nNote: smoke runs use tiny data and a few epochs; their numbers check the plumbing and say "
+                  "nothing about the paper's.")
+        print("\n" + "\n".join(report.report_sections(df)))
+        if args.csv:
+            df.to_csv(args.csv if len(names) == 1 else f"{args.csv.removesuffix('.csv')}-{name}.csv", index=False)
+    if not shown:
+        print("no finished runs here yet: run `ace run smoke` (a minute), `ace run default` or a sweep "
+              "(`ace run experiments/table1`) first", file=sys.stderr)
         return 1
-    if df.empty:
-        print(f"no finished runs in experiment {args.experiment!r}", file=sys.stderr)
-        return 1
-    print("\n" + "\n".join(report.report_sections(df)))
     if args.csv:
-        df.to_csv(args.csv, index=False)
         print(f"\nper-run values written to {args.csv}", file=sys.stderr)
     return 0
 
@@ -219,6 +248,7 @@ def build_parser() -> argparse.ArgumentParser:
     dispatch_help = ("sweeps: where cells run (default: the sweep's 'dispatch', local); deployment = on the work "
                      "pool's workers (ace stack, docker-compose)")
     run.add_argument("--dispatch", choices=("local", "deployment"), help=dispatch_help)
+    run.add_argument("--json", action="store_true", help="print the run's (or sweep's) summary as JSON, not a table")
     run.set_defaults(func=cmd_run)
 
     ds = sub.add_parser("dataset", help="write the dataset (.npz per split, card) without Prefect")
@@ -241,7 +271,7 @@ def build_parser() -> argparse.ArgumentParser:
     rep = sub.add_parser("report", help="Table I from the finished MLflow runs, beside the paper's numbers")
     rep.add_argument("config", nargs="?", help="a sweep config: report that sweep (default: every finished run)")
     rep.add_argument("--set", action="append", metavar="KEY=VALUE", help="overrides the sweep ran with")
-    rep.add_argument("--experiment", default="ace-lsr", help="MLflow experiment (default: ace-lsr)")
+    rep.add_argument("--experiment", default=None, help="one MLflow experiment (default: every experiment with runs)")
     rep.add_argument("--profile", default=None, help="only runs of this profile (e.g. default)")
     rep.add_argument("--csv", help="also write the per-run values to this CSV file")
     rep.set_defaults(func=cmd_report)
@@ -251,9 +281,36 @@ def build_parser() -> argparse.ArgumentParser:
     st.add_argument("--workers", type=int, default=2, help="process workers to start (up)")
     st.set_defaults(func=cmd_stack)
 
+    ui = sub.add_parser("ui", help="open the MLflow UI on this ACE_HOME's runs (127.0.0.1)")
+    ui.add_argument("--port", type=int, default=5000, help="port of the MLflow UI (default 5000)")
+    ui.set_defaults(func=cmd_ui)
+
     info = sub.add_parser("info", help="show where local state lives and the available profiles")
     info.set_defaults(func=cmd_info)
     return p
+
+
+def cmd_ui(args: argparse.Namespace) -> int:
+    """Serve the MLflow UI of this home's tracking store on 127.0.0.1 (until Ctrl-C)."""
+    import os
+    import subprocess
+
+    from flows import settings
+
+    _prepare()
+    uri = settings.tracking_uri()
+    if not uri.startswith(("sqlite:", "postgresql", "file:")):  # already a server: nothing to start
+        print(f"MLflow UI: {uri}", file=sys.stderr)
+        return 0
+    if not _has_store():
+        return 1
+    print(f"MLflow UI: http://127.0.0.1:{args.port}  (store {uri}; Ctrl-C stops it)", file=sys.stderr)
+    cmd = [sys.executable, "-m", "mlflow", "ui", "--backend-store-uri", uri, "--host", "127.0.0.1",
+           "--port", str(args.port)]
+    try:
+        return subprocess.run(cmd, env=os.environ.copy()).returncode
+    except KeyboardInterrupt:
+        return 0
 
 
 def _prepare() -> None:

@@ -166,7 +166,7 @@ def _env(ace_home: Path, api: str) -> dict:
 
 def test_sweep_killed_with_sigkill_resumes_without_duplicates(prefect_api, ace_home, tmp_path):
     path = write_sweep(tmp_path, "killed", ["eps-lsr", "ab-lsr", "c-lsr"])
-    cmd = [sys.executable, "-m", "ops.cli", "run", str(path)]
+    cmd = [sys.executable, "-m", "ops.cli", "run", str(path), "--json"]
     proc = subprocess.Popen(cmd, env=_env(ace_home, prefect_api), cwd=REPO, stdout=subprocess.DEVNULL,
                             stderr=subprocess.DEVNULL, start_new_session=True)
     ledger = ace_home / "ledger.jsonl"

@@ -45,3 +45,26 @@ def test_broken_config_fails_before_work(tmp_path, capsys):
     assert "dataset.n_holdout: Input should be greater than or equal to 2" in err
     assert main(["dataset", "missing-profile", "--out", str(tmp_path)]) == 2
     assert "no config file or profile named 'missing-profile'" in capsys.readouterr().err
+
+
+def test_the_end_of_a_sweep_is_a_table_of_its_cells(tmp_path):
+    """The table a sweep ends with, from its report's per-run CSV: one row per cell, headline columns."""
+    import io
+
+    from rich.console import Console
+
+    from ops import display
+
+    csv = tmp_path / "runs.csv"
+    csv.write_text("framework,ratio,seed,eval/pct_any,eval/pct_all,eval/pct_trans,eval/pct_any_strict,"
+                   "eval_val/pct_any,eval/w\n"
+                   "ace-lsr,0.5,1,88.25,80.0,98.9,70.5,90.0,1.25\neps-lsr,0.5,0,55.0,50.0,80.0,,60.0,1.5\n")
+    rows = display.sweep_rows(str(csv))
+    assert [(r["framework"], r["seed"]) for r in rows] == [("ace-lsr", 1), ("eps-lsr", 0)]
+    out = io.StringIO()
+    console = Console(file=out, width=140, color_system=None)
+    display.finish(display.cells_table(rows, "sweep t: 2 cells"), ["Report: r.md"], 12.34, console)
+    text = out.getvalue()
+    assert "% any" in text and "88.2" in text and "T50" in text and "Done in 12.3 s" in text
+    assert "\x1b[" not in text  # no escape codes without a terminal
+    assert display.sweep_rows(str(tmp_path / "missing.csv")) == []

@@ -96,7 +96,7 @@ def mlflow_client(env):
 def test_sweep_runs_on_two_workers_and_matches_the_embedded_run(stack, tmp_path):
     env = stack["env"]
     path = sweep_file(tmp_path, "stacked", seeds=(0, 1))
-    out = run_ace(["run", str(path), "--dispatch", "deployment"], env)
+    out = run_ace(["run", str(path), "--dispatch", "deployment", "--json"], env)
     assert out.returncode == 0, out.stderr[-3000:]
     summary = json.loads(out.stdout)
 
@@ -124,7 +124,7 @@ def test_sweep_runs_on_two_workers_and_matches_the_embedded_run(stack, tmp_path)
     if not embedded_env["PREFECT_API_URL"]:  # the stack's Prefect API, with its credentials
         embedded_env["PREFECT_API_URL"] = env["PREFECT_API_URL"]
         embedded_env["PREFECT_API_AUTH_STRING"] = env["PREFECT_API_AUTH_STRING"]
-    out = run_ace(["run", str(path)], embedded_env)
+    out = run_ace(["run", str(path), "--json"], embedded_env)
     assert out.returncode == 0, out.stderr[-3000:]
     from mlflow.tracking import MlflowClient
 
@@ -157,7 +157,8 @@ def test_killing_a_worker_mid_sweep_then_rerunning_finishes_without_duplicates(s
     os.killpg(proc.pid, signal.SIGKILL)  # and the sweep waiting on it
     proc.wait()
 
-    out = run_ace(["run", str(path), "--dispatch", "deployment"], env)  # the surviving worker finishes the sweep
+    # the surviving worker finishes the sweep
+    out = run_ace(["run", str(path), "--dispatch", "deployment", "--json"], env)
     assert out.returncode == 0, out.stderr[-3000:]
     c = mlflow_client(env)
     exp = c.get_experiment_by_name("ace-lsr-smoke")

@@ -1,0 +1,93 @@
+"""What a researcher sees when a run or a sweep ends: a compact table of the headline scores per
+cell, where the report and the MLflow UI are, and the wall-clock from the command's start.
+
+Tables are drawn with rich; without a terminal (a pipe, a log file) rich writes plain text.
+"""
+
+from __future__ import annotations
+
+import math
+import sys
+from collections.abc import Mapping, Sequence
+from typing import Any
+
+from rich.console import Console
+from rich.table import Table
+
+# (metric key, column header): the label-free headline, then the validation diagnostic.
+COLUMNS = (
+    ("eval/pct_any", "% any"),
+    ("eval/pct_all", "% all"),
+    ("eval/pct_trans", "% trans."),
+    ("eval/pct_any_strict", "strict % any"),
+    ("eval_val/pct_any", "% any (val. w)"),
+    ("eval/w", "w"),
+)
+
+
+def _fmt(value: Any, key: str = "") -> str:
+    if value is None or (isinstance(value, float) and math.isnan(value)):
+        return "-"
+    if key.endswith("/w") or not isinstance(value, (int, float)):
+        return f"{value:g}" if isinstance(value, (int, float)) else str(value)
+    return f"{value:.1f}"
+
+
+def _console(stderr: bool = False) -> Console:
+    """A console as wide as the terminal, or 140 columns without one (rich's 80 would wrap the table)."""
+    wide = sys.stderr.isatty() if stderr else sys.stdout.isatty()
+    return Console(stderr=stderr, highlight=False, soft_wrap=True, width=None if wide else 140)
+
+
+def cells_table(rows: Sequence[Mapping[str, Any]], title: str) -> Table:
+    """One row per cell: framework, subset, seed and the headline columns (``rows`` are dicts of metrics)."""
+    table = Table(title=title, title_justify="left")
+    for name in ("framework", "subset", "seed"):
+        table.add_column(name)
+    for _, header in COLUMNS:
+        table.add_column(header, justify="right")
+    for r in rows:
+        subset = r.get("subset") or (f"T{round(float(r['ratio']) * 100)}" if r.get("ratio") is not None else "-")
+        table.add_row(str(r.get("framework", "-")), subset, str(r.get("seed", "-")),
+                      *(_fmt(r.get(key), key) for key, _ in COLUMNS))
+    return table
+
+
+def ui_hint(tracking_uri: str) -> str:
+    """The command that opens the MLflow UI on this store."""
+    return f"ace ui   (MLflow UI on 127.0.0.1 for {tracking_uri})"
+
+
+def finish(table: Table | None, lines: Sequence[str], seconds: float, console: Console | None = None) -> None:
+    """Print the table (stdout), then where things are and the wall-clock (stderr)."""
+    if table is not None:
+        (console or _console()).print(table)
+    err = _console(stderr=True) if console is None else console
+    for line in lines:
+        err.print(line, markup=False)
+    err.print(f"Done in {seconds:.1f} s (wall-clock, from the command's start).", markup=False)
+
+
+def run_rows(cfg, summary: Mapping[str, Any]) -> list[dict[str, Any]]:
+    """The single row of a run's table, from its config and the flow's summary."""
+    from ace_tasks.datasets import subsample_name
+
+    if cfg.framework == "dataset":
+        return []
+    return [{"framework": cfg.framework, "subset": subsample_name(cfg.ratio), "seed": cfg.seed,
+             **summary.get("eval", {})}]
+
+
+def sweep_rows(runs_csv: str | None) -> list[dict[str, Any]]:
+    """The rows of a sweep's table, from its report's per-run CSV (empty if there is none)."""
+    import pandas as pd
+
+    if not runs_csv:
+        return []
+    try:
+        df = pd.read_csv(runs_csv)
+    except (FileNotFoundError, pd.errors.EmptyDataError):
+        return []
+    df = df.sort_values([c for c in ("ratio", "framework", "seed") if c in df.columns])
+    return [{k: (None if isinstance(v, float) and math.isnan(v) else v) for k, v in row.items()}
+            for row in df.to_dict("records")]
