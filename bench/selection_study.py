@@ -33,8 +33,9 @@ def latest_sweep_children(name: str) -> list[tuple[dict[str, str], dict]]:
     """(tags, w_grid.json) of every finished child run of the latest finished sweep called ``name``."""
     c = tracking.client()
     exps = [e.experiment_id for e in c.search_experiments()]
-    parents = c.search_runs(exps, f"tags.`ace.sweep` = '{name}' and attributes.status = 'FINISHED'",
-                            order_by=["attributes.start_time DESC"], max_results=1)
+    runs = c.search_runs(exps, f"tags.`ace.sweep` = '{name}' and attributes.status = 'FINISHED'",
+                         order_by=["attributes.start_time DESC"], max_results=500)
+    parents = [r for r in runs if "mlflow.parentRunId" not in r.data.tags]  # the cells carry the tag too
     if not parents:
         raise SystemExit(f"no finished sweep {name!r} at {c.tracking_uri}: run `ace run experiments/{name}`")
     parent = parents[0]

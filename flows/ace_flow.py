@@ -46,6 +46,30 @@ def run_name(cfg: ExperimentConfig) -> str:
     return f"{cfg.framework}__{subsample_name(cfg.ratio)}__seed{cfg.seed}"
 
 
+def differs_from_profile(cfg: ExperimentConfig) -> list[str]:
+    """``key=value`` for every setting where this config departs from its profile (its framework,
+    ratio and seed aside): what a run's name says beyond its cell. Empty if the profile is unknown."""
+    from configs.loader import ConfigError, load_config
+
+    try:
+        base = load_config(cfg.name)
+    except ConfigError:
+        return []
+    cell = ("framework", "ratio", "seed", "name")
+    ours = tracking.flatten(on_this_machine(cfg).model_dump(mode="json"))
+    theirs = tracking.flatten(on_this_machine(base).model_dump(mode="json"))
+    return [f"{k}={v}" for k, v in sorted(ours.items()) if k not in cell and not k.startswith("mlflow.")
+            and theirs.get(k) != v]
+
+
+def mlflow_run_name(cfg: ExperimentConfig) -> str:
+    """The run's name in the MLflow UI: its cell, then what differs from its profile (at most three)."""
+    diff = differs_from_profile(cfg)
+    if not diff:
+        return run_name(cfg)
+    return f"{run_name(cfg)} [{', '.join(diff[:3])}{', ...' if len(diff) > 3 else ''}]"
+
+
 def cell_tags(cfg: ExperimentConfig) -> dict[str, str]:
     tags = {"profile": cfg.name, "framework": cfg.framework}
     if cfg.framework != "dataset":
@@ -63,11 +87,12 @@ def run_key(cfg: ExperimentConfig, parent_run_id: str | None = None) -> str:
     return tracking.run_key("run", {"config": identity, "parent": parent_run_id} if parent_run_id else identity)
 
 
-def open_run(cfg: ExperimentConfig, parent_run_id: str | None = None) -> str:
+def open_run(cfg: ExperimentConfig, parent_run_id: str | None = None, sweep: str | None = None) -> str:
     """Get or create this config's MLflow run (in the flow's main thread).
 
     Standalone runs are keyed by the config; a sweep's cell also by its parent run, so each
-    sweep has its own child runs (grouped under it in the UI) while sharing the computation.
+    sweep has its own child runs (grouped under it in the UI, tagged ``ace.sweep``) while
+    sharing the computation.
     """
     resolved = on_this_machine(cfg).model_dump(mode="json")
     identity = _identity(cfg)
@@ -75,10 +100,12 @@ def open_run(cfg: ExperimentConfig, parent_run_id: str | None = None) -> str:
     tags = {**cell_tags(cfg), **tracking.code_version_tags()}
     if parent_run_id:
         tags["mlflow.parentRunId"] = parent_run_id
+    if sweep:
+        tags["ace.sweep"] = sweep
     run_id, created = tracking.get_or_create_run(
         exp_id,
         run_key(cfg, parent_run_id),
-        run_name(cfg),
+        mlflow_run_name(cfg),
         tags=tags,
         params=tracking.flatten(identity),
     )
@@ -99,7 +126,7 @@ def ace_run(config: ExperimentConfig, parent_run_id: str | None = None, cell: st
     on a stack worker).
     """
     logger = get_run_logger()
-    run_id = open_run(config, parent_run_id)
+    run_id = open_run(config, parent_run_id, cell.split("/")[0] if cell else None)
     logger.info("MLflow run %s at %s", run_id, tracking.client().tracking_uri)
     if worker := os.environ.get("ACE_WORKER_NAME"):
         tracking.set_tags(run_id, {"ace.worker": worker})

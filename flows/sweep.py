@@ -189,7 +189,12 @@ def ace_sweep(sweep: SweepConfig) -> dict[str, Any]:
                              description=f"sweep {sweep.name}: state of every cell")
     logger.info("steps executed %d of %d called (%d served by the cache or by another cell)", executed, naive,
                 naive - executed)
-    tracking.log_metrics(parent, metrics, step=_attempt(parent))
+    # Every attempt's own counts as a history; the headline counts only when this attempt computed
+    # something, so a fully cached re-run keeps the last real execution's numbers in the UI.
+    tracking.log_metrics(parent, {f"{k}_this_attempt": v for k, v in metrics.items()
+                                  if k in ("sweep/steps_executed", "sweep/wall_seconds")}, step=_attempt(parent))
+    if executed or "sweep/steps_executed" not in tracking.client().get_run(parent).data.metrics:
+        tracking.log_metrics(parent, metrics, step=_attempt(parent))
     summary: dict[str, Any] = {"mlflow_run_id": parent, "cells": len(cells), "failed": failures, **metrics}
     if not failures:
         summary["report"] = report.write_sweep_report(sweep, parent)

@@ -261,3 +261,12 @@ def test_the_orchestrated_pipeline_and_direct_calls_run_the_same_steps_to_the_sa
     assert Counter(key.split("-")[0] for key in memo) == ran
     assert {k: v for k, v in plain["eval"].items()} == orchestrated["eval"]
     assert any(v > 0 for k, v in plain["eval"].items() if k.startswith("eval/lsr_n_nodes"))
+
+
+def test_a_run_s_name_says_what_differs_from_its_profile():
+    from flows.ace_flow import differs_from_profile, mlflow_run_name
+
+    cfg = load_config("smoke", ["roadmap.method=epsilon", "seed=2", "vae.max_epochs=3"])
+    assert differs_from_profile(cfg) == ["roadmap.method=epsilon", "vae.max_epochs=3"]  # not the seed: its cell
+    assert mlflow_run_name(cfg) == "eps-lsr__T50__seed2 [roadmap.method=epsilon, vae.max_epochs=3]"
+    assert mlflow_run_name(load_config("smoke")) == "eps-lsr__T50__seed0"

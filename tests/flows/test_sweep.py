@@ -158,6 +158,15 @@ def test_concurrent_cells_execute_each_shared_step_once(prefect_api, ace_home, t
     assert len(read_ledger(settings.calls_ledger_path())) == calls_before
     assert again["sweep/steps_naive"] == summary["sweep/steps_naive"]
     assert again["failed"] == {} and len(runs_of(cells[0].mlflow.experiment)) == 5  # no new runs
+    # The UI keeps the last real execution's counts; the cached attempt has its own history.
+    c = tracking.client()
+    after = c.get_run(summary["mlflow_run_id"]).data.metrics
+    assert after["sweep/steps_executed"] == summary["sweep/steps_executed"] > 0
+    history = c.get_metric_history(summary["mlflow_run_id"], "sweep/steps_executed_this_attempt")
+    assert [h.value for h in sorted(history, key=lambda h: h.step)] == [summary["sweep/steps_executed"], 0]
+    kids = [r for r in runs_of(cells[0].mlflow.experiment) if "seed" in r.data.tags]
+    assert {r.data.tags["ace.sweep"] for r in kids} == {"concurrent"}
+    assert all(r.data.tags["profile"] == "smoke" for r in kids)
 
 
 def _env(ace_home: Path, api: str) -> dict:
