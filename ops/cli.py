@@ -40,7 +40,7 @@ def cmd_run(args: argparse.Namespace) -> int:
     from flows import settings
     from ops import session
 
-    with session.work_session():
+    with session.work_session(args.verbose):
         from flows.ace_flow import ace_run
 
         summary = ace_run(cfg)
@@ -62,7 +62,7 @@ def _run_sweep(args: argparse.Namespace) -> int:
     from ops import session
 
     print(f"sweep {sweep.name}: {len(cells)} cells", file=sys.stderr)
-    with session.work_session():
+    with session.work_session(args.verbose):
         from flows.sweep import SweepFailed, ace_sweep
 
         try:
@@ -249,6 +249,8 @@ def build_parser() -> argparse.ArgumentParser:
                      "pool's workers (ace stack, docker-compose)")
     run.add_argument("--dispatch", choices=("local", "deployment"), help=dispatch_help)
     run.add_argument("--json", action="store_true", help="print the run's (or sweep's) summary as JSON, not a table")
+    run.add_argument("-v", "--verbose", action="store_true",
+                     help="also Prefect's per-task and per-flow-run lines on the console (always in Prefect's logs)")
     run.set_defaults(func=cmd_run)
 
     ds = sub.add_parser("dataset", help="write the dataset (.npz per split, card) without Prefect")

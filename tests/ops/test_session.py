@@ -145,3 +145,30 @@ def test_a_stop_ends_runs_that_another_thread_is_starting_at_that_moment(ace_hom
     assert real_create().get_run(run_id).info.status == "KILLED"
     with pytest.raises(tracking.Stopping):
         tracking.get_or_create_run(exp, "k2", "r2")
+
+
+def test_the_console_leaves_out_prefect_engine_chatter_but_not_warnings_or_our_lines():
+    import logging
+
+    quiet = session._QuietEngine()
+
+    def rec(name, level, msg):
+        return logging.LogRecord(name, level, __file__, 1, msg, None, None)
+
+    assert not quiet.filter(rec("prefect.task_runs", logging.INFO, "Finished in state Completed()"))
+    assert not quiet.filter(rec("prefect.flow_runs", logging.INFO, "Beginning subflow run 'x' for flow 'ace-run'"))
+    assert not quiet.filter(rec("prefect.flow_runs", logging.INFO, "View at http://127.0.0.1:4200/runs/1"))
+    assert quiet.filter(rec("prefect.flow_runs", logging.INFO, "sweep t: 6 cells, 2 at once"))  # ours
+    assert quiet.filter(rec("prefect.task_runs", logging.ERROR, "Task run failed with exception"))
+    assert quiet.filter(rec("flows.sweep", logging.INFO, "anything"))
+    root = logging.getLogger()
+    handler = logging.StreamHandler()
+    root.addHandler(handler)
+    try:
+        session.quiet_console(verbose=False)
+        session.quiet_console(verbose=False)  # idempotent: one filter
+        assert sum(isinstance(f, session._QuietEngine) for f in handler.filters) == 1
+        session.quiet_console(verbose=True)
+        assert not handler.filters
+    finally:
+        root.removeHandler(handler)
