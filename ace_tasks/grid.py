@@ -127,7 +127,7 @@ def evaluate_grid(
     if optimised is not None and optimised not in values:
         values = sorted([*values, optimised])
     rows: list[dict[str, Any]] = []
-    roadmaps: dict[float, tuple[Roadmap, np.ndarray]] = {}
+    roadmaps: dict[float, tuple[Roadmap, np.ndarray, list]] = {}
     for w in values:
         try:
             eps = epsilon_for(mu0, sigma0, w)
@@ -148,14 +148,36 @@ def evaluate_grid(
                                holdout_states[s_idx], holdout_states[g_idx], max_paths)
             row.update({f"{split}_{k}": v for k, v in m.items()})
         rows.append(row)
-        roadmaps[w] = (rm, ns)
+        roadmaps[w] = (rm, ns, shortcuts)
     choices = choose_w(rows, cfg)
-    plans = []
-    if keep_plans and choices["label_free"] is not None:
-        rm, ns = roadmaps[choices["label_free"]]
-        plans = example_plans(rm, ns, holdout_z, holdout_states, pairs, max_paths, keep_plans)
+    plans: list[dict] = []
+    picture: dict[str, Any] = {}
+    if choices["label_free"] is not None:
+        rm, ns, shortcuts = roadmaps[choices["label_free"]]
+        picture = projection(rm, shortcuts)
+        if keep_plans:
+            plans = example_plans(rm, ns, holdout_z, holdout_states, pairs, max_paths, keep_plans)
     return {"method": cfg.method, "rows": rows, "choices": choices,
-            "candidates": selection.candidates(rows, family.rules), "plans": plans}
+            "candidates": selection.candidates(rows, family.rules), "plans": plans, "projection": picture}
+
+
+def projection(rm: Roadmap, shortcuts: list) -> dict[str, Any]:
+    """A 2-D picture of a roadmap: its kept nodes on the first two principal components of their
+    centroids (``xy``), its edges and its shortcut edges as index pairs into ``xy``."""
+    nodes = rm.nodes
+    centred = rm.centroids[nodes] - rm.centroids[nodes].mean(axis=0) if len(nodes) else np.zeros((0, 2))
+    if len(nodes) > 1:
+        _, _, vt = np.linalg.svd(centred, full_matrices=False)
+        xy = centred @ vt[:2].T
+    else:
+        xy = np.zeros((len(nodes), 2))
+    xy = np.pad(xy, ((0, 0), (0, 2 - xy.shape[1]))) if xy.shape[1] < 2 else xy
+    index = {int(n): i for i, n in enumerate(nodes)}
+    cut = {(min(int(a), int(b)), max(int(a), int(b))) for a, b, _ in shortcuts}
+    edges, extra = [], []
+    for a, b in rm.graph.edges:
+        (extra if (min(a, b), max(a, b)) in cut else edges).append([index[int(a)], index[int(b)]])
+    return {"xy": np.round(xy, 4).tolist(), "edges": edges, "shortcuts": extra}
 
 
 def choose_w(rows: list[dict], cfg: RoadmapConfig) -> dict[str, float | None]:

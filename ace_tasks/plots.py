@@ -1,4 +1,5 @@
-"""Pictures people would rather look at than read: sample pairs (more to come per step).
+"""Pictures people would rather look at than read: sample pairs, MM curves, the w grid, plans,
+what Augment, Connect and Explore did, and the ratio figure.
 
 Functions return PNG bytes or figures and never log anything; flows decide where they go.
 matplotlib is imported lazily and always with the headless Agg backend.
@@ -60,10 +61,11 @@ def pair_grid_png(pairs: PairDataset, n_per_kind: int = 6, seed: int = 0) -> byt
     return figure_png(fig)
 
 
-def training_curves_png(history: list[dict[str, float]]) -> bytes:
-    """MM training: losses, beta and d_m, and the action/similar distance gap, per epoch."""
+def training_curves_png(history: list[dict[str, float]], title: str = "", first_epoch: int = 0) -> bytes:
+    """MM training: losses, beta and d_m, and the action/similar distance gap, per epoch (numbered
+    from ``first_epoch``: where a continued MM's training went on from, as its MLflow steps)."""
     plt = _pyplot()
-    epochs = np.arange(len(history))
+    epochs = np.arange(first_epoch, first_epoch + len(history))
     get = lambda k: np.array([h.get(k, np.nan) for h in history])  # noqa: E731
     fig, axes = plt.subplots(1, 3, figsize=(13, 3.4))
     axes[0].plot(epochs, get("train_loss"), label="train total")
@@ -79,14 +81,16 @@ def training_curves_png(history: list[dict[str, float]]) -> bytes:
     axes[2].plot(epochs, get("gap"), label="gap (min action - max similar)")
     axes[2].axhline(0, color="k", lw=0.5)
     axes[2].set_title("latent distances (L1, sampled)")
-    for ax in axes:
+    for ax, ylabel in zip(axes, ("loss (log scale)", "value", "L1 distance")):
         ax.set_xlabel("epoch")
+        ax.set_ylabel(ylabel)
         ax.legend(fontsize=7)
+    fig.suptitle(f"MM training{': ' + title if title else ''}", fontsize=9)
     return figure_png(fig)
 
 
-def w_grid_png(rows: list[dict], choices: dict, method: str = "epsilon") -> bytes:
-    """Planning scores and graph size along the w grid, with the chosen w marked."""
+def w_grid_png(rows: list[dict], choices: dict, method: str = "epsilon", title: str = "") -> bytes:
+    """Planning scores and graph size along the w grid, with the chosen w marked (legend outside the axes)."""
     plt = _pyplot()
     rows = [r for r in rows if "skipped" not in r]
     w = np.array([r["w"] for r in rows])
@@ -108,7 +112,49 @@ def w_grid_png(rows: list[dict], choices: dict, method: str = "epsilon") -> byte
         if value is not None:
             colour, ls = styles[name]
             ax.axvline(value, color=colour, ls=ls, lw=1, label=f"w {name.replace('_', '-')} = {value:g}")
-    ax.legend(fontsize=7, loc="lower right")
+    lines, labels = ax.get_legend_handles_labels()
+    more, more_labels = ax2.get_legend_handles_labels()
+    ax.legend(lines + more, labels + more_labels, fontsize=7, loc="upper left", bbox_to_anchor=(1.12, 1.0))
+    ax.set_title(f"the roadmap along w ({method}){': ' + title if title else ''}", fontsize=9)
+    return figure_png(fig)
+
+
+def pairs_png(img1: np.ndarray, img2: np.ndarray, captions: list[str], title: str, arrow: str = "~") -> bytes:
+    """Pairs of observations side by side (``arrow`` between them), one caption per pair."""
+    plt = _pyplot()
+    n = len(captions)
+    cols = 2
+    rows = max(1, (n + cols - 1) // cols)
+    fig, axes = plt.subplots(rows, 2 * cols, figsize=(7, 1.9 * rows + 0.4), squeeze=False)
+    for ax in axes.ravel():
+        ax.axis("off")
+    for k in range(n):
+        r, c = divmod(k, cols)
+        axes[r, 2 * c].imshow(img1[k])
+        axes[r, 2 * c + 1].imshow(img2[k])
+        axes[r, 2 * c].set_title(f"{arrow} {captions[k]}", fontsize=7, loc="left")
+    if n == 0:
+        axes[0, 0].text(0, 0.5, "none", fontsize=9)
+    fig.suptitle(title, fontsize=9)
+    return figure_png(fig)
+
+
+def roadmap_projection_png(xy: np.ndarray, edges: list[tuple[int, int]], shortcuts: list[tuple[int, int]],
+                           title: str) -> bytes:
+    """The roadmap's nodes on a 2-D projection of the latent space (principal components of the
+    node centroids): data edges in grey, Connect's shortcut edges in red."""
+    plt = _pyplot()
+    xy = np.asarray(xy, float).reshape(-1, 2)
+    fig, ax = plt.subplots(figsize=(6, 5))
+    for group, colour, lw, label in ((edges, "0.6", 0.5, "edges from action pairs"),
+                                     (shortcuts, "tab:red", 0.9, "Connect's shortcut edges")):
+        for k, (a, b) in enumerate(group):
+            ax.plot(xy[[a, b], 0], xy[[a, b], 1], color=colour, lw=lw, label=label if k == 0 else None, zorder=1)
+    ax.scatter(xy[:, 0], xy[:, 1], s=6, color="k", zorder=2, label=f"nodes ({len(xy)})")
+    ax.set_xlabel("principal component 1 of the node centroids")
+    ax.set_ylabel("principal component 2")
+    ax.legend(fontsize=7, loc="upper left", bbox_to_anchor=(1.0, 1.0))
+    ax.set_title(title, fontsize=9)
     return figure_png(fig)
 
 

@@ -178,6 +178,8 @@ def framework(cfg: ExperimentConfig, data: refs.DatasetRefs, run_id: str) -> dic
     grid = tasks.evaluate_roadmaps(train, data.holdout, latents, cfg.roadmap, cfg.eval)
     scores: dict[str, float] = {}
     connect = None
+    aug: refs.AugmentRefs | None = None
+    ex: refs.ExploreRefs | None = None
     needs_models = comp.augment == "ace" or comp.explore == "ace" or comp.connect
     for rep in range(ace.repetitions if extends_lsr else 0):
         prefix = "" if rep == 0 else f"rep{rep}/"
@@ -221,7 +223,7 @@ def framework(cfg: ExperimentConfig, data: refs.DatasetRefs, run_id: str) -> dic
     plans = tasks.draw_plans(data.holdout, mm, grid, cfg.compute)
     tasks.log_lsr(run_id, mm, grid, plans)
     if extends_lsr:  # (not ``if scores``: while planning, a component's stats are still placeholders)
-        tasks.log_components(run_id, scores)
+        tasks.log_components(run_id, scores, grid, aug, ex)
     if planning:
         return {}
     return {**roadmap_grid.headline_metrics(ArtifactStore().load_json(grid.results)), **scores}

@@ -297,9 +297,33 @@ def explore_data(
 
 
 @step(version="1")
-def log_components(run_id: str, metrics: dict[str, float]) -> int:
-    """Log the ACE component scores (augment/*, explore/*, sm/*, lpm/*) to a run."""
+def log_components(run_id: str, metrics: dict[str, float], grid: GridRefs, augmented: AugmentRefs | None = None,
+                   explored: ExploreRefs | None = None) -> int:
+    """Log the ACE component scores (augment/*, explore/*, sm/*, lpm/*) to a run, and pictures of
+    what the components did: new similar pairs, the roadmap with Connect's shortcuts, explored moves."""
+    store = ArtifactStore()
     tracking.log_metrics(run_id, {k: v for k, v in metrics.items() if _finite(v)})
+    name = tracking.client().get_run(run_id).info.run_name
+    if augmented is not None:
+        new = datasets.load_pairs(store.open(augmented.pairs))
+        k = min(8, len(new))
+        captions = ["same state" if a == b else "different states" for a, b in zip(new.state1[:k], new.state2[:k])]
+        tracking.log_bytes(run_id, plots.pairs_png(new.img1[:k], new.img2[:k], captions,
+                                                   f"Augment: new similar pairs ({len(new)} found): {name}"),
+                           "augment_pairs.png", "ace")
+    res = store.load_json(grid.results)
+    if res.get("projection", {}).get("shortcuts"):
+        pic = res["projection"]
+        tracking.log_bytes(run_id, plots.roadmap_projection_png(
+            pic["xy"], pic["edges"], pic["shortcuts"],
+            f"Connect: {len(pic['shortcuts'])} shortcut edges at the headline w: {name}"), "connect_roadmap.png", "ace")
+    if explored is not None:
+        moves = datasets.load_pairs(store.open(explored.pairs))
+        k = min(8, len(moves))
+        captions = [f"({a[0]},{a[1]})->({a[2]},{a[3]})" for a in moves.action[:k]]
+        tracking.log_bytes(run_id, plots.pairs_png(moves.img1[:k], moves.img2[:k], captions,
+                                                   f"Explore: executed moves, first {k} of {len(moves)}: {name}",
+                                                   arrow="->"), "explore_moves.png", "ace")
     return len(metrics)
 
 
@@ -320,9 +344,11 @@ def log_lsr(run_id: str, mm: MMRefs, grid: GridRefs, plans: ArtifactRef) -> int:
         tracking.log_metrics(run_id, {f"grid/{k}": v for k, v in row.items() if _finite(v)}, step=i)
     tracking.set_tags(run_id, {"mm.stop_reason": mm.stop_reason})
     tracking.log_artifact_as(run_id, store.open(grid.results), "w_grid.json", "lsr")
-    tracking.log_artifact_as(run_id, store.open(grid.plot), "w_grid.png", "lsr")
+    name = tracking.client().get_run(run_id).info.run_name  # the run's pictures say whose they are
+    tracking.log_bytes(run_id, plots.w_grid_png(res["rows"], res["choices"], res.get("method", "epsilon"), name),
+                       "w_grid.png", "lsr")
     tracking.log_artifact_as(run_id, store.open(plans), "plans.png", "lsr")
-    tracking.log_bytes(run_id, plots.training_curves_png(history), "mm_curves.png", "mm")
+    tracking.log_bytes(run_id, plots.training_curves_png(history, name, first), "mm_curves.png", "mm")
     return len(headline)
 
 

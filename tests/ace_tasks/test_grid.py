@@ -251,3 +251,18 @@ def test_the_frozen_rule_stops_before_a_planted_bridge_chains_states(method):
         assert rows[max(rows)]["node_purity"] < 1.0 and rows[max(rows)]["val_pct_any"] < best
     else:  # average linkage resists the bridges: the reason it is the default (docs/selection.md)
         assert rows[max(rows)]["node_purity"] == 1.0
+
+
+def test_the_projection_draws_every_kept_node_and_tells_shortcuts_from_data_edges():
+    from ace_tasks import plots
+    from ace_tasks.grid import projection
+    from ace_tasks.roadmap import with_shortcuts
+
+    rm, _ = hand_roadmap()
+    with_cut = with_shortcuts(rm, [(1, 3, 0)])
+    pic = projection(with_cut, [(1, 3, 0)])
+    assert len(pic["xy"]) == 5 and len(pic["edges"]) == 4 and len(pic["shortcuts"]) == 1
+    index = {int(n): i for i, n in enumerate(with_cut.nodes)}
+    assert pic["shortcuts"] == [[index[1], index[3]]]
+    png = plots.roadmap_projection_png(pic["xy"], pic["edges"], pic["shortcuts"], "t")
+    assert png[:8] == b"\x89PNG\r\n\x1a\n"

@@ -176,6 +176,18 @@ def test_seven_frameworks_run_end_to_end_and_share_steps(prefect_api, ace_home):
         assert keys <= set(m), f"{fw} lacks {keys - set(m)}"
     eps = c.get_run(outs["eps-lsr"]["mlflow_run_id"]).data.metrics
     assert not any(k.startswith(("augment/", "explore/", "connect/", "sm/")) for k in eps)
+    # ... and a picture of what each component did
+    pictures = {"ab-lsr": {"ace/augment_pairs.png"}, "a-lsr": {"ace/augment_pairs.png"},
+                "eb-lsr": {"ace/explore_moves.png"}, "e-lsr": {"ace/explore_moves.png"},
+                "ace-lsr": {"ace/augment_pairs.png", "ace/explore_moves.png"}}
+    for fw, names in pictures.items():
+        logged = {a.path for a in c.list_artifacts(outs[fw]["mlflow_run_id"], "ace")}
+        assert names <= logged, f"{fw} lacks {names - logged}"
+    for fw in ("c-lsr", "ace-lsr"):  # Connect's picture whenever it found a shortcut
+        found = c.get_run(outs[fw]["mlflow_run_id"]).data.metrics["connect/n_edges"] > 0
+        assert found == ("ace/connect_roadmap.png" in {a.path for a in c.list_artifacts(outs[fw]["mlflow_run_id"],
+                                                                                         "ace")})
+    assert not c.list_artifacts(outs["eps-lsr"]["mlflow_run_id"], "ace")
     cfg = load_config("smoke")
     n_explore = c.get_run(outs["e-lsr"]["mlflow_run_id"]).data.metrics["explore/n_attempts"]
     assert n_explore == cfg.ace.explore.n_steps
