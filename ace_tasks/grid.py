@@ -174,7 +174,8 @@ def projection(rm: Roadmap, shortcuts: list) -> dict[str, Any]:
     xy = np.pad(xy, ((0, 0), (0, 2 - xy.shape[1]))) if xy.shape[1] < 2 else xy
     index = {int(n): i for i, n in enumerate(nodes)}
     cut = {(min(int(a), int(b)), max(int(a), int(b))) for a, b, _ in shortcuts}
-    edges, extra = [], []
+    edges: list[list[int]] = []
+    extra: list[list[int]] = []
     for a, b in rm.graph.edges:
         (extra if (min(a, b), max(a, b)) in cut else edges).append([index[int(a)], index[int(b)]])
     return {"xy": np.round(xy, 4).tolist(), "edges": edges, "shortcuts": extra}
