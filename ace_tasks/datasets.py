@@ -22,8 +22,9 @@ from dataclasses import dataclass, fields
 from pathlib import Path
 
 import numpy as np
-from tqdm.auto import tqdm
 
+from ace_tasks.progress import Progress
+from ace_tasks.progress import bar as progress_bar
 from configs.schema import DatasetConfig, SimConfig
 from sim.scene import observe
 from sim.state import ACTIONS, N_ACTIONS, N_STATES, STATES, transition_table
@@ -133,7 +134,7 @@ def plan_pairs(cfg: DatasetConfig) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     return is_action, state1, action_id
 
 
-def generate_pairs(sim: SimConfig, cfg: DatasetConfig, progress: bool = False) -> tuple[PairDataset, int]:
+def generate_pairs(sim: SimConfig, cfg: DatasetConfig, progress: Progress = False) -> tuple[PairDataset, int]:
     """Render T_100. Returns the dataset and the number of drops redone because a box toppled."""
     is_action, state1, action_id = plan_pairs(cfg)
     table = transition_table()
@@ -142,7 +143,7 @@ def generate_pairs(sim: SimConfig, cfg: DatasetConfig, progress: bool = False) -
     img1 = np.empty((cfg.n_pairs, size, size, 3), dtype=np.uint8)
     img2 = np.empty_like(img1)
     redone = 0
-    for i in tqdm(range(cfg.n_pairs), desc="rendering pairs", disable=not progress, unit="pair"):
+    for i in progress_bar(range(cfg.n_pairs), "rendering pairs", progress, unit="pair"):
         rng = _rng(cfg.seed, _SPLIT_TRAIN, i)
         img1[i], r1 = observe(STATES[state1[i]], rng, sim)
         img2[i], r2 = observe(STATES[state2[i]], rng, sim)
@@ -163,13 +164,13 @@ def generate_pairs(sim: SimConfig, cfg: DatasetConfig, progress: bool = False) -
     return pairs, redone
 
 
-def generate_holdout(sim: SimConfig, cfg: DatasetConfig, progress: bool = False) -> tuple[Holdout, int]:
+def generate_holdout(sim: SimConfig, cfg: DatasetConfig, progress: Progress = False) -> tuple[Holdout, int]:
     """Render the holdout observations. Returns them and the number of redone drops."""
     states = _rng(cfg.seed, _SPLIT_HOLDOUT).integers(0, N_STATES, size=cfg.n_holdout).astype(np.int16)
     size = sim.image_size
     images = np.empty((cfg.n_holdout, size, size, 3), dtype=np.uint8)
     redone = 0
-    for i in tqdm(range(cfg.n_holdout), desc="rendering holdout", disable=not progress, unit="obs"):
+    for i in progress_bar(range(cfg.n_holdout), "rendering holdout", progress, unit="obs"):
         images[i], r = observe(STATES[states[i]], _rng(cfg.seed, _SPLIT_HOLDOUT, i + 1), sim)
         redone += r
     return Holdout(images=images, states=states, grids=_grids(states)), redone
@@ -185,7 +186,7 @@ class Dataset:
     redone_drops: int
 
 
-def build_dataset(sim: SimConfig, cfg: DatasetConfig, progress: bool = False) -> Dataset:
+def build_dataset(sim: SimConfig, cfg: DatasetConfig, progress: Progress = False) -> Dataset:
     """Render T_100 and the holdout and draw the nested subsamples (the step, ``ace dataset``
     and bench/calibrate.py all build data with this)."""
     pairs, redone_pairs = generate_pairs(sim, cfg, progress)

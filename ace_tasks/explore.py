@@ -24,12 +24,13 @@ from dataclasses import dataclass
 from typing import Literal
 
 import numpy as np
-from tqdm.auto import tqdm
 
 from ace_tasks import lpm as lpm_mod
 from ace_tasks import vae
 from ace_tasks.compute import torch_threads
 from ace_tasks.datasets import PairDataset
+from ace_tasks.progress import Progress
+from ace_tasks.progress import bar as progress_bar
 from ace_tasks.suggestion import SuggestionModule
 from configs.schema import ExploreConfig, SimConfig
 from sim.env import BoxStackEnv
@@ -70,7 +71,7 @@ def explore(
     sim: SimConfig,
     cfg: ExploreConfig,
     seed: int,
-    progress: bool = False,
+    progress: Progress = False,
 ) -> ExploreResult:
     """Run ``cfg.n_steps`` exploration attempts; returns the new pairs and the attempt log."""
     if mode == "ace" and (sm is None or lpm is None):
@@ -93,7 +94,7 @@ def _explore(mode, mm, sm, lpm, covered, sim, cfg, seed, progress) -> ExploreRes
     img, info = env.reset(seed=env_seed)
     z = vae.encode_images(mm, img[None])[0].astype(np.float64)
     last = None
-    for t in tqdm(range(cfg.n_steps), desc=f"explore ({mode})", disable=not progress, unit="step"):
+    for t in progress_bar(range(cfg.n_steps), f"explore ({mode})", progress, unit="step"):
         allowed = np.ones(N_ACTIONS, bool)
         if cfg.no_undo and last is not None:
             allowed[reverse_action_id(last)] = False

@@ -23,9 +23,10 @@ import numpy as np
 import torch
 from scipy.spatial.distance import cdist
 from torch import nn
-from tqdm.auto import tqdm
 
 from ace_tasks.compute import init_parameters, save_bytes, torch_threads
+from ace_tasks.progress import Progress
+from ace_tasks.progress import bar as progress_bar
 from ace_tasks.vae import device
 from configs.schema import LPMConfig
 from sim.state import ACTIONS, reverse_action_id
@@ -75,7 +76,7 @@ class LPMResult:
 
 
 def train_lpm(z1: np.ndarray, z2: np.ndarray, action_id: np.ndarray, cfg: LPMConfig, seed: int,
-              progress: bool = False) -> LPMResult:
+              progress: Progress = False) -> LPMResult:
     """Fit the LPM on action pairs (encoder means ``z1 -> z2`` under ``action_id``) with an L1 loss."""
     zin, u, zout = transitions(z1, z2, action_id, cfg.use_reverse)
     if len(u) == 0:
@@ -89,7 +90,7 @@ def train_lpm(z1: np.ndarray, z2: np.ndarray, action_id: np.ndarray, cfg: LPMCon
         yt = torch.as_tensor(zout, dtype=torch.float32, device=dev)
         gen = torch.Generator().manual_seed(seed)
         history = []
-        for _ in tqdm(range(cfg.epochs), desc="LPM", disable=not progress, unit="epoch"):
+        for _ in progress_bar(range(cfg.epochs), "LPM", progress, unit="epoch"):
             model.train()
             perm = torch.randperm(len(zt), generator=gen).to(dev)
             total = 0.0

@@ -27,9 +27,10 @@ import torch
 from scipy.spatial.distance import cdist
 from sklearn.cluster import HDBSCAN
 from torch import nn
-from tqdm.auto import tqdm
 
 from ace_tasks.compute import autocast, init_parameters, memory_format, save_bytes
+from ace_tasks.progress import Progress
+from ace_tasks.progress import bar as progress_bar
 from ace_tasks.vae import device
 from configs.schema import SMConfig
 from sim.state import N_ACTIONS, reverse_action_id
@@ -150,7 +151,7 @@ class SuggestionModule:
 
 
 def train_sm(img1: np.ndarray, img2: np.ndarray, is_action: np.ndarray, action_id: np.ndarray, cfg: SMConfig,
-             seed: int, precision: str = "fp32", progress: bool = False) -> SuggestionModule:
+             seed: int, precision: str = "fp32", progress: Progress = False) -> SuggestionModule:
     """Build the SM from a pair dataset's action pairs (steps 1-4 of the module docstring).
 
     ``precision="bf16"`` trains the network under autocast on a channels-last model (the
@@ -167,7 +168,7 @@ def train_sm(img1: np.ndarray, img2: np.ndarray, is_action: np.ndarray, action_i
     x = torch.from_numpy(np.ascontiguousarray(images)).permute(0, 3, 1, 2)  # uint8, converted per batch
     gen = torch.Generator().manual_seed(seed)
     history = []
-    bar = tqdm(range(cfg.epochs), desc="SM", disable=not progress, unit="epoch")
+    bar = progress_bar(range(cfg.epochs), "SM", progress, unit="epoch")
     for _ in bar:
         model.train()
         perm = torch.randperm(len(first), generator=gen)

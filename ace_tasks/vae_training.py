@@ -21,9 +21,11 @@ from pathlib import Path
 
 import numpy as np
 import torch
-from tqdm.auto import tqdm
 
 from ace_tasks.compute import autocast, init_parameters, load_checkpoint, memory_format, save_atomic, set_generator
+from ace_tasks.progress import Progress
+from ace_tasks.progress import bar as progress_bar
+from ace_tasks.progress import finish as finish_bar
 from ace_tasks.vae import VAE, build_vae, device
 from configs.schema import VAEConfig
 
@@ -146,7 +148,7 @@ def train_vae(
     checkpoint: Path | None = None,
     init: WarmStart | None = None,
     precision: str = "fp32",
-    progress: bool = False,
+    progress: Progress = False,
 ) -> TrainResult:
     """Train the MM on pairs with the V2 loss and schedules.
 
@@ -195,7 +197,7 @@ def train_vae(
         history, dm, best_val, since_best = state["history"], state["dm"], state["best_val"], state["since_best"]
         start = len(history)
     stop_reason = "max_epochs"
-    bar = tqdm(range(first + start, cfg.max_epochs), desc="MM", disable=not progress, unit="epoch",
+    bar = progress_bar(range(first + start, cfg.max_epochs), "MM", progress, unit="epoch",
                initial=first + start, total=cfg.max_epochs)
     for epoch in bar:
         beta, lr = beta_at(epoch, cfg), lr_at(epoch, cfg)
@@ -254,7 +256,7 @@ def train_vae(
                          "best_val": best_val, "since_best": since_best}, checkpoint)
         if stop_reason != "max_epochs":
             break
-    bar.close()
+    finish_bar(bar)  # at 100 % after an early stop too
     model.to(memory_format=torch.contiguous_format).eval()
     return TrainResult(model, history, stop_reason, end_epoch=first + len(history), dm=dm)
 

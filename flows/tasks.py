@@ -8,6 +8,7 @@ Logging steps take the MLflow run id as an input, so each run gets its points ex
 from __future__ import annotations
 
 import math
+import sys
 import time
 from pathlib import Path
 from typing import Literal
@@ -18,6 +19,7 @@ from ace_tasks import augment, datasets, explore, lpm, plots, scoring, suggestio
 from ace_tasks import grid as roadmap_grid
 from ace_tasks.compute import torch_threads
 from ace_tasks.connect import shortcut_finder
+from ace_tasks.progress import Progress
 from ace_tasks.roadmap import interleave, points_of, similar_pair_stats
 from configs.schema import (
     AugmentConfig,
@@ -36,6 +38,7 @@ from flows import tracking
 from flows.artifacts import ArtifactRef, ArtifactStore
 from flows.caching import step
 from flows.keys import scratch_path
+from flows.ledger import current_cell
 from flows.refs import (
     AugmentRefs,
     CardRefs,
@@ -54,7 +57,7 @@ from flows.refs import (
 def generate_dataset(sim: SimConfig, dataset: DatasetConfig, progress: bool = True) -> DatasetRefs:
     """Render T_100 and the holdout and draw the nested subsamples."""
     store = ArtifactStore()
-    data = datasets.build_dataset(sim, dataset, progress=progress)
+    data = datasets.build_dataset(sim, dataset, progress=_progress(progress))
     return DatasetRefs(
         pairs=store.save_npz("pairs.npz", data.pairs.arrays()),
         holdout=store.save_npz("holdout.npz", data.holdout.arrays()),
@@ -109,7 +112,7 @@ def train_mm(train: TrainingSet, image_size: int, vae_cfg: VAEConfig, seed: int,
     started = time.time()
     with torch_threads(compute.threads):
         result = vae_training.train_vae(_pair_tensors(pairs), image_size, vae_cfg, seed, checkpoint=checkpoint,
-                                        precision=_precision(compute), progress=progress)
+                                        precision=_precision(compute), progress=_progress(progress))
     return _save_mm(store, result, image_size, vae_cfg, checkpoint, started)
 
 
@@ -128,8 +131,15 @@ def update_mm(train: TrainingSet, image_size: int, vae_cfg: VAEConfig, mm: MMRef
     started = time.time()
     with torch_threads(compute.threads):
         result = vae_training.train_vae(_pair_tensors(pairs), image_size, cfg, seed, checkpoint=checkpoint,
-                                        init=init, precision=_precision(compute), progress=progress)
+                                        init=init, precision=_precision(compute), progress=_progress(progress))
     return _save_mm(store, result, image_size, vae_cfg, checkpoint, started)
+
+
+def _progress(progress: bool) -> Progress:
+    """A step's bar: none without a terminal (no escape codes in piped logs), named after the cell in a sweep."""
+    if not progress or not sys.stderr.isatty():
+        return False
+    return current_cell() or True
 
 
 def _pair_tensors(pairs: datasets.PairDataset) -> vae_training.PairTensors:
@@ -239,7 +249,7 @@ def train_sm(train: TrainingSet, sm_cfg: SMConfig, seed: int, compute: ComputeCo
     started = time.time()
     with torch_threads(compute.threads):
         sm = suggestion.train_sm(pairs.img1, pairs.img2, pairs.is_action, pairs.action_id, sm_cfg, seed,
-                                 precision=_precision(compute), progress=progress)
+                                 precision=_precision(compute), progress=_progress(progress))
     return SMRefs(weights=store.write("sm.pt", lambda p: suggestion.save_sm(sm, p)), stats=sm.stats(),
                   seconds=round(time.time() - started, 2))
 
@@ -291,7 +301,7 @@ def explore_data(
         mode, vae.load_vae(store.open(mm.weights)),
         suggestion.load_sm(store.open(sm.weights)) if sm is not None else None,
         lpm.load_lpm(store.open(lpm_refs.weights)) if lpm_refs is not None else None,
-        points_of(z["z1"], z["z2"]), sim, explore_cfg, seed, progress=progress,
+        points_of(z["z1"], z["z2"]), sim, explore_cfg, seed, progress=_progress(progress),
     )
     return ExploreRefs(pairs=store.save_npz("explored_pairs.npz", result.pairs.arrays()), stats=result.stats())
 

@@ -1,11 +1,13 @@
-"""What a researcher sees when a run or a sweep ends: a compact table of the headline scores per
-cell, where the report and the MLflow UI are, and the wall-clock from the command's start.
+"""What a researcher sees: a console without Prefect's engine chatter (:func:`quiet_console`) and,
+when a run or a sweep ends, a compact table of the headline scores per cell, where the report
+and the MLflow UI are, and the wall-clock from the command's start.
 
 Tables are drawn with rich; without a terminal (a pipe, a log file) rich writes plain text.
 """
 
 from __future__ import annotations
 
+import logging
 import math
 import sys
 from collections.abc import Mapping, Sequence
@@ -91,3 +93,30 @@ def sweep_rows(runs_csv: str | None) -> list[dict[str, Any]]:
     df = df.sort_values([c for c in ("ratio", "framework", "seed") if c in df.columns])
     return [{k: (None if isinstance(v, float) and math.isnan(v) else v) for k, v in row.items()}
             for row in df.to_dict("records")]
+
+
+class _QuietEngine(logging.Filter):
+    """Drops Prefect's engine chatter from the console below WARNING: every task run's lines, and a
+    flow run's start, link and final-state lines. They stay in Prefect's own logs (the API, the UI)."""
+
+    CHATTER = ("Beginning subflow run", "Beginning flow run", "View at ", "Finished in state", "Created task run",
+               "Executing ", "Submitting task run")
+
+    def filter(self, record: logging.LogRecord) -> bool:
+        if record.levelno >= logging.WARNING:
+            return True
+        if record.name.startswith("prefect.task_runs"):
+            return False
+        if record.name.startswith("prefect.flow_runs"):
+            return not str(record.msg).startswith(self.CHATTER)
+        return True
+
+
+def quiet_console(verbose: bool = False) -> None:
+    """Console logging for a person: without ``verbose``, Prefect's engine lines are left out
+    (:class:`_QuietEngine`)."""
+    for handler in logging.getLogger().handlers:
+        for f in [f for f in handler.filters if isinstance(f, _QuietEngine)]:
+            handler.removeFilter(f)
+        if not verbose:
+            handler.addFilter(_QuietEngine())

@@ -369,33 +369,6 @@ def stop_on_signals() -> None:
         signal.signal(sig, _on_signal)
 
 
-class _QuietEngine(logging.Filter):
-    """Drops Prefect's engine chatter from the console below WARNING: every task run's lines, and a
-    flow run's start, link and final-state lines. They stay in Prefect's own logs (the API, the UI)."""
-
-    CHATTER = ("Beginning subflow run", "Beginning flow run", "View at ", "Finished in state", "Created task run",
-               "Executing ", "Submitting task run")
-
-    def filter(self, record: logging.LogRecord) -> bool:
-        if record.levelno >= logging.WARNING:
-            return True
-        if record.name.startswith("prefect.task_runs"):
-            return False
-        if record.name.startswith("prefect.flow_runs"):
-            return not str(record.msg).startswith(self.CHATTER)
-        return True
-
-
-def quiet_console(verbose: bool = False) -> None:
-    """Console logging for a person: without ``verbose``, Prefect's engine lines are left out
-    (:class:`_QuietEngine`)."""
-    for handler in logging.getLogger().handlers:
-        for f in [f for f in handler.filters if isinstance(f, _QuietEngine)]:
-            handler.removeFilter(f)
-        if not verbose:
-            handler.addFilter(_QuietEngine())
-
-
 @contextlib.contextmanager
 def work_session(verbose: bool = False) -> Iterator[None]:
     """Steps 1-6 of the module docstring, for a command that runs flows (``verbose``: Prefect's
@@ -413,6 +386,8 @@ def work_session(verbose: bool = False) -> Iterator[None]:
             log.warning("could not check for runs left running by an earlier process: %s", err)
         stop_on_signals()
         from prefect import tags
+
+        from ops.display import quiet_console
 
         quiet_console(verbose)
         with tags(*run_tags()):

@@ -240,3 +240,19 @@ def test_bf16_trainings_in_concurrent_threads_give_the_sequential_weights():
         t.join()
     for seed in (5, 6):
         assert all(torch.equal(alone[seed][k], together[seed][k]) for k in alone[seed])
+
+
+def test_progress_bars_carry_their_cell_s_name_and_end_at_100_percent_after_an_early_stop():
+    import io
+
+    from ace_tasks import progress
+
+    out = io.StringIO()
+    b = progress.bar(range(10), "MM", "table1/eps-lsr__T50__seed0", file=out, mininterval=0)
+    for i in b:
+        if i == 3:
+            break
+    progress.finish(b)
+    text = out.getvalue()
+    assert "table1/eps-lsr__T50__seed0 MM" in text and "100%" in text and "4/4" in text
+    assert progress.bar(range(3), "MM", False).disable and progress.bar(range(3), "MM", True).desc == "MM"

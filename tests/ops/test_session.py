@@ -150,7 +150,9 @@ def test_a_stop_ends_runs_that_another_thread_is_starting_at_that_moment(ace_hom
 def test_the_console_leaves_out_prefect_engine_chatter_but_not_warnings_or_our_lines():
     import logging
 
-    quiet = session._QuietEngine()
+    from ops import display
+
+    quiet = display._QuietEngine()
 
     def rec(name, level, msg):
         return logging.LogRecord(name, level, __file__, 1, msg, None, None)
@@ -165,10 +167,10 @@ def test_the_console_leaves_out_prefect_engine_chatter_but_not_warnings_or_our_l
     handler = logging.StreamHandler()
     root.addHandler(handler)
     try:
-        session.quiet_console(verbose=False)
-        session.quiet_console(verbose=False)  # idempotent: one filter
-        assert sum(isinstance(f, session._QuietEngine) for f in handler.filters) == 1
-        session.quiet_console(verbose=True)
+        display.quiet_console(verbose=False)
+        display.quiet_console(verbose=False)  # idempotent: one filter
+        assert sum(isinstance(f, display._QuietEngine) for f in handler.filters) == 1
+        display.quiet_console(verbose=True)
         assert not handler.filters
     finally:
         root.removeHandler(handler)
