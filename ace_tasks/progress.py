@@ -14,14 +14,15 @@ from tqdm.auto import tqdm
 Progress = bool | str
 
 
-def bar(iterable: Iterable, name: str, progress: Progress, **kwargs: Any) -> tqdm:
+def bar(iterable: Iterable | None, name: str, progress: Progress, **kwargs: Any) -> tqdm:
     """A tqdm bar called ``name`` (after the label when ``progress`` is one), disabled when ``progress`` is falsy."""
     desc = f"{progress} {name}" if isinstance(progress, str) and progress else name
     return tqdm(iterable, desc=desc, disable=not progress, **kwargs)
 
 
 def finish(b: tqdm) -> None:
-    """Close a bar at 100 % even when its loop stopped early (early stopping is not a failure)."""
+    """Close a bar at 100 % even when its loop stopped early (early stopping is not a failure).
+    The bar must be updated by hand: iterating a tqdm closes it when the loop breaks."""
     if b.total is not None and b.n < b.total:
         b.total = b.n
         b.refresh()

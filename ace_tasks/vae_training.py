@@ -197,9 +197,9 @@ def train_vae(
         history, dm, best_val, since_best = state["history"], state["dm"], state["best_val"], state["since_best"]
         start = len(history)
     stop_reason = "max_epochs"
-    bar = progress_bar(range(first + start, cfg.max_epochs), "MM", progress, unit="epoch",
-               initial=first + start, total=cfg.max_epochs)
-    for epoch in bar:
+    # Updated by hand (not iterated) so that an early stop can close it at 100 %.
+    bar = progress_bar(None, "MM", progress, unit="epoch", initial=first + start, total=cfg.max_epochs)
+    for epoch in range(first + start, cfg.max_epochs):
         beta, lr = beta_at(epoch, cfg), lr_at(epoch, cfg)
         for g in opt.param_groups:
             g["lr"] = lr
@@ -233,6 +233,7 @@ def train_vae(
             mean_similar_dist=float(d_sim_t.mean()) if len(d_sim_t) else math.nan,
         )
         history.append(metrics)
+        bar.update(1)
         bar.set_postfix(loss=f"{metrics['train_loss']:.1f}", rec=f"{metrics['train_rec']:.1f}",
                         dm=f"{dm:.1f}", gap=f"{gap:.2f}")
         # d_m grows while the classes still overlap (V2: checked every 5 epochs after 0).

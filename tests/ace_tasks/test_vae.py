@@ -248,8 +248,9 @@ def test_progress_bars_carry_their_cell_s_name_and_end_at_100_percent_after_an_e
     from ace_tasks import progress
 
     out = io.StringIO()
-    b = progress.bar(range(10), "MM", "table1/eps-lsr__T50__seed0", file=out, mininterval=0)
-    for i in b:
+    b = progress.bar(None, "MM", "table1/eps-lsr__T50__seed0", file=out, mininterval=0, total=10)
+    for i in range(10):
+        b.update(1)
         if i == 3:
             break
     progress.finish(b)
