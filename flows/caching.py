@@ -60,6 +60,27 @@ from flows.plan import Plan, PlannedStep, active_plan, direct_memo, is_pending, 
 log = logging.getLogger(__name__)
 
 
+
+def note_step(err: BaseException, name: str) -> None:
+    """Mark an exception with the step it came from (once: the innermost step)."""
+    if failed_step(err) is None:
+        err.add_note(f"in step {name}")
+
+
+def failed_step(err: BaseException) -> str | None:
+    """The step an exception came from (:func:`note_step`), if any."""
+    for note in getattr(err, "__notes__", []):
+        if note.startswith("in step "):
+            return note.removeprefix("in step ")
+    return None
+
+
+def failure_line(err: BaseException) -> str:
+    """One line: the step, the error's type and the first line of its message."""
+    first = (str(err).strip().splitlines() or [""])[0]
+    step = failed_step(err)
+    return f"{'step ' + step + ': ' if step else ''}{type(err).__name__}: {first[:300]}"
+
 class InjectedFailure(RuntimeError):
     """Raised by a step named in ``ACE_FAIL_STEP`` (tests, and trying resume by hand)."""
 
@@ -154,9 +175,13 @@ class Step:
         hit, result, _ = self.lookup(base)
         if hit:
             return result
-        _inject_failure(self.name)
         started = time.time()
-        result = self.fn(*args, **kwargs)
+        try:
+            _inject_failure(self.name)
+            result = self.fn(*args, **kwargs)
+        except Exception as err:
+            note_step(err, self.name)
+            raise
         seconds = time.time() - started
         self._commit(base, result, seconds)
         record_execution(self.name, base, seconds)

@@ -37,6 +37,7 @@ from configs.loader import expand
 from configs.schema import ExperimentConfig, SweepConfig
 from flows import report, tracking
 from flows.ace_flow import ace_run, on_this_machine, pipeline, run_key, run_name
+from flows.caching import failure_line
 from flows.ledger import cell_scope, step_counts
 from flows.plan import Plan, planning
 
@@ -173,7 +174,7 @@ def ace_sweep(sweep: SweepConfig) -> dict[str, Any]:
                     progress.rows[label] = "cached" if cached else "done"
                 except Exception as err:  # noqa: BLE001 - a failed cell must not stop the sweep
                     progress.failed += 1
-                    failures[label] = f"{type(err).__name__}: {err}"
+                    failures[label] = failure_line(err)
                     progress.rows[label] = f"failed: {type(err).__name__}"
                     logger.error("cell %s failed:\n%s", label, "".join(traceback.format_exception(err))[-2000:])
                 finished = progress.done + progress.cached + progress.failed
@@ -201,8 +202,8 @@ def ace_sweep(sweep: SweepConfig) -> dict[str, Any]:
     tracking.finish_run(parent, "FAILED" if failures else "FINISHED")
     if failures:
         lines = "\n".join(f"  {k}: {v}" for k, v in failures.items())
-        raise SweepFailed(f"sweep {sweep.name}: {len(failures)} of {len(cells)} cells failed "
-                          f"(the others finished; run the same command again to resume):\n{lines}")
+        raise SweepFailed(f"sweep {sweep.name}: {len(failures)} of {len(cells)} cells failed (the others finished; "
+                          f"finished steps are kept):\n{lines}")
     return summary
 
 

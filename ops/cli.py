@@ -42,8 +42,15 @@ def cmd_run(args: argparse.Namespace) -> int:
 
     with session.work_session(args.verbose):
         from flows.ace_flow import ace_run
+        from flows.caching import failure_line
 
-        summary = ace_run(cfg)
+        try:
+            summary = ace_run(cfg)
+        except Exception as err:  # noqa: BLE001 - one traceback, then what failed and how to go on
+            _print_traceback(err, args.verbose)
+            print(f"\nrun failed: {failure_line(err)}\nfinished steps are kept; resume with: {_this_command()}",
+                  file=sys.stderr)
+            return 1
     if args.json:
         print(json.dumps(summary, indent=1))
         return 0
@@ -68,7 +75,7 @@ def _run_sweep(args: argparse.Namespace) -> int:
         try:
             summary = ace_sweep(sweep)
         except SweepFailed as err:
-            print(f"\n{err}", file=sys.stderr)
+            print(f"\n{err}\nresume with: {_this_command()}", file=sys.stderr)
             return 1
     if args.json:
         print(json.dumps(summary, indent=1, default=str))
@@ -84,6 +91,24 @@ def _run_sweep(args: argparse.Namespace) -> int:
                    [f"Report: {report.get('markdown', '-')}", f"MLflow parent run {summary.get('mlflow_run_id')}; "
                     f"browse: {display.ui_hint(settings.tracking_uri())}"], time.time() - STARTED)
     return 0
+
+
+def _print_traceback(err: BaseException, verbose: bool = False) -> None:
+    """One traceback of a failure; without ``verbose`` only the project's own frames (no Prefect internals)."""
+    import traceback
+
+    tb = traceback.TracebackException.from_exception(err)
+    if not verbose:
+        kept = [f for f in tb.stack if "site-packages" not in f.filename]
+        tb.stack = traceback.StackSummary.from_list(kept or list(tb.stack))
+    print("".join(tb.format()), end="", file=sys.stderr)
+
+
+def _this_command() -> str:
+    """The command line that was run (the same one resumes: finished steps are cached)."""
+    import shlex
+
+    return shlex.join(["ace", *sys.argv[1:]])
 
 
 def cmd_plan(args: argparse.Namespace) -> int:

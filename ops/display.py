@@ -96,13 +96,20 @@ def sweep_rows(runs_csv: str | None) -> list[dict[str, Any]]:
 
 
 class _QuietEngine(logging.Filter):
-    """Drops Prefect's engine chatter from the console below WARNING: every task run's lines, and a
-    flow run's start, link and final-state lines. They stay in Prefect's own logs (the API, the UI)."""
+    """Drops Prefect's engine chatter from the console: below WARNING every task run's lines, and a
+    flow run's start, link and final-state lines; and the engine's copies of a failure (its
+    traceback is printed once, by the sweep or the command). All stay in Prefect's own logs."""
 
     CHATTER = ("Beginning subflow run", "Beginning flow run", "View at ", "Finished in state", "Created task run",
                "Executing ", "Submitting task run")
 
+    FAILURE = ("Task run failed with exception", "Finished in state Failed", "Encountered exception during execution",
+               "Task run encountered an exception")
+
     def filter(self, record: logging.LogRecord) -> bool:
+        engine = record.name.startswith(("prefect.task_runs", "prefect.flow_runs"))
+        if engine and record.levelno >= logging.ERROR and str(record.msg).startswith(self.FAILURE):
+            return False  # the engine's copies of a failure's traceback: the command prints it once
         if record.levelno >= logging.WARNING:
             return True
         if record.name.startswith("prefect.task_runs"):

@@ -79,7 +79,8 @@ def test_sweep_resumes_after_a_failing_step(prefect_api, ace_home, tmp_path, mon
     planned = Counter(p.step for p in plan.to_compute())
 
     monkeypatch.setenv("ACE_FAIL_STEP", "explore_data")
-    with pytest.raises(SweepFailed, match=r"(?s)1 of 3 cells failed.*resume/e-lsr__T50__seed0: InjectedFailure"):
+    with pytest.raises(SweepFailed, match=r"(?s)1 of 3 cells failed.*resume/e-lsr__T50__seed0: step explore_data: "
+                       r"InjectedFailure"):
         ace_sweep(sweep)
     first = read_ledger()
     executed_first = Counter(e["step"] for e in first)

@@ -68,3 +68,17 @@ def test_the_end_of_a_sweep_is_a_table_of_its_cells(tmp_path):
     assert "% any" in text and "88.2" in text and "T50" in text and "Done in 12.3 s" in text
     assert "\x1b[" not in text  # no escape codes without a terminal
     assert display.sweep_rows(str(tmp_path / "missing.csv")) == []
+
+
+def test_a_failing_run_prints_one_traceback_of_its_own_frames_and_how_to_resume(tmp_path):
+    import os
+
+    env = {k: v for k, v in os.environ.items() if not k.startswith(("PREFECT_", "MLFLOW_"))}
+    env.update(ACE_HOME=str(tmp_path / "home"), ACE_FAIL_STEP="generate_dataset")
+    out = subprocess.run([sys.executable, "-m", "ops.cli", "run", "smoke", "--set", "seed=3"], env=env,
+                         capture_output=True, text=True, timeout=300)
+    assert out.returncode == 1
+    assert out.stderr.count("Traceback (most recent call last)") == 1 and "site-packages" not in out.stderr
+    assert "run failed: step generate_dataset: InjectedFailure" in out.stderr
+    assert out.stderr.rstrip().endswith("resume with: ace run smoke --set seed=3")
+    assert "Finished in state" not in out.stderr  # the engine's lines stay in Prefect's logs
