@@ -310,6 +310,10 @@ def build_parser() -> argparse.ArgumentParser:
 
     ui = sub.add_parser("ui", help="open the MLflow UI on this ACE_HOME's runs (127.0.0.1)")
     ui.add_argument("--port", type=int, default=5000, help="port of the MLflow UI (default 5000)")
+    ui.add_argument("--prefect", action="store_true",
+                    help="also a Prefect server with its UI on this home's Prefect database; runs started "
+                         "meanwhile use it")
+    ui.add_argument("--prefect-port", type=int, default=4200, help="port of the Prefect server (default 4200)")
     ui.set_defaults(func=cmd_ui)
 
     info = sub.add_parser("info", help="show where local state lives and the available profiles")
@@ -318,26 +322,13 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def cmd_ui(args: argparse.Namespace) -> int:
-    """Serve the MLflow UI of this home's tracking store on 127.0.0.1 (until Ctrl-C)."""
-    import os
-    import subprocess
-
-    from flows import settings
+    """Serve the MLflow UI of this home's tracking store (and a Prefect server with --prefect) on 127.0.0.1."""
+    from ops import ui
 
     _prepare()
-    uri = settings.tracking_uri()
-    if not uri.startswith(("sqlite:", "postgresql", "file:")):  # already a server: nothing to start
-        print(f"MLflow UI: {uri}", file=sys.stderr)
-        return 0
-    if not _has_store():
+    if not args.prefect and not _has_store():
         return 1
-    print(f"MLflow UI: http://127.0.0.1:{args.port}  (store {uri}; Ctrl-C stops it)", file=sys.stderr)
-    cmd = [sys.executable, "-m", "mlflow", "ui", "--backend-store-uri", uri, "--host", "127.0.0.1",
-           "--port", str(args.port)]
-    try:
-        return subprocess.run(cmd, env=os.environ.copy()).returncode
-    except KeyboardInterrupt:
-        return 0
+    return ui.serve(args.port, args.prefect, args.prefect_port)
 
 
 def _prepare() -> None:

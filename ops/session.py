@@ -374,6 +374,9 @@ def work_session(verbose: bool = False) -> Iterator[None]:
     """Steps 1-6 of the module docstring, for a command that runs flows (``verbose``: Prefect's
     engine lines on the console too)."""
     check_home()
+    from ops.ui import adopt_persistent_prefect
+
+    adopt_persistent_prefect()  # a running `ace ui --prefect` of this home, if any
     check_servers()
     settings.configure_environment()
     with home_lock(), embedded_prefect():

@@ -82,3 +82,43 @@ def test_a_failing_run_prints_one_traceback_of_its_own_frames_and_how_to_resume(
     assert "run failed: step generate_dataset: InjectedFailure" in out.stderr
     assert out.stderr.rstrip().endswith("resume with: ace run smoke --set seed=3")
     assert "Finished in state" not in out.stderr  # the engine's lines stay in Prefect's logs
+
+
+def test_ace_ui_with_prefect_serves_both_uis_and_runs_meanwhile_use_its_server(tmp_path):
+    import json
+    import os
+    import signal
+    import urllib.request
+
+    from tests.conftest import _free_port
+
+    home = tmp_path / "home"
+    env = {k: v for k, v in os.environ.items() if not k.startswith(("PREFECT_", "MLFLOW_"))}
+    env.update(ACE_HOME=str(home))
+    ports = _free_port(), _free_port()
+    ui = subprocess.Popen([sys.executable, "-m", "ops.cli", "ui", "--prefect", "--port", str(ports[0]),
+                           "--prefect-port", str(ports[1])], env=env, stdout=subprocess.DEVNULL,
+                          stderr=subprocess.PIPE, text=True, start_new_session=True)
+    try:
+        deadline = time.time() + 240
+        while not (home / "prefect-server.json").exists() and time.time() < deadline and ui.poll() is None:
+            time.sleep(0.5)
+        api = json.loads((home / "prefect-server.json").read_text())["api_url"]
+        assert api == f"http://127.0.0.1:{ports[1]}/api"
+        with urllib.request.urlopen(f"http://127.0.0.1:{ports[1]}/", timeout=10) as r:
+            assert r.status == 200  # the Prefect UI
+        run = subprocess.run([sys.executable, "-m", "ops.cli", "run", "smoke"], env=env, capture_output=True,
+                             text=True, timeout=600)
+        assert run.returncode == 0, run.stderr[-2000:]
+        assert f"Using the Prefect server of `ace ui --prefect` at {api}" in run.stderr
+        req = urllib.request.Request(f"{api}/flow_runs/filter", data=b"{}", method="POST",
+                                     headers={"Content-Type": "application/json"})
+        with urllib.request.urlopen(req, timeout=30) as r:
+            names = {f["name"] for f in json.loads(r.read())}
+        assert "smoke-eps-lsr" in names  # the run is in the persistent server's UI
+        with urllib.request.urlopen(f"http://127.0.0.1:{ports[0]}/health", timeout=30) as r:
+            assert r.status == 200  # the MLflow UI
+    finally:
+        os.killpg(ui.pid, signal.SIGINT)
+        ui.wait(timeout=60)
+    assert not (home / "prefect-server.json").exists()

@@ -1,0 +1,101 @@
+"""``ace ui``: the MLflow UI of this ACE_HOME on 127.0.0.1 and, with ``--prefect``, a Prefect server
+with its UI on the home's own Prefect database, which runs started meanwhile use.
+
+While ``ace ui --prefect`` runs, ``$ACE_HOME/prefect-server.json`` names its API; a run in this
+home with no ``PREFECT_API_URL`` of its own then talks to it (:func:`persistent_prefect_url`)
+instead of starting an embedded server, so its flow runs, tags and logs are in that UI. Ctrl-C
+stops both servers and removes the file.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+import urllib.request
+from pathlib import Path
+
+from flows import settings
+
+
+def server_file() -> Path:
+    return settings.ace_home() / "prefect-server.json"
+
+
+def _healthy(api_url: str) -> bool:
+    try:
+        with urllib.request.urlopen(f"{api_url}/health", timeout=3) as r:
+            return r.status == 200
+    except OSError:
+        return False
+
+
+def persistent_prefect_url() -> str | None:
+    """The API of a running ``ace ui --prefect`` for this home, if there is one (a stale file is removed)."""
+    path = server_file()
+    try:
+        url = json.loads(path.read_text())["api_url"]
+    except (OSError, ValueError, KeyError):
+        return None
+    if _healthy(url):
+        return url
+    path.unlink(missing_ok=True)
+    return None
+
+
+def adopt_persistent_prefect() -> None:
+    """Point this process at a running ``ace ui --prefect`` of its home (when no Prefect API is set)."""
+    if os.environ.get("PREFECT_API_URL"):
+        return
+    if url := persistent_prefect_url():
+        os.environ["PREFECT_API_URL"] = url
+        print(f"Using the Prefect server of `ace ui --prefect` at {url}", file=sys.stderr)
+
+
+def serve(port: int, with_prefect: bool, prefect_port: int) -> int:
+    """Run the MLflow UI (and the Prefect server) in the foreground until Ctrl-C."""
+    from ops import session
+    from ops.stack import StackError, _wait_http
+
+    uri = settings.tracking_uri()
+    procs: list[subprocess.Popen] = []
+    try:
+        if with_prefect:
+            home = settings.ace_home() / "prefect"
+            home.mkdir(parents=True, exist_ok=True)
+            api = f"http://127.0.0.1:{prefect_port}/api"
+            log = home / "ui-server.log"
+            env = {k: v for k, v in os.environ.items() if k != "PREFECT_API_URL"}
+            env.update(PREFECT_HOME=str(home), PREFECT_UI_ENABLED="1", PREFECT_UI_API_URL=api)
+            with open(log, "ab") as out:
+                procs.append(subprocess.Popen([sys.executable, "-m", "prefect", "server", "start", "--host",
+                                               "127.0.0.1", "--port", str(prefect_port)], env=env, stdout=out,
+                                              stderr=subprocess.STDOUT, start_new_session=True))
+            try:
+                _wait_http(f"{api}/health", "the Prefect server", procs[0], log, timeout=180)
+            except StackError as err:
+                print(f"error: {err}", file=sys.stderr)
+                return 1
+            server_file().write_text(json.dumps({"api_url": api, "pid": procs[0].pid}))
+            print(f"Prefect UI: http://127.0.0.1:{prefect_port}  (runs in ACE_HOME={settings.ace_home()} use it "
+                  "while this runs)", file=sys.stderr)
+        if uri.startswith(("sqlite:", "postgresql", "file:")):
+            from flows import tracking
+
+            tracking.ensure_store()  # tables made under the home's lock, never by two processes at once
+            print(f"MLflow UI: http://127.0.0.1:{port}  (store {uri}; Ctrl-C stops it)", file=sys.stderr)
+            procs.append(subprocess.Popen([sys.executable, "-m", "mlflow", "ui", "--backend-store-uri", uri, "--host",
+                                           "127.0.0.1", "--port", str(port)], start_new_session=True))
+        else:
+            print(f"MLflow UI: {uri}", file=sys.stderr)
+        if procs:
+            procs[-1].wait()
+        return 0
+    except KeyboardInterrupt:
+        return 0
+    finally:
+        if with_prefect:
+            server_file().unlink(missing_ok=True)
+        for proc in reversed(procs):
+            session.stop_process(proc)
