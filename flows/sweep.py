@@ -19,6 +19,7 @@
 # No ``from __future__ import annotations`` here: Prefect builds the deployment's parameter
 # model from ace_sweep's signature, which needs real (not string) annotations.
 import concurrent.futures
+import contextlib
 import contextvars
 import inspect
 import logging
@@ -88,6 +89,48 @@ class Progress:
     def markdown(self) -> str:
         lines = ["| cell | state |", "|---|---|"] + [f"| {k} | {v} |" for k, v in self.rows.items()]
         return f"**{self.line()}**\n\n" + "\n".join(lines)
+
+    def status(self, attempt: str, plan: Plan, n_workers: int) -> str:
+        """One line for the live display: the counts, the step each running cell is in (its last
+        step call in this attempt), and an ETA from earlier runs' step times (the plan's estimates
+        of what is left, shared out over the cells that run at once)."""
+        from flows import settings
+        from flows.ledger import read_ledger
+
+        running = {k for k, v in self.rows.items() if v == "running"}
+        where: dict[str, str] = {}
+        for e in read_ledger(settings.calls_ledger_path()):
+            if e.get("attempt") == attempt and e.get("cell") in running:
+                where[e["cell"]] = e["step"]
+        done_s = sum(plan._estimates.get(e["step"], 0.0) for e in read_ledger() if e.get("attempt") == attempt)
+        left = max(plan.total_estimate() - done_s, 0.0) / max(n_workers, 1)
+        cells = "; ".join(f"{c.split('/', 1)[-1]}: {where.get(c, 'starting')}" for c in sorted(running))
+        eta = f"ETA ~{left / 60:.0f} min" if plan.total_estimate() else "ETA unknown (no earlier runs)"
+        return f"{self.line()}; {eta}" + (f" | {cells}" if cells else "")
+
+
+HEARTBEAT_S = 30.0  # how often a running sweep says where it is
+
+
+@contextlib.contextmanager
+def heartbeat(say, every: float = HEARTBEAT_S):
+    """Call ``say()`` every ``every`` seconds in a background thread while the block runs."""
+    stop = threading.Event()
+
+    def beat() -> None:
+        while not stop.wait(every):
+            try:
+                say()
+            except Exception:  # noqa: BLE001 - a status line must never break the sweep
+                pass
+
+    thread = threading.Thread(target=beat, name="sweep-heartbeat", daemon=True)
+    thread.start()
+    try:
+        yield
+    finally:
+        stop.set()
+        thread.join(timeout=5)
 
 
 def sweep_key(sweep: SweepConfig, cells: list[ExperimentConfig]) -> str:
@@ -159,7 +202,8 @@ def ace_sweep(sweep: SweepConfig) -> dict[str, Any]:
                     len(skip), len(cells))
         logger.info(progress.line())
     todo = interleave([c for c in cells if cell_label(sweep, c) not in skip])
-    with concurrent.futures.ThreadPoolExecutor(n_workers, thread_name_prefix="cell") as pool:
+    status = heartbeat(lambda: logger.info(progress.status(attempt, plan, n_workers)))
+    with status, concurrent.futures.ThreadPoolExecutor(n_workers, thread_name_prefix="cell") as pool:
         futures = {pool.submit(contextvars.copy_context().run, run_cell, cfg): cfg for cfg in todo}
         for fut in concurrent.futures.as_completed(futures):
             cfg = futures[fut]

@@ -286,3 +286,29 @@ def test_prefect_yaml_deployments_name_real_flows_and_sweeps():
             assert len(s["cron"].split()) == 5 and s["timezone"]
         names.add(d["name"])
     assert {"table1-nightly", "ratio-sweep-weekly"} <= names
+
+
+def test_the_live_status_names_each_running_cell_s_step_and_an_eta(ace_home):
+    from flows import settings
+    from flows.ledger import append
+    from flows.plan import Plan, PlannedStep
+    from flows.sweep import Progress, heartbeat
+
+    progress = Progress(total=3, done=1, running=2, rows={"s/a": "running", "s/b": "done", "s/c": "running"})
+    calls = settings.calls_ledger_path()
+    for step, cell, attempt in (("train_mm", "s/a", "now"), ("encode_latents", "s/a", "now"),
+                                ("train_sm", "s/c", "earlier")):
+        append(calls, {"step": step, "cell": cell, "attempt": attempt, "key": step})
+    append(settings.ledger_path(), {"step": "train_mm", "key": "k", "seconds": 290.0, "cell": "s/a",
+                                    "attempt": "now"})
+    plan = Plan(steps=[PlannedStep("s/a", "train_mm", "k", "compute", "new", 300.0),
+                       PlannedStep("s/c", "train_mm", "k2", "compute", "new", 300.0),
+                       PlannedStep("s/c", "train_sm", "k3", "compute", "new", 300.0)],
+                _estimates={"train_mm": 300.0, "train_sm": 300.0})
+    line = progress.status("now", plan, n_workers=2)
+    assert line.startswith("cells: 1/3 finished (0 fully cached), 2 running, 0 failed; ETA ~5 min")  # (900-300)/2
+    assert line.endswith("| a: encode_latents; c: starting")  # c's only call was in an earlier attempt
+    beats = []
+    with heartbeat(lambda: beats.append(1), every=0.05):
+        time.sleep(0.3)
+    assert len(beats) >= 3
