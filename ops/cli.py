@@ -48,7 +48,7 @@ def cmd_run(args: argparse.Namespace) -> int:
             summary = ace_run(cfg)
         except Exception as err:  # noqa: BLE001 - one traceback, then what failed and how to go on
             _print_traceback(err, args.verbose)
-            print(f"\nrun failed: {failure_line(err)}\nfinished steps are kept; resume with: {_this_command()}",
+            print(f"\nrun failed: {failure_line(err)}\nfinished steps are kept; resume with: {_resume_command()}",
                   file=sys.stderr)
             return 1
     if args.json:
@@ -75,7 +75,7 @@ def _run_sweep(args: argparse.Namespace) -> int:
         try:
             summary = ace_sweep(sweep)
         except SweepFailed as err:
-            print(f"\n{err}\nresume with: {_this_command()}", file=sys.stderr)
+            print(f"\n{err}\nresume with: {_resume_command()}", file=sys.stderr)
             return 1
     if args.json:
         print(json.dumps(summary, indent=1, default=str))
@@ -104,11 +104,10 @@ def _print_traceback(err: BaseException, verbose: bool = False) -> None:
     print("".join(tb.format()), end="", file=sys.stderr)
 
 
-def _this_command() -> str:
-    """The command line that was run (the same one resumes: finished steps are cached)."""
-    import shlex
+def _resume_command() -> str:
+    from ops.display import this_command
 
-    return shlex.join(["ace", *sys.argv[1:]])
+    return this_command()
 
 
 def cmd_plan(args: argparse.Namespace) -> int:

@@ -127,3 +127,10 @@ def quiet_console(verbose: bool = False) -> None:
             handler.removeFilter(f)
         if not verbose:
             handler.addFilter(_QuietEngine())
+
+
+def this_command() -> str:
+    """The command line that was run (the same one resumes: finished steps are cached)."""
+    import shlex
+
+    return shlex.join(["ace", *sys.argv[1:]])

@@ -41,6 +41,7 @@ from pathlib import Path
 
 from flows import settings
 from flows.tracking import HOST
+from ops import display
 
 log = logging.getLogger(__name__)
 SERVER_STARTUP_TIMEOUT_S = 180  # a fresh Prefect database takes about 30 s to create here
@@ -342,7 +343,10 @@ def _mark_killed(signame: str) -> None:
     """This process's MLflow runs -> KILLED, its Prefect runs -> Cancelled (best effort)."""
     from flows import tracking
 
-    tracking.close_runs("KILLED")
+    closed = tracking.close_runs("KILLED")
+    with contextlib.suppress(Exception):  # one line per interrupted run, by its name in the UI
+        for run_id in closed:
+            print(f"  interrupted: {tracking.client().get_run(run_id).info.run_name}", file=sys.stderr, flush=True)
     with contextlib.suppress(Exception):  # the server may be gone already; the next start tidies up
         _end_prefect_runs(process_tag(), "cancelled", f"stopped by {signame}", only_dead=False)
 
@@ -352,8 +356,8 @@ def _on_signal(signum: int, frame) -> None:  # noqa: ARG001 - the signal module'
     if _state.stopping:  # a second Ctrl-C: now
         os._exit(128 + signum)
     _state.stopping = True
-    print(f"\n{signame}: stopping; finished steps are kept, and the same command resumes from them.",
-          file=sys.stderr, flush=True)
+    print(f"\n{signame}: stopping; finished steps are kept, and the same command resumes from them: "
+          f"{display.this_command()}", file=sys.stderr, flush=True)
     marker = threading.Thread(target=_mark_killed, args=(signame,), daemon=True)
     marker.start()
     marker.join(timeout=6)
@@ -390,8 +394,6 @@ def work_session(verbose: bool = False) -> Iterator[None]:
         stop_on_signals()
         from prefect import tags
 
-        from ops.display import quiet_console
-
-        quiet_console(verbose)
+        display.quiet_console(verbose)
         with tags(*run_tags()):
             yield

@@ -161,7 +161,9 @@ def test_the_console_leaves_out_prefect_engine_chatter_but_not_warnings_or_our_l
     assert not quiet.filter(rec("prefect.flow_runs", logging.INFO, "Beginning subflow run 'x' for flow 'ace-run'"))
     assert not quiet.filter(rec("prefect.flow_runs", logging.INFO, "View at http://127.0.0.1:4200/runs/1"))
     assert quiet.filter(rec("prefect.flow_runs", logging.INFO, "sweep t: 6 cells, 2 at once"))  # ours
-    assert quiet.filter(rec("prefect.task_runs", logging.ERROR, "Task run failed with exception"))
+    assert not quiet.filter(rec("prefect.task_runs", logging.ERROR, "Task run failed with exception: ..."))  # a copy
+    assert quiet.filter(rec("prefect.task_runs", logging.ERROR, "Crash detected! Execution was interrupted"))
+    assert quiet.filter(rec("prefect.task_runs", logging.WARNING, "Task run retries exhausted"))
     assert quiet.filter(rec("flows.sweep", logging.INFO, "anything"))
     root = logging.getLogger()
     handler = logging.StreamHandler()
