@@ -127,7 +127,8 @@ def ace_run(config: ExperimentConfig, parent_run_id: str | None = None, cell: st
     """
     logger = get_run_logger()
     run_id = open_run(config, parent_run_id, cell.split("/")[0] if cell else None)
-    logger.info("MLflow run %s at %s", run_id, tracking.client().tracking_uri)
+    # A sweep's cells are listed in its end table; a standalone run says where its run is.
+    (logger.debug if cell else logger.info)("MLflow run %s at %s", run_id, tracking.client().tracking_uri)
     if worker := os.environ.get("ACE_WORKER_NAME"):
         tracking.set_tags(run_id, {"ace.worker": worker})
     ok = False
