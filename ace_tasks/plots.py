@@ -158,7 +158,7 @@ def roadmap_projection_png(xy: np.ndarray, edges: list[tuple[int, int]], shortcu
     return figure_png(fig)
 
 
-def plans_png(cases: list[dict]) -> bytes:
+def plans_png(cases: list[dict], title: str = "") -> bytes:
     """Visual plans: start image, decoded nodes with the actions between them, goal image.
 
     Each case: {"start": img, "goal": img, "nodes": [img, ...], "actions": [(pc, pl, qc, ql), ...],
@@ -182,8 +182,8 @@ def plans_png(cases: list[dict]) -> bytes:
         axes[r, cols - 1].imshow(case["goal"])
         verdict = {True: "correct", False: "wrong", None: "no plan"}[case.get("correct")]
         axes[r, cols - 1].set_title(f"goal ({verdict})", fontsize=8)
-    fig.suptitle("visual action plans: decoded roadmap nodes, edge actions (pick col,level)->(place col,level)",
-                 fontsize=9)
+    fig.suptitle(f"visual action plans{': ' + title if title else ''}\ndecoded roadmap nodes, edge actions "
+                 "(pick col,level)->(place col,level)", fontsize=9)
     return figure_png(fig)
 
 

@@ -210,8 +210,10 @@ def evaluate_roadmaps(
 
 
 @step(version="1")
-def draw_plans(holdout: ArtifactRef, mm: MMRefs, grid: GridRefs, compute: ComputeConfig) -> ArtifactRef:
-    """A picture of the grid's example test plans (at the headline, label-free w), nodes decoded by the MM."""
+def draw_plans(holdout: ArtifactRef, mm: MMRefs, grid: GridRefs, compute: ComputeConfig,
+               title: str = "") -> ArtifactRef:
+    """A picture of the grid's example test plans (at the headline, label-free w), nodes decoded by
+    the MM, titled with the run's name."""
     store = ArtifactStore()
     hold = datasets.load_holdout(store.open(holdout))
     model = vae.load_vae(store.open(mm.weights))
@@ -222,7 +224,7 @@ def draw_plans(holdout: ArtifactRef, mm: MMRefs, grid: GridRefs, compute: Comput
         cases.append({"start": hold.images[case["start"]], "goal": hold.images[case["goal"]], "nodes": nodes,
                       "actions": [tuple(a) if a is not None else None for a in case["actions"]],
                       "correct": case["correct"]})
-    return store.save_bytes("plans.png", plots.plans_png(cases))
+    return store.save_bytes("plans.png", plots.plans_png(cases, title))
 
 
 # --- ACE: the models (SM, LPM), Augment, Explore (Connect runs inside evaluate_roadmaps) ---

@@ -257,9 +257,13 @@ def test_scheduled_sweep_runs_through_a_deployment(prefect_api, ace_home, tmp_pa
         assert state is not None and state.is_completed(), (tmp_path / "serve.log").read_text()[-4000:]
         runs = runs_of("ace-lsr-smoke")
         parent = next(r for r in runs if r.info.run_name == "sweep__nightly")
-        hist = tracking.client().get_metric_history(parent.info.run_id, "sweep/steps_executed")
-        assert [p.value for p in hist] == [hist[0].value, 0.0]  # the scheduled run found everything cached
-        wall = tracking.client().get_metric_history(parent.info.run_id, "sweep/wall_seconds")[-1].value
+        c = tracking.client()
+        hist = c.get_metric_history(parent.info.run_id, "sweep/steps_executed_this_attempt")
+        values = [p.value for p in sorted(hist, key=lambda h: h.step)]
+        assert len(values) == 2 and values[0] > 0 and values[1] == 0.0  # the scheduled run found all cached
+        assert c.get_run(parent.info.run_id).data.metrics["sweep/steps_executed"] > 0  # the real run's count
+        wall = sorted(c.get_metric_history(parent.info.run_id, "sweep/wall_seconds_this_attempt"),
+                      key=lambda h: h.step)[-1].value
         assert wall < 30
     finally:
         os.killpg(serve.pid, signal.SIGTERM)
