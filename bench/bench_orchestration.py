@@ -55,7 +55,7 @@ def _env(home: Path) -> dict[str, str]:
 
 def orchestrated(sweep_file: Path, home: Path) -> dict:
     t0 = time.perf_counter()
-    out = subprocess.run([sys.executable, "-m", "ops.cli", "run", str(sweep_file)], env=_env(home), cwd=REPO,
+    out = subprocess.run([sys.executable, "-m", "ops.cli", "run", str(sweep_file), "--json"], env=_env(home), cwd=REPO,
                          capture_output=True, text=True)
     wall = time.perf_counter() - t0
     if out.returncode:

@@ -77,7 +77,7 @@ def run_sweep(sweep: str, home: Path, extra_env: dict[str, str] | None = None) -
     env = {**os.environ, "ACE_HOME": str(home), **(extra_env or {})}
     env.pop("PREFECT_API_URL", None)  # the embedded defaults, as a newcomer runs it
     started = time.perf_counter()
-    proc = subprocess.Popen([sys.executable, "-m", "ops.cli", "run", sweep],
+    proc = subprocess.Popen([sys.executable, "-m", "ops.cli", "run", sweep, "--json"],
                             env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     sampler = MemorySampler(proc.pid)
     sampler.start()

@@ -221,7 +221,7 @@ def framework(cfg: ExperimentConfig, data: refs.DatasetRefs, run_id: str) -> dic
             connect = refs.ConnectModels(mm=mm, sm=sm, lpm=lpm, compute=cfg.compute)
     if extends_lsr:
         grid = tasks.evaluate_roadmaps(train, data.holdout, latents, cfg.roadmap, cfg.eval, connect)
-    plans = tasks.draw_plans(data.holdout, mm, grid, cfg.compute, mlflow_run_name(cfg))
+    plans = tasks.draw_plans(data.holdout, mm, grid, cfg.compute)
     tasks.log_lsr(run_id, mm, grid, plans)
     if extends_lsr:  # (not ``if scores``: while planning, a component's stats are still placeholders)
         tasks.log_components(run_id, scores, grid, aug, ex)

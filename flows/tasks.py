@@ -210,21 +210,29 @@ def evaluate_roadmaps(
 
 
 @step(version="1")
-def draw_plans(holdout: ArtifactRef, mm: MMRefs, grid: GridRefs, compute: ComputeConfig,
-               title: str = "") -> ArtifactRef:
-    """A picture of the grid's example test plans (at the headline, label-free w), nodes decoded by
-    the MM, titled with the run's name."""
+def draw_plans(holdout: ArtifactRef, mm: MMRefs, grid: GridRefs, compute: ComputeConfig) -> ArtifactRef:
+    """The images of the grid's example test plans (at the headline, label-free w): start, goal and
+    the path's nodes decoded by the MM (``start{i}``, ``goal{i}``, ``nodes{i}``); :func:`log_lsr`
+    draws them, titled with the run's name."""
     store = ArtifactStore()
     hold = datasets.load_holdout(store.open(holdout))
     model = vae.load_vae(store.open(mm.weights))
-    cases = []
-    for case in store.load_json(grid.results)["plans"]:
+    arrays: dict[str, np.ndarray] = {}
+    for i, case in enumerate(store.load_json(grid.results)["plans"]):
         with torch_threads(compute.threads):
-            nodes = list(vae.decode_latents(model, np.array(case["path"]))) if case["path"] else []
-        cases.append({"start": hold.images[case["start"]], "goal": hold.images[case["goal"]], "nodes": nodes,
-                      "actions": [tuple(a) if a is not None else None for a in case["actions"]],
-                      "correct": case["correct"]})
-    return store.save_bytes("plans.png", plots.plans_png(cases, title))
+            nodes = vae.decode_latents(model, np.array(case["path"])) if case["path"] else None
+        size = hold.images.shape[1:]
+        arrays.update({f"start{i}": hold.images[case["start"]], f"goal{i}": hold.images[case["goal"]],
+                       f"nodes{i}": np.asarray(nodes) if nodes is not None else np.zeros((0, *size), np.uint8)})
+    return store.save_npz("plan_images.npz", arrays)
+
+
+def _plan_cases(store: ArtifactStore, images: ArtifactRef, plans: list[dict]) -> list[dict]:
+    """The example plans with their images, as :func:`ace_tasks.plots.plans_png` draws them."""
+    arrays = datasets.load_npz(store.open(images))
+    return [{"start": arrays[f"start{i}"], "goal": arrays[f"goal{i}"], "nodes": list(arrays[f"nodes{i}"]),
+             "actions": [tuple(a) if a is not None else None for a in case["actions"]], "correct": case["correct"]}
+            for i, case in enumerate(plans)]
 
 
 # --- ACE: the models (SM, LPM), Augment, Explore (Connect runs inside evaluate_roadmaps) ---
@@ -359,7 +367,7 @@ def log_lsr(run_id: str, mm: MMRefs, grid: GridRefs, plans: ArtifactRef) -> int:
     name = tracking.client().get_run(run_id).info.run_name  # the run's pictures say whose they are
     tracking.log_bytes(run_id, plots.w_grid_png(res["rows"], res["choices"], res.get("method", "epsilon"), name),
                        "w_grid.png", "lsr")
-    tracking.log_artifact_as(run_id, store.open(plans), "plans.png", "lsr")
+    tracking.log_bytes(run_id, plots.plans_png(_plan_cases(store, plans, res["plans"]), name), "plans.png", "lsr")
     tracking.log_bytes(run_id, plots.training_curves_png(history, name, first), "mm_curves.png", "mm")
     return len(headline)
 
