@@ -90,26 +90,73 @@ class Progress:
         lines = ["| cell | state |", "|---|---|"] + [f"| {k} | {v} |" for k, v in self.rows.items()]
         return f"**{self.line()}**\n\n" + "\n".join(lines)
 
-    def status(self, attempt: str, plan: Plan, n_workers: int) -> str:
-        """One line for the live display: the counts, the step each running cell is in (its last
-        step call in this attempt), and an ETA from earlier runs' step times (the plan's estimates
+    def snapshot(self, attempt: str, plan: Plan, n_workers: int) -> tuple[str, dict[str, str]]:
+        """(the counts with an ETA, {running cell: the step it is in}): the step is the cell's last
+        step call in this attempt; the ETA comes from earlier runs' step times (the plan's estimates
         of what is left, shared out over the cells that run at once)."""
         from flows import settings
         from flows.ledger import read_ledger
 
         running = {k for k, v in self.rows.items() if v == "running"}
-        where: dict[str, str] = {}
+        where = dict.fromkeys(sorted(running), "starting")
         for e in read_ledger(settings.calls_ledger_path()):
             if e.get("attempt") == attempt and e.get("cell") in running:
                 where[e["cell"]] = e["step"]
         done_s = sum(plan._estimates.get(e["step"], 0.0) for e in read_ledger() if e.get("attempt") == attempt)
         left = max(plan.total_estimate() - done_s, 0.0) / max(n_workers, 1)
-        cells = "; ".join(f"{c.split('/', 1)[-1]}: {where.get(c, 'starting')}" for c in sorted(running))
         eta = f"ETA ~{left / 60:.0f} min" if plan.total_estimate() else "ETA unknown (no earlier runs)"
-        return f"{self.line()}; {eta}" + (f" | {cells}" if cells else "")
+        return f"{self.line()}; {eta}", where
+
+    def status(self, attempt: str, plan: Plan, n_workers: int) -> str:
+        """:meth:`snapshot` as one line (the log's display)."""
+        line, where = self.snapshot(attempt, plan, n_workers)
+        cells = "; ".join(f"{c.split('/', 1)[-1]}: {step}" for c, step in where.items())
+        return line + (f" | {cells}" if cells else "")
+
+    def table(self, attempt: str, plan: Plan, n_workers: int):
+        """:meth:`snapshot` as a rich table (the terminal's live display): every cell and its state."""
+        from rich.console import Group
+        from rich.table import Table
+        from rich.text import Text
+
+        line, where = self.snapshot(attempt, plan, n_workers)
+        table = Table()
+        table.add_column("cell")
+        table.add_column("state")
+        for cell, state in self.rows.items():
+            table.add_row(cell.split("/", 1)[-1], f"running: {where[cell]}" if cell in where else state)
+        return Group(Text(line, no_wrap=True, overflow="ellipsis"), table)
 
 
-HEARTBEAT_S = 30.0  # how often a running sweep says where it is
+HEARTBEAT_S = 30.0  # how often a running sweep says where it is in a log
+LIVE_S = 2.0  # how often the terminal's live display is redrawn
+
+
+@contextlib.contextmanager
+def live_display(progress: Progress, attempt: str, plan: Plan, n_workers: int, logger):
+    """Where the sweep is, while it runs. In a terminal: one live table of every cell (its state,
+    the step a running cell is in) under the counts and an ETA, redrawn in place, with the steps'
+    own progress bars off (the table says what each cell does). Elsewhere (a log, a pipe): that
+    line every 30 s (:meth:`Progress.status`)."""
+    import sys
+
+    from flows import tasks
+
+    if not sys.stderr.isatty():
+        with heartbeat(lambda: logger.info(progress.status(attempt, plan, n_workers))):
+            yield
+        return
+    from rich.console import Console
+    from rich.live import Live
+
+    token = tasks.SHOW_BARS.set(False)  # the cells' threads copy this context
+    try:
+        with Live(progress.table(attempt, plan, n_workers), console=Console(stderr=True), refresh_per_second=1,
+                  transient=False) as live, \
+                heartbeat(lambda: live.update(progress.table(attempt, plan, n_workers)), every=LIVE_S):
+            yield
+    finally:
+        tasks.SHOW_BARS.reset(token)
 
 
 @contextlib.contextmanager
@@ -202,8 +249,8 @@ def ace_sweep(sweep: SweepConfig) -> dict[str, Any]:
                     len(skip), len(cells))
         logger.info(progress.line())
     todo = interleave([c for c in cells if cell_label(sweep, c) not in skip])
-    status = heartbeat(lambda: logger.info(progress.status(attempt, plan, n_workers)))
-    with status, concurrent.futures.ThreadPoolExecutor(n_workers, thread_name_prefix="cell") as pool:
+    with live_display(progress, attempt, plan, n_workers, logger), \
+            concurrent.futures.ThreadPoolExecutor(n_workers, thread_name_prefix="cell") as pool:
         futures = {pool.submit(contextvars.copy_context().run, run_cell, cfg): cfg for cfg in todo}
         for fut in concurrent.futures.as_completed(futures):
             cfg = futures[fut]

@@ -7,6 +7,7 @@ Logging steps take the MLflow run id as an input, so each run gets its points ex
 
 from __future__ import annotations
 
+import contextvars
 import math
 import sys
 import time
@@ -135,9 +136,13 @@ def update_mm(train: TrainingSet, image_size: int, vae_cfg: VAEConfig, mm: MMRef
     return _save_mm(store, result, image_size, vae_cfg, checkpoint, started)
 
 
+SHOW_BARS: contextvars.ContextVar[bool] = contextvars.ContextVar("show_bars", default=True)  # off: a live display
+
+
 def _progress(progress: bool) -> Progress:
-    """A step's bar: none without a terminal (no escape codes in piped logs), named after the cell in a sweep."""
-    if not progress or not sys.stderr.isatty():
+    """A step's bar: none without a terminal (no escape codes in piped logs) or under a sweep's live
+    display (:func:`flows.sweep.live_display`), else named after its cell in a sweep."""
+    if not progress or not sys.stderr.isatty() or not SHOW_BARS.get():
         return False
     return current_cell() or True
 

@@ -312,6 +312,15 @@ def test_the_live_status_names_each_running_cell_s_step_and_an_eta(ace_home):
     line = progress.status("now", plan, n_workers=2)
     assert line.startswith("cells: 1/3 finished (0 fully cached), 2 running, 0 failed; ETA ~5 min")  # (900-300)/2
     assert line.endswith("| a: encode_latents; c: starting")  # c's only call was in an earlier attempt
+    import io
+
+    from rich.console import Console
+
+    out = io.StringIO()
+    Console(file=out, width=120, color_system=None).print(progress.table("now", plan, n_workers=2))
+    text = out.getvalue()  # the terminal's live display: every cell, the running ones with their step
+    assert "ETA ~5 min" in text and "running: encode_latents" in text and "running: starting" in text
+    assert "done" in text
     beats = []
     with heartbeat(lambda: beats.append(1), every=0.05):
         time.sleep(0.3)
