@@ -296,7 +296,7 @@ def test_the_live_status_names_each_running_cell_s_step_and_an_eta(ace_home):
     from flows import settings
     from flows.ledger import append
     from flows.plan import Plan, PlannedStep
-    from flows.sweep import Progress, heartbeat
+    from flows.sweep_progress import Progress, heartbeat
 
     progress = Progress(total=3, done=1, running=2, rows={"s/a": "running", "s/b": "done", "s/c": "running"})
     calls = settings.calls_ledger_path()
