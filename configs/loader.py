@@ -9,8 +9,6 @@ Command-line overrides use dotted keys: ``--set sim.image_size=32``.
 
 from __future__ import annotations
 
-import functools
-import json
 from collections.abc import Iterable, Mapping
 from pathlib import Path
 from typing import Any
@@ -48,16 +46,6 @@ def resolve_profile(name_or_path: str | Path, relative_to: Path | None = None) -
         f"no config file or profile named {str(name_or_path)!r}; "
         f"profiles: {', '.join(available_profiles())}"
     )
-
-
-@functools.cache
-def _default_dump() -> str:
-    return json.dumps(ExperimentConfig().model_dump(mode="json"))
-
-
-def _defaults() -> dict:
-    """Every value of a default ExperimentConfig, as plain data (a fresh copy each time)."""
-    return json.loads(_default_dump())
 
 
 def _deep_merge(base: dict, update: Mapping) -> dict:
@@ -129,9 +117,7 @@ def load_config(name_or_path: str | Path, overrides: Iterable[str] = ()) -> Expe
     source = str(name_or_path)
     raw = apply_overrides(read_profile(name_or_path), overrides)
     try:
-        # Onto the schema's defaults, so that a partly given section keeps its field's default for
-        # the rest (e.g. roadmap.v2_grid, whose defaults are not those of the WGrid class).
-        return ExperimentConfig.model_validate(_deep_merge(_defaults(), raw))
+        return ExperimentConfig.model_validate(raw)
     except ValidationError as err:
         raise ConfigError(format_validation_error(err, source)) from None
 

@@ -144,6 +144,14 @@ class WGrid(_Model):
         return tuple(round(self.start + i * self.step, 6) for i in range(n))
 
 
+class V2Grid(WGrid):
+    """The w grid of method v2, with its own defaults (average-linkage merge heights are larger)."""
+
+    start: float = Field(0.0, description="Smallest w.")
+    stop: float = Field(4.0, description="Largest w.")
+    step: float = Field(0.25, gt=0.0, description="Grid step.")
+
+
 class SelectionConfig(_Model):
     """The label-free rule that chooses w (ace_tasks/selection.py). Frozen by the selection study
     (docs/selection.md, validation pairs only): lcc with 0.8, the smallest mean gap to the
@@ -155,10 +163,7 @@ class SelectionConfig(_Model):
         "held-out training pairs land on one node (similar) or on an edge with their action (action pairs).",
     )
     max_components: int = Field(20, ge=1, description="cmax: at most this many graph components (V2: 20).")
-    lcc_share: float = Field(
-        0.8, gt=0.0, le=1.0, description="lcc: share of T_z in the largest component (0.8: the selection study, "
-        "docs/selection.md).",
-    )
+    lcc_share: float = Field(0.8, gt=0.0, le=1.0, description="lcc: share of T_z in the largest component.")
     hdbscan_min_cluster_size: int = Field(10, ge=2, description="hdbscan: HDBSCAN's min_cluster_size.")
     heldout_share: float = Field(0.2, gt=0.0, lt=1.0, description="heldout: share of the training pairs held out.")
     heldout_weight: float = Field(
@@ -180,11 +185,7 @@ class RoadmapConfig(_Model):
         "at mu_0 + w * sigma_0.",
     )
     w_grid: WGrid = WGrid()
-    v2_grid: WGrid = Field(
-        WGrid(start=0.0, stop=4.0, step=0.25),
-        description="The w grid of method v2 (average-linkage thresholds are larger than single-linkage ones); "
-        "a profile that sets part of it keeps these values for the rest.",
-    )
+    v2_grid: V2Grid = V2Grid()
     directed: bool = Field(
         False, description="Plan on directed evidence only; false plans on the undirected view, as LSR does."
     )

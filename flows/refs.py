@@ -84,10 +84,9 @@ class MMRefs(Ref):
 
 
 class GridRefs(Ref):
-    """Scores of the roadmap at every w, the three choices of w, and their picture."""
+    """Scores of the roadmap at every w and the three choices of w (``log_lsr`` draws them)."""
 
     results: ArtifactRef
-    plot: ArtifactRef
 
 
 class LPMRefs(Ref):

@@ -210,8 +210,7 @@ def evaluate_roadmaps(
         eval_pairs, roadmap, evaluation.max_paths, connect=connect_fn, keep_plans=evaluation.n_plan_images,
     )
     res.update(mu0=mu0, sigma0=sigma0)
-    return GridRefs(results=store.save_json("w_grid.json", res),
-                    plot=store.save_bytes("w_grid.png", plots.w_grid_png(res["rows"], res["choices"], roadmap.method)))
+    return GridRefs(results=store.save_json("w_grid.json", res))
 
 
 @step(version="1")

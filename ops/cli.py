@@ -38,7 +38,7 @@ def cmd_run(args: argparse.Namespace) -> int:
         return _run_sweep(args)
     cfg = _load(args)  # fails here, before anything is created, on a broken config
     from flows import settings
-    from ops import session
+    from ops import display, session
 
     with session.work_session(args.verbose):
         from flows.ace_flow import ace_run
@@ -48,14 +48,12 @@ def cmd_run(args: argparse.Namespace) -> int:
             summary = ace_run(cfg)
         except Exception as err:  # noqa: BLE001 - one traceback, then what failed and how to go on
             _print_traceback(err, args.verbose)
-            print(f"\nrun failed: {failure_line(err)}\nfinished steps are kept; resume with: {_resume_command()}",
-                  file=sys.stderr)
+            print(f"\nrun failed: {failure_line(err)}\nfinished steps are kept; resume with: "
+                  f"{display.this_command()}", file=sys.stderr)
             return 1
     if args.json:
         print(json.dumps(summary, indent=1))
         return 0
-    from ops import display
-
     rows = display.run_rows(cfg, summary)
     table = display.cells_table(rows, f"{cfg.name}: {cfg.framework}") if rows else None
     display.finish(table, [f"MLflow run {summary['mlflow_run_id']}; browse: "
@@ -66,7 +64,7 @@ def cmd_run(args: argparse.Namespace) -> int:
 def _run_sweep(args: argparse.Namespace) -> int:
     sweep, cells = _load_sweep(args)  # every cell validated before anything is created
     from flows import settings
-    from ops import session
+    from ops import display, session
 
     print(f"sweep {sweep.name}: {len(cells)} cells", file=sys.stderr)
     with session.work_session(args.verbose):
@@ -75,13 +73,11 @@ def _run_sweep(args: argparse.Namespace) -> int:
         try:
             summary = ace_sweep(sweep)
         except SweepFailed as err:
-            print(f"\n{err}\nresume with: {_resume_command()}", file=sys.stderr)
+            print(f"\n{err}\nresume with: {display.this_command()}", file=sys.stderr)
             return 1
     if args.json:
         print(json.dumps(summary, indent=1, default=str))
         return 0
-    from ops import display
-
     report = summary.get("report", {})
     rows = display.sweep_rows(report.get("runs_csv"))
     counts = (f"{summary.get('cells', len(cells))} cells, {summary.get('sweep/cells_cached', 0)} fully cached, "
@@ -102,12 +98,6 @@ def _print_traceback(err: BaseException, verbose: bool = False) -> None:
         kept = [f for f in tb.stack if "site-packages" not in f.filename]
         tb.stack = traceback.StackSummary.from_list(kept or list(tb.stack))
     print("".join(tb.format()), end="", file=sys.stderr)
-
-
-def _resume_command() -> str:
-    from ops.display import this_command
-
-    return this_command()
 
 
 def cmd_plan(args: argparse.Namespace) -> int:
