@@ -1,0 +1,140 @@
+"""Plans executed in closed loop in the simulator (issue 17; the paper judged folding this way).
+
+From a start observation the planner plans to a goal image; the first action of its plan is
+carried out in the task's environment, the new observation is taken and it plans again. A
+trial stops when the planner finds itself at the goal (its plan is empty), when it finds no
+plan, or after ``max_steps`` actions. Success is ground truth, read only here: the final state
+equals the goal's.
+
+A planner is any callable ``(observation, goal_observation) -> list[int] | None``: the action
+ids of its plan, ``[]`` when it sees itself at the goal, None when it has no plan.
+:class:`RoadmapPlanner` plans on a Latent Space Roadmap; :func:`oracle_planner` plans on the
+true transitions (a test of the loop and the simulators, never a result).
+"""
+
+from __future__ import annotations
+
+from collections import deque
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+
+import numpy as np
+
+from ace_tasks.planning import PathFinder, nearest_nodes
+from ace_tasks.roadmap import Roadmap
+
+Planner = Callable[[np.ndarray, np.ndarray], "list[int] | None"]
+STOPS = ("at goal", "no plan", "step limit", "no action")
+
+
+@dataclass(frozen=True)
+class Trial:
+    """One closed-loop execution: what was done and how it ended."""
+
+    start: int
+    goal: int
+    final: int
+    actions: tuple[int, ...]
+    valid: tuple[bool, ...]
+    stop: str  # one of STOPS
+
+    @property
+    def success(self) -> bool:
+        return self.final == self.goal
+
+
+def run_trial(env, planner: Planner, start: int, goal: int, goal_observation: np.ndarray,
+              max_steps: int, seed: int) -> Trial:
+    """Execute ``planner``'s plans from ``start`` in ``env`` until it stops; see the module doc."""
+    obs, info = env.reset(seed=int(seed), options={"state": int(start)})
+    actions: list[int] = []
+    valid: list[bool] = []
+    stop = "step limit"
+    for _ in range(max_steps):
+        plan = planner(obs, goal_observation)
+        if plan is None:
+            stop = "no plan"
+            break
+        if not plan:
+            stop = "at goal"
+            break
+        if plan[0] is None or plan[0] < 0:
+            stop = "no action"  # the edge's action is none of the task's (e.g. a rounded mean)
+            break
+        obs, _, _, _, info = env.step(int(plan[0]))
+        actions.append(int(plan[0]))
+        valid.append(bool(info["valid"]))
+    return Trial(int(start), int(goal), int(info["state_index"]), tuple(actions), tuple(valid), stop)
+
+
+def run_trials(make_env: Callable[[], object], planner: Planner, cases: Sequence[tuple[int, int, np.ndarray]],
+               max_steps: int, seed: int) -> list[Trial]:
+    """One trial per (start, goal, goal observation), each in a fresh env seeded ``seed + i``."""
+    env = make_env()
+    return [run_trial(env, planner, s, g, obs, max_steps, seed + i) for i, (s, g, obs) in enumerate(cases)]
+
+
+def success_rate(trials: Sequence[Trial]) -> float:
+    """Percentage of successful trials (0.0 for none)."""
+    return 100.0 * float(np.mean([t.success for t in trials])) if trials else 0.0
+
+
+def stop_counts(trials: Sequence[Trial]) -> dict[str, int]:
+    return {s: sum(t.stop == s for t in trials) for s in STOPS}
+
+
+def true_plan(table: np.ndarray, start: int, goal: int) -> list[int] | None:
+    """A shortest action sequence start -> goal on the true transitions (BFS, lowest ids first)."""
+    if start == goal:
+        return []
+    back: dict[int, tuple[int, int]] = {start: (-1, -1)}
+    queue = deque([start])
+    while queue:
+        s = queue.popleft()
+        for u in np.nonzero(table[s] >= 0)[0]:
+            t = int(table[s, u])
+            if t in back:
+                continue
+            back[t] = (s, int(u))
+            if t == goal:
+                plan = []
+                while t != start:
+                    t, a = back[t]
+                    plan.append(a)
+                return plan[::-1]
+            queue.append(t)
+    return None
+
+
+def oracle_planner(table: np.ndarray, env, goal: int) -> Planner:
+    """A planner that reads the env's true state and plans on the true transitions (tests only)."""
+    def plan(observation: np.ndarray, goal_observation: np.ndarray) -> list[int] | None:
+        return true_plan(table, _true_state(env), goal)
+    return plan
+
+
+def _true_state(env) -> int:
+    """The env's true state index (the folding env has ``state_index``, the box env a ``state``)."""
+    return int(env.state_index) if hasattr(env, "state_index") else int(env.state.index)
+
+
+class RoadmapPlanner:
+    """Plans on a Latent Space Roadmap: the nodes nearest the two observations' latents, the
+    first shortest path (the planning order of :class:`ace_tasks.planning.PathFinder`), its
+    edges' actions as action ids (``action_of_code``: the task's inverse of its action code)."""
+
+    def __init__(self, roadmap: Roadmap, encode: Callable[[np.ndarray], np.ndarray],
+                 action_of_code: Callable[[tuple], int | None]):
+        self.roadmap = roadmap
+        self.encode = encode
+        self.action_of_code = action_of_code
+        self.finder = PathFinder(roadmap)
+
+    def __call__(self, observation: np.ndarray, goal_observation: np.ndarray) -> list[int] | None:
+        z = self.encode(np.stack([observation, goal_observation]))
+        start, goal = (int(v) for v in nearest_nodes(self.roadmap, z))
+        plans = self.finder.plan(start, goal, max_paths=1)
+        if not plans.paths:
+            return None
+        ids = [None if a is None else self.action_of_code(a) for a in plans.actions[0]]
+        return [-1 if u is None else u for u in ids]

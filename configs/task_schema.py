@@ -1,0 +1,32 @@
+"""Typed configuration of the tasks beside box stacking: the simulated T-shirt folding task.
+
+``FoldingConfig`` is what :class:`sim.folding.FoldingTask` is built from. Appearance ranges
+that both tasks share (brightness, tint, gradient, sensor noise) are read from
+:class:`configs.schema.SimConfig`, so one ``sim`` section serves both.
+"""
+
+from __future__ import annotations
+
+from typing import Literal
+
+from pydantic import BaseModel, ConfigDict, Field
+
+TaskName = Literal["box_stacking", "folding"]
+
+
+class FoldingConfig(BaseModel):
+    """The folding simulator: discretisation, the state set and the rendering nuisance."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+    bins: int = Field(7, ge=3, le=20, description="Pick/place bins per image side (7: 14 % of the image; paper ~15 %).")
+    max_folds: int = Field(3, ge=1, le=4, description="States are at most this many folds from the flat shirt.")
+    iou_threshold: float = Field(
+        0.9, gt=0.5, lt=1.0, description="Two configurations are one state when their layer-count IoU is at least this."
+    )
+    resolution: int = Field(64, ge=16, le=256, description="Raster of the layer-count maps the IoU compares.")
+    shift: float = Field(0.03, ge=0.0, le=0.1, description="Max shift of the shirt in the image, share of its side.")
+    rotation_deg: float = Field(5.0, ge=0.0, le=20.0, description="Max rotation of the shirt in the image, degrees.")
+    action_noise: float = Field(
+        0.3, ge=0.0, lt=0.5, description="Recorded pick/place pixels scatter this share of a bin around its centre."
+    )

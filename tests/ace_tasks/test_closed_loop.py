@@ -1,0 +1,78 @@
+"""Closed-loop execution (ace_tasks.closed_loop): the loop itself, with planners of known quality."""
+
+import numpy as np
+import pytest
+
+from ace_tasks.closed_loop import RoadmapPlanner, Trial, oracle_planner, run_trial, stop_counts, success_rate, true_plan
+from configs.schema import SimConfig
+from sim.task import TASKS, get_task
+
+SIM = SimConfig(image_size=32)
+
+
+def test_true_plan_on_a_hand_made_table():
+    table = np.array([[1, -1], [-1, 2], [0, -1]])  # 0 -a0-> 1 -a1-> 2 -a0-> 0
+    assert true_plan(table, 0, 2) == [0, 1]
+    assert true_plan(table, 2, 1) == [0, 0]
+    assert true_plan(table, 1, 1) == []
+    assert true_plan(np.array([[-1], [-1]]), 0, 1) is None
+
+
+@pytest.mark.parametrize("name", TASKS)
+def test_the_oracle_planner_succeeds_every_time(name):
+    task = get_task(name, sim=SIM)
+    table = task.transition_table()
+    env = task.make_env()
+    rng = np.random.default_rng(3)
+    if name == "folding":
+        cases = [(0, g) for g in task.goal_states() for _ in range(2)]  # the folding protocol, 2 trials each
+    else:
+        cases = [tuple(int(v) for v in rng.choice(task.n_states, 2, replace=False)) for _ in range(15)]
+    trials = []
+    for i, (start, goal) in enumerate(cases):
+        goal_obs = task.observe(goal, np.random.default_rng(100 + i))
+        trials.append(run_trial(env, oracle_planner(table, env, goal), start, goal, goal_obs, max_steps=12, seed=i))
+    assert success_rate(trials) == 100.0
+    assert stop_counts(trials)["at goal"] == len(trials)
+    assert all(all(t.valid) and len(t.actions) == len(true_plan(table, t.start, t.goal)) for t in trials)
+
+
+class _ScriptedEnv:
+    """A 3-state chain 0 -> 1 -> 2 (action 0 moves right); observations are the state as an image."""
+
+    def __init__(self):
+        self.state_index = 0
+
+    def _obs(self):
+        return np.full((2, 2, 3), self.state_index, np.uint8)
+
+    def reset(self, seed=None, options=None):
+        self.state_index = options["state"]
+        return self._obs(), {"state_index": self.state_index}
+
+    def step(self, u):
+        valid = u == 0 and self.state_index < 2
+        self.state_index += int(valid)
+        return self._obs(), 0.0, False, False, {"state_index": self.state_index, "valid": valid}
+
+
+def test_stops_and_step_limit():
+    env = _ScriptedEnv()
+    goal = np.full((2, 2, 3), 2, np.uint8)
+    assert run_trial(env, lambda o, g: None, 0, 2, goal, 5, 0).stop == "no plan"
+    wrong = run_trial(env, lambda o, g: [1], 0, 2, goal, 3, 0)  # an invalid action, over and over
+    assert wrong == Trial(0, 2, 0, (1, 1, 1), (False, False, False), "step limit") and not wrong.success
+    assert run_trial(env, lambda o, g: [-1], 0, 2, goal, 3, 0).stop == "no action"
+
+
+def test_roadmap_planner_replans_from_what_it_sees():
+    from ace_tasks.roadmap import build_roadmap
+
+    # latents: the observation's value on a line; nodes 0 - 1 - 2 from two action pairs with code (0, 0, 1, 0)
+    points = np.array([[0.0], [1.0], [1.0], [2.0]])
+    code = (0, 0, 1, 0)
+    roadmap = build_roadmap(points, np.array([0, 1, 1, 2]), np.array([True, True]), np.array([code, code]), eps=0.5)
+    planner = RoadmapPlanner(roadmap, encode=lambda imgs: imgs[:, 0, 0, :1].astype(float),
+                             action_of_code=lambda c: 0 if tuple(c) == code else None)
+    trial = run_trial(_ScriptedEnv(), planner, 0, 2, np.full((2, 2, 3), 2, np.uint8), 5, 0)
+    assert trial.success and trial.actions == (0, 0) and trial.stop == "at goal"

@@ -1,0 +1,54 @@
+"""The folding task's state set, actions and goals (sim.folding)."""
+
+import numpy as np
+
+from configs.task_schema import FoldingConfig
+from sim.cloth import count_iou_many
+from sim.folding import FOLDS, GOAL_FOLDS, FoldingTask, enumerate_states
+
+TASK = FoldingTask()
+
+
+def test_default_state_set():
+    states = enumerate_states(FoldingConfig())
+    assert TASK.n_states == 146 and TASK.n_actions == len(FOLDS) == 8
+    assert np.bincount(states.depth).tolist() == [1, 8, 29, 108]
+    assert TASK.depth(0) == 0 and TASK.state_of(TASK.configuration(0)) == 0
+
+
+def test_distinct_states_are_below_the_iou_threshold_with_a_margin():
+    maps = enumerate_states(FoldingConfig()).maps
+    closest = max(np.delete(count_iou_many(m, maps), i).max() for i, m in enumerate(maps))
+    assert closest < FoldingConfig().iou_threshold - 0.02  # 0.873 against 0.9
+
+
+def test_every_state_maps_to_itself():
+    assert all(TASK.state_of(TASK.configuration(s)) == s for s in range(TASK.n_states))
+
+
+def test_recorded_pixels_bin_back_to_their_fold():
+    rng = np.random.default_rng(0)
+    for u in range(TASK.n_actions):
+        for _ in range(20):
+            assert TASK.action_of_code(TASK.recorded_pixels(u, rng)) == u
+
+
+def test_half_folds_undo_each_other_from_the_flat_shirt():
+    left, right = TASK.reverse_action(2), TASK.reverse_action(3)
+    assert (left, right) == (3, 2)
+    table = TASK.transition_table()
+    assert table[table[0, 2], 3] == 0 and table[table[0, 3], 2] == 0
+
+
+def test_goal_folds_are_distinct_states_at_their_depths():
+    goals = TASK.goal_states()
+    assert len(set(goals)) == len(GOAL_FOLDS) == 5
+    assert [TASK.depth(g) for g in goals] == [len(seq) for seq in GOAL_FOLDS]
+
+
+def test_invalid_folds_change_nothing_in_the_env():
+    env = TASK.make_env()
+    table = TASK.transition_table()
+    s, u = map(int, np.argwhere(table < 0)[0])
+    env.reset(seed=0, options={"state": s})
+    assert env.step(u)[4] == {"state_index": s, "configuration": TASK.configuration(s), "valid": False, "action": u}

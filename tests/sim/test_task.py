@@ -1,0 +1,67 @@
+"""One interface suite, run on both tasks (sim.task)."""
+
+import numpy as np
+import pytest
+from gymnasium.utils.env_checker import check_env
+
+from configs.schema import SimConfig
+from configs.task_schema import FoldingConfig
+from sim.task import TASKS, Task, get_task
+
+SIM = SimConfig(image_size=32)
+
+
+@pytest.fixture(scope="module", params=TASKS)
+def task(request) -> Task:
+    return get_task(request.param, sim=SIM, folding=FoldingConfig())
+
+
+def test_is_a_task_with_a_consistent_transition_table(task):
+    assert isinstance(task, Task)
+    table = task.transition_table()
+    assert table.shape == (task.n_states, task.n_actions)
+    assert table.min() >= -1 and table.max() < task.n_states
+    assert (table[0] >= 0).any()  # state 0 (box: a state; folding: the flat shirt) is no dead end
+    assert not (table == np.arange(task.n_states)[:, None]).any()  # a valid action changes the state
+
+
+def test_action_codes_round_trip_and_reverses_are_involutions(task):
+    for u in range(task.n_actions):
+        assert task.action_of_code(task.action_code(u)) == u
+        r = task.reverse_action(u)
+        if r is not None:
+            assert task.reverse_action(r) == u
+        assert task.describe_action(u)
+    assert task.action_of_code((999, 999, 999, 999)) is None
+
+
+def test_observations_are_noisy_images_and_seeded(task):
+    a = task.observe(0, np.random.default_rng(1))
+    b = task.observe(0, np.random.default_rng(1))
+    c = task.observe(0, np.random.default_rng(2))
+    assert a.shape == (32, 32, 3) and a.dtype == np.uint8
+    assert np.array_equal(a, b) and not np.array_equal(a, c)
+    assert task.describe_state(0)
+
+
+def test_the_env_carries_actions_out_as_the_table_says(task):
+    env = task.make_env()
+    table = task.transition_table()
+    rng = np.random.default_rng(0)
+    for s in rng.choice(task.n_states, 12, replace=False):
+        for u in rng.choice(task.n_actions, 4, replace=False):
+            _, info = env.reset(seed=int(s), options={"state": int(s)})
+            assert info["state_index"] == s
+            _, _, terminated, truncated, info = env.step(int(u))
+            assert info["valid"] == (table[s, u] >= 0)
+            assert info["state_index"] == (table[s, u] if table[s, u] >= 0 else s)
+            assert not terminated and not truncated
+
+
+def test_gymnasium_env_checker(task):
+    check_env(task.make_env(), skip_render_check=True)
+
+
+def test_unknown_task_is_a_clear_error():
+    with pytest.raises(ValueError, match="unknown task 'laundry'"):
+        get_task("laundry")
