@@ -112,6 +112,7 @@ def evaluate_grid(
     max_paths: int,
     connect: Connect | None = None,
     keep_plans: int = 0,
+    keep_roadmap: bool = False,
 ) -> dict:
     """Build and score the roadmap at every w of the configured method's grid; choose w.
 
@@ -120,6 +121,8 @@ def evaluate_grid(
     given, returns shortcut edges (src, dst, action id) for a roadmap (Algorithm 2); they are
     added before scoring (and before the selection features), and scored as ``connect_*``.
     ``keep_plans``: the first that many test cases at the label-free w (:func:`example_plans`).
+    ``keep_roadmap``: add ``"roadmap"``, the label-free w's :class:`Roadmap` (shortcuts included;
+    not JSON: the caller stores it), for closed-loop execution.
     """
     family = _Family(np.asarray(points, np.float64), is_action, action, cfg, connect)
     values = list(grid_values(cfg))
@@ -152,13 +155,16 @@ def evaluate_grid(
     choices = choose_w(rows, cfg)
     plans: list[dict] = []
     picture: dict[str, Any] = {}
+    chosen: dict[str, Any] = {}
     if choices["label_free"] is not None:
         rm, ns, shortcuts = roadmaps[choices["label_free"]]
         picture = projection(rm, shortcuts)
         if keep_plans:
             plans = example_plans(rm, ns, holdout_z, holdout_states, pairs, max_paths, keep_plans)
+        if keep_roadmap:
+            chosen["roadmap"] = rm
     return {"method": cfg.method, "rows": rows, "choices": choices,
-            "candidates": selection.candidates(rows, family.rules), "plans": plans, "projection": picture}
+            "candidates": selection.candidates(rows, family.rules), "plans": plans, "projection": picture, **chosen}
 
 
 def projection(rm: Roadmap, shortcuts: list) -> dict[str, Any]:

@@ -245,6 +245,31 @@ def with_shortcuts(roadmap: Roadmap, shortcuts) -> Roadmap:
                    collapsed_pairs=roadmap.collapsed_pairs, directed=roadmap.directed, graph=graph)
 
 
+def roadmap_arrays(rm: Roadmap) -> dict[str, np.ndarray]:
+    """A roadmap as arrays (for the artifact store); :func:`roadmap_from_arrays` inverts it."""
+    keys = sorted(rm.edges)
+    width = len(next(iter(rm.edges.values()))["action"]) if keys else 4
+    edges = np.array([[a, b, rm.edges[(a, b)]["count"], int(rm.edges[(a, b)].get("shortcut", False)),
+                       *rm.edges[(a, b)]["action"]] for a, b in keys], dtype=np.int64).reshape(-1, 4 + width)
+    return {"labels": rm.labels, "centroids": rm.centroids, "edges": edges,
+            "meta": np.array([rm.epsilon, float(rm.directed), float(rm.collapsed_pairs)])}
+
+
+def roadmap_from_arrays(arrays: dict[str, np.ndarray]) -> Roadmap:
+    epsilon, directed, collapsed = (float(v) for v in arrays["meta"])
+    graph = nx.DiGraph() if directed else nx.Graph()
+    edges: dict[tuple[int, int], dict] = {}
+    for a, b, count, shortcut, *action in arrays["edges"].tolist():
+        edges[(a, b)] = {"count": count, "action": tuple(action), **({"shortcut": True} if shortcut else {})}
+        if graph.has_edge(a, b):
+            graph[a][b]["count"] += count
+        else:
+            graph.add_edge(a, b, count=count, **({"shortcut": True} if shortcut else {}))
+    return Roadmap(epsilon=epsilon, labels=np.asarray(arrays["labels"]), centroids=np.asarray(arrays["centroids"]),
+                   nodes=np.array(sorted(graph.nodes), dtype=np.int64), edges=edges, collapsed_pairs=int(collapsed),
+                   directed=bool(directed), graph=graph)
+
+
 @dataclass(frozen=True)
 class Cut:
     """One evaluation of :func:`optimise_cut`: a threshold, its graph components and edges."""

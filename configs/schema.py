@@ -13,6 +13,8 @@ from typing import Literal, NamedTuple
 
 from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
 
+from configs.task_schema import ExecConfig
+
 # The subsample ratios of the paper (Sec. "Evaluation Criteria"): T_100 ... T_30.
 PAPER_RATIOS = (1.0, 0.8, 0.75, 0.6, 0.5, 0.4, 0.3)
 
@@ -307,10 +309,7 @@ class ComputeConfig(_Model):
     fixed here rather than taken from the machine, and a sweep cell and a single run of the
     same config give the same numbers on any machine with the same device."""
 
-    threads: int = Field(
-        1, ge=1, le=256,
-        description="Torch intra-op threads of each model step (a sweep runs cores // threads cells at once).",
-    )
+    threads: int = Field(1, ge=1, le=256, description="Torch threads per model step (a sweep: cores // threads cells).")
     precision: Literal["auto", "fp32", "bf16"] = Field(
         "auto",  # bf16 passed its accuracy guard (docs/performance.md, "Precision")
         description="MM and SM training: fp32, or bf16 mixed precision (autocast, channels-last; weights, "
@@ -340,6 +339,7 @@ class ExperimentConfig(_Model):
     roadmap: RoadmapConfig = RoadmapConfig()
     eval: EvalConfig = EvalConfig()
     ace: ACEConfig = ACEConfig()
+    execution: ExecConfig = ExecConfig()
     compute: ComputeConfig = ComputeConfig()
     mlflow: MlflowConfig = MlflowConfig()
 

@@ -1,4 +1,5 @@
-"""Typed configuration of the tasks beside box stacking: the simulated T-shirt folding task.
+"""Typed configuration of the tasks beside box stacking (the simulated T-shirt folding task) and
+of executing plans in closed loop.
 
 ``FoldingConfig`` is what :class:`sim.folding.FoldingTask` is built from. Appearance ranges
 that both tasks share (brightness, tint, gradient, sensor noise) are read from
@@ -12,6 +13,15 @@ from typing import Literal
 from pydantic import BaseModel, ConfigDict, Field
 
 TaskName = Literal["box_stacking", "folding"]
+
+
+class ExecConfig(BaseModel):
+    """Closed-loop execution of plans in the simulator (ace_tasks/closed_loop.py)."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+    n_pairs: int = Field(200, ge=0, description="Test pairs executed (the first ones; 0: no execution).")
+    max_steps: int = Field(10, ge=1, le=100, description="Actions a trial may take before it stops.")
 
 
 class FoldingConfig(BaseModel):

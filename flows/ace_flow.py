@@ -21,7 +21,7 @@ from ace_tasks import grid as roadmap_grid
 from ace_tasks.compute import resolve_precision
 from ace_tasks.datasets import subsample_name
 from configs.schema import FRAMEWORKS, ExperimentConfig
-from flows import refs, tasks, tracking
+from flows import execution, refs, tasks, tracking
 from flows.artifacts import ArtifactStore
 from flows.ledger import cell_scope
 from flows.plan import active_plan
@@ -223,11 +223,14 @@ def framework(cfg: ExperimentConfig, data: refs.DatasetRefs, run_id: str) -> dic
         grid = tasks.evaluate_roadmaps(train, data.holdout, latents, cfg.roadmap, cfg.eval, connect)
     plans = tasks.draw_plans(data.holdout, mm, grid, cfg.compute)
     tasks.log_lsr(run_id, mm, grid, plans)
+    executed = execution.execute_plans(data.holdout, mm, grid, cfg.sim, cfg.eval, cfg.execution, cfg.compute)
+    if cfg.execution.n_pairs:
+        execution.log_execution(run_id, executed)
     if extends_lsr:  # (not ``if scores``: while planning, a component's stats are still placeholders)
         tasks.log_components(run_id, scores, grid, aug, ex)
     if planning:
         return {}
-    return {**roadmap_grid.headline_metrics(ArtifactStore().load_json(grid.results)), **scores}
+    return {**roadmap_grid.headline_metrics(ArtifactStore().load_json(grid.results)), **scores, **executed}
 
 
 def _prefixed(prefix: str, d: dict[str, float]) -> dict[str, float]:

@@ -46,7 +46,8 @@ from flows import settings
 from flows.artifacts import ArtifactRef
 
 PROJECT = ("sim", "ace_tasks", "configs", "flows")
-CONFIG_MODULES = frozenset({"configs.schema"})  # their classes' field declarations are data (see above)
+# Their classes' field declarations are data (see above).
+CONFIG_MODULES = frozenset({"configs.schema", "configs.task_schema"})
 PENDING = "0" * 63 + "p"  # the sha256 of a placeholder ArtifactRef (a result not computed yet)
 
 _Def = ast.FunctionDef | ast.AsyncFunctionDef | ast.ClassDef

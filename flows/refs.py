@@ -87,6 +87,7 @@ class GridRefs(Ref):
     """Scores of the roadmap at every w and the three choices of w (``log_lsr`` draws them)."""
 
     results: ArtifactRef
+    roadmap: ArtifactRef | None = None  # the label-free w's roadmap (shortcuts included), for execution
 
 
 class LPMRefs(Ref):

@@ -21,7 +21,7 @@ from ace_tasks import grid as roadmap_grid
 from ace_tasks.compute import torch_threads
 from ace_tasks.connect import shortcut_finder
 from ace_tasks.progress import Progress
-from ace_tasks.roadmap import interleave, points_of, similar_pair_stats
+from ace_tasks.roadmap import interleave, points_of, roadmap_arrays, similar_pair_stats
 from configs.schema import (
     AugmentConfig,
     ComputeConfig,
@@ -208,9 +208,12 @@ def evaluate_roadmaps(
     res = roadmap_grid.evaluate_grid(
         points_of(z["z1"], z["z2"]), states, pairs.is_action, pairs.action, mu0, sigma0, z["holdout"], hold.states,
         eval_pairs, roadmap, evaluation.max_paths, connect=connect_fn, keep_plans=evaluation.n_plan_images,
+        keep_roadmap=True,
     )
     res.update(mu0=mu0, sigma0=sigma0)
-    return GridRefs(results=store.save_json("w_grid.json", res))
+    chosen = res.pop("roadmap", None)
+    rm = store.save_npz("roadmap.npz", roadmap_arrays(chosen)) if chosen is not None else None
+    return GridRefs(results=store.save_json("w_grid.json", res), roadmap=rm)
 
 
 @step(version="1")

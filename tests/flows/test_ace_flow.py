@@ -90,6 +90,10 @@ def test_eps_lsr_flow_logs_every_metric_and_reuses_the_mm(prefect_api, ace_home,
             assert f"{prefix}/{k}" in m, f"{prefix}/{k} not logged"
     assert 0 <= m["eval/pct_all"] <= m["eval/pct_any"] <= 100
     assert m["eval/pct_any"] == out["eval"]["eval/pct_any"]
+    # the headline roadmap's plans, executed in closed loop on the first test pairs
+    assert m["exec/n_trials"] == min(cfg.execution.n_pairs, cfg.eval.n_test_pairs)
+    assert 0 <= m["exec/pct_success"] <= 100 and m["exec/pct_success"] == out["eval"]["exec/pct_success"]
+    assert sum(m[f"exec/stop_{s}"] for s in ("at_goal", "no_plan", "step_limit", "no_action")) == m["exec/n_trials"]
     # per-epoch MM curves and per-w grid curves, one point per step
     assert len(c.get_metric_history(run.info.run_id, "mm/train_loss")) == cfg.vae.max_epochs
     for key in ("mm/beta", "mm/dm", "mm/gap", "mm/val_loss"):

@@ -1,0 +1,58 @@
+"""Prefect steps of closed-loop execution: the headline roadmap's plans carried out in the simulator.
+
+``execute_plans`` runs :mod:`ace_tasks.closed_loop` with a :class:`~ace_tasks.closed_loop.RoadmapPlanner`
+(the MM's encoder, the roadmap at the label-free w with Connect's shortcuts) on the first
+``execution.n_pairs`` test pairs: each trial starts from a fresh observation of the test start
+state and plans to the test pair's goal image. ``log_execution`` puts ``exec/*`` beside the
+headline in the run.
+"""
+
+from __future__ import annotations
+
+from ace_tasks import closed_loop, datasets, scoring, vae
+from ace_tasks.compute import torch_threads
+from ace_tasks.roadmap import roadmap_from_arrays
+from configs.schema import ComputeConfig, EvalConfig, SimConfig
+from configs.task_schema import ExecConfig
+from flows import tracking
+from flows.artifacts import ArtifactRef, ArtifactStore
+from flows.caching import step
+from flows.refs import GridRefs, MMRefs
+from sim.task import get_task
+
+
+@step(version="1")
+def execute_plans(holdout: ArtifactRef, mm: MMRefs, grid: GridRefs, sim: SimConfig, evaluation: EvalConfig,
+                  execution: ExecConfig, compute: ComputeConfig) -> dict[str, float]:
+    """``exec/pct_success`` (and how the trials stopped) on the first test pairs, in closed loop."""
+    if grid.roadmap is None or execution.n_pairs == 0:
+        return {}
+    store = ArtifactStore()
+    hold = datasets.load_holdout(store.open(holdout))
+    model = vae.load_vae(store.open(mm.weights))
+    roadmap = roadmap_from_arrays(datasets.load_npz(store.open(grid.roadmap)))
+    pairs = scoring.sample_eval_pairs(len(hold), evaluation.n_test_pairs, evaluation.n_val_pairs, evaluation.seed)
+    n = min(execution.n_pairs, len(pairs.test_start))
+    cases = [(int(hold.states[s]), int(hold.states[g]), hold.images[g])
+             for s, g in zip(pairs.test_start[:n], pairs.test_goal[:n])]
+    task = get_task("box_stacking", sim=sim)
+
+    def encode(images):
+        with torch_threads(compute.threads):
+            return vae.encode_images(model, images)
+
+    planner = closed_loop.RoadmapPlanner(roadmap, encode, task.action_of_code)
+    trials = closed_loop.run_trials(task.make_env, planner, cases, execution.max_steps, evaluation.seed)
+    out = {"exec/pct_success": round(closed_loop.success_rate(trials), 4), "exec/n_trials": float(len(trials))}
+    out.update({f"exec/stop_{k.replace(' ', '_')}": float(v) for k, v in closed_loop.stop_counts(trials).items()})
+    out["exec/mean_actions"] = round(sum(len(t.actions) for t in trials) / max(len(trials), 1), 4)
+    out["exec/pct_invalid_actions"] = round(100.0 * sum(not v for t in trials for v in t.valid)
+                                            / max(sum(len(t.valid) for t in trials), 1), 4)
+    return out
+
+
+@step(version="1")
+def log_execution(run_id: str, metrics: dict[str, float]) -> int:
+    """Log the closed-loop scores to a run."""
+    tracking.log_metrics(run_id, metrics)
+    return len(metrics)
