@@ -230,7 +230,8 @@ def framework(cfg: ExperimentConfig, data: refs.DatasetRefs, run_id: str) -> dic
         tasks.log_components(run_id, scores, grid, aug, ex)
     if planning:
         return {}
-    return {**roadmap_grid.headline_metrics(ArtifactStore().load_json(grid.results)), **scores, **executed}
+    return {**roadmap_grid.headline_metrics(ArtifactStore().load_json(grid.results)), **scores,
+            **execution.metrics(executed)}
 
 
 def _prefixed(prefix: str, d: dict[str, float]) -> dict[str, float]:

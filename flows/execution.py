@@ -23,11 +23,12 @@ from sim.task import get_task
 
 @step(version="1")
 def execute_plans(holdout: ArtifactRef, mm: MMRefs, grid: GridRefs, sim: SimConfig, evaluation: EvalConfig,
-                  execution: ExecConfig, compute: ComputeConfig) -> dict[str, float]:
-    """``exec/pct_success`` (and how the trials stopped) on the first test pairs, in closed loop."""
-    if grid.roadmap is None or execution.n_pairs == 0:
-        return {}
+                  execution: ExecConfig, compute: ComputeConfig) -> ArtifactRef:
+    """``execution.json``: ``metrics`` (``exec/pct_success``, how the trials stopped) and every
+    ``trial`` (start, goal, final state, actions, stop) on the first test pairs, in closed loop."""
     store = ArtifactStore()
+    if grid.roadmap is None or execution.n_pairs == 0:
+        return store.save_json("execution.json", {"metrics": {}, "trials": []})
     hold = datasets.load_holdout(store.open(holdout))
     model = vae.load_vae(store.open(mm.weights))
     roadmap = roadmap_from_arrays(datasets.load_npz(store.open(grid.roadmap)))
@@ -48,11 +49,21 @@ def execute_plans(holdout: ArtifactRef, mm: MMRefs, grid: GridRefs, sim: SimConf
     out["exec/mean_actions"] = round(sum(len(t.actions) for t in trials) / max(len(trials), 1), 4)
     out["exec/pct_invalid_actions"] = round(100.0 * sum(not v for t in trials for v in t.valid)
                                             / max(sum(len(t.valid) for t in trials), 1), 4)
-    return out
+    records = [{"start": t.start, "goal": t.goal, "final": t.final, "actions": list(t.actions), "stop": t.stop}
+               for t in trials]
+    return store.save_json("execution.json", {"metrics": out, "trials": records})
+
+
+def metrics(executed: ArtifactRef) -> dict[str, float]:
+    """The ``exec/*`` scores of an :func:`execute_plans` result."""
+    return ArtifactStore().load_json(executed)["metrics"]
 
 
 @step(version="1")
-def log_execution(run_id: str, metrics: dict[str, float]) -> int:
-    """Log the closed-loop scores to a run."""
-    tracking.log_metrics(run_id, metrics)
-    return len(metrics)
+def log_execution(run_id: str, executed: ArtifactRef) -> int:
+    """Log the closed-loop scores to a run, and the trials as ``exec/execution.json``."""
+    store = ArtifactStore()
+    scores = metrics(executed)
+    tracking.log_metrics(run_id, scores)
+    tracking.log_artifact_as(run_id, store.open(executed), "execution.json", "exec")
+    return len(scores)

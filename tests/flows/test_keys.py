@@ -153,7 +153,7 @@ def test_a_code_edit_in_a_copy_of_the_project_recomputes_exactly_the_steps_that_
     import subprocess
     from pathlib import Path
 
-    from flows import tasks
+    from flows import execution, tasks
 
     repo = Path(__file__).resolve().parents[2]
     proj = tmp_path / "proj"
@@ -172,7 +172,8 @@ def test_a_code_edit_in_a_copy_of_the_project_recomputes_exactly_the_steps_that_
     original = vae.read_text()
     vae.write_text(original + "\n_EDITED = 1\n")
     rows = _plan(proj, env)
-    reaches = {r["step"]: "ace_tasks.vae" in keys.reached_modules(getattr(tasks, r["step"]).fn) for r in rows}
+    steps = {**vars(execution), **vars(tasks)}  # the steps' modules
+    reaches = {r["step"]: "ace_tasks.vae" in keys.reached_modules(steps[r["step"]].fn) for r in rows}
     assert reaches["evaluate_roadmaps"] and reaches["train_mm"] and not reaches["generate_dataset"]
     for r in rows:
         if reaches[r["step"]]:
