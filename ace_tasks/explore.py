@@ -1,6 +1,6 @@
 """Explore (paper Algorithm 3) and the E_b baseline, executed in the simulator.
 
-The simulator is :class:`sim.env.BoxStackEnv` (the Gymnasium environment); an episode
+The simulator is the task's Gymnasium environment (box: :class:`sim.env.BoxStackEnv`); an episode
 starts from a random state (uniform over the 288, seeded). At each of the
 ``n_steps`` attempts the explorer proposes an action for the current observation O_i:
 
@@ -33,8 +33,7 @@ from ace_tasks.progress import Progress
 from ace_tasks.progress import bar as progress_bar
 from ace_tasks.suggestion import SuggestionModule
 from configs.schema import ExploreConfig, SimConfig
-from sim.env import BoxStackEnv
-from sim.state import ACTIONS, N_ACTIONS, STATES, reverse_action_id
+from sim.task import Task, get_task
 
 
 @dataclass(frozen=True)
@@ -72,16 +71,19 @@ def explore(
     cfg: ExploreConfig,
     seed: int,
     progress: Progress = False,
+    task: Task | None = None,
 ) -> ExploreResult:
     """Run ``cfg.n_steps`` exploration attempts; returns the new pairs and the attempt log."""
     if mode == "ace" and (sm is None or lpm is None):
         raise ValueError("ACE exploration needs the SM and the LPM")
     with torch_threads(1):  # one observation at a time: many tiny operations (ace_tasks/compute.py)
-        return _explore(mode, mm, sm, lpm, covered, sim, cfg, seed, progress)
+        return _explore(mode, mm, sm, lpm, covered, task or get_task("box_stacking", sim), sim.image_size, cfg, seed,
+                        progress)
 
 
-def _explore(mode, mm, sm, lpm, covered, sim, cfg, seed, progress) -> ExploreResult:
-    env = BoxStackEnv(sim)
+def _explore(mode, mm, sm, lpm, covered, task: Task, size: int, cfg, seed, progress) -> ExploreResult:
+    env = task.make_env()
+    reverse = task.reverse_ids()
     env_seed = int(np.random.SeedSequence([cfg.seed, seed]).generate_state(1)[0])
     rng = np.random.default_rng([cfg.seed, seed, 1])  # the explorer's own draws
     covered = [np.asarray(covered, np.float64)]
@@ -95,9 +97,9 @@ def _explore(mode, mm, sm, lpm, covered, sim, cfg, seed, progress) -> ExploreRes
     z = vae.encode_images(mm, img[None])[0].astype(np.float64)
     last = None
     for t in progress_bar(range(cfg.n_steps), f"explore ({mode})", progress, unit="step"):
-        allowed = np.ones(N_ACTIONS, bool)
-        if cfg.no_undo and last is not None:
-            allowed[reverse_action_id(last)] = False
+        allowed = np.ones(task.n_actions, bool)
+        if cfg.no_undo and last is not None and reverse[last] >= 0:
+            allowed[reverse[last]] = False
         if mode == "ace":
             cand = np.nonzero(sm.suggest(img[None])[0] & allowed)[0]
             if len(cand):
@@ -123,22 +125,22 @@ def _explore(mode, mm, sm, lpm, covered, sim, cfg, seed, progress) -> ExploreRes
             img, info = env.reset()
             z = vae.encode_images(mm, img[None])[0].astype(np.float64)
             last = None
-    return ExploreResult(_action_pairs(img1, img2, acts, s1, s2, sim.image_size), visited, attempted, valid,
-                         fallbacks)
+    return ExploreResult(_action_pairs(img1, img2, acts, s1, s2, task, size), visited, attempted, valid, fallbacks)
 
 
-def _action_pairs(img1, img2, acts, s1, s2, size) -> PairDataset:
+def _action_pairs(img1, img2, acts, s1, s2, task: Task, size: int) -> PairDataset:
     n = len(acts)
     ids = np.asarray(acts, np.int16)
     st1, st2 = np.asarray(s1, np.int16), np.asarray(s2, np.int16)
+    dtype = np.int8 if task.code_high() < 128 else np.int16
     return PairDataset(
         img1=np.stack(img1) if n else np.zeros((0, size, size, 3), np.uint8),
         img2=np.stack(img2) if n else np.zeros((0, size, size, 3), np.uint8),
         is_action=np.ones(n, bool),
-        action=np.array([ACTIONS[u] for u in ids], np.int8).reshape(n, 4),
+        action=task.codes()[ids.astype(np.int64)].astype(dtype).reshape(n, 4),
         action_id=ids,
         state1=st1,
         state2=st2,
-        grid1=np.stack([STATES[s].grid() for s in st1]).astype(np.int8) if n else np.zeros((0, 3, 3), np.int8),
-        grid2=np.stack([STATES[s].grid() for s in st2]).astype(np.int8) if n else np.zeros((0, 3, 3), np.int8),
+        grid1=task.state_arrays(st1),
+        grid2=task.state_arrays(st2),
     )

@@ -33,8 +33,9 @@ from ace_tasks.roadmap import (
     optimise_cut,
     with_shortcuts,
 )
-from ace_tasks.scoring import EvalPairs, node_states, score_cases, score_shortcuts, truth_diagnostics
+from ace_tasks.scoring import EvalPairs, Truth, box_truth, node_states, score_cases, score_shortcuts, truth_diagnostics
 from configs.schema import RoadmapConfig
+from sim.task import Task
 
 Connect = Callable[[Roadmap], list]
 
@@ -43,9 +44,11 @@ class _Family:
     """One method's trees (all pairs, and the fit part of the held-out split) and its features."""
 
     def __init__(self, points: np.ndarray, is_action: np.ndarray, action: np.ndarray, cfg: RoadmapConfig,
-                 connect: Connect | None):
+                 connect: Connect | None, task: Task | None = None):
         sel = cfg.selection
         self.cfg, self.connect = cfg, connect
+        self.codes: np.ndarray | None = task.codes() if task is not None else None
+        self.code_high = task.code_high() if task is not None else 2
         self.rules = selection.RULES if sel.compare else (sel.rule,)
         self.points, self.is_action, self.action = points, np.asarray(is_action, bool), np.asarray(action)
         self.tree = LinkageTree(points, METHODS[cfg.method])
@@ -61,9 +64,10 @@ class _Family:
             self.hdbscan = {m: selection.hdbscan_partition(points, m) for m in sorted(sizes)}
 
     def roadmap(self, eps: float) -> tuple[Roadmap, list]:
-        rm = build_roadmap(self.points, self.tree.cut(eps), self.is_action, self.action, eps, self.cfg.directed)
+        rm = build_roadmap(self.points, self.tree.cut(eps), self.is_action, self.action, eps, self.cfg.directed,
+                           self.code_high)
         shortcuts = self.connect(rm) if self.connect is not None else []
-        return (with_shortcuts(rm, shortcuts) if shortcuts else rm), shortcuts
+        return (with_shortcuts(rm, shortcuts, self.codes) if shortcuts else rm), shortcuts
 
     def features(self, rm: Roadmap, eps: float) -> dict[str, float]:
         """The selection rules' label-free measurements of one roadmap (see :mod:`ace_tasks.selection`)."""
@@ -74,9 +78,9 @@ class _Family:
             return out
         fit, held = self.split.fit, self.split.held
         fit_rm = build_roadmap(self.fit_points, self.fit_tree.cut(eps), self.is_action[fit], self.action[fit], eps,
-                               self.cfg.directed)
+                               self.cfg.directed, self.code_high)
         if self.connect is not None:
-            fit_rm = with_shortcuts(fit_rm, self.connect(fit_rm))
+            fit_rm = with_shortcuts(fit_rm, self.connect(fit_rm), self.codes)
         similar, action = selection.heldout_rates(fit_rm, self.points[2 * held], self.points[2 * held + 1],
                                                   self.is_action[held], self.action[held])
         out.update(sel_heldout_similar=similar, sel_heldout_action=action)
@@ -113,6 +117,7 @@ def evaluate_grid(
     connect: Connect | None = None,
     keep_plans: int = 0,
     keep_roadmap: bool = False,
+    task: Task | None = None,
 ) -> dict:
     """Build and score the roadmap at every w of the configured method's grid; choose w.
 
@@ -124,7 +129,8 @@ def evaluate_grid(
     ``keep_roadmap``: add ``"roadmap"``, the label-free w's :class:`Roadmap` (shortcuts included;
     not JSON: the caller stores it), for closed-loop execution.
     """
-    family = _Family(np.asarray(points, np.float64), is_action, action, cfg, connect)
+    truth = Truth.of(task) if task is not None else box_truth()
+    family = _Family(np.asarray(points, np.float64), is_action, action, cfg, connect, task)
     values = list(grid_values(cfg))
     optimised = family.optimised_w(mu0, sigma0) if cfg.method == "v2" else None
     if optimised is not None and optimised not in values:
@@ -138,17 +144,17 @@ def evaluate_grid(
             rows.append({"w": w, "epsilon": mu0 + w * sigma0, "skipped": "threshold <= 0"})
             continue
         rm, shortcuts = family.roadmap(eps)
-        ns, purity = node_states(rm.labels, point_states, rm.n_components)
+        ns, purity = node_states(rm.labels, point_states, rm.n_components, truth)
         row: dict[str, Any] = {"w": w, **({"optimised": True} if w == optimised else {}), **rm.diagnostics(),
-                               **family.features(rm, eps), **truth_diagnostics(rm, ns, purity)}
+                               **family.features(rm, eps), **truth_diagnostics(rm, ns, purity, truth)}
         if connect is not None:
-            row.update({f"connect_{k}": v for k, v in score_shortcuts(ns, shortcuts).items()})
+            row.update({f"connect_{k}": v for k, v in score_shortcuts(ns, shortcuts, truth).items()})
         for split, (s_idx, g_idx) in {"test": (pairs.test_start, pairs.test_goal),
                                       "val": (pairs.val_start, pairs.val_goal)}.items():
             if len(s_idx) == 0:
                 continue
             m, _ = score_cases(rm, ns, nearest_nodes(rm, holdout_z[s_idx]), nearest_nodes(rm, holdout_z[g_idx]),
-                               holdout_states[s_idx], holdout_states[g_idx], max_paths)
+                               holdout_states[s_idx], holdout_states[g_idx], max_paths, truth=truth)
             row.update({f"{split}_{k}": v for k, v in m.items()})
         rows.append(row)
         roadmaps[w] = (rm, ns, shortcuts)
@@ -160,7 +166,7 @@ def evaluate_grid(
         rm, ns, shortcuts = roadmaps[choices["label_free"]]
         picture = projection(rm, shortcuts)
         if keep_plans:
-            plans = example_plans(rm, ns, holdout_z, holdout_states, pairs, max_paths, keep_plans)
+            plans = example_plans(rm, ns, holdout_z, holdout_states, pairs, max_paths, keep_plans, truth)
         if keep_roadmap:
             chosen["roadmap"] = rm
     return {"method": cfg.method, "rows": rows, "choices": choices,
@@ -205,12 +211,12 @@ def choose_w(rows: list[dict], cfg: RoadmapConfig) -> dict[str, float | None]:
 
 
 def example_plans(rm: Roadmap, node_state: np.ndarray, holdout_z: np.ndarray, holdout_states: np.ndarray,
-                  pairs: EvalPairs, max_paths: int, n: int) -> list[dict]:
+                  pairs: EvalPairs, max_paths: int, n: int, truth: Truth | None = None) -> list[dict]:
     """The first ``n`` test cases, each with its first plan: start and goal holdout indices, the
     latent centroids along the path (empty without a path), its actions and whether it is correct."""
     s_idx, g_idx = pairs.test_start[:n], pairs.test_goal[:n]
     _, kept = score_cases(rm, node_state, nearest_nodes(rm, holdout_z[s_idx]), nearest_nodes(rm, holdout_z[g_idx]),
-                          holdout_states[s_idx], holdout_states[g_idx], max_paths, keep_cases=len(s_idx))
+                          holdout_states[s_idx], holdout_states[g_idx], max_paths, keep_cases=len(s_idx), truth=truth)
     out = []
     for s, g, case in zip(s_idx, g_idx, kept):
         path = case["paths"][0] if case["paths"] else []

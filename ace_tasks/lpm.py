@@ -5,9 +5,11 @@ The LPM approximates the latent dynamics (z, u) -> z': an MLP with two hidden la
 (z' = z + MLP(z, u)); that is the same function class, and it starts from "nothing
 moves" instead of from noise.
 
-Action encoding: the four grid coordinates (pick column, pick level, place column,
-place level) each one-hot over {0, 1, 2}, 12 numbers. It says what is common to actions
-that share a pick or a place cell, which a one-hot over the 48 ids would hide.
+Action encoding: the task's action features (:meth:`sim.task.Task.action_features`), a table
+the model carries. Box stacking: the four grid coordinates (pick column, pick level, place
+column, place level) each one-hot over {0, 1, 2}, 12 numbers; it says what is common to
+actions that share a pick or a place cell, which a one-hot over the 48 ids would hide.
+Folding: the pick and place bins, each coordinate one-hot.
 
 LPM-R (paper: "reliable only if it falls within the covered subspace"): a prediction
 counts only if min over T_z of its L1 distance is below epsilon, the union of epsilon
@@ -29,26 +31,22 @@ from ace_tasks.progress import Progress
 from ace_tasks.progress import bar as progress_bar
 from ace_tasks.vae import device
 from configs.schema import LPMConfig
-from sim.state import ACTIONS, reverse_action_id
-
-ACTION_DIM = 12
+from sim.task import Task, get_task
 
 
-def encode_actions(action_ids: np.ndarray) -> np.ndarray:
-    """(n,) action ids 0-47 -> (n, 12) float32: one-hot of each of the four coordinates."""
-    coords = np.asarray([ACTIONS[int(u)] for u in np.asarray(action_ids).ravel()], dtype=np.int64).reshape(-1, 4)
-    out = np.zeros((len(coords), ACTION_DIM), dtype=np.float32)
-    for k in range(4):
-        out[np.arange(len(coords)), 3 * k + coords[:, k]] = 1.0
-    return out
+def encode_actions(action_ids: np.ndarray, features: np.ndarray | None = None) -> np.ndarray:
+    """(n,) action ids -> (n, k) float32 rows of the task's action features (default: box, k = 12)."""
+    table = get_task().action_features() if features is None else np.asarray(features, np.float32)
+    return table[np.asarray(action_ids, np.int64).ravel()]
 
 
 class LPM(nn.Module):
-    """(z, u) -> z' as z + MLP([z, one-hot coordinates of u])."""
+    """(z, u) -> z' as z + MLP([z, features of u]); ``features`` is the task's table (n_actions, k)."""
 
-    def __init__(self, latent_dim: int, hidden: tuple[int, ...]):
+    def __init__(self, latent_dim: int, hidden: tuple[int, ...], features: np.ndarray | None = None):
         super().__init__()
-        layers, width = [], latent_dim + ACTION_DIM
+        self.features = get_task().action_features() if features is None else np.asarray(features, np.float32)
+        layers, width = [], latent_dim + self.features.shape[1]
         for h in hidden:
             layers += [nn.Linear(width, h), nn.ReLU()]
             width = h
@@ -60,12 +58,15 @@ class LPM(nn.Module):
         return z + self.net(torch.cat([z, u], dim=1))
 
 
-def transitions(z1: np.ndarray, z2: np.ndarray, action_id: np.ndarray, use_reverse: bool):
-    """The LPM's training triples (z, u, z') from action pairs (optionally both directions)."""
+def transitions(z1: np.ndarray, z2: np.ndarray, action_id: np.ndarray, use_reverse: bool,
+                reverse: np.ndarray | None = None):
+    """The LPM's training triples (z, u, z') from action pairs (optionally both directions, where
+    the task has a reverse action: ``reverse[u]``, -1 for none; default box)."""
     z1, z2, u = np.asarray(z1), np.asarray(z2), np.asarray(action_id, dtype=np.int64)
     if use_reverse and len(u):
-        rev = np.array([reverse_action_id(int(a)) for a in u], dtype=np.int64)
-        z1, z2, u = np.concatenate([z1, z2]), np.concatenate([z2, z1]), np.concatenate([u, rev])
+        rev = (get_task().reverse_ids() if reverse is None else np.asarray(reverse))[u]
+        ok = rev >= 0
+        z1, z2, u = np.concatenate([z1, z2[ok]]), np.concatenate([z2, z1[ok]]), np.concatenate([u, rev[ok]])
     return z1, u, z2
 
 
@@ -76,17 +77,19 @@ class LPMResult:
 
 
 def train_lpm(z1: np.ndarray, z2: np.ndarray, action_id: np.ndarray, cfg: LPMConfig, seed: int,
-              progress: Progress = False) -> LPMResult:
+              progress: Progress = False, task: Task | None = None) -> LPMResult:
     """Fit the LPM on action pairs (encoder means ``z1 -> z2`` under ``action_id``) with an L1 loss."""
-    zin, u, zout = transitions(z1, z2, action_id, cfg.use_reverse)
+    task = task or get_task()
+    zin, u, zout = transitions(z1, z2, action_id, cfg.use_reverse, task.reverse_ids())
     if len(u) == 0:
         raise ValueError("the LPM needs at least one action pair")
     dev = device()
     with torch_threads(1):
-        model = init_parameters(LPM(zin.shape[1], cfg.hidden), torch.Generator().manual_seed(seed)).to(dev)
+        model = init_parameters(LPM(zin.shape[1], cfg.hidden, task.action_features()),
+                                torch.Generator().manual_seed(seed)).to(dev)
         opt = torch.optim.Adam(model.parameters(), lr=cfg.lr)
         zt = torch.as_tensor(zin, dtype=torch.float32, device=dev)
-        ut = torch.as_tensor(encode_actions(u), device=dev)
+        ut = torch.as_tensor(encode_actions(u, task.action_features()), device=dev)
         yt = torch.as_tensor(zout, dtype=torch.float32, device=dev)
         gen = torch.Generator().manual_seed(seed)
         history = []
@@ -113,7 +116,7 @@ def predict(model: LPM, z: np.ndarray, action_ids: np.ndarray) -> np.ndarray:
         return np.zeros((0, model.latent_dim))
     model.eval()
     zt = torch.as_tensor(np.asarray(z), dtype=torch.float32)
-    ut = torch.as_tensor(encode_actions(action_ids))
+    ut = torch.as_tensor(encode_actions(action_ids, np.asarray(model.features)))
     with torch_threads(1):
         return model(zt, ut).numpy().astype(np.float64)
 
@@ -140,12 +143,12 @@ def reliable(pred: np.ndarray, covered: np.ndarray, epsilon: float) -> tuple[np.
 
 def save_lpm(model: LPM, path: Path) -> None:
     Path(path).write_bytes(save_bytes({"latent_dim": model.latent_dim, "hidden": list(model.hidden),
-                                       "state": model.state_dict()}))
+                                       "features": model.features, "state": model.state_dict()}))
 
 
 def load_lpm(path: Path) -> LPM:
     d = torch.load(path, map_location="cpu", weights_only=False)
-    model = LPM(d["latent_dim"], tuple(d["hidden"]))
+    model = LPM(d["latent_dim"], tuple(d["hidden"]), d.get("features"))
     model.load_state_dict(d["state"])
     return model.eval()
 

@@ -13,7 +13,7 @@ from typing import Any
 import numpy as np
 
 from ace_tasks.datasets import PairDataset
-from sim.state import ACTIONS, STATES
+from sim.task import Task, get_task
 
 
 def _pyplot():
@@ -32,8 +32,9 @@ def figure_png(fig) -> bytes:
     return buf.getvalue()
 
 
-def pair_grid_png(pairs: PairDataset, n_per_kind: int = 6, seed: int = 0) -> bytes:
+def pair_grid_png(pairs: PairDataset, n_per_kind: int = 6, seed: int = 0, task: Task | None = None) -> bytes:
     """Similar pairs (left) and action pairs (right), each pair side by side, with labels."""
+    task = task or get_task()
     plt = _pyplot()
     rng = np.random.default_rng(seed)
     similar = np.nonzero(~pairs.is_action)[0]
@@ -51,13 +52,14 @@ def pair_grid_png(pairs: PairDataset, n_per_kind: int = 6, seed: int = 0) -> byt
             a, b = axes[r, 2 * kind], axes[r, 2 * kind + 1]
             a.imshow(pairs.img1[i])
             b.imshow(pairs.img2[i])
-            a.set_title(f"{STATES[pairs.state1[i]]}", fontsize=8)
+            a.set_title(task.describe_state(int(pairs.state1[i])), fontsize=8)
             if pairs.is_action[i]:
-                pc, pl, qc, ql = ACTIONS[pairs.action_id[i]]
-                b.set_title(f"{STATES[pairs.state2[i]]}  u=({pc},{pl})->({qc},{ql})", fontsize=8)
+                u = task.describe_action(int(pairs.action_id[i]))
+                b.set_title(f"{task.describe_state(int(pairs.state2[i]))}  u={u}", fontsize=8)
             else:
-                b.set_title(f"{STATES[pairs.state2[i]]}  (similar)", fontsize=8)
-    fig.suptitle("similar pairs (left)  |  action pairs (right); state = columns bottom-up", fontsize=9)
+                b.set_title(f"{task.describe_state(int(pairs.state2[i]))}  (similar)", fontsize=8)
+    note = "; state = columns bottom-up" if task.name == "box_stacking" else ""
+    fig.suptitle(f"similar pairs (left)  |  action pairs (right){note}", fontsize=9)
     return figure_png(fig)
 
 

@@ -168,14 +168,15 @@ class Roadmap:
         }
 
 
-def mean_actions(src: np.ndarray, dst: np.ndarray, actions: np.ndarray) -> dict[tuple[int, int], dict]:
-    """Per direction (src -> dst): support count and mean action rounded/clipped to the grid."""
+def mean_actions(src: np.ndarray, dst: np.ndarray, actions: np.ndarray, high: int = 2) -> dict[tuple[int, int], dict]:
+    """Per direction (src -> dst): support count and mean action code, rounded and clipped to
+    [0, high] (the task's :meth:`~sim.task.Task.code_high`: box 2, the grid's last cell)."""
     if len(src) == 0:
         return {}
     keys, inverse, counts = np.unique(np.stack([src, dst], 1), axis=0, return_inverse=True, return_counts=True)
     sums = np.zeros((len(keys), 4))
     np.add.at(sums, inverse.ravel(), actions.astype(np.float64))
-    means = np.clip(np.rint(sums / counts[:, None]), 0, 2).astype(int)
+    means = np.clip(np.rint(sums / counts[:, None]), 0, high).astype(int)
     return {
         (int(a), int(b)): {"count": int(c), "action": tuple(int(v) for v in m)}
         for (a, b), c, m in zip(keys, counts, means)
@@ -189,6 +190,7 @@ def build_roadmap(
     action: np.ndarray,
     eps: float,
     directed: bool = False,
+    code_high: int = 2,
 ) -> Roadmap:
     """Assemble nodes and edges from a clustering of T_z.
 
@@ -199,6 +201,7 @@ def build_roadmap(
         action: (N, 4) pick/place coordinates of the action pairs.
         eps: the epsilon the labels came from (stored for the record).
         directed: plan on directed evidence only.
+        code_high: the largest action coordinate (mean actions are clipped to it).
     """
     k = int(labels.max()) + 1 if len(labels) else 0
     counts = np.bincount(labels, minlength=k).astype(np.float64)
@@ -209,7 +212,7 @@ def build_roadmap(
     act = np.nonzero(np.asarray(is_action, bool))[0]
     a, b = labels[2 * act], labels[2 * act + 1]
     cross = a != b
-    edges = mean_actions(a[cross], b[cross], np.asarray(action)[act[cross]])
+    edges = mean_actions(a[cross], b[cross], np.asarray(action)[act[cross]], code_high)
     graph = nx.DiGraph() if directed else nx.Graph()
     for (u, v), info in edges.items():
         if graph.has_edge(u, v):
@@ -229,15 +232,17 @@ def build_roadmap(
     )
 
 
-def with_shortcuts(roadmap: Roadmap, shortcuts) -> Roadmap:
+def with_shortcuts(roadmap: Roadmap, shortcuts, codes: np.ndarray | None = None) -> Roadmap:
     """A copy of the roadmap with extra edges (src, dst, action_id), e.g. Connect's shortcuts.
 
-    A shortcut edge has no data support (count 0), its own action and ``shortcut: True``.
+    A shortcut edge has no data support (count 0), its own action (``codes[u]``, the task's
+    action codes; default box) and ``shortcut: True``.
     """
+    codes = np.array(ACTIONS) if codes is None else np.asarray(codes)
     edges = dict(roadmap.edges)
     graph = roadmap.graph.copy()
     for src, dst, u in shortcuts:
-        edges[(int(src), int(dst))] = {"count": 0, "action": tuple(ACTIONS[int(u)]), "shortcut": True}
+        edges[(int(src), int(dst))] = {"count": 0, "action": tuple(int(v) for v in codes[int(u)]), "shortcut": True}
         if not graph.has_edge(src, dst):
             graph.add_edge(int(src), int(dst), count=0, shortcut=True)
     return Roadmap(epsilon=roadmap.epsilon, labels=roadmap.labels, centroids=roadmap.centroids,

@@ -17,6 +17,7 @@ test pair uses). A whole grid of roadmaps is built and scored in :mod:`ace_tasks
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 from functools import cache
 from typing import Any
@@ -26,20 +27,42 @@ import numpy as np
 from ace_tasks.planning import PathFinder
 from ace_tasks.roadmap import (
     Roadmap,
-    action_id_or_none,
     interleave,
 )
-from sim.state import N_STATES, transition_table
+from sim.task import Task, get_task
+
+
+@dataclass(frozen=True)
+class Truth:
+    """The ground truth scoring reads of a task: its transition table ``T[s, u]`` (-1: invalid),
+    ``linked[s, t]`` (some valid action takes s to t) and the action id of an edge's action code."""
+
+    table: np.ndarray
+    linked: np.ndarray
+    action_of_code: Callable[[tuple], int | None]
+
+    @property
+    def n_states(self) -> int:
+        return len(self.table)
+
+    @classmethod
+    def of(cls, task: Task) -> Truth:
+        table = task.transition_table()
+        linked = np.zeros((task.n_states, task.n_states), dtype=bool)
+        rows, cols = np.nonzero(table >= 0)
+        linked[rows, table[rows, cols]] = True
+        return cls(table, linked, task.action_of_code)
 
 
 @cache
+def box_truth() -> Truth:
+    """The box-stacking task's truth (the default of every scoring function)."""
+    return Truth.of(get_task("box_stacking"))
+
+
 def linked_states() -> np.ndarray:
-    """``L[s, t]``: some valid action takes state s to state t."""
-    table = transition_table()
-    linked = np.zeros((N_STATES, N_STATES), dtype=bool)
-    rows, cols = np.nonzero(table >= 0)
-    linked[rows, table[rows, cols]] = True
-    return linked
+    """``L[s, t]`` of the box task: some valid action takes state s to state t."""
+    return box_truth().linked
 
 
 @dataclass(frozen=True)
@@ -71,21 +94,24 @@ def point_states(state1: np.ndarray, state2: np.ndarray) -> np.ndarray:
     return interleave(np.asarray(state1), np.asarray(state2)).astype(np.int64)
 
 
-def node_states(labels: np.ndarray, point_states: np.ndarray, n_components: int) -> tuple[np.ndarray, np.ndarray]:
+def node_states(labels: np.ndarray, point_states: np.ndarray, n_components: int,
+                truth: Truth | None = None) -> tuple[np.ndarray, np.ndarray]:
     """Majority true state and purity of every component."""
-    counts = np.bincount(labels * N_STATES + point_states, minlength=n_components * N_STATES)
-    counts = counts.reshape(n_components, N_STATES)
+    n_states = (truth or box_truth()).n_states
+    counts = np.bincount(labels * n_states + point_states, minlength=n_components * n_states)
+    counts = counts.reshape(n_components, n_states)
     majority = counts.argmax(axis=1)
     sizes = counts.sum(axis=1)
     purity = counts[np.arange(n_components), majority] / np.maximum(sizes, 1)
     return majority, purity
 
 
-def truth_diagnostics(roadmap: Roadmap, node_state: np.ndarray, purity: np.ndarray) -> dict[str, float]:
+def truth_diagnostics(roadmap: Roadmap, node_state: np.ndarray, purity: np.ndarray,
+                      truth: Truth | None = None) -> dict[str, float]:
     """Ground-truth view of a roadmap: purity, states covered, true transitions covered."""
     nodes = roadmap.nodes
     sizes = np.bincount(roadmap.labels, minlength=roadmap.n_components)[nodes]
-    linked = linked_states()
+    linked = (truth or box_truth()).linked
     covered = set()
     for a, b in roadmap.graph.edges:
         sa, sb = int(node_state[a]), int(node_state[b])
@@ -109,13 +135,15 @@ def score_cases(
     goal_states: np.ndarray,
     max_paths: int,
     keep_cases: int = 0,
+    truth: Truth | None = None,
 ) -> tuple[dict[str, float], list[dict]]:
     """Plan every case and score it; returns the metrics and the first ``keep_cases`` cases.
 
     The paths are enumerated case by case; their transitions are then checked all at once
     (one flat array of edges, each tagged with its path, each path with its case).
     """
-    linked, table = linked_states(), transition_table()
+    truth = truth or box_truth()
+    linked, table = truth.linked, truth.table
     n = len(start_nodes)
     finder = PathFinder(roadmap)
     dist = finder.distances(start_nodes)  # one compiled breadth-first search per distinct start
@@ -142,7 +170,8 @@ def score_cases(
             for a, b, act in zip(path, path[1:], acts):
                 u = action_ids.get((a, b))
                 if u is None:
-                    u = action_ids[(a, b)] = -1 if (uid := action_id_or_none(act)) is None else uid
+                    uid = None if act is None else truth.action_of_code(act)
+                    u = action_ids[(a, b)] = -1 if uid is None else uid
                 edge_a.append(a)
                 edge_b.append(b)
                 edge_u.append(u)
@@ -198,16 +227,16 @@ def score_new_pairs(state1: np.ndarray, state2: np.ndarray) -> dict[str, float]:
     return {"n_pairs": n, "pct_pairs": 100.0 * float(np.mean(state1 == state2)) if n else 0.0}
 
 
-def score_shortcuts(node_state: np.ndarray, shortcuts) -> dict[str, float]:
+def score_shortcuts(node_state: np.ndarray, shortcuts, truth: Truth | None = None) -> dict[str, float]:
     """Connect: # edges and % edges (share where the edge's action takes its source's state to its target's)."""
-    table = transition_table()
+    table = (truth or box_truth()).table
     ok = [table[node_state[s], u] == node_state[d] for s, d, u in shortcuts]
     return {"n_edges": len(ok), "pct_edges": 100.0 * float(np.mean(ok)) if ok else 0.0}
 
 
-def score_suggestions(suggested: np.ndarray, states: np.ndarray) -> dict[str, float]:
+def score_suggestions(suggested: np.ndarray, states: np.ndarray, truth: Truth | None = None) -> dict[str, float]:
     """SM against the truly valid actions of each observation's state (micro precision and recall)."""
-    valid = transition_table()[np.asarray(states)] >= 0  # (n, 48)
+    valid = (truth or box_truth()).table[np.asarray(states)] >= 0  # (n, n_actions)
     sug = np.asarray(suggested, bool)
     tp = float((sug & valid).sum())
     return {"precision": 100.0 * tp / max(sug.sum(), 1), "recall": 100.0 * tp / max(valid.sum(), 1),

@@ -14,7 +14,7 @@
    in the embedding (nearest member rather than nearest centroid: HDBSCAN clusters need
    not be convex).
 
-Sets are returned as (n, 48) boolean masks over the action ids.
+Sets are returned as (n, n_actions) boolean masks over the task's action ids (box: 48).
 """
 
 from __future__ import annotations
@@ -33,7 +33,7 @@ from ace_tasks.progress import Progress
 from ace_tasks.progress import bar as progress_bar
 from ace_tasks.vae import device
 from configs.schema import SMConfig
-from sim.state import N_ACTIONS, reverse_action_id
+from sim.task import Task, get_task
 
 
 class Siamese(nn.Module):
@@ -59,13 +59,16 @@ class Siamese(nn.Module):
 
 
 def records(img1: np.ndarray, img2: np.ndarray, is_action: np.ndarray, action_id: np.ndarray,
-            use_reverse: bool) -> tuple[np.ndarray, np.ndarray]:
-    """(images (n, H, W, 3), action ids (n,)) of the observations actions were applied from."""
+            use_reverse: bool, reverse: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """(images (n, H, W, 3), action ids (n,)) of the observations actions were applied from.
+
+    ``reverse``: the task's reverse of each action id (-1: none; such records are not added)."""
     act = np.nonzero(np.asarray(is_action, bool))[0]
     images, ids = [img1[act]], [np.asarray(action_id)[act].astype(np.int64)]
     if use_reverse:
-        images.append(img2[act])
-        ids.append(np.array([reverse_action_id(int(u)) for u in ids[0]], dtype=np.int64))
+        rev = (get_task().reverse_ids() if reverse is None else np.asarray(reverse))[ids[0]]
+        images.append(img2[act][rev >= 0])
+        ids.append(rev[rev >= 0].astype(np.int64))
     return np.concatenate(images), np.concatenate(ids)
 
 
@@ -136,9 +139,9 @@ class SuggestionModule:
     n_noise: int
 
     def suggest(self, images: np.ndarray) -> np.ndarray:
-        """(n, 48) bool: the action set of the cluster nearest to each observation."""
+        """(n, n_actions) bool: the action set of the cluster nearest to each observation."""
         if len(images) == 0:
-            return np.zeros((0, N_ACTIONS), dtype=bool)
+            return np.zeros((0, self.cluster_actions.shape[1]), dtype=bool)
         e = embed(self.model, images)
         nearest = cdist(e, self.members).argmin(1)
         return self.cluster_actions[self.member_cluster[nearest]]
@@ -151,16 +154,21 @@ class SuggestionModule:
 
 
 def train_sm(img1: np.ndarray, img2: np.ndarray, is_action: np.ndarray, action_id: np.ndarray, cfg: SMConfig,
-             seed: int, precision: str = "fp32", progress: Progress = False) -> SuggestionModule:
+             seed: int, precision: str = "fp32", progress: Progress = False, task: Task | None = None
+             ) -> SuggestionModule:
     """Build the SM from a pair dataset's action pairs (steps 1-4 of the module docstring).
 
     ``precision="bf16"`` trains the network under autocast on a channels-last model (the
     contrastive loss in float32); the embeddings that are clustered are computed in float32.
+    ``cfg.group_by="pick"`` makes two records similar when their actions share the pick (the
+    paper's folding SM); the clusters are still labelled with the actions applied.
     """
-    images, ids = records(img1, img2, is_action, action_id, cfg.use_reverse)
+    task = task or get_task()
+    images, ids = records(img1, img2, is_action, action_id, cfg.use_reverse, task.reverse_ids())
     if len(ids) < 2:
         raise ValueError("the SM needs at least two action pairs")
-    first, second, similar = sample_pairs(ids, cfg.max_pairs, seed)
+    keys = ids if cfg.group_by == "action" else task.pick_groups()[ids]
+    first, second, similar = sample_pairs(keys, cfg.max_pairs, seed)
     dev, layout = device(), memory_format(precision)
     model = init_parameters(Siamese(images.shape[1], cfg.channels, cfg.latent_dim),
                             torch.Generator().manual_seed(seed)).to(dev).to(memory_format=layout)  # type: ignore[call-overload]
@@ -194,7 +202,7 @@ def train_sm(img1: np.ndarray, img2: np.ndarray, is_action: np.ndarray, action_i
         labels = np.zeros(len(labels), dtype=np.int64)
     keep = labels >= 0
     k = int(labels.max()) + 1
-    cluster_actions = np.zeros((k, N_ACTIONS), dtype=bool)
+    cluster_actions = np.zeros((k, task.n_actions), dtype=bool)
     cluster_actions[labels[keep], ids[keep]] = True
     return SuggestionModule(model, emb[keep], labels[keep], cluster_actions, history, len(ids), int((~keep).sum()))
 

@@ -13,7 +13,7 @@ from typing import Literal, NamedTuple
 
 from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
 
-from configs.task_schema import ExecConfig
+from configs.task_schema import ExecConfig, TaskConfig
 
 # The subsample ratios of the paper (Sec. "Evaluation Criteria"): T_100 ... T_30.
 PAPER_RATIOS = (1.0, 0.8, 0.75, 0.6, 0.5, 0.4, 0.3)
@@ -188,9 +188,7 @@ class RoadmapConfig(_Model):
     )
     w_grid: WGrid = WGrid()
     v2_grid: V2Grid = V2Grid()
-    directed: bool = Field(
-        False, description="Plan on directed evidence only; false plans on the undirected view, as LSR does."
-    )
+    directed: bool = Field(False, description="Plan on directed evidence only; false: the undirected view (LSR).")
     selection: SelectionConfig = SelectionConfig()
 
 
@@ -236,6 +234,7 @@ class SMConfig(_Model):
     lr: float = Field(1e-3, gt=0.0, description="Adam learning rate.")
     min_cluster_size: int = Field(5, ge=2, description="HDBSCAN min_cluster_size.")
     min_samples: int | None = Field(None, ge=1, description="HDBSCAN min_samples (null: min_cluster_size).")
+    group_by: Literal["action", "pick"] = Field("action", description="Similar records: same action, or same pick.")
 
 
 class AugmentConfig(_Model):
@@ -339,6 +338,7 @@ class ExperimentConfig(_Model):
     roadmap: RoadmapConfig = RoadmapConfig()
     eval: EvalConfig = EvalConfig()
     ace: ACEConfig = ACEConfig()
+    task: TaskConfig = TaskConfig()
     execution: ExecConfig = ExecConfig()
     compute: ComputeConfig = ComputeConfig()
     mlflow: MlflowConfig = MlflowConfig()

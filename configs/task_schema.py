@@ -10,7 +10,7 @@ from __future__ import annotations
 
 from typing import Literal
 
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import BaseModel, ConfigDict, Field, model_validator
 
 TaskName = Literal["box_stacking", "folding"]
 
@@ -40,3 +40,17 @@ class FoldingConfig(BaseModel):
     action_noise: float = Field(
         0.3, ge=0.0, lt=0.5, description="Recorded pick/place pixels scatter this share of a bin around its centre."
     )
+
+
+class TaskConfig(BaseModel):
+    """Which simulated task a run is on (``task: folding`` in YAML is short for ``task: {name: folding}``)."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+    name: TaskName = Field("box_stacking", description="box_stacking (Table I) or folding (the paper's Sec. VI).")
+    folding: FoldingConfig = FoldingConfig()
+
+    @model_validator(mode="before")
+    @classmethod
+    def _from_name(cls, value):
+        return {"name": value} if isinstance(value, str) else value

@@ -148,7 +148,7 @@ def pipeline(config: ExperimentConfig, run_id: str) -> dict[str, Any]:
     """
     config = on_this_machine(config)
     summary: dict[str, Any] = {"mlflow_run_id": run_id}
-    data = tasks.generate_dataset(config.sim, config.dataset)
+    data = tasks.generate_dataset(config.sim, config.dataset, config.task)
     card = tasks.describe_dataset(data)
     tasks.log_dataset_card(run_id, card)
     summary.update(dataset=data.model_dump(mode="json"), card=card.model_dump(mode="json"))
@@ -173,7 +173,8 @@ def framework(cfg: ExperimentConfig, data: refs.DatasetRefs, run_id: str) -> dic
     extends_lsr = comp != FRAMEWORKS["eps-lsr"]
     planning = active_plan() is not None
     logger = get_run_logger() if FlowRunContext.get() else logging.getLogger(__name__)
-    train = refs.TrainingSet(pairs=data.pairs, subsamples=data.subsamples, subset=subsample_name(cfg.ratio))
+    train = refs.TrainingSet(pairs=data.pairs, subsamples=data.subsamples, subset=subsample_name(cfg.ratio),
+                             task=data.task)
     mm = tasks.train_mm(train, cfg.sim.image_size, cfg.vae, cfg.seed, cfg.compute)
     latents = tasks.encode_latents(train, data.holdout, mm, cfg.compute)
     grid = tasks.evaluate_roadmaps(train, data.holdout, latents, cfg.roadmap, cfg.eval)
@@ -192,7 +193,8 @@ def framework(cfg: ExperimentConfig, data: refs.DatasetRefs, run_id: str) -> dic
         if needs_models:
             sm = tasks.train_sm(train.action_part(), ace.sm, cfg.seed, cfg.compute)
             lpm = tasks.train_lpm(train, latents, ace.lpm, cfg.seed)
-            scores.update(_prefixed(f"{prefix}sm/", {**sm.stats, **tasks.evaluate_sm(sm, data.holdout, cfg.compute)}))
+            sm_scores = tasks.evaluate_sm(sm, data.holdout, cfg.compute, cfg.task)
+            scores.update(_prefixed(f"{prefix}sm/", {**sm.stats, **sm_scores}))
             scores[f"{prefix}lpm/final_l1"] = lpm.final_l1
         if comp.augment != "none":
             aug = tasks.augment_data(train, latents, grid, comp.augment, ace.augment, ace.lpm, cfg.compute, sm, lpm)
@@ -210,7 +212,7 @@ def framework(cfg: ExperimentConfig, data: refs.DatasetRefs, run_id: str) -> dic
                 sm = tasks.train_sm(train.action_part(), ace.sm, cfg.seed, cfg.compute)  # same records: the cached SM
                 lpm = tasks.train_lpm(train, latents, ace.lpm, cfg.seed)
         if comp.explore != "none":
-            ex = tasks.explore_data(latents, mm, comp.explore, cfg.sim, ace.explore, cfg.seed, sm, lpm)
+            ex = tasks.explore_data(latents, mm, comp.explore, cfg.sim, cfg.task, ace.explore, cfg.seed, sm, lpm)
             scores.update(_prefixed(f"{prefix}explore/", ex.stats))
             if not planning:
                 logger.info("Explore (%s): %.1f%% of %d actions valid", comp.explore, ex.stats["pct_valid"],
@@ -223,7 +225,8 @@ def framework(cfg: ExperimentConfig, data: refs.DatasetRefs, run_id: str) -> dic
         grid = tasks.evaluate_roadmaps(train, data.holdout, latents, cfg.roadmap, cfg.eval, connect)
     plans = tasks.draw_plans(data.holdout, mm, grid, cfg.compute)
     tasks.log_lsr(run_id, mm, grid, plans)
-    executed = execution.execute_plans(data.holdout, mm, grid, cfg.sim, cfg.eval, cfg.execution, cfg.compute)
+    executed = execution.execute_plans(data.holdout, mm, grid, cfg.sim, cfg.eval, cfg.execution, cfg.compute,
+                                       cfg.task)
     if cfg.execution.n_pairs:
         execution.log_execution(run_id, executed)
     if extends_lsr:  # (not ``if scores``: while planning, a component's stats are still placeholders)

@@ -13,7 +13,7 @@ from ace_tasks import closed_loop, datasets, scoring, vae
 from ace_tasks.compute import torch_threads
 from ace_tasks.roadmap import roadmap_from_arrays
 from configs.schema import ComputeConfig, EvalConfig, SimConfig
-from configs.task_schema import ExecConfig
+from configs.task_schema import ExecConfig, TaskConfig
 from flows import tracking
 from flows.artifacts import ArtifactRef, ArtifactStore
 from flows.caching import step
@@ -23,7 +23,7 @@ from sim.task import get_task
 
 @step(version="1")
 def execute_plans(holdout: ArtifactRef, mm: MMRefs, grid: GridRefs, sim: SimConfig, evaluation: EvalConfig,
-                  execution: ExecConfig, compute: ComputeConfig) -> ArtifactRef:
+                  execution: ExecConfig, compute: ComputeConfig, task: TaskConfig) -> ArtifactRef:
     """``execution.json``: ``metrics`` (``exec/pct_success``, how the trials stopped) and every
     ``trial`` (start, goal, final state, actions, stop) on the first test pairs, in closed loop."""
     store = ArtifactStore()
@@ -36,14 +36,14 @@ def execute_plans(holdout: ArtifactRef, mm: MMRefs, grid: GridRefs, sim: SimConf
     n = min(execution.n_pairs, len(pairs.test_start))
     cases = [(int(hold.states[s]), int(hold.states[g]), hold.images[g])
              for s, g in zip(pairs.test_start[:n], pairs.test_goal[:n])]
-    task = get_task("box_stacking", sim=sim)
+    simulator = get_task(task, sim)
 
     def encode(images):
         with torch_threads(compute.threads):
             return vae.encode_images(model, images)
 
-    planner = closed_loop.RoadmapPlanner(roadmap, encode, task.action_of_code)
-    trials = closed_loop.run_trials(task.make_env, planner, cases, execution.max_steps, evaluation.seed)
+    planner = closed_loop.RoadmapPlanner(roadmap, encode, simulator.action_of_code)
+    trials = closed_loop.run_trials(simulator.make_env, planner, cases, execution.max_steps, evaluation.seed)
     out = {"exec/pct_success": round(closed_loop.success_rate(trials), 4), "exec/n_trials": float(len(trials))}
     out.update({f"exec/stop_{k.replace(' ', '_')}": float(v) for k, v in closed_loop.stop_counts(trials).items()})
     out["exec/mean_actions"] = round(sum(len(t.actions) for t in trials) / max(len(trials), 1), 4)

@@ -11,6 +11,7 @@ from pydantic import BaseModel, ConfigDict
 
 from ace_tasks import datasets
 from configs.schema import ComputeConfig
+from configs.task_schema import TaskConfig
 from flows.artifacts import ArtifactRef, ArtifactStore
 
 
@@ -27,6 +28,7 @@ class DatasetRefs(Ref):
     holdout: ArtifactRef
     subsamples: ArtifactRef
     redone_drops: int
+    task: TaskConfig = TaskConfig()
 
 
 class CardRefs(Ref):
@@ -51,6 +53,7 @@ class TrainingSet(Ref):
     subsamples: ArtifactRef
     subset: str  # "T50"
     extra: tuple[ExtraPairs, ...] = ()
+    task: TaskConfig = TaskConfig()  # the task the pairs are of (sim.task.get_task builds it)
 
     def load(self, store: ArtifactStore) -> datasets.PairDataset:
         idx = datasets.load_npz(store.open(self.subsamples))[self.subset]

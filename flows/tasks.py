@@ -35,6 +35,7 @@ from configs.schema import (
     UpdateConfig,
     VAEConfig,
 )
+from configs.task_schema import TaskConfig
 from flows import tracking
 from flows.artifacts import ArtifactRef, ArtifactStore
 from flows.caching import step
@@ -52,18 +53,20 @@ from flows.refs import (
     SMRefs,
     TrainingSet,
 )
+from sim.task import get_task
 
 
 @step(version="1", ignore=["progress"])
-def generate_dataset(sim: SimConfig, dataset: DatasetConfig, progress: bool = True) -> DatasetRefs:
-    """Render T_100 and the holdout and draw the nested subsamples."""
+def generate_dataset(sim: SimConfig, dataset: DatasetConfig, task: TaskConfig, progress: bool = True) -> DatasetRefs:
+    """Render T_100 and the holdout of the task and draw the nested subsamples."""
     store = ArtifactStore()
-    data = datasets.build_dataset(sim, dataset, progress=_progress(progress))
+    data = datasets.build_dataset(sim, dataset, progress=_progress(progress), task=get_task(task, sim))
     return DatasetRefs(
         pairs=store.save_npz("pairs.npz", data.pairs.arrays()),
         holdout=store.save_npz("holdout.npz", data.holdout.arrays()),
         subsamples=store.save_npz("subsamples.npz", data.subsamples),
         redone_drops=data.redone_drops,
+        task=task,
     )
 
 
@@ -74,12 +77,13 @@ def describe_dataset(data: DatasetRefs) -> CardRefs:
     pairs = datasets.load_pairs(store.open(data.pairs))
     holdout = datasets.load_holdout(store.open(data.holdout))
     subsamples = datasets.load_npz(store.open(data.subsamples))
-    card = datasets.describe_dataset(pairs, holdout, subsamples)
+    task = get_task(data.task)
+    card = datasets.describe_dataset(pairs, holdout, subsamples, task)
     card["redone_drops"] = data.redone_drops
     return CardRefs(
         card=store.save_json("dataset_card.json", card),
-        markdown=store.save_text("dataset_card.md", datasets.card_markdown(card)),
-        samples=store.save_bytes("sample_pairs.png", plots.pair_grid_png(pairs)),
+        markdown=store.save_text("dataset_card.md", datasets.card_markdown(card, task)),
+        samples=store.save_bytes("sample_pairs.png", plots.pair_grid_png(pairs, task=task)),
     )
 
 
@@ -208,7 +212,7 @@ def evaluate_roadmaps(
     res = roadmap_grid.evaluate_grid(
         points_of(z["z1"], z["z2"]), states, pairs.is_action, pairs.action, mu0, sigma0, z["holdout"], hold.states,
         eval_pairs, roadmap, evaluation.max_paths, connect=connect_fn, keep_plans=evaluation.n_plan_images,
-        keep_roadmap=True,
+        keep_roadmap=True, task=get_task(train.task),
     )
     res.update(mu0=mu0, sigma0=sigma0)
     chosen = res.pop("roadmap", None)
@@ -253,7 +257,7 @@ def train_lpm(train: TrainingSet, latents: ArtifactRef, lpm_cfg: LPMConfig, seed
     z = datasets.load_npz(store.open(latents))
     act = pairs.is_action
     started = time.time()
-    result = lpm.train_lpm(z["z1"][act], z["z2"][act], pairs.action_id[act], lpm_cfg, seed)
+    result = lpm.train_lpm(z["z1"][act], z["z2"][act], pairs.action_id[act], lpm_cfg, seed, task=get_task(train.task))
     return LPMRefs(weights=store.write("lpm.pt", lambda p: lpm.save_lpm(result.model, p)),
                    final_l1=round(result.history[-1], 6), seconds=round(time.time() - started, 2))
 
@@ -266,20 +270,21 @@ def train_sm(train: TrainingSet, sm_cfg: SMConfig, seed: int, compute: ComputeCo
     started = time.time()
     with torch_threads(compute.threads):
         sm = suggestion.train_sm(pairs.img1, pairs.img2, pairs.is_action, pairs.action_id, sm_cfg, seed,
-                                 precision=_precision(compute), progress=_progress(progress))
+                                 precision=_precision(compute), progress=_progress(progress),
+                                 task=get_task(train.task))
     return SMRefs(weights=store.write("sm.pt", lambda p: suggestion.save_sm(sm, p)), stats=sm.stats(),
                   seconds=round(time.time() - started, 2))
 
 
 @step(version="1")
-def evaluate_sm(sm: SMRefs, holdout: ArtifactRef, compute: ComputeConfig) -> dict[str, float]:
+def evaluate_sm(sm: SMRefs, holdout: ArtifactRef, compute: ComputeConfig, task: TaskConfig) -> dict[str, float]:
     """SM suggestions on the holdout images against the truly valid actions (scoring only)."""
     store = ArtifactStore()
     hold = datasets.load_holdout(store.open(holdout))
     model = suggestion.load_sm(store.open(sm.weights))
     with torch_threads(compute.threads):
         suggested = model.suggest(hold.images)
-    return scoring.score_suggestions(suggested, hold.states)
+    return scoring.score_suggestions(suggested, hold.states, scoring.Truth.of(get_task(task)))
 
 
 @step(version="1")
@@ -308,8 +313,9 @@ def augment_data(
 
 @step(version="1", ignore=["progress"])
 def explore_data(
-    latents: ArtifactRef, mm: MMRefs, mode: Literal["ace", "baseline"], sim: SimConfig, explore_cfg: ExploreConfig,
-    seed: int, sm: SMRefs | None = None, lpm_refs: LPMRefs | None = None, progress: bool = True,
+    latents: ArtifactRef, mm: MMRefs, mode: Literal["ace", "baseline"], sim: SimConfig, task: TaskConfig,
+    explore_cfg: ExploreConfig, seed: int, sm: SMRefs | None = None, lpm_refs: LPMRefs | None = None,
+    progress: bool = True,
 ) -> ExploreRefs:
     """Explore n_e steps in the simulator (Algorithm 3 or E_b); the new action pairs join the data."""
     store = ArtifactStore()
@@ -318,7 +324,7 @@ def explore_data(
         mode, vae.load_vae(store.open(mm.weights)),
         suggestion.load_sm(store.open(sm.weights)) if sm is not None else None,
         lpm.load_lpm(store.open(lpm_refs.weights)) if lpm_refs is not None else None,
-        points_of(z["z1"], z["z2"]), sim, explore_cfg, seed, progress=_progress(progress),
+        points_of(z["z1"], z["z2"]), sim, explore_cfg, seed, progress=_progress(progress), task=get_task(task, sim),
     )
     return ExploreRefs(pairs=store.save_npz("explored_pairs.npz", result.pairs.arrays()), stats=result.stats())
 

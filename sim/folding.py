@@ -197,23 +197,67 @@ class FoldingTask:
         return tuple(min(max(int(v * b), 0), b - 1) for v in point)  # type: ignore[return-value]
 
     def action_code(self, u: int) -> tuple[int, int, int, int]:
-        """Pick x, pick y, place x, place y of fold ``u`` in pixels (its bins' centres)."""
+        """Pick x, pick y, place x, place y of fold ``u`` in pixels of the ``resolution``-pixel
+        camera frame (its bins' centres); the rendered image size does not change it."""
         (px, py), (qx, qy) = self._points[u]
-        s = self.sim.image_size
+        s = self.cfg.resolution
         return int(px * s), int(py * s), int(qx * s), int(qy * s)
 
-    def recorded_pixels(self, u: int, rng: np.random.Generator) -> tuple[int, int, int, int]:
+    def record_action(self, u: int, rng: np.random.Generator) -> tuple[int, int, int, int]:
         """Pick and place pixels as a robot logs them: scattered within the bins around their centres."""
-        s, b = self.sim.image_size, self.cfg.bins
+        s, b = self.cfg.resolution, self.cfg.bins
         spread = self.cfg.action_noise * s / b
         code = np.asarray(self.action_code(u), float) + rng.uniform(-spread, spread, 4)
         return tuple(int(v) for v in np.clip(np.floor(code), 0, s - 1))  # type: ignore[return-value]
 
     def action_of_code(self, pixels) -> int | None:
         """The fold whose pick and place bins hold these pixels (the SM's binning), or None."""
-        s = self.sim.image_size
+        s = self.cfg.resolution
         px, py, qx, qy = (float(v) / s for v in pixels)
         return self._by_bins.get((self._bin((px, py)), self._bin((qx, qy))))
+
+    def codes(self) -> np.ndarray:
+        return np.array([self.action_code(u) for u in range(self.n_actions)], dtype=np.int64)
+
+    def code_high(self) -> int:
+        return self.cfg.resolution - 1
+
+    def action_features(self) -> np.ndarray:
+        """The four bins (pick column and row, place column and row), each one-hot over ``bins``."""
+        b = self.cfg.bins
+        out = np.zeros((self.n_actions, 4 * b), dtype=np.float32)
+        for u, (p, q) in enumerate(self._points):
+            for k, v in enumerate((*self._bin(p), *self._bin(q))):
+                out[u, k * b + v] = 1.0
+        return out
+
+    def reverse_ids(self) -> np.ndarray:
+        return np.array([-1 if (r := self.reverse_action(u)) is None else r for u in range(self.n_actions)], np.int64)
+
+    def pick_groups(self) -> np.ndarray:
+        return np.unique(self.codes()[:, :2], axis=0, return_inverse=True)[1].ravel()
+
+    def sample_states(self, rng: np.random.Generator, n: int) -> np.ndarray:
+        """The last states of ``n`` random folding sequences from the flat shirt: each draws a length
+        0..max_folds and folds with uniformly random valid folds (stopping early at a dead end)."""
+        table = self.transition_table()
+        out = np.empty(n, np.int16)
+        for i in range(n):
+            s = 0
+            for _ in range(int(rng.integers(0, self.cfg.max_folds + 1))):
+                valid = np.nonzero(table[s] >= 0)[0]
+                if not len(valid):
+                    break
+                s = int(table[s, valid[rng.integers(len(valid))]])
+            out[i] = s
+        return out
+
+    def state_arrays(self, states: np.ndarray) -> np.ndarray:
+        """16 x 16 layer-count maps (the ``resolution`` maps, max-pooled)."""
+        maps = self._states.maps[np.asarray(states, np.int64)]
+        r = self.cfg.resolution
+        k = max(r // 16, 1)
+        return maps.reshape(len(maps), r // k, k, r // k, k).max(axis=(2, 4)).astype(np.int8)
 
     def describe_action(self, u: int) -> str:
         return FOLDS[u].name
@@ -224,6 +268,9 @@ class FoldingTask:
     # --- observations -------------------------------------------------------------------
     def observe(self, state: int, rng: np.random.Generator) -> np.ndarray:
         return render_cloth(self.configuration(state), rng, self.sim, self.cfg)
+
+    def render(self, state: int, rng: np.random.Generator) -> tuple[np.ndarray, int]:
+        return self.observe(state, rng), 0
 
     def make_env(self):
         from sim.folding_env import FoldingEnv

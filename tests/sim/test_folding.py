@@ -30,7 +30,7 @@ def test_recorded_pixels_bin_back_to_their_fold():
     rng = np.random.default_rng(0)
     for u in range(TASK.n_actions):
         for _ in range(20):
-            assert TASK.action_of_code(TASK.recorded_pixels(u, rng)) == u
+            assert TASK.action_of_code(TASK.record_action(u, rng)) == u
 
 
 def test_half_folds_undo_each_other_from_the_flat_shirt():

@@ -65,3 +65,25 @@ def test_gymnasium_env_checker(task):
 def test_unknown_task_is_a_clear_error():
     with pytest.raises(ValueError, match="unknown task 'laundry'"):
         get_task("laundry")
+
+
+def test_the_arrays_a_pipeline_reads(task):
+    codes = task.codes()
+    assert codes.shape == (task.n_actions, 4) and codes.min() >= 0 and codes.max() <= task.code_high()
+    feats = task.action_features()
+    assert feats.shape[0] == task.n_actions and len({f.tobytes() for f in feats}) == task.n_actions
+    rev = task.reverse_ids()
+    assert all(r == (-1 if task.reverse_action(u) is None else task.reverse_action(u)) for u, r in enumerate(rev))
+    rng = np.random.default_rng(0)
+    states = task.sample_states(rng, 50)
+    assert states.dtype == np.int16 and states.min() >= 0 and states.max() < task.n_states
+    assert len(task.state_arrays(states)) == 50 and len(task.state_arrays(states[:0])) == 0
+    for u in range(task.n_actions):
+        assert task.action_of_code(task.record_action(u, rng)) == u
+
+
+def test_a_task_config_can_be_a_name():
+    from configs.task_schema import TaskConfig
+
+    assert TaskConfig.model_validate("folding").name == "folding"
+    assert get_task(TaskConfig.model_validate("folding")).name == "folding"
