@@ -20,8 +20,11 @@ class ExecConfig(BaseModel):
 
     model_config = ConfigDict(extra="forbid", frozen=True)
 
-    n_pairs: int = Field(200, ge=0, description="Test pairs executed (the first ones; 0: no execution).")
+    n_pairs: int = Field(200, ge=0, description="Box stacking: test pairs executed (the first ones; 0: no execution).")
     max_steps: int = Field(10, ge=1, le=100, description="Actions a trial may take before it stops.")
+    fold_trials: int = Field(
+        10, ge=1, description="Folding: trials per goal fold, each with fresh nuisance (paper: 5 on the robot)."
+    )
 
 
 class FoldingConfig(BaseModel):

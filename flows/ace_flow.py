@@ -227,7 +227,7 @@ def framework(cfg: ExperimentConfig, data: refs.DatasetRefs, run_id: str) -> dic
     tasks.log_lsr(run_id, mm, grid, plans)
     executed = execution.execute_plans(data.holdout, mm, grid, cfg.sim, cfg.eval, cfg.execution, cfg.compute,
                                        cfg.task)
-    if cfg.execution.n_pairs:
+    if cfg.execution.n_pairs or cfg.task.name == "folding":
         execution.log_execution(run_id, executed)
     if extends_lsr:  # (not ``if scores``: while planning, a component's stats are still placeholders)
         tasks.log_components(run_id, scores, grid, aug, ex)
