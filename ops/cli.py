@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import shutil
 import sys
 import time
 from pathlib import Path
@@ -243,13 +244,16 @@ def _sweep_report(args: argparse.Namespace) -> int:
         return 1
     paths = report.write_sweep_report(sweep, parent)
     print(Path(paths["markdown"]).read_text())
+    if args.csv:
+        shutil.copyfile(paths["runs_csv"], args.csv)
+        print(f"\nper-run values written to {args.csv}", file=sys.stderr)
     return 0
 
 
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(
         prog="ace",
-        description="ACE-LSR: reproduce 'Augment-Connect-Explore' on a simulated box-stacking task.",
+        description="ACE-LSR: reproduce 'Augment-Connect-Explore' on simulated box stacking and T-shirt folding.",
     )
     sub = p.add_subparsers(dest="command", required=True)
 
