@@ -57,3 +57,24 @@ ratio_figure:
 ratio_figure_read_off:
   eps-lsr: {0.6: 62.0, 0.75: 76.0, 0.8: 77.0}
   ace-lsr: {0.6: 85.0, 0.75: 90.0, 0.8: 94.0}
+
+# The folding table (Sec. VI, real robot, F_50): successes out of 5 executions per goal fold, as %
+# of trials (eps-LSR 0/5, 5/5, 0/5, 5/5, 1/5 = 11/25; ACE-LSR 4/5, 5/5, 3/5, 4/5, 4/5 = 20/25).
+# One model each, 5 trials per fold: no spread. Our goal folds are those of sim/folding.py.
+folding:
+  ratio: 0.5
+  frameworks:
+    eps-lsr:
+      exec/success_fold1: [0, null]
+      exec/success_fold2: [100, null]
+      exec/success_fold3: [0, null]
+      exec/success_fold4: [100, null]
+      exec/success_fold5: [20, null]
+      exec/pct_success: [44, null]
+    ace-lsr:
+      exec/success_fold1: [80, null]
+      exec/success_fold2: [100, null]
+      exec/success_fold3: [60, null]
+      exec/success_fold4: [80, null]
+      exec/success_fold5: [80, null]
+      exec/pct_success: [80, null]

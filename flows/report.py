@@ -30,10 +30,12 @@ COLUMNS = (
     ("eval/pct_all", "% all"),
     ("eval/pct_any", "% any"),
 )
-EXTRA = ("eval/pct_any_strict", "eval/pct_all_strict", "eval_val/pct_any", "eval_testbest/pct_any", "sm/precision",
-         "sm/recall", "mm/train_seconds")
-EXTRA_HEADS = ("strict % any", "strict % all", "% any (validation w)", "% any (test-best w)", "SM precision",
-               "SM recall", "MM seconds")
+EXTRA = ("eval/pct_any_strict", "eval/pct_all_strict", "eval_val/pct_any", "eval_testbest/pct_any",
+         "exec/pct_success", "sm/precision", "sm/recall", "mm/train_seconds")
+EXTRA_HEADS = ("strict % any", "strict % all", "% any (validation w)", "% any (test-best w)",
+               "% success (closed loop)", "SM precision", "SM recall", "MM seconds")
+# The folding table (paper Sec. VI): closed-loop success per goal fold and over all five.
+FOLD_COLUMNS = (*((f"exec/success_fold{i}", f"fold {i}") for i in range(1, 6)), ("exec/pct_success", "all folds"))
 CELL_PARAMS = ("framework", "ratio", "seed")  # what varies inside one config group
 ALSO = ("eval/w",)  # collected per run (runs.csv, the end-of-sweep table), not tabulated
 FRAMEWORK_ORDER = tuple(FRAMEWORKS)
@@ -68,10 +70,11 @@ def collect_runs(experiment: str, profile: str | None = None, parent_run_id: str
         config = digest(params, 8)
         configs[config] = params
         rows.append({"profile": tags.get("profile"), "config": config, "framework": tags["framework"],
+                     "task": params.get("task.name", "box_stacking"),
                      "ratio": float(tags["ratio"]), "seed": int(tags["seed"]), "start": run.info.start_time,
                      "run_id": run.info.run_id,
                      **{k: run.data.metrics.get(k) for k, _ in COLUMNS},
-                     **{k: run.data.metrics.get(k) for k in (*EXTRA, *ALSO)}})
+                     **{k: run.data.metrics.get(k) for k in (*EXTRA, *ALSO, *(k for k, _ in FOLD_COLUMNS))}})
     df = statistics.latest_per_cell(pd.DataFrame(rows))
     df.attrs["configs"] = configs
     return df
@@ -100,7 +103,24 @@ def config_groups(df: pd.DataFrame) -> list[tuple[str, pd.DataFrame, str]]:
 
 def summarise(df: pd.DataFrame, ratio: float) -> pd.DataFrame:
     """Mean, std and seed count per framework of every reported metric at one ratio."""
-    return statistics.summarise(df, ratio, [k for k, _ in COLUMNS] + list(EXTRA), FRAMEWORK_ORDER)
+    keys = [k for k, _ in COLUMNS] + list(EXTRA) + [k for k, _ in FOLD_COLUMNS if k not in EXTRA]
+    return statistics.summarise(df, ratio, keys, FRAMEWORK_ORDER)
+
+
+def is_folding(df: pd.DataFrame) -> bool:
+    """Whether a config group's runs are of the folding task (one task per group: it is a param)."""
+    return "task" in df.columns and bool((df["task"] == "folding").any())
+
+
+def folding_markdown(summary: pd.DataFrame) -> str:
+    """The paper's folding table: closed-loop success (% of trials) per goal fold, "ours [paper]"."""
+    published = paper_results()["folding"]["frameworks"]
+    lines = ["| Framework | " + " | ".join(h for _, h in FOLD_COLUMNS) + " |", "|---" * (len(FOLD_COLUMNS) + 1) + "|"]
+    for fw in summary.index:
+        cells = [_cell(summary.loc[fw, ("mean", k)], summary.loc[fw, ("std", k)], int(summary.loc[fw, ("n", k)]),
+                       published.get(fw, {}).get(k)) for k, _ in FOLD_COLUMNS]
+        lines.append(f"| {fw} | " + " | ".join(cells) + " |")
+    return "\n".join(lines)
 
 
 def _cell(mean, std, n, paper) -> str:
@@ -136,11 +156,15 @@ def extra_markdown(summary: pd.DataFrame) -> str:
     return "\n".join(lines)
 
 
-def published_values() -> dict[tuple[str, float, str], float]:
-    """{(framework, ratio, metric key): the paper's value}: Table I at its ratio, and the ratio
-    figure's % any."""
+def published_values(task: str = "box_stacking") -> dict[tuple[str, float, str], float]:
+    """{(framework, ratio, metric key): the paper's value}: for box stacking Table I at its ratio and
+    the ratio figure's % any; for folding the folding table."""
     paper = paper_results()
     out = {}
+    if task == "folding":
+        ratio = float(paper["folding"]["ratio"])
+        return {(fw, ratio, key): value[0] for fw, cells in paper["folding"]["frameworks"].items()
+                for key, value in cells.items()}
     ratio = float(paper["table1"]["ratio"])
     for fw, cells in paper["table1"]["frameworks"].items():
         out.update({(fw, ratio, key): value[0] for key, value in cells.items()})
@@ -165,8 +189,11 @@ def comparison(df: pd.DataFrame) -> pd.DataFrame:
     published, verdict (:func:`ace_tasks.statistics.verdict`)."""
     frames = []
     for config, sub, _ in config_groups(df):
-        comp = statistics.comparison(sub, COLUMNS + tuple(zip(EXTRA[:2], EXTRA_HEADS[:2])), FRAMEWORK_ORDER,
-                                     published_values())
+        if is_folding(sub):
+            comp = statistics.comparison(sub, FOLD_COLUMNS, FRAMEWORK_ORDER, published_values("folding"))
+        else:
+            comp = statistics.comparison(sub, COLUMNS + tuple(zip(EXTRA[:2], EXTRA_HEADS[:2])), FRAMEWORK_ORDER,
+                                         published_values())
         comp.insert(0, "config", config)
         frames.append(comp)
     return pd.concat(frames, ignore_index=True) if frames else pd.DataFrame(columns=["config", "key", "ratio"])
@@ -184,6 +211,11 @@ def report_sections(df: pd.DataFrame) -> list[str]:
             level = "###"
         for ratio in sorted(sub["ratio"].unique(), reverse=True):
             summary = summarise(sub, ratio)
+            if is_folding(sub):
+                parts += [f"{level} Folding, F_{round(ratio * 100)}: closed-loop success, % of trials, ours mean ± "
+                          "std over seeds [paper, 5 trials on the robot]", "", folding_markdown(summary), "",
+                          table1_markdown(summary, 0.0), "", extra_markdown(summary), ""]
+                continue
             parts += [f"{level} T_{round(ratio * 100)}: ours mean ± std over seeds [paper]", "",
                       table1_markdown(summary, ratio), "", extra_markdown(summary), ""]
     return parts

@@ -96,3 +96,25 @@ def test_describe_pairs_on_a_hand_made_set():
     assert c["transitions_covered"] == 1  # the same (state, action) twice
     assert c["states_covered"] == 3 and c["state_counts"][9] == 2
     assert c["action_counts"][0] == 2 and c["n_similar_pairs"] == 1
+
+
+def test_folding_data_follows_folding_sequences_and_records_binned_pixels():
+    from configs.task_schema import FoldingConfig
+    from sim.folding import FoldingTask
+
+    task = FoldingTask(FoldingConfig(), SimConfig(image_size=32))
+    cfg = DatasetConfig(n_pairs=60, n_holdout=20, ratios=(1.0, 0.5))
+    data = datasets.build_dataset(task.sim, cfg, task=task)
+    pairs, table = data.pairs, task.transition_table()
+    act = pairs.is_action
+    assert act.sum() == round(0.65 * 60)
+    np.testing.assert_array_equal(pairs.state2[act], table[pairs.state1[act], pairs.action_id[act]])
+    np.testing.assert_array_equal(pairs.state2[~act], pairs.state1[~act])
+    assert [task.action_of_code(a) for a in pairs.action[act]] == pairs.action_id[act].tolist()
+    assert (pairs.action[act] != task.codes()[pairs.action_id[act]]).any()  # scattered within their bins
+    assert pairs.grid1.shape == (60, 16, 16) and pairs.img1.shape == (60, 32, 32, 3)
+    again = datasets.build_dataset(task.sim, cfg, task=task)
+    assert all(np.array_equal(a, b) for a, b in zip(pairs.arrays().values(), again.pairs.arrays().values()))
+    assert set(data.subsamples["T50"]) <= set(data.subsamples["T100"])
+    card = datasets.card_markdown(datasets.describe_dataset(pairs, data.holdout, data.subsamples, task), task)
+    assert f"/{task.n_states} |" in card and "toppled" not in card

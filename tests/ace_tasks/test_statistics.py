@@ -131,3 +131,23 @@ def test_the_report_never_pools_runs_of_different_configs_and_names_what_differs
     assert anys.loc["bbbb", "mean"] == 90.5 and anys.loc["bbbb", "n"] == 2
     text = "\n".join(report.report_sections(df))
     assert "## Config bbbb: 2 runs, vae.max_epochs=60" in text
+
+
+def test_folding_runs_are_reported_beside_the_folding_table_not_table_i():
+    from flows import report
+
+    rows = [{"profile": "folding", "config": "ffff", "task": "folding", "framework": fw, "ratio": 0.5, "seed": seed,
+             "start": seed, "eval/pct_any": 50.0, "exec/pct_success": total,
+             **{f"exec/success_fold{i}": v for i, v in enumerate(folds, start=1)}}
+            for fw, runs in (("eps-lsr", ((0, 100, 0, 100, 20, 44.0), (0, 100, 0, 80, 0, 36.0))),
+                             ("ace-lsr", ((80, 100, 60, 80, 80, 80.0), (100, 100, 60, 80, 60, 80.0))))
+            for seed, (*folds, total) in enumerate(runs)]
+    df = statistics.latest_per_cell(pd.DataFrame(rows))
+    df.attrs["configs"] = {"ffff": {"task.name": "folding"}}
+    text = "\n".join(report.report_sections(df))
+    assert "Folding, F_50" in text
+    assert "| ace-lsr | 90.0 ± 14.1 (n=2) [80] | 100.0 ± 0.0 (n=2) [100] |" in text
+    comp = report.comparison(df).set_index(["framework", "key"])
+    assert comp.loc[("eps-lsr", "exec/pct_success"), "published"] == 44
+    assert comp.loc[("ace-lsr", "exec/success_fold3"), "mean"] == 60.0
+    assert ("eps-lsr", "eval/pct_any") not in comp.index  # no box-stacking Table I values for folding runs
