@@ -13,6 +13,7 @@ BENCH = Path(__file__).resolve().parents[1] / "bench"
     "script, expected",
     [
         (["bench_dataset.py"], "| physics (pymunk settle) |"),
+        (["bench_folding.py"], "| F_100 + holdout"),
         (["bench_roadmap.py"], "partitions equal"),
         (["bench_mm.py"], "MM throughput ratio bf16 / fp32"),
         (["calibrate.py"], "choices:"),
