@@ -32,7 +32,7 @@ import numpy as np
 from scipy.cluster.hierarchy import fcluster, linkage
 from scipy.spatial.distance import pdist
 
-from sim.state import ACTION_ID, ACTIONS, Action
+from sim.task import get_task
 
 
 class RoadmapError(ValueError):
@@ -238,7 +238,7 @@ def with_shortcuts(roadmap: Roadmap, shortcuts, codes: np.ndarray | None = None)
     A shortcut edge has no data support (count 0), its own action (``codes[u]``, the task's
     action codes; default box) and ``shortcut: True``.
     """
-    codes = np.array(ACTIONS) if codes is None else np.asarray(codes)
+    codes = get_task().codes() if codes is None else np.asarray(codes)
     edges = dict(roadmap.edges)
     graph = roadmap.graph.copy()
     for src, dst, u in shortcuts:
@@ -323,7 +323,3 @@ def best_cut(evals: list[Cut], max_components: int) -> Cut:
         return max(ok, key=lambda c: (c.n_edges, -c.threshold))
     return min(evals, key=lambda c: (c.n_graph_components or np.inf, -c.n_edges, c.threshold))
 
-
-def action_id_or_none(action: tuple[int, int, int, int] | None) -> int | None:
-    """The id of a 4-tuple if it is one of the 48 actions (a rounded mean may not be)."""
-    return None if action is None else ACTION_ID.get(Action(*action))

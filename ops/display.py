@@ -16,13 +16,14 @@ from typing import Any
 from rich.console import Console
 from rich.table import Table
 
-# (metric key, column header): the label-free headline, then the validation diagnostic.
+# (metric key, column header): the label-free headline, the validation diagnostic, closed-loop success.
 COLUMNS = (
     ("eval/pct_any", "% any"),
     ("eval/pct_all", "% all"),
     ("eval/pct_trans", "% trans."),
     ("eval/pct_any_strict", "strict % any"),
     ("eval_val/pct_any", "% any (val. w)"),
+    ("exec/pct_success", "% success (exec.)"),
     ("eval/w", "w"),
 )
 
