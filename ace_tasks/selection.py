@@ -32,7 +32,7 @@ RULES = ("cmax", "lcc", "hdbscan", "heldout")
 # The constants compared in the selection study (docs/selection.md); the chosen one is config.
 CANDIDATES: dict[str, tuple[float, ...]] = {
     "cmax": (1, 5, 10, 20, 50, 100),
-    "lcc": (0.5, 0.7, 0.8, 0.9, 0.95, 0.99),
+    "lcc": (0.5, 0.7, 0.8, 0.85, 0.9, 0.95, 0.97, 0.99),
     "hdbscan": (5, 10, 25),
     "heldout": (0.25, 0.5, 0.75),
 }

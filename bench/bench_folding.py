@@ -2,7 +2,7 @@
 
 Measures the state enumeration (breadth-first over the folds, a cold cache), one fold with its
 count map, one rendered observation, and the full generation of F_100 (1150 pairs) and its holdout
-(configs/folding.yaml: 2 x 1150 + 1000 = 3300 observations) in one process. With ``--pictures``
+(configs/tshirt.yaml: 2 x 1150 + 1000 = 3300 observations) in one process. With ``--pictures``
 it also writes the documentation's pictures (docs/images/folding-*.png): the start and the five
 goal folds, and one observation of each under the nuisance.
 
@@ -77,7 +77,7 @@ def main() -> None:
     ap.add_argument("--tiny", action="store_true", help="a quick run for CI")
     ap.add_argument("--pictures", action="store_true", help="also write docs/images/folding-*.png")
     args = ap.parse_args()
-    cfg = load_config("folding")
+    cfg = load_config("tshirt")
     folding.enumerate_states.cache_clear()
     t0 = time.perf_counter()
     task = get_task(cfg.task, cfg.sim)

@@ -83,12 +83,16 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--sweeps", nargs="+", default=["selection_study", "selection_study_v2"])
     ap.add_argument("--out", help="also write the Markdown tables to this file")
+    ap.add_argument("--keep", help="the frozen candidate (the second study's rule: it stays unless beaten by --margin)")
+    ap.add_argument("--margin", type=float, default=1.0, help="pp by which a candidate must beat --keep")
     args = ap.parse_args()
     by_sweep = {name: latest_sweep_children(name) for name in args.sweeps}
     cells = [cell for kids in by_sweep.values() for cell in kids]
     all_gaps = gaps(cells)
     mean_gap = {c: statistics.fmean(g) for c, g in all_gaps.items()}
     winner = choose(mean_gap)
+    if args.keep and mean_gap[winner] > mean_gap[args.keep] - args.margin:
+        winner = args.keep  # not beaten by more than the margin: the frozen rule stays
     lines = [f"{len(cells)} cells ({', '.join(f'{n}: {len(k)}' for n, k in by_sweep.items())}); "
              "validation pairs only.", "",
              "| candidate | mean gap (pp) | max gap | " + " | ".join(f"{n} mean gap" for n in by_sweep) + " |",
@@ -97,7 +101,18 @@ def main() -> None:
     for cand in sorted(mean_gap, key=mean_gap.get):
         lines.append(f"| {cand} | {mean_gap[cand]:.1f} | {max(all_gaps[cand]):.1f} | "
                      + " | ".join(f"{statistics.fmean(per_sweep[n][cand]):.1f}" for n in by_sweep) + " |")
-    lines += ["", f"Chosen by the decision rule: **{winner}** (mean gap {mean_gap[winner]:.1f} pp).", ""]
+    keep = f"; the frozen {args.keep} stays unless beaten by more than {args.margin:g} pp" if args.keep else ""
+    lines += ["", f"Chosen by the decision rule{keep}: **{winner}** (mean gap {mean_gap[winner]:.1f} pp).", ""]
+    per_fw: dict[str, dict[str, list[float]]] = {}
+    for tags, grid in cells:
+        picks, val = validation_view(grid)
+        for cand in {winner, args.keep or winner}:
+            at = val[picks[cand]] if picks.get(cand) is not None else 0.0
+            per_fw.setdefault(cand, {}).setdefault(tags.get("framework", "?"), []).append(max(val.values()) - at)
+    for cand, fws in per_fw.items():
+        lines.append(f"Mean gap per framework, {cand}: "
+                     + ", ".join(f"{fw} {statistics.fmean(g):.1f}" for fw, g in sorted(fws.items())) + ".")
+    lines.append("")
     lines += ["| sweep | framework | seed | best validation % any | at the chosen rule's w |", "|---" * 5 + "|"]
     method_means = {}
     for name, kids in by_sweep.items():

@@ -38,6 +38,10 @@ def resolve_profile(name_or_path: str | Path, relative_to: Path | None = None) -
         return (relative_to / path).resolve()
     if path.is_file():
         return path.resolve()
+    profile, sweep = CONFIG_DIR / f"{name_or_path}.yaml", CONFIG_DIR / "experiments" / f"{name_or_path}.yaml"
+    if profile.is_file() and sweep.is_file():
+        raise ConfigError(f"{str(name_or_path)!r} names both a profile and a sweep; write configs/{name_or_path}.yaml "
+                          f"for the profile or experiments/{name_or_path} for the sweep")
     for candidate in (CONFIG_DIR / f"{name_or_path}.yaml", CONFIG_DIR / str(name_or_path),
                       CONFIG_DIR / "experiments" / f"{name_or_path}.yaml"):
         if candidate.is_file():

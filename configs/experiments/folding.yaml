@@ -2,7 +2,7 @@
 # executing its plans in closed loop from the flat shirt to the five goal folds (exec/success_fold*).
 sweep:
   name: folding
-  profile: folding
+  profile: tshirt
   frameworks: [eps-lsr, ace-lsr]
   ratios: [0.5]
   seeds: [0, 1, 2]

@@ -110,3 +110,28 @@ def test_broken_files(tmp_path):
 def test_too_few_pairs_for_the_smallest_ratio():
     with pytest.raises(ConfigError, match="fewer than 2 pairs"):
         load_config("smoke", ["dataset.n_pairs=4", "dataset.ratios=[1.0, 0.3]"])
+
+
+def test_a_name_that_is_both_a_profile_and_a_sweep_is_refused(tmp_path, monkeypatch):
+    from configs import loader
+
+    (tmp_path / "experiments").mkdir()
+    (tmp_path / "twin.yaml").write_text("extends: default\nname: twin\n")
+    (tmp_path / "experiments" / "twin.yaml").write_text("sweep: {name: twin, frameworks: [eps-lsr], ratios: [0.5], "
+                                                        "seeds: [0]}\n")
+    monkeypatch.setattr(loader, "CONFIG_DIR", tmp_path)
+    with pytest.raises(ConfigError, match="'twin' names both a profile and a sweep"):
+        loader.resolve_profile("twin")
+    assert loader.resolve_profile("experiments/twin") == tmp_path / "experiments" / "twin.yaml"
+
+
+def test_no_shipped_profile_shares_its_name_with_a_sweep():
+    sweeps = {p.stem for p in (CONFIG_DIR / "experiments").glob("*.yaml")}
+    assert not sweeps & {p.stem for p in CONFIG_DIR.glob("*.yaml")}
+
+
+def test_the_folding_profile_is_the_paper_s_folding_setting():
+    cfg = load_config("tshirt", ["framework=ace-lsr"])
+    assert cfg.task.name == "folding" and cfg.dataset.n_pairs == 1150 and cfg.roadmap.directed
+    assert cfg.ace.lpm.reliability_factor == 1.5 and cfg.ace.sm.epochs == 200 and cfg.ace.explore.n_steps == 20
+    assert cfg.ace.sm.group_by == "pick"

@@ -2,7 +2,7 @@
 # (sim/folding.py, docs/folding.md). F_100 = 1150 pairs, F_50 a nested random half.
 # What differs from box stacking is listed here; everything else is the default profile.
 extends: default
-name: folding
+name: tshirt
 task: folding
 
 dataset:
