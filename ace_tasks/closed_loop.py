@@ -109,13 +109,8 @@ def true_plan(table: np.ndarray, start: int, goal: int) -> list[int] | None:
 def oracle_planner(table: np.ndarray, env, goal: int) -> Planner:
     """A planner that reads the env's true state and plans on the true transitions (tests only)."""
     def plan(observation: np.ndarray, goal_observation: np.ndarray) -> list[int] | None:
-        return true_plan(table, _true_state(env), goal)
+        return true_plan(table, int(env.state_index), goal)
     return plan
-
-
-def _true_state(env) -> int:
-    """The env's true state index (the folding env has ``state_index``, the box env a ``state``)."""
-    return int(env.state_index) if hasattr(env, "state_index") else int(env.state.index)
 
 
 class RoadmapPlanner:

@@ -57,6 +57,11 @@ class BoxStackEnv(gym.Env):
             raise RuntimeError("call reset() first")
         return self._state
 
+    @property
+    def state_index(self) -> int:
+        """The true state's index (ground truth, as ``info["state_index"]``)."""
+        return self.state.index
+
     def _observe(self) -> np.ndarray:
         self._obs, _ = observe(self.state, self.np_random, self.cfg)
         return self._obs
