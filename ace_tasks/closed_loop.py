@@ -125,6 +125,13 @@ class RoadmapPlanner:
         self.action_of_code = action_of_code
         self.finder = PathFinder(roadmap)
 
+    def path(self, observation: np.ndarray, goal_observation: np.ndarray) -> list[int]:
+        """The node path of the plan (empty when there is none): a visual plan decodes its centroids."""
+        z = self.encode(np.stack([observation, goal_observation]))
+        start, goal = (int(v) for v in nearest_nodes(self.roadmap, z))
+        plans = self.finder.plan(start, goal, max_paths=1)
+        return plans.paths[0] if plans.paths else []
+
     def __call__(self, observation: np.ndarray, goal_observation: np.ndarray) -> list[int] | None:
         z = self.encode(np.stack([observation, goal_observation]))
         start, goal = (int(v) for v in nearest_nodes(self.roadmap, z))

@@ -160,12 +160,21 @@ def roadmap_projection_png(xy: np.ndarray, edges: list[tuple[int, int]], shortcu
     return figure_png(fig)
 
 
-def plans_png(cases: list[dict], title: str = "") -> bytes:
+def plans_png(cases: list[dict], title: str = "", task: Task | None = None) -> bytes:
     """Visual plans: start image, decoded nodes with the actions between them, goal image.
 
-    Each case: {"start": img, "goal": img, "nodes": [img, ...], "actions": [(pc, pl, qc, ql), ...],
-    "correct": bool | None}.
+    Each case: {"start": img, "goal": img, "nodes": [img, ...], "actions": [action code, ...],
+    "correct": bool | None}. Actions are captioned by the task (box: the grid cells, folding: the
+    fold's name); ``correct`` may also be a string, shown as it is.
     """
+    task = task or get_task()
+
+    def caption(code) -> str:
+        if task.name == "box_stacking":
+            return f"({code[0]},{code[1]})->({code[2]},{code[3]})"
+        u = task.action_of_code(code)
+        return "?" if u is None else task.describe_action(u)
+
     plt = _pyplot()
     rows = max(1, len(cases))
     cols = max([len(c["nodes"]) for c in cases] + [1]) + 2
@@ -179,13 +188,15 @@ def plans_png(cases: list[dict], title: str = "") -> bytes:
             axes[r, j + 1].imshow(img)
             if j > 0:
                 act = case["actions"][j - 1]
-                txt = "?" if act is None else f"({act[0]},{act[1]})->({act[2]},{act[3]})"
+                txt = "?" if act is None else caption(act)
                 axes[r, j + 1].set_title(txt, fontsize=7)
         axes[r, cols - 1].imshow(case["goal"])
-        verdict = {True: "correct", False: "wrong", None: "no plan"}[case.get("correct")]
+        verdict = case.get("correct")
+        verdict = verdict if isinstance(verdict, str) else {True: "correct", False: "wrong", None: "no plan"}[verdict]
         axes[r, cols - 1].set_title(f"goal ({verdict})", fontsize=8)
+    legend = "(pick col,level)->(place col,level)" if task.name == "box_stacking" else "the folds"
     fig.suptitle(f"visual action plans{': ' + title if title else ''}\ndecoded roadmap nodes, edge actions "
-                 "(pick col,level)->(place col,level)", fontsize=9)
+                 f"{legend}", fontsize=9)
     return figure_png(fig)
 
 

@@ -83,8 +83,8 @@ def verdict(mean: float, std: float, n: int, published: float | None, percent: b
 
 
 def is_percent(key: str) -> bool:
-    """Whether a metric key is a percentage (``pct_`` in its name) rather than a count."""
-    return "pct_" in key
+    """Whether a metric key is a percentage (``pct_`` or ``success`` in its name) rather than a count."""
+    return "pct_" in key or "success" in key
 
 
 def comparison(df: pd.DataFrame, columns: Sequence[tuple[str, str]], order: Sequence[str],

@@ -224,11 +224,11 @@ def framework(cfg: ExperimentConfig, data: refs.DatasetRefs, run_id: str) -> dic
     if extends_lsr:
         grid = tasks.evaluate_roadmaps(train, data.holdout, latents, cfg.roadmap, cfg.eval, connect)
     plans = tasks.draw_plans(data.holdout, mm, grid, cfg.compute)
-    tasks.log_lsr(run_id, mm, grid, plans)
+    tasks.log_lsr(run_id, mm, grid, plans, cfg.task)
     executed = execution.execute_plans(data.holdout, mm, grid, cfg.sim, cfg.eval, cfg.execution, cfg.compute,
                                        cfg.task)
     if cfg.execution.n_pairs or cfg.task.name == "folding":
-        execution.log_execution(run_id, executed)
+        execution.log_execution(run_id, executed, cfg.task)
     if extends_lsr:  # (not ``if scores``: while planning, a component's stats are still placeholders)
         tasks.log_components(run_id, scores, grid, aug, ex)
     if planning:

@@ -13,7 +13,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from ace_tasks import closed_loop, datasets, scoring, vae
+from ace_tasks import closed_loop, datasets, plots, scoring, vae
 from ace_tasks.compute import torch_threads
 from ace_tasks.roadmap import roadmap_from_arrays
 from configs.schema import ComputeConfig, EvalConfig, SimConfig
@@ -55,16 +55,28 @@ def execute_plans(holdout: ArtifactRef, mm: MMRefs, grid: GridRefs, sim: SimConf
     trials = closed_loop.run_trials(simulator.make_env, planner, cases, execution.max_steps, evaluation.seed)
     out = {"exec/pct_success": round(closed_loop.success_rate(trials), 4), "exec/n_trials": float(len(trials))}
     out.update({f"exec/stop_{k.replace(' ', '_')}": float(v) for k, v in closed_loop.stop_counts(trials).items()})
+    pictures: dict[str, np.ndarray] = {}
     if task.name == "folding":
         k = execution.fold_trials
         out.update({f"exec/success_fold{i + 1}": round(closed_loop.success_rate(trials[i * k:(i + 1) * k]), 4)
                     for i in range(len(goals))})
+        for i in range(len(goals)):  # the first trial's first plan to each goal fold, as a visual plan
+            start_obs = simulator.make_env().reset(seed=evaluation.seed + i * k, options={"state": 0})[0]
+            path = planner.path(start_obs, cases[i * k][2])
+            with torch_threads(compute.threads):
+                nodes = vae.decode_latents(model, roadmap.centroids[path]) if path else np.zeros((0, *start_obs.shape))
+            steps = [roadmap.edge_action(a, b) or (-1,) * 4 for a, b in zip(path, path[1:])]
+            pictures.update({f"start{i}": start_obs, f"goal{i}": cases[i * k][2],
+                             f"nodes{i}": np.asarray(nodes, np.uint8),
+                             f"actions{i}": np.array(steps, np.int64).reshape(-1, 4)})
     out["exec/mean_actions"] = round(sum(len(t.actions) for t in trials) / max(len(trials), 1), 4)
     out["exec/pct_invalid_actions"] = round(100.0 * sum(not v for t in trials for v in t.valid)
                                             / max(sum(len(t.valid) for t in trials), 1), 4)
     records = [{"start": t.start, "goal": t.goal, "final": t.final, "actions": list(t.actions), "stop": t.stop}
                for t in trials]
-    return store.save_json("execution.json", {"metrics": out, "trials": records})
+    images = store.save_npz("execution_plans.npz", pictures) if pictures else None
+    return store.save_json("execution.json", {"metrics": out, "trials": records,
+                                              "plans": images.model_dump(mode="json") if images else None})
 
 
 def metrics(executed: ArtifactRef) -> dict[str, float]:
@@ -73,10 +85,21 @@ def metrics(executed: ArtifactRef) -> dict[str, float]:
 
 
 @step(version="1")
-def log_execution(run_id: str, executed: ArtifactRef) -> int:
-    """Log the closed-loop scores to a run, and the trials as ``exec/execution.json``."""
+def log_execution(run_id: str, executed: ArtifactRef, task: TaskConfig) -> int:
+    """Log the closed-loop scores to a run, the trials as ``exec/execution.json`` and, for folding,
+    the visual plan from the flat shirt to each goal fold (``exec/fold_plans.png``)."""
     store = ArtifactStore()
-    scores = metrics(executed)
-    tracking.log_metrics(run_id, scores)
+    doc = store.load_json(executed)
+    tracking.log_metrics(run_id, doc["metrics"])
     tracking.log_artifact_as(run_id, store.open(executed), "execution.json", "exec")
-    return len(scores)
+    if doc.get("plans"):
+        arrays = datasets.load_npz(store.open(ArtifactRef.model_validate(doc["plans"])))
+        n = len([k for k in arrays if k.startswith("start")])
+        cases = [{"start": arrays[f"start{i}"], "goal": arrays[f"goal{i}"], "nodes": list(arrays[f"nodes{i}"]),
+                  "actions": [None if a[0] < 0 else tuple(int(v) for v in a) for a in arrays[f"actions{i}"]],
+                  "correct": f"fold {i + 1}, {doc['metrics'].get(f'exec/success_fold{i + 1}', 0):.0f} % of trials"}
+                 for i in range(n)]
+        name = tracking.client().get_run(run_id).info.run_name
+        tracking.log_bytes(run_id, plots.plans_png(cases, f"from the flat shirt to the goal folds: {name}",
+                                                   get_task(task)), "fold_plans.png", "exec")
+    return len(doc["metrics"])

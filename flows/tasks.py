@@ -361,7 +361,7 @@ def log_components(run_id: str, metrics: dict[str, float], grid: GridRefs, augme
 
 
 @step(version="1")
-def log_lsr(run_id: str, mm: MMRefs, grid: GridRefs, plans: ArtifactRef) -> int:
+def log_lsr(run_id: str, mm: MMRefs, grid: GridRefs, plans: ArtifactRef, task: TaskConfig) -> int:
     """Log the MM curves, the headline scores, the w-grid curves and the pictures to a run."""
     store = ArtifactStore()
     history = store.load_json(mm.history)
@@ -380,7 +380,8 @@ def log_lsr(run_id: str, mm: MMRefs, grid: GridRefs, plans: ArtifactRef) -> int:
     name = tracking.client().get_run(run_id).info.run_name  # the run's pictures say whose they are
     tracking.log_bytes(run_id, plots.w_grid_png(res["rows"], res["choices"], res.get("method", "epsilon"), name),
                        "w_grid.png", "lsr")
-    tracking.log_bytes(run_id, plots.plans_png(_plan_cases(store, plans, res["plans"]), name), "plans.png", "lsr")
+    tracking.log_bytes(run_id, plots.plans_png(_plan_cases(store, plans, res["plans"]), name,
+                                                       get_task(task)), "plans.png", "lsr")
     tracking.log_bytes(run_id, plots.training_curves_png(history, name, first), "mm_curves.png", "mm")
     return len(headline)
 

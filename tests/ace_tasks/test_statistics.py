@@ -151,3 +151,9 @@ def test_folding_runs_are_reported_beside_the_folding_table_not_table_i():
     assert comp.loc[("eps-lsr", "exec/pct_success"), "published"] == 44
     assert comp.loc[("ace-lsr", "exec/success_fold3"), "mean"] == 60.0
     assert ("eps-lsr", "eval/pct_any") not in comp.index  # no box-stacking Table I values for folding runs
+
+
+def test_closed_loop_success_is_a_percentage():
+    assert statistics.is_percent("exec/success_fold3") and statistics.is_percent("exec/pct_success")
+    assert not statistics.is_percent("connect/n_edges")
+    assert statistics.interval(66.7, 15.3, 3, 0.95, statistics.is_percent("exec/success_fold2"))[1] == 100.0
