@@ -1,16 +1,13 @@
-"""Training data of the LSR (paper Sec. III): the pair set T_100, the holdout, subsamples.
+"""Training data of the LSR (paper Sec. III): the pair set T_100, the holdout, subsamples, as
+containers and files. Rendering them is :mod:`ace_tasks.generation` (this module knows no
+simulator, so the steps that only read data do not have the simulators' code in their keys).
 
-- T_100: ``n_pairs`` tuples (O_1, O_2, rho). An *action pair* renders a random state s,
-  then T(s, u) for a random valid u; a *similar pair* renders s twice. Every image has
-  its own drop offsets and lighting. The share of action pairs is exact:
-  ``round(action_fraction * n_pairs)``.
-- Holdout: ``n_holdout`` single observations of random states, for planning evaluation.
+- T_100: ``n_pairs`` tuples (O_1, O_2, rho): :class:`PairDataset`.
+- Holdout: single observations for planning evaluation: :class:`Holdout`.
 - Subsamples T_80 ... T_30 (paper Sec. V-A): prefixes of one seeded permutation of the
   pair indices, so they are nested (T_30 is inside T_40 ... inside T_100) and identical
   for every method and MM seed. They are index arrays, never copies of the images.
 
-Every observation draws from its own generator, seeded by (dataset seed, split, index),
-so the data does not depend on generation order and the same seed gives the same bytes.
 True states and action ids are stored for scoring only.
 """
 
@@ -22,13 +19,6 @@ from dataclasses import dataclass, fields
 from pathlib import Path
 
 import numpy as np
-
-from ace_tasks.progress import Progress
-from ace_tasks.progress import bar as progress_bar
-from configs.schema import DatasetConfig, SimConfig
-from sim.task import Task, get_task
-
-_SPLIT_PLAN, _SPLIT_TRAIN, _SPLIT_HOLDOUT, _SPLIT_ACTION = 0, 1, 2, 3
 
 
 @dataclass(frozen=True)
@@ -105,110 +95,6 @@ class Holdout:
         return {f.name: getattr(self, f.name) for f in fields(self)}
 
 
-def _rng(seed: int, split: int, index: int = 0) -> np.random.Generator:
-    return np.random.default_rng([seed, split, index])
-
-
-def n_transitions(task: Task) -> int:
-    """Directed (state, valid action) pairs of the task's true graph (box stacking: 1152)."""
-    return int((task.transition_table() >= 0).sum())
-
-
-def plan_pairs(cfg: DatasetConfig, task: Task | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Choose which pairs are action pairs, their start states and action ids.
-
-    Returns:
-        is_action (N,) bool, state1 (N,) int16, action_id (N,) int16 (-1 for similar).
-    """
-    task = task or get_task()
-    rng = _rng(cfg.seed, _SPLIT_PLAN)
-    n = cfg.n_pairs
-    is_action = np.zeros(n, dtype=bool)
-    is_action[rng.permutation(n)[: round(cfg.action_fraction * n)]] = True
-    state1 = task.sample_states(rng, n)
-    table = task.transition_table()
-    action_id = np.full(n, -1, dtype=np.int16)
-    for i in np.nonzero(is_action)[0]:
-        valid = np.nonzero(table[state1[i]] >= 0)[0]
-        while not len(valid):  # a dead end (a fully folded shirt): an action pair starts elsewhere
-            state1[i] = task.sample_states(rng, 1)[0]
-            valid = np.nonzero(table[state1[i]] >= 0)[0]
-        action_id[i] = valid[rng.integers(len(valid))]
-    return is_action, state1, action_id
-
-
-def generate_pairs(sim: SimConfig, cfg: DatasetConfig, progress: Progress = False,
-                   task: Task | None = None) -> tuple[PairDataset, int]:
-    """Render T_100. Returns the dataset and the number of drops redone because a box toppled.
-
-    The pairs record each action's code (:meth:`sim.task.Task.record_action`: the box task's grid
-    cells; the folding robot's pick and place pixels, scattered in their bins)."""
-    task = task or get_task("box_stacking", sim)
-    is_action, state1, action_id = plan_pairs(cfg, task)
-    table = task.transition_table()
-    state2 = np.where(is_action, table[state1, np.maximum(action_id, 0)], state1).astype(np.int16)
-    size = sim.image_size
-    img1 = np.empty((cfg.n_pairs, size, size, 3), dtype=np.uint8)
-    img2 = np.empty_like(img1)
-    redone = 0
-    for i in progress_bar(range(cfg.n_pairs), "rendering pairs", progress, unit="pair"):
-        rng = _rng(cfg.seed, _SPLIT_TRAIN, i)
-        img1[i], r1 = task.render(int(state1[i]), rng)
-        img2[i], r2 = task.render(int(state2[i]), rng)
-        redone += r1 + r2
-    dtype = np.int8 if task.code_high() < 128 else np.int16
-    action = np.full((cfg.n_pairs, 4), -1, dtype=dtype)
-    recorded = [task.record_action(int(action_id[i]), _rng(cfg.seed, _SPLIT_ACTION, int(i)))
-                for i in np.nonzero(is_action)[0]]
-    action[is_action] = np.array(recorded, dtype=dtype).reshape(-1, 4)
-    pairs = PairDataset(
-        img1=img1,
-        img2=img2,
-        is_action=is_action,
-        action=action,
-        action_id=action_id,
-        state1=state1,
-        state2=state2,
-        grid1=task.state_arrays(state1),
-        grid2=task.state_arrays(state2),
-    )
-    return pairs, redone
-
-
-def generate_holdout(sim: SimConfig, cfg: DatasetConfig, progress: Progress = False,
-                     task: Task | None = None) -> tuple[Holdout, int]:
-    """Render the holdout observations. Returns them and the number of redone drops."""
-    task = task or get_task("box_stacking", sim)
-    states = task.sample_states(_rng(cfg.seed, _SPLIT_HOLDOUT), cfg.n_holdout)
-    size = sim.image_size
-    images = np.empty((cfg.n_holdout, size, size, 3), dtype=np.uint8)
-    redone = 0
-    for i in progress_bar(range(cfg.n_holdout), "rendering holdout", progress, unit="obs"):
-        images[i], r = task.render(int(states[i]), _rng(cfg.seed, _SPLIT_HOLDOUT, i + 1))
-        redone += r
-    return Holdout(images=images, states=states, grids=task.state_arrays(states)), redone
-
-
-@dataclass(frozen=True)
-class Dataset:
-    """Everything ``dataset`` config describes: T_100, the holdout, the nested subsamples."""
-
-    pairs: PairDataset
-    holdout: Holdout
-    subsamples: dict[str, np.ndarray]
-    redone_drops: int
-
-
-def build_dataset(sim: SimConfig, cfg: DatasetConfig, progress: Progress = False, task: Task | None = None) -> Dataset:
-    """Render T_100 and the holdout and draw the nested subsamples (the step, ``ace dataset``
-    and bench/calibrate.py all build data with this)."""
-    task = task or get_task("box_stacking", sim)
-    pairs, redone_pairs = generate_pairs(sim, cfg, progress, task)
-    holdout, redone_holdout = generate_holdout(sim, cfg, progress, task)
-    subsamples = draw_subsamples(cfg.n_pairs, cfg.ratios, cfg.subsample_seed)
-    return Dataset(pairs, holdout, subsamples, redone_pairs + redone_holdout)
-
-
 def subsample_name(ratio: float) -> str:
     """``0.5`` -> ``"T50"``."""
     return f"T{round(ratio * 100)}"
@@ -218,62 +104,6 @@ def draw_subsamples(n_pairs: int, ratios: tuple[float, ...], seed: int) -> dict[
     """Nested subsamples: ``{"T50": sorted pair indices, ...}``, prefixes of one permutation."""
     order = np.random.default_rng(seed).permutation(n_pairs)
     return {subsample_name(r): np.sort(order[: round(r * n_pairs)]).astype(np.int32) for r in ratios}
-
-
-def describe_pairs(pairs: PairDataset, task: Task | None = None) -> dict:
-    """Counts per state and per action and transition coverage of a pair set."""
-    task = task or get_task()
-    act = pairs.is_action
-    state_counts = np.bincount(np.concatenate([pairs.state1, pairs.state2]), minlength=task.n_states)
-    action_counts = np.bincount(pairs.action_id[act], minlength=task.n_actions)
-    transitions = {(int(s), int(u)) for s, u in zip(pairs.state1[act], pairs.action_id[act])}
-    return {
-        "n_pairs": len(pairs),
-        "n_action_pairs": int(act.sum()),
-        "n_similar_pairs": int((~act).sum()),
-        "states_covered": int((state_counts > 0).sum()),
-        "transitions_covered": len(transitions),
-        "transition_coverage": len(transitions) / n_transitions(task),
-        "state_counts": state_counts.tolist(),
-        "action_counts": action_counts.tolist(),
-    }
-
-
-def describe_dataset(pairs: PairDataset, holdout: Holdout, subsamples: dict[str, np.ndarray],
-                     task: Task | None = None) -> dict:
-    """The dataset card: ``{"subsets": {"T100": ..., "T50": ...}, "holdout": ...}``."""
-    task = task or get_task()
-    return {
-        "subsets": {name: describe_pairs(pairs.subset(idx), task) for name, idx in subsamples.items()},
-        "holdout": {
-            "n_observations": len(holdout),
-            "states_covered": int(len(np.unique(holdout.states))),
-            "state_counts": np.bincount(holdout.states, minlength=task.n_states).tolist(),
-        },
-    }
-
-
-def card_markdown(card: dict, task: Task | None = None) -> str:
-    """A human-readable summary of :func:`describe_dataset`'s card."""
-    task = task or get_task()
-    n_states, n_trans = task.n_states, n_transitions(task)
-    lines = [
-        "| subset | pairs | action | similar | states covered | transitions covered | "
-        "obs per state (min / median / max) |",
-        "|---|---|---|---|---|---|---|",
-    ]
-    for name, c in card["subsets"].items():
-        sc = np.array(c["state_counts"])
-        lines.append(
-            f"| {name} | {c['n_pairs']} | {c['n_action_pairs']} | {c['n_similar_pairs']} | "
-            f"{c['states_covered']}/{n_states} | {c['transitions_covered']}/{n_trans} "
-            f"({100 * c['transition_coverage']:.1f}%) | {sc.min()} / {int(np.median(sc))} / {sc.max()} |"
-        )
-    h = card["holdout"]
-    lines.append(f"\nHoldout: {h['n_observations']} observations of {h['states_covered']}/{n_states} states.")
-    if "redone_drops" in card and task.name == "box_stacking":
-        lines.append(f"Drops redone because a box toppled: {card['redone_drops']}.")
-    return "\n".join(lines) + "\n"
 
 
 # --- storage: deterministic .npz (fixed zip timestamps, so equal data give equal bytes)

@@ -17,7 +17,7 @@ import time
 
 import numpy as np
 
-from ace_tasks import datasets
+from ace_tasks import generation
 from configs.loader import load_config
 from sim.render import render_scene
 from sim.state import N_STATES, STATES
@@ -58,9 +58,9 @@ def main() -> None:
     if args.tiny:
         ds = ds.model_copy(update={"n_pairs": 100, "n_holdout": 100})
     t0 = time.perf_counter()
-    _, redone_p = datasets.generate_pairs(cfg.sim, ds)
+    _, redone_p = generation.generate_pairs(cfg.sim, ds)
     t1 = time.perf_counter()
-    _, redone_h = datasets.generate_holdout(cfg.sim, ds)
+    _, redone_h = generation.generate_holdout(cfg.sim, ds)
     t2 = time.perf_counter()
     n_obs = 2 * ds.n_pairs + ds.n_holdout
     total = t2 - t0

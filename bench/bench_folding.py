@@ -21,7 +21,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ace_tasks import datasets
+from ace_tasks import generation
 from configs.loader import load_config
 from configs.task_schema import FoldingConfig
 from sim import folding
@@ -89,7 +89,7 @@ def main() -> None:
     render_s = _median_seconds(lambda: task.observe(int(rng.integers(task.n_states)), rng), n)
     ds = cfg.dataset.model_copy(update={"n_pairs": 40, "n_holdout": 20}) if args.tiny else cfg.dataset
     t0 = time.perf_counter()
-    data = datasets.build_dataset(cfg.sim, ds, task=task)
+    data = generation.build_dataset(cfg.sim, ds, task=task)
     gen_s = time.perf_counter() - t0
     n_obs = 2 * len(data.pairs) + len(data.holdout)
     print(f"machine: {platform.machine()}, {platform.python_version()}; folding task "

@@ -22,7 +22,7 @@ import numpy as np
 
 from ace_tasks import grid as roadmap_grid
 from ace_tasks import scoring
-from ace_tasks.datasets import plan_pairs
+from ace_tasks.generation import plan_pairs
 from ace_tasks.roadmap import LinkageTree, points_of, similar_pair_stats
 from configs.loader import load_config
 from sim.state import ACTIONS, N_STATES, transition_table

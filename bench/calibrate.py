@@ -18,7 +18,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from ace_tasks import datasets, grid, scoring, vae, vae_training
+from ace_tasks import datasets, generation, grid, scoring, vae, vae_training
 from ace_tasks.roadmap import points_of, similar_pair_stats
 from configs.loader import load_config
 
@@ -56,7 +56,7 @@ def main() -> None:
         holdout = datasets.load_holdout(data / "holdout.npz")
         subsamples = datasets.load_npz(data / "subsamples.npz")
     else:
-        built = datasets.build_dataset(cfg.sim, cfg.dataset, progress=True)
+        built = generation.build_dataset(cfg.sim, cfg.dataset, progress=True)
         pairs, holdout, subsamples = built.pairs, built.holdout, built.subsamples
     subset = pairs.subset(subsamples[datasets.subsample_name(args.ratio)])
     print(f"{len(subset)} pairs, image {pairs.img1.shape[1]} px, torch threads {torch.get_num_threads()}")

@@ -16,7 +16,7 @@ from typing import Literal
 
 import numpy as np
 
-from ace_tasks import augment, datasets, explore, lpm, plots, scoring, suggestion, vae, vae_training
+from ace_tasks import augment, datasets, explore, generation, lpm, plots, scoring, suggestion, vae, vae_training
 from ace_tasks import grid as roadmap_grid
 from ace_tasks.compute import torch_threads
 from ace_tasks.connect import shortcut_finder
@@ -60,7 +60,7 @@ from sim.task import get_task
 def generate_dataset(sim: SimConfig, dataset: DatasetConfig, task: TaskConfig, progress: bool = True) -> DatasetRefs:
     """Render T_100 and the holdout of the task and draw the nested subsamples."""
     store = ArtifactStore()
-    data = datasets.build_dataset(sim, dataset, progress=_progress(progress), task=get_task(task, sim))
+    data = generation.build_dataset(sim, dataset, progress=_progress(progress), task=get_task(task, sim))
     return DatasetRefs(
         pairs=store.save_npz("pairs.npz", data.pairs.arrays()),
         holdout=store.save_npz("holdout.npz", data.holdout.arrays()),
@@ -78,11 +78,11 @@ def describe_dataset(data: DatasetRefs) -> CardRefs:
     holdout = datasets.load_holdout(store.open(data.holdout))
     subsamples = datasets.load_npz(store.open(data.subsamples))
     task = get_task(data.task)
-    card = datasets.describe_dataset(pairs, holdout, subsamples, task)
+    card = generation.describe_dataset(pairs, holdout, subsamples, task)
     card["redone_drops"] = data.redone_drops
     return CardRefs(
         card=store.save_json("dataset_card.json", card),
-        markdown=store.save_text("dataset_card.md", datasets.card_markdown(card, task)),
+        markdown=store.save_text("dataset_card.md", generation.card_markdown(card, task)),
         samples=store.save_bytes("sample_pairs.png", plots.pair_grid_png(pairs, task=task)),
     )
 

@@ -158,22 +158,22 @@ def cmd_stack(args: argparse.Namespace) -> int:
 
 def cmd_dataset(args: argparse.Namespace) -> int:
     cfg = _load(args)
-    from ace_tasks import datasets, plots
+    from ace_tasks import datasets, generation, plots
     from sim.task import get_task
 
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     task = get_task(cfg.task, cfg.sim)
-    data = datasets.build_dataset(cfg.sim, cfg.dataset, progress=True, task=task)
+    data = generation.build_dataset(cfg.sim, cfg.dataset, progress=True, task=task)
     datasets.save_npz(out / "train.npz", data.pairs.arrays())
     datasets.save_npz(out / "holdout.npz", data.holdout.arrays())
     datasets.save_npz(out / "subsamples.npz", data.subsamples)
-    card = datasets.describe_dataset(data.pairs, data.holdout, data.subsamples, task)
+    card = generation.describe_dataset(data.pairs, data.holdout, data.subsamples, task)
     card["redone_drops"] = data.redone_drops
     (out / "card.json").write_text(json.dumps(card, indent=1, sort_keys=True))
-    (out / "card.md").write_text(datasets.card_markdown(card, task))
+    (out / "card.md").write_text(generation.card_markdown(card, task))
     (out / "sample_pairs.png").write_bytes(plots.pair_grid_png(data.pairs, task=task))
-    print(datasets.card_markdown(card, task))
+    print(generation.card_markdown(card, task))
     print(f"Wrote train.npz, holdout.npz, subsamples.npz, card.json, card.md, sample_pairs.png to {out}")
     return 0
 

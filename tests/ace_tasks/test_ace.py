@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 import torch
 
-from ace_tasks import augment, datasets, explore, lpm, scoring, suggestion, vae
+from ace_tasks import augment, datasets, explore, generation, lpm, scoring, suggestion, vae
 from ace_tasks.connect import find_shortcuts
 from ace_tasks.roadmap import build_roadmap, with_shortcuts
 from configs.schema import DatasetConfig, ExploreConfig, LPMConfig, SimConfig, SMConfig, VAEConfig
@@ -250,8 +250,8 @@ def test_baseline_explorer_draws_from_all_48_actions(tiny_mm):
 def sm_data():
     sim = SimConfig(image_size=32)
     dcfg = DatasetConfig(n_pairs=300, action_fraction=0.99, n_holdout=120, ratios=(1.0,), seed=3)
-    pairs, _ = datasets.generate_pairs(sim, dcfg)
-    hold, _ = datasets.generate_holdout(sim, dcfg)
+    pairs, _ = generation.generate_pairs(sim, dcfg)
+    hold, _ = generation.generate_holdout(sim, dcfg)
     return pairs, hold
 
 

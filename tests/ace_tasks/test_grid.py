@@ -194,11 +194,11 @@ def test_each_rule_picks_from_hand_made_rows():
 
 
 def cloud_latents(seed: int, n_bridges: int = 6, spacing: float = 2.0):
-    """Latents from a real pair plan (ace_tasks.datasets.plan_pairs): every state a tight cloud in
+    """Latents from a real pair plan (ace_tasks.generation.plan_pairs): every state a tight cloud in
     16-d; ``n_bridges`` chains of glitched observations (similar pairs) each joining two states
     that no action links, spaced ``spacing`` apart: single linkage chains the two once epsilon
     passes the spacing, long after the clouds are whole."""
-    from ace_tasks.datasets import plan_pairs
+    from ace_tasks.generation import plan_pairs
     from configs.schema import DatasetConfig
     from sim.state import ACTIONS, N_STATES, transition_table
 

@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from ace_tasks import datasets, lpm, suggestion
+from ace_tasks import generation, lpm, suggestion
 from configs.schema import DatasetConfig, LPMConfig, SimConfig, SMConfig
 from configs.task_schema import FoldingConfig
 from sim.folding import FoldingTask
@@ -13,7 +13,7 @@ TASK = FoldingTask(FoldingConfig(), SimConfig(image_size=16))
 
 @pytest.fixture(scope="module")
 def pairs():
-    return datasets.build_dataset(TASK.sim, DatasetConfig(n_pairs=80, n_holdout=4, ratios=(1.0,)), task=TASK).pairs
+    return generation.build_dataset(TASK.sim, DatasetConfig(n_pairs=80, n_holdout=4, ratios=(1.0,)), task=TASK).pairs
 
 
 def test_the_lpm_reads_the_folding_action_features_and_keeps_them(tmp_path):

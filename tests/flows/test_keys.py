@@ -134,6 +134,16 @@ def test_the_project_steps_reach_the_modules_they_call():
     assert "ace_tasks.suggestion" in keys.reached_modules(tasks.augment_data.fn)
     data = keys.reached_modules(tasks.generate_dataset.fn)
     assert "sim.render" in data and "ace_tasks.vae" not in data
+    assert "sim.folding" in data and "sim.cloth" in data  # the dataset step renders either task
+
+
+def test_the_mm_steps_reach_no_simulator():
+    """An edit of a simulator (box or folding) re-renders data, but never retrains an MM by itself:
+    the MM steps read data through ace_tasks.datasets, which knows no simulator."""
+    from flows import tasks
+
+    for step in (tasks.train_mm, tasks.update_mm, tasks.encode_latents):
+        assert not [m for m in keys.reached_modules(step.fn) if m.split(".")[0] == "sim"], step.name
 
 
 def _plan(proj, env) -> list[dict]:
