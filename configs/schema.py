@@ -155,16 +155,15 @@ class V2Grid(WGrid):
 
 
 class SelectionConfig(_Model):
-    """The label-free rule that chooses w (ace_tasks/selection.py). Frozen by the selection study
-    (docs/selection.md, validation pairs only): lcc with 0.8, the smallest mean gap to the
-    validation-best w over 12 cells (3.9 pp)."""
+    """The label-free rule that chooses w (ace_tasks/selection.py), frozen by the second selection study
+    (docs/selection.md; a fresh data seed, 7 frameworks): cmax 10, mean gap 3.6 pp (lcc 0.8: 11.5)."""
 
     rule: Literal["cmax", "lcc", "hdbscan", "heldout"] = Field(
-        "lcc", description="cmax: V2's most edges with <= max_components graph components; lcc: smallest w whose "
+        "cmax", description="cmax: V2's most edges with <= max_components graph components; lcc: smallest w whose "
         "largest component holds lcc_share of T_z; hdbscan: best agreement with an HDBSCAN partition; heldout: "
         "held-out training pairs land on one node (similar) or on an edge with their action (action pairs).",
     )
-    max_components: int = Field(20, ge=1, description="cmax: at most this many graph components (V2: 20).")
+    max_components: int = Field(10, ge=1, description="cmax: at most this many graph components (V2: 20).")
     lcc_share: float = Field(0.8, gt=0.0, le=1.0, description="lcc: share of T_z in the largest component.")
     hdbscan_min_cluster_size: int = Field(10, ge=2, description="hdbscan: HDBSCAN's min_cluster_size.")
     heldout_share: float = Field(0.2, gt=0.0, lt=1.0, description="heldout: share of the training pairs held out.")

@@ -235,18 +235,18 @@ def test_the_frozen_rule_stops_before_a_planted_bridge_chains_states(method):
     mu0, sigma0 = similar_pair_stats(z1, z2, is_action)
     cfg = RoadmapConfig(method=method, w_grid=WGrid(start=-1.5, stop=6.0, step=0.25),
                         v2_grid={"start": -1.5, "stop": 6.0, "step": 0.25})
-    assert (cfg.selection.rule, cfg.selection.lcc_share) == ("lcc", 0.8)  # the frozen rule
+    assert (cfg.selection.rule, cfg.selection.max_components) == ("cmax", 10)  # the frozen rule
     res = evaluate_grid(points_of(z1, z2), point_states(s1, s2), is_action, action, mu0, sigma0, hz, hs,
                         sample_eval_pairs(len(hz), 0, 300, seed=1), cfg, max_paths=100)
     rows = {r["w"]: r for r in res["rows"] if "skipped" not in r}
     pick = rows[res["choices"]["label_free"]]
-    # The rule as defined: the smallest w whose largest component holds >= 80 % of T_z.
-    assert pick["w"] == min(w for w, r in rows.items() if r["sel_lcc_share"] >= 0.8)
+    # The rule as defined: the most edges among the roadmaps with at most 10 graph components.
+    ok = [r for r in rows.values() if 0 < r["n_graph_components"] <= 10]
+    assert pick["n_edges"] == max(r["n_edges"] for r in ok) and pick["n_graph_components"] <= 10
     assert pick["node_purity"] == 1.0  # no state chained to another at the chosen w ...
     best = max(r["val_pct_any"] for r in rows.values())
-    # ... and planning close to the best of the grid: on these clean clouds the v2 pick is early
-    # (89.3 against 99.7: 20 % of T_z may stay outside the largest component; docs/selection.md).
-    assert pick["val_pct_any"] >= best - (2.0 if method == "epsilon" else 12.0)
+    # ... and planning close to the best of the grid (measured: epsilon 99.0, v2 97.3, best 99.7)
+    assert pick["val_pct_any"] >= best - 3.0
     if method == "epsilon":  # single linkage does chain the bridged states further up the grid
         assert rows[max(rows)]["node_purity"] < 1.0 and rows[max(rows)]["val_pct_any"] < best
     else:  # average linkage resists the bridges: the reason it is the default (docs/selection.md)
