@@ -114,11 +114,15 @@ def is_folding(df: pd.DataFrame) -> bool:
 
 def folding_markdown(summary: pd.DataFrame) -> str:
     """The paper's folding table: closed-loop success (% of trials) per goal fold, "ours [paper]"."""
-    published = paper_results()["folding"]["frameworks"]
-    lines = ["| Framework | " + " | ".join(h for _, h in FOLD_COLUMNS) + " |", "|---" * (len(FOLD_COLUMNS) + 1) + "|"]
+    return _table(summary, FOLD_COLUMNS, paper_results()["folding"]["frameworks"])
+
+
+def _table(summary: pd.DataFrame, columns, published: dict) -> str:
+    """One row per framework, one "ours [paper]" cell per (metric, header) of ``columns``."""
+    lines = ["| Framework | " + " | ".join(h for _, h in columns) + " |", "|---" * (len(columns) + 1) + "|"]
     for fw in summary.index:
         cells = [_cell(summary.loc[fw, ("mean", k)], summary.loc[fw, ("std", k)], int(summary.loc[fw, ("n", k)]),
-                       published.get(fw, {}).get(k)) for k, _ in FOLD_COLUMNS]
+                       published.get(fw, {}).get(k)) for k, _ in columns]
         lines.append(f"| {fw} | " + " | ".join(cells) + " |")
     return "\n".join(lines)
 
@@ -136,13 +140,7 @@ def _cell(mean, std, n, paper) -> str:
 
 def table1_markdown(summary: pd.DataFrame, ratio: float = 0.5) -> str:
     """Table I as Markdown: each cell "ours mean ± std [paper mean ± second number]"."""
-    published = paper_results()["table1"]["frameworks"] if abs(ratio - 0.5) < 1e-9 else {}
-    lines = ["| Framework | " + " | ".join(h for _, h in COLUMNS) + " |", "|---" * (len(COLUMNS) + 1) + "|"]
-    for fw in summary.index:
-        cells = [_cell(summary.loc[fw, ("mean", k)], summary.loc[fw, ("std", k)], int(summary.loc[fw, ("n", k)]),
-                       published.get(fw, {}).get(k)) for k, _ in COLUMNS]
-        lines.append(f"| {fw} | " + " | ".join(cells) + " |")
-    return "\n".join(lines)
+    return _table(summary, COLUMNS, paper_results()["table1"]["frameworks"] if abs(ratio - 0.5) < 1e-9 else {})
 
 
 def extra_markdown(summary: pd.DataFrame) -> str:
