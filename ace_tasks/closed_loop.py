@@ -125,17 +125,18 @@ class RoadmapPlanner:
         self.action_of_code = action_of_code
         self.finder = PathFinder(roadmap)
 
-    def path(self, observation: np.ndarray, goal_observation: np.ndarray) -> list[int]:
-        """The node path of the plan (empty when there is none): a visual plan decodes its centroids."""
+    def _plans(self, observation: np.ndarray, goal_observation: np.ndarray):
         z = self.encode(np.stack([observation, goal_observation]))
         start, goal = (int(v) for v in nearest_nodes(self.roadmap, z))
-        plans = self.finder.plan(start, goal, max_paths=1)
+        return self.finder.plan(start, goal, max_paths=1)
+
+    def path(self, observation: np.ndarray, goal_observation: np.ndarray) -> list[int]:
+        """The node path of the plan (empty when there is none): a visual plan decodes its centroids."""
+        plans = self._plans(observation, goal_observation)
         return plans.paths[0] if plans.paths else []
 
     def __call__(self, observation: np.ndarray, goal_observation: np.ndarray) -> list[int] | None:
-        z = self.encode(np.stack([observation, goal_observation]))
-        start, goal = (int(v) for v in nearest_nodes(self.roadmap, z))
-        plans = self.finder.plan(start, goal, max_paths=1)
+        plans = self._plans(observation, goal_observation)
         if not plans.paths:
             return None
         ids = [None if a is None else self.action_of_code(a) for a in plans.actions[0]]

@@ -95,6 +95,11 @@ class Holdout:
         return {f.name: getattr(self, f.name) for f in fields(self)}
 
 
+def code_dtype(high: int) -> type:
+    """The dtype of stored action codes whose largest coordinate is ``high`` (-1 marks none)."""
+    return np.int8 if high < 128 else np.int16
+
+
 def subsample_name(ratio: float) -> str:
     """``0.5`` -> ``"T50"``."""
     return f"T{round(ratio * 100)}"

@@ -28,7 +28,7 @@ import numpy as np
 from ace_tasks import lpm as lpm_mod
 from ace_tasks import vae
 from ace_tasks.compute import torch_threads
-from ace_tasks.datasets import PairDataset
+from ace_tasks.datasets import PairDataset, code_dtype
 from ace_tasks.progress import Progress
 from ace_tasks.progress import bar as progress_bar
 from ace_tasks.suggestion import SuggestionModule
@@ -132,7 +132,7 @@ def _action_pairs(img1, img2, acts, s1, s2, task: Task, size: int) -> PairDatase
     n = len(acts)
     ids = np.asarray(acts, np.int16)
     st1, st2 = np.asarray(s1, np.int16), np.asarray(s2, np.int16)
-    dtype = np.int8 if task.code_high() < 128 else np.int16
+    dtype = code_dtype(task.code_high())
     return PairDataset(
         img1=np.stack(img1) if n else np.zeros((0, size, size, 3), np.uint8),
         img2=np.stack(img2) if n else np.zeros((0, size, size, 3), np.uint8),

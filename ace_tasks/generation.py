@@ -21,7 +21,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ace_tasks.datasets import Holdout, PairDataset, draw_subsamples
+from ace_tasks.datasets import Holdout, PairDataset, code_dtype, draw_subsamples
 from ace_tasks.progress import Progress
 from ace_tasks.progress import bar as progress_bar
 from configs.schema import DatasetConfig, SimConfig
@@ -81,8 +81,8 @@ def generate_pairs(sim: SimConfig, cfg: DatasetConfig, progress: Progress = Fals
         img1[i], r1 = task.render(int(state1[i]), rng)
         img2[i], r2 = task.render(int(state2[i]), rng)
         redone += r1 + r2
-    dtype = np.int8 if task.code_high() < 128 else np.int16
-    action = np.full((cfg.n_pairs, 4), -1, dtype=dtype)
+    dtype = code_dtype(task.code_high())
+    action: np.ndarray = np.full((cfg.n_pairs, 4), -1, dtype=dtype)
     recorded = [task.record_action(int(action_id[i]), _rng(cfg.seed, _SPLIT_ACTION, int(i)))
                 for i in np.nonzero(is_action)[0]]
     action[is_action] = np.array(recorded, dtype=dtype).reshape(-1, 4)

@@ -81,15 +81,16 @@ def train_lpm(z1: np.ndarray, z2: np.ndarray, action_id: np.ndarray, cfg: LPMCon
     """Fit the LPM on action pairs (encoder means ``z1 -> z2`` under ``action_id``) with an L1 loss."""
     task = task or get_task()
     zin, u, zout = transitions(z1, z2, action_id, cfg.use_reverse, task.reverse_ids())
+    features = task.action_features()
     if len(u) == 0:
         raise ValueError("the LPM needs at least one action pair")
     dev = device()
     with torch_threads(1):
-        model = init_parameters(LPM(zin.shape[1], cfg.hidden, task.action_features()),
+        model = init_parameters(LPM(zin.shape[1], cfg.hidden, features),
                                 torch.Generator().manual_seed(seed)).to(dev)
         opt = torch.optim.Adam(model.parameters(), lr=cfg.lr)
         zt = torch.as_tensor(zin, dtype=torch.float32, device=dev)
-        ut = torch.as_tensor(encode_actions(u, task.action_features()), device=dev)
+        ut = torch.as_tensor(encode_actions(u, features), device=dev)
         yt = torch.as_tensor(zout, dtype=torch.float32, device=dev)
         gen = torch.Generator().manual_seed(seed)
         history = []

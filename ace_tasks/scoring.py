@@ -60,11 +60,6 @@ def box_truth() -> Truth:
     return Truth.of(get_task("box_stacking"))
 
 
-def linked_states() -> np.ndarray:
-    """``L[s, t]`` of the box task: some valid action takes state s to state t."""
-    return box_truth().linked
-
-
 @dataclass(frozen=True)
 class EvalPairs:
     """Start/goal holdout indices: the test pairs and disjoint validation pairs."""

@@ -33,7 +33,7 @@ from ace_tasks.progress import Progress
 from ace_tasks.progress import bar as progress_bar
 from ace_tasks.vae import device
 from configs.schema import SMConfig
-from sim.task import Task, get_task
+from sim.task import Task, get_task, pick_groups
 
 
 class Siamese(nn.Module):
@@ -167,7 +167,7 @@ def train_sm(img1: np.ndarray, img2: np.ndarray, is_action: np.ndarray, action_i
     images, ids = records(img1, img2, is_action, action_id, cfg.use_reverse, task.reverse_ids())
     if len(ids) < 2:
         raise ValueError("the SM needs at least two action pairs")
-    keys = ids if cfg.group_by == "action" else task.pick_groups()[ids]
+    keys = ids if cfg.group_by == "action" else pick_groups(task)[ids]
     first, second, similar = sample_pairs(keys, cfg.max_pairs, seed)
     dev, layout = device(), memory_format(precision)
     model = init_parameters(Siamese(images.shape[1], cfg.channels, cfg.latent_dim),

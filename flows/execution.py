@@ -33,7 +33,6 @@ def execute_plans(holdout: ArtifactRef, mm: MMRefs, grid: GridRefs, sim: SimConf
     store = ArtifactStore()
     if grid.roadmap is None or (execution.n_pairs == 0 and task.name == "box_stacking"):
         return store.save_json("execution.json", {"metrics": {}, "trials": []})
-    hold = datasets.load_holdout(store.open(holdout))
     model = vae.load_vae(store.open(mm.weights))
     roadmap = roadmap_from_arrays(datasets.load_npz(store.open(grid.roadmap)))
     simulator = get_task(task, sim)
@@ -42,6 +41,7 @@ def execute_plans(holdout: ArtifactRef, mm: MMRefs, grid: GridRefs, sim: SimConf
         rng = np.random.default_rng([evaluation.seed, 17])
         cases = [(0, g, simulator.observe(g, rng)) for g in goals for _ in range(execution.fold_trials)]
     else:
+        hold = datasets.load_holdout(store.open(holdout))
         pairs = scoring.sample_eval_pairs(len(hold), evaluation.n_test_pairs, evaluation.n_val_pairs, evaluation.seed)
         n = min(execution.n_pairs, len(pairs.test_start))
         cases = [(int(hold.states[s]), int(hold.states[g]), hold.images[g])

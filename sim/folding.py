@@ -234,9 +234,6 @@ class FoldingTask:
     def reverse_ids(self) -> np.ndarray:
         return np.array([-1 if (r := self.reverse_action(u)) is None else r for u in range(self.n_actions)], np.int64)
 
-    def pick_groups(self) -> np.ndarray:
-        return np.unique(self.codes()[:, :2], axis=0, return_inverse=True)[1].ravel()
-
     def sample_states(self, rng: np.random.Generator, n: int) -> np.ndarray:
         """The last states of ``n`` random folding sequences from the flat shirt: each draws a length
         0..max_folds and folds with uniformly random valid folds (stopping early at a dead end)."""

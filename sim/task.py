@@ -81,10 +81,6 @@ class Task(Protocol):
         """``(n_actions,)``: :meth:`reverse_action` of each action, -1 where there is none."""
         ...
 
-    def pick_groups(self) -> np.ndarray:
-        """``(n_actions,)``: a group id per action, equal for actions with the same pick."""
-        ...
-
     def sample_states(self, rng: np.random.Generator, n: int) -> np.ndarray:
         """``(n,) int16`` states the data collection visits (box: uniform; folding: along folding sequences)."""
         ...
@@ -166,9 +162,6 @@ class BoxStackingTask:
     def reverse_ids(self) -> np.ndarray:
         return np.array([self._state.reverse_action_id(u) for u in range(self.n_actions)], dtype=np.int64)
 
-    def pick_groups(self) -> np.ndarray:
-        return np.unique(self.codes()[:, :2], axis=0, return_inverse=True)[1].ravel()
-
     def sample_states(self, rng: np.random.Generator, n: int) -> np.ndarray:
         return rng.integers(0, self.n_states, size=n).astype(np.int16)
 
@@ -176,6 +169,12 @@ class BoxStackingTask:
         if len(states) == 0:
             return np.zeros((0, 3, 3), np.int8)
         return np.stack([self._state.STATES[s].grid() for s in states]).astype(np.int8)
+
+
+def pick_groups(task: Task) -> np.ndarray:
+    """``(n_actions,)``: a group id per action, equal for actions with the same pick (the first two
+    coordinates of every task's action code are its pick)."""
+    return np.unique(task.codes()[:, :2], axis=0, return_inverse=True)[1].ravel()
 
 
 TASKS: tuple[str, ...] = ("box_stacking", "folding")

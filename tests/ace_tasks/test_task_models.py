@@ -37,17 +37,17 @@ def test_reverse_transitions_only_where_the_task_has_a_reverse():
 
 
 def test_the_sm_groups_by_pick_and_suggests_over_the_task_s_actions(pairs):
-    from sim.task import get_task
+    from sim.task import get_task, pick_groups
 
     box = get_task("box_stacking")
-    groups = box.pick_groups()  # 48 actions, picked from 9 cells
+    groups = pick_groups(box)  # 48 actions, picked from 9 cells
     assert len(set(groups.tolist())) == 9 and (groups == groups[np.argsort(box.codes()[:, 0])][0]).any()
     ids = np.random.default_rng(0).integers(0, 48, 60)
     first, second, similar = suggestion.sample_pairs(groups[ids], 60, seed=0)
     assert ((groups[ids[first]] == groups[ids[second]]) == similar.astype(bool)).all()
     assert (similar.astype(bool) & (ids[first] != ids[second])).any()  # same pick, other action: similar
     # the 8 folds each have their own pick bin: on this vocabulary, grouping by pick is by action
-    assert len(set(TASK.pick_groups().tolist())) == TASK.n_actions
+    assert len(set(pick_groups(TASK).tolist())) == TASK.n_actions
     sm = suggestion.train_sm(pairs.img1, pairs.img2, pairs.is_action, pairs.action_id,
                              SMConfig(epochs=2, max_pairs=40, min_cluster_size=3, group_by="pick"), seed=0, task=TASK)
     assert sm.cluster_actions.shape[1] == TASK.n_actions
