@@ -7,9 +7,11 @@ plan, or after ``max_steps`` actions. Success is ground truth, read only here: t
 equals the goal's.
 
 A planner is any callable ``(observation, goal_observation) -> list[int] | None``: the action
-ids of its plan, ``[]`` when it sees itself at the goal, None when it has no plan.
-:class:`RoadmapPlanner` plans on a Latent Space Roadmap; :func:`oracle_planner` plans on the
-true transitions (a test of the loop and the simulators, never a result).
+ids of its plan, ``[]`` when it sees itself at the goal, None when it has no plan; one with a
+``reset()`` method is reset at the start of every trial. :class:`RoadmapPlanner` plans on a
+Latent Space Roadmap, replanning after every action (``every_step``) or only when the new
+observation leaves its plan (``on_deviation``); :func:`oracle_planner` plans on the true
+transitions (a test of the loop and the simulators, never a result).
 """
 
 from __future__ import annotations
@@ -47,6 +49,8 @@ def run_trial(env, planner: Planner, start: int, goal: int, goal_observation: np
               max_steps: int, seed: int) -> Trial:
     """Execute ``planner``'s plans from ``start`` in ``env`` until it stops; see the module doc."""
     obs, info = env.reset(seed=int(seed), options={"state": int(start)})
+    if hasattr(planner, "reset"):
+        planner.reset()
     actions: list[int] = []
     valid: list[bool] = []
     stop = "step limit"
@@ -113,31 +117,68 @@ def oracle_planner(table: np.ndarray, env, goal: int) -> Planner:
     return plan
 
 
+REPLAN = ("every_step", "on_deviation")
+
+
 class RoadmapPlanner:
     """Plans on a Latent Space Roadmap: the nodes nearest the two observations' latents, the
     first shortest path (the planning order of :class:`ace_tasks.planning.PathFinder`), its
-    edges' actions as action ids (``action_of_code``: the task's inverse of its action code)."""
+    edges' actions as action ids (``action_of_code``: the task's inverse of its action code).
+
+    ``replan="every_step"`` plans afresh from every observation. ``"on_deviation"`` keeps the
+    plan while each new observation stays on it: its nearest node is one of the plan's nodes still
+    ahead, or it lies within the roadmap's epsilon (the scale Connect uses) of the node the plan
+    expected next; the plan goes on from there, and is done (``[]``) at its last node. Anything
+    else, or a goal image that maps to another node, plans afresh. Only latents are read, never a
+    state: a state split over several nodes then does not send the robot on another route at
+    every step.
+    """
 
     def __init__(self, roadmap: Roadmap, encode: Callable[[np.ndarray], np.ndarray],
-                 action_of_code: Callable[[tuple], int | None]):
+                 action_of_code: Callable[[tuple], int | None], replan: str = "every_step"):
+        if replan not in REPLAN:
+            raise ValueError(f"replan must be one of {REPLAN}, not {replan!r}")
         self.roadmap = roadmap
         self.encode = encode
         self.action_of_code = action_of_code
+        self.replan = replan
         self.finder = PathFinder(roadmap)
+        self._path: list[int] = []  # on_deviation: the plan's nodes from the one the robot is at
+        self._actions: list[int] = []  # and the actions of its edges
 
-    def _plans(self, observation: np.ndarray, goal_observation: np.ndarray):
+    def reset(self) -> None:
+        """Forget the plan (a new trial)."""
+        self._path, self._actions = [], []
+
+    def _nodes(self, observation: np.ndarray, goal_observation: np.ndarray) -> tuple[np.ndarray, int, int]:
         z = self.encode(np.stack([observation, goal_observation]))
         start, goal = (int(v) for v in nearest_nodes(self.roadmap, z))
-        return self.finder.plan(start, goal, max_paths=1)
+        return z[0], start, goal
 
     def path(self, observation: np.ndarray, goal_observation: np.ndarray) -> list[int]:
         """The node path of the plan (empty when there is none): a visual plan decodes its centroids."""
-        plans = self._plans(observation, goal_observation)
+        _, start, goal = self._nodes(observation, goal_observation)
+        plans = self.finder.plan(start, goal, max_paths=1)
         return plans.paths[0] if plans.paths else []
 
+    def _ahead(self, z: np.ndarray, node: int) -> int | None:
+        """Where the robot is on the kept plan (an index into it, >= 1), None when off it."""
+        if node in self._path[1:]:
+            return self._path.index(node, 1)
+        expected = self.roadmap.centroids[self._path[1]]
+        return 1 if float(np.abs(np.asarray(z, np.float64) - expected).sum()) < self.roadmap.epsilon else None
+
     def __call__(self, observation: np.ndarray, goal_observation: np.ndarray) -> list[int] | None:
-        plans = self._plans(observation, goal_observation)
+        z, start, goal = self._nodes(observation, goal_observation)
+        if self.replan == "on_deviation" and len(self._path) > 1 and self._path[-1] == goal:
+            at = self._ahead(z, start)
+            if at is not None:
+                self._path, self._actions = self._path[at:], self._actions[at:]
+                return list(self._actions)
+        plans = self.finder.plan(start, goal, max_paths=1)
         if not plans.paths:
+            self.reset()
             return None
         ids = [None if a is None else self.action_of_code(a) for a in plans.actions[0]]
-        return [-1 if u is None else u for u in ids]
+        self._path, self._actions = list(plans.paths[0]), [-1 if u is None else u for u in ids]
+        return list(self._actions)

@@ -25,6 +25,15 @@ class ExecConfig(BaseModel):
     fold_trials: int = Field(
         10, ge=1, description="Folding: trials per goal fold, each with fresh nuisance (paper: 5 on the robot)."
     )
+    replan: Literal["every_step", "on_deviation"] = Field(
+        "every_step",
+        description="Plan afresh after every action, or only when the new observation leaves the plan "
+        "(ace_tasks.closed_loop.RoadmapPlanner).",
+    )
+    pairs: Literal["test", "validation"] = Field(
+        "test", description="Box stacking: execute the first test pairs (reported) or validation pairs "
+        "(for choosing execution settings without reading a test pair).",
+    )
 
 
 class FoldingConfig(BaseModel):

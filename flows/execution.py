@@ -1,9 +1,10 @@
 """Prefect steps of closed-loop execution: the headline roadmap's plans carried out in the simulator.
 
 ``execute_plans`` runs :mod:`ace_tasks.closed_loop` with a :class:`~ace_tasks.closed_loop.RoadmapPlanner`
-(the MM's encoder, the roadmap at the label-free w with Connect's shortcuts). Box stacking: the
-first ``execution.n_pairs`` test pairs; each trial starts from a fresh observation of the test
-start state and plans to the test pair's goal image. Folding: the paper's protocol, from the flat
+(the MM's encoder, the roadmap at the label-free w with Connect's shortcuts; ``execution.replan``).
+Box stacking: the first ``execution.n_pairs`` test pairs (validation pairs with ``execution.pairs:
+validation``); each trial starts from a fresh observation of the pair's start state and plans to
+its goal image. Folding: the paper's protocol, from the flat
 shirt to each of the five goal folds (:data:`sim.folding.GOAL_FOLDS`), ``execution.fold_trials``
 trials each, every trial with a fresh observation of the start and of the goal; ``exec/success_fold{k}``
 per fold. ``log_execution`` puts ``exec/*`` beside the headline in the run.
@@ -43,15 +44,16 @@ def execute_plans(holdout: ArtifactRef, mm: MMRefs, grid: GridRefs, sim: SimConf
     else:
         hold = datasets.load_holdout(store.open(holdout))
         pairs = scoring.sample_eval_pairs(len(hold), evaluation.n_test_pairs, evaluation.n_val_pairs, evaluation.seed)
-        n = min(execution.n_pairs, len(pairs.test_start))
-        cases = [(int(hold.states[s]), int(hold.states[g]), hold.images[g])
-                 for s, g in zip(pairs.test_start[:n], pairs.test_goal[:n])]
+        starts, goals = ((pairs.test_start, pairs.test_goal) if execution.pairs == "test"
+                         else (pairs.val_start, pairs.val_goal))
+        n = min(execution.n_pairs, len(starts))
+        cases = [(int(hold.states[s]), int(hold.states[g]), hold.images[g]) for s, g in zip(starts[:n], goals[:n])]
 
     def encode(images):
         with torch_threads(compute.threads):
             return vae.encode_images(model, images)
 
-    planner = closed_loop.RoadmapPlanner(roadmap, encode, simulator.action_of_code)
+    planner = closed_loop.RoadmapPlanner(roadmap, encode, simulator.action_of_code, execution.replan)
     trials = closed_loop.run_trials(simulator.make_env, planner, cases, execution.max_steps, evaluation.seed)
     out = {"exec/pct_success": round(closed_loop.success_rate(trials), 4), "exec/n_trials": float(len(trials))}
     out.update({f"exec/stop_{k.replace(' ', '_')}": float(v) for k, v in closed_loop.stop_counts(trials).items()})

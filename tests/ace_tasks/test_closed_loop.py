@@ -38,7 +38,7 @@ def test_the_oracle_planner_succeeds_every_time(name):
 
 
 class _ScriptedEnv:
-    """A 3-state chain 0 -> 1 -> 2 (action 0 moves right); observations are the state as an image."""
+    """A 3-state chain 0 - 1 - 2 (action 0 moves right, 1 left); observations are the state as an image."""
 
     def __init__(self):
         self.state_index = 0
@@ -51,8 +51,8 @@ class _ScriptedEnv:
         return self._obs(), {"state_index": self.state_index}
 
     def step(self, u):
-        valid = u == 0 and self.state_index < 2
-        self.state_index += int(valid)
+        valid = (u == 0 and self.state_index < 2) or (u == 1 and self.state_index > 0)  # 1 moves left
+        self.state_index += int(valid) * (1 if u == 0 else -1)
         return self._obs(), 0.0, False, False, {"state_index": self.state_index, "valid": valid}
 
 
@@ -76,3 +76,45 @@ def test_roadmap_planner_replans_from_what_it_sees():
                              action_of_code=lambda c: 0 if tuple(c) == code else None)
     trial = run_trial(_ScriptedEnv(), planner, 0, 2, np.full((2, 2, 3), 2, np.uint8), 5, 0)
     assert trial.success and trial.actions == (0, 0) and trial.stop == "at goal"
+
+
+def _split_state_roadmap():
+    """State 1 split over two nodes: B (latent 1.0) and B' (1.4), which only has an edge to A (0.0).
+
+    Pairs: A -right-> B, B -right-> C (2.0), B' -left-> A. The robot's observations of state 1
+    land on B' (latent 1.4), 0.4 from B, within epsilon 0.5."""
+    from ace_tasks.roadmap import build_roadmap
+
+    right, left = (0, 0, 1, 0), (1, 0, 0, 0)
+    points = np.array([[0.0], [1.0], [1.0], [2.0], [1.4], [0.0]])
+    roadmap = build_roadmap(points, np.array([0, 1, 1, 2, 3, 0]), np.array([True, True, True]),
+                            np.array([right, right, left]), eps=0.5)
+    latent = {0: 0.0, 1: 1.4, 2: 2.0}
+    encode = lambda imgs: np.array([[latent[int(v)]] for v in imgs[:, 0, 0, 0]])  # noqa: E731
+    action_of_code = {right: 0, left: 1}.get
+    return roadmap, encode, lambda c: action_of_code(tuple(c))
+
+
+def test_replanning_at_every_step_oscillates_where_a_state_is_split_and_keeping_the_plan_does_not():
+    roadmap, encode, action_of_code = _split_state_roadmap()
+    goal = np.full((2, 2, 3), 2, np.uint8)
+    every = run_trial(_ScriptedEnv(), RoadmapPlanner(roadmap, encode, action_of_code), 0, 2, goal, 6, 0)
+    # at state 1 it sees B', whose shortest path to C goes back through A: right, left, right, ...
+    assert every.actions == (0, 1, 0, 1, 0, 1) and every.stop == "step limit" and not every.success
+    keep = run_trial(_ScriptedEnv(), RoadmapPlanner(roadmap, encode, action_of_code, "on_deviation"), 0, 2, goal, 6, 0)
+    # B' is within epsilon of B, the node the plan A -> B -> C expected: it goes on to C and stops there
+    assert keep.actions == (0, 0) and keep.stop == "at goal" and keep.success
+
+
+def test_a_kept_plan_is_dropped_when_the_observation_leaves_it_and_at_a_new_trial():
+    roadmap, encode, action_of_code = _split_state_roadmap()
+    planner = RoadmapPlanner(roadmap, encode, action_of_code, "on_deviation")
+    obs = lambda s: np.full((2, 2, 3), s, np.uint8)  # noqa: E731
+    assert planner(obs(0), obs(2)) == [0, 0]  # A -> B -> C
+    assert planner(obs(1), obs(2)) == [0]  # on the plan (within epsilon of B): its rest
+    assert planner(obs(0), obs(2)) == [0, 0]  # back at A, which is off the rest of the plan: planned afresh
+    assert planner(obs(1), obs(0)) == [1]  # another goal: planned afresh (B' -> A)
+    planner.reset()
+    assert planner._path == [] and planner(obs(2), obs(2)) == []
+    with pytest.raises(ValueError, match="replan"):
+        RoadmapPlanner(roadmap, encode, action_of_code, "sometimes")

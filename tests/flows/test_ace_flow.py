@@ -118,6 +118,20 @@ def test_eps_lsr_flow_logs_every_metric_and_reuses_the_mm(prefect_api, ace_home,
     assert len(c.get_metric_history(run.info.run_id, "mm/train_loss")) == cfg.vae.max_epochs
     assert len(c.get_metric_history(run.info.run_id, "eval/pct_any")) == 1
 
+    # Execution settings chosen on validation pairs: only the execution reruns, on the validation pairs.
+    val = ace_run(load_config("smoke", ["execution.pairs=validation", "execution.replan=on_deviation"]))
+    assert executed("execute_plans") == 3 and executed("train_mm") == 1 and executed("evaluate_roadmaps") == 2
+    from ace_tasks import datasets, scoring
+
+    store = ArtifactStore()
+    hold = datasets.load_holdout(store.open(ArtifactRef.model_validate(out["dataset"]["holdout"])))
+    pairs = scoring.sample_eval_pairs(len(hold), cfg.eval.n_test_pairs, cfg.eval.n_val_pairs, cfg.eval.seed)
+    doc = json.loads(Path(c.download_artifacts(val["mlflow_run_id"], "exec/execution.json", str(tmp_path))).read_text())
+    n = len(doc["trials"])
+    assert n == min(cfg.execution.n_pairs, len(pairs.val_start)) > 0
+    assert [(t["start"], t["goal"]) for t in doc["trials"]] == list(zip(hold.states[pairs.val_start[:n]].tolist(),
+                                                                       hold.states[pairs.val_goal[:n]].tolist()))
+
 
 def test_precision_is_part_of_the_key_and_auto_resolves_per_machine(prefect_api, ace_home, monkeypatch):
     from ace_tasks import compute
