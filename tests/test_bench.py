@@ -38,3 +38,23 @@ def test_sweep_benchmark_second_run_is_fully_cached():
     assert cold["steps_executed"] > 0 and cached["steps_executed"] == 0
     assert cold["steps_naive"] == cached["steps_naive"]
     assert 0 < cached["peak_tree_rss_gib"] < 24
+
+
+def test_the_replanning_rule_on_hand_made_paired_tables():
+    """bench/replan_study.py's pre-registered rule: a mean paired gain > 2 pp with its 95 % interval above 0."""
+    import importlib.util
+
+    import pandas as pd
+
+    spec = importlib.util.spec_from_file_location("replan_study", BENCH / "replan_study.py")
+    study = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(study)
+    base = [10.0, 20.0, 30.0, 40.0]
+
+    def table(gains):
+        return pd.DataFrame({"every_step": base, "on_deviation": [b + g for b, g in zip(base, gains)]})
+
+    adopt, text = study.decide(table([5, 4, 6, 4]))
+    assert adopt and "+4.8 pp" in text and "**on_deviation** becomes" in text
+    assert not study.decide(table([1, 1.5, 1, 1.5]))[0]  # consistent but below 2 pp
+    assert not study.decide(table([20, -15, 10, -5]))[0]  # 2.5 pp on average, the interval spans 0
