@@ -125,7 +125,8 @@ class RoadmapPlanner:
     first shortest path (the planning order of :class:`ace_tasks.planning.PathFinder`), its
     edges' actions as action ids (``action_of_code``: the task's inverse of its action code).
 
-    ``replan="every_step"`` plans afresh from every observation. ``"on_deviation"`` keeps the
+    ``replan="every_step"`` plans afresh from every observation. ``"on_deviation"`` (the default,
+    chosen on validation pairs: docs/results.md) keeps the
     plan while each new observation stays on it: its nearest node is one of the plan's nodes still
     ahead, or it lies within the roadmap's epsilon (the scale Connect uses) of the node the plan
     expected next; the plan goes on from there, and is done (``[]``) at its last node. Anything
@@ -135,7 +136,7 @@ class RoadmapPlanner:
     """
 
     def __init__(self, roadmap: Roadmap, encode: Callable[[np.ndarray], np.ndarray],
-                 action_of_code: Callable[[tuple], int | None], replan: str = "every_step"):
+                 action_of_code: Callable[[tuple], int | None], replan: str = "on_deviation"):
         if replan not in REPLAN:
             raise ValueError(f"replan must be one of {REPLAN}, not {replan!r}")
         self.roadmap = roadmap

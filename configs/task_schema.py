@@ -26,9 +26,9 @@ class ExecConfig(BaseModel):
         10, ge=1, description="Folding: trials per goal fold, each with fresh nuisance (paper: 5 on the robot)."
     )
     replan: Literal["every_step", "on_deviation"] = Field(
-        "every_step",
-        description="Plan afresh after every action, or only when the new observation leaves the plan "
-        "(ace_tasks.closed_loop.RoadmapPlanner).",
+        "on_deviation",
+        description="Plan afresh only when the new observation leaves the plan, or after every action "
+        "(ace_tasks.closed_loop.RoadmapPlanner; chosen on validation pairs, docs/results.md).",
     )
     pairs: Literal["test", "validation"] = Field(
         "test", description="Box stacking: execute the first test pairs (reported) or validation pairs "

@@ -98,7 +98,7 @@ def _split_state_roadmap():
 def test_replanning_at_every_step_oscillates_where_a_state_is_split_and_keeping_the_plan_does_not():
     roadmap, encode, action_of_code = _split_state_roadmap()
     goal = np.full((2, 2, 3), 2, np.uint8)
-    every = run_trial(_ScriptedEnv(), RoadmapPlanner(roadmap, encode, action_of_code), 0, 2, goal, 6, 0)
+    every = run_trial(_ScriptedEnv(), RoadmapPlanner(roadmap, encode, action_of_code, "every_step"), 0, 2, goal, 6, 0)
     # at state 1 it sees B', whose shortest path to C goes back through A: right, left, right, ...
     assert every.actions == (0, 1, 0, 1, 0, 1) and every.stop == "step limit" and not every.success
     keep = run_trial(_ScriptedEnv(), RoadmapPlanner(roadmap, encode, action_of_code, "on_deviation"), 0, 2, goal, 6, 0)

@@ -119,7 +119,7 @@ def test_eps_lsr_flow_logs_every_metric_and_reuses_the_mm(prefect_api, ace_home,
     assert len(c.get_metric_history(run.info.run_id, "eval/pct_any")) == 1
 
     # Execution settings chosen on validation pairs: only the execution reruns, on the validation pairs.
-    val = ace_run(load_config("smoke", ["execution.pairs=validation", "execution.replan=on_deviation"]))
+    val = ace_run(load_config("smoke", ["execution.pairs=validation", "execution.replan=every_step"]))
     assert executed("execute_plans") == 3 and executed("train_mm") == 1 and executed("evaluate_roadmaps") == 2
     from ace_tasks import datasets, scoring
 
