@@ -126,13 +126,12 @@ class RoadmapPlanner:
     edges' actions as action ids (``action_of_code``: the task's inverse of its action code).
 
     ``replan="every_step"`` plans afresh from every observation. ``"on_deviation"`` (the default,
-    chosen on validation pairs: docs/results.md) keeps the
-    plan while each new observation stays on it: its nearest node is one of the plan's nodes still
-    ahead, or it lies within the roadmap's epsilon (the scale Connect uses) of the node the plan
-    expected next; the plan goes on from there, and is done (``[]``) at its last node. Anything
-    else, or a goal image that maps to another node, plans afresh. Only latents are read, never a
-    state: a state split over several nodes then does not send the robot on another route at
-    every step.
+    chosen on validation pairs: docs/results.md) keeps the plan while each new observation stays
+    on it: its nearest node is one of the plan's nodes still ahead, or it lies within the
+    roadmap's epsilon (the scale Connect uses) of the node the plan expected next; the plan goes
+    on from there, and is done (``[]``) at its last node. Anything else, or a goal image that maps
+    to another node, plans afresh. Only latents are read, never a state: a state split over
+    several nodes then does not send the robot on another route at every step.
     """
 
     def __init__(self, roadmap: Roadmap, encode: Callable[[np.ndarray], np.ndarray],
