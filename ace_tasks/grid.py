@@ -63,11 +63,18 @@ class _Family:
                                                       if sel.compare else set())
             self.hdbscan = {m: selection.hdbscan_partition(points, m) for m in sorted(sizes)}
 
-    def roadmap(self, eps: float) -> tuple[Roadmap, list]:
+    def roadmap(self, eps: float) -> tuple[Roadmap, list, dict[str, float]]:
+        """The planning roadmap at ``eps`` (with Connect's shortcuts), the shortcuts, and, with
+        Connect, the counts of the roadmap before them (``base_*``: the selection rules'
+        ``before_shortcuts`` view)."""
         rm = build_roadmap(self.points, self.tree.cut(eps), self.is_action, self.action, eps, self.cfg.directed,
                            self.code_high)
-        shortcuts = self.connect(rm) if self.connect is not None else []
-        return (with_shortcuts(rm, shortcuts, self.codes) if shortcuts else rm), shortcuts
+        if self.connect is None:
+            return rm, [], {}
+        base = {selection.BASE + k: v for k, v in rm.diagnostics().items() if k in ("n_edges", "n_graph_components")}
+        base[selection.BASE + "sel_lcc_share"] = selection.lcc_share(rm)
+        shortcuts = self.connect(rm)
+        return (with_shortcuts(rm, shortcuts, self.codes) if shortcuts else rm), shortcuts, base
 
     def features(self, rm: Roadmap, eps: float) -> dict[str, float]:
         """The selection rules' label-free measurements of one roadmap (see :mod:`ace_tasks.selection`)."""
@@ -124,7 +131,8 @@ def evaluate_grid(
     Returns ``{"method", "rows": [per-w dict], "choices": {"label_free", "validation",
     "test_best"}, "candidates": {"rule:constant": w}, "plans": [...]}``. ``connect``, if
     given, returns shortcut edges (src, dst, action id) for a roadmap (Algorithm 2); they are
-    added before scoring (and before the selection features), and scored as ``connect_*``.
+    added before scoring (and before the selection features), and scored as ``connect_*``; the
+    rows then carry the roadmap's counts before them too (``base_*``).
     ``keep_plans``: the first that many test cases at the label-free w (:func:`example_plans`).
     ``keep_roadmap``: add ``"roadmap"``, the label-free w's :class:`Roadmap` (shortcuts included;
     not JSON: the caller stores it), for closed-loop execution.
@@ -143,10 +151,10 @@ def evaluate_grid(
         except RoadmapError:
             rows.append({"w": w, "epsilon": mu0 + w * sigma0, "skipped": "threshold <= 0"})
             continue
-        rm, shortcuts = family.roadmap(eps)
+        rm, shortcuts, base = family.roadmap(eps)
         ns, purity = node_states(rm.labels, point_states, rm.n_components, truth)
         row: dict[str, Any] = {"w": w, **({"optimised": True} if w == optimised else {}), **rm.diagnostics(),
-                               **family.features(rm, eps), **truth_diagnostics(rm, ns, purity, truth)}
+                               **base, **family.features(rm, eps), **truth_diagnostics(rm, ns, purity, truth)}
         if connect is not None:
             row.update({f"connect_{k}": v for k, v in score_shortcuts(ns, shortcuts, truth).items()})
         for split, (s_idx, g_idx) in {"test": (pairs.test_start, pairs.test_goal),
@@ -206,7 +214,8 @@ def choose_w(rows: list[dict], cfg: RoadmapConfig) -> dict[str, float | None]:
     sel = cfg.selection
     constant = {"cmax": sel.max_components, "lcc": sel.lcc_share, "hdbscan": sel.hdbscan_min_cluster_size,
                 "heldout": sel.heldout_weight}[sel.rule]
-    return {"label_free": selection.choose(rows, sel.rule, constant), "validation": best("val_pct_any"),
+    return {"label_free": selection.choose(rows, sel.rule, constant, sel.before_shortcuts),
+            "validation": best("val_pct_any"),
             "test_best": best("test_pct_any")}
 
 

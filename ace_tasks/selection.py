@@ -14,8 +14,13 @@ shortcuts included) and the models' predictions. Four rules, each with one const
   node, a held-out action pair to two nodes joined by an edge carrying that action. Score:
   ``heldout_weight`` x action rate + (1 - weight) x similar rate; the best w wins.
 
+With Connect, ``cmax`` and ``lcc`` can measure the roadmap before its shortcuts are added
+(``before_shortcuts``; the grid's rows carry those counts as ``base_*``): the structure the
+clustering made rather than the one the shortcuts joined. Without Connect the two are the same.
+
 :func:`candidates` gives the choice of every rule at several constants, so that the rule and
-its constant can be chosen on validation pairs (docs/selection.md) and then frozen in config.
+its constant can be chosen on validation pairs (docs/selection.md) and then frozen in config;
+the before-shortcuts variants are named ``cmax-base`` and ``lcc-base``.
 """
 
 from __future__ import annotations
@@ -99,11 +104,23 @@ def heldout_rates(roadmap: Roadmap, z1: np.ndarray, z2: np.ndarray, is_action: n
     return similar, float(np.mean(hits)) if hits else 0.0
 
 
-def choose(rows: list[dict], rule: str, constant: float) -> float | None:
-    """The w one rule picks from a grid's rows (those with ``skipped`` are ignored); None if no row."""
+BASE = "base_"  # the prefix of a grid row's counts before Connect's shortcuts
+
+
+def base_view(row: dict) -> dict:
+    """A grid row as cmax and lcc see it before Connect's shortcuts: its ``base_*`` counts in place
+    of the planning graph's (the row itself when it has none: a roadmap without Connect)."""
+    return {**row, **{k[len(BASE):]: v for k, v in row.items() if k.startswith(BASE)}}
+
+
+def choose(rows: list[dict], rule: str, constant: float, before_shortcuts: bool = False) -> float | None:
+    """The w one rule picks from a grid's rows (those with ``skipped`` are ignored); None if no row.
+    ``before_shortcuts``: cmax and lcc count the roadmap without Connect's shortcuts."""
     valid = [r for r in rows if "skipped" not in r]
     if not valid:
         return None
+    if before_shortcuts and rule in ("cmax", "lcc"):
+        valid = [base_view(r) for r in valid]
     if rule == "cmax":
         ok = [r for r in valid if 0 < r["n_graph_components"] <= constant]
         if ok:
@@ -126,7 +143,13 @@ def choose(rows: list[dict], rule: str, constant: float) -> float | None:
 
 def candidates(rows: list[dict], rules: tuple[str, ...] = RULES) -> dict[str, float | None]:
     """{"rule:constant": the w it picks} for every constant of :data:`CANDIDATES` of the given rules
-    (those whose features the rows carry: cmax and lcc always do)."""
+    (those whose features the rows carry: cmax and lcc always do), and ``cmax-base:c``,
+    ``lcc-base:x`` (before Connect's shortcuts) when the rows carry ``base_*`` counts."""
     rules = tuple(dict.fromkeys(("cmax", "lcc", *rules)))
-    return {f"{rule}:{c:g}": choose(rows, rule, c) for rule in rules for c in CANDIDATES[rule]
-            if rule != "hdbscan" or all(f"sel_hdbscan_ami_{int(c)}" in r for r in rows if "skipped" not in r)}
+    valid = [r for r in rows if "skipped" not in r]
+    out = {f"{rule}:{c:g}": choose(rows, rule, c) for rule in rules for c in CANDIDATES[rule]
+           if rule != "hdbscan" or all(f"sel_hdbscan_ami_{int(c)}" in r for r in valid)}
+    if valid and all(f"{BASE}n_graph_components" in r for r in valid):
+        out.update({f"{rule}-base:{c:g}": choose(rows, rule, c, before_shortcuts=True)
+                    for rule in ("cmax", "lcc") for c in CANDIDATES[rule]})
+    return out

@@ -11,6 +11,8 @@ are read: the test pairs play no part.
     ace run experiments/selection_study
     ace run experiments/selection_study_v2
     python bench/selection_study.py [--out docs/selection-study.md]
+    python bench/selection_study.py --sweeps selection_study_connect --keep cmax:10 \
+        --among cmax:10 cmax-base:10 --margin 1.0      # the third study (docs/selection.md)
 """
 
 from __future__ import annotations
@@ -24,7 +26,7 @@ from pathlib import Path
 from ace_tasks import selection
 from flows import tracking
 
-RULE_ORDER = ("cmax", "lcc", "heldout", "hdbscan")
+RULE_ORDER = ("cmax", "cmax-base", "lcc", "lcc-base", "heldout", "hdbscan")
 TIE_PP = 0.5
 METHOD_TIE_PP = 2.0
 
@@ -74,9 +76,23 @@ def choose(mean_gap: dict[str, float]) -> str:
 
     def order(cand: str) -> tuple[int, int]:
         rule, const = cand.split(":")
-        return RULE_ORDER.index(rule), [f"{c:g}" for c in selection.CANDIDATES[rule]].index(const)
+        base_rule = rule.removesuffix("-base")
+        return RULE_ORDER.index(rule), [f"{c:g}" for c in selection.CANDIDATES[base_rule]].index(const)
 
     return min(tied, key=order)
+
+
+def decide(mean_gap: dict[str, float], keep: str | None = None, among: list[str] | None = None,
+           margin: float = 1.0) -> str:
+    """The written decision rule over the candidates' mean gaps: :func:`choose` among ``among`` (all
+    if None); the frozen ``keep`` stays unless the winner's mean gap is lower by more than ``margin``."""
+    missing = sorted({*(among or ()), *([keep] if keep else [])} - set(mean_gap))
+    if missing:
+        raise SystemExit(f"candidates not in these grids: {', '.join(missing)}")
+    winner = choose({c: g for c, g in mean_gap.items() if not among or c in among})
+    if keep and mean_gap[winner] > mean_gap[keep] - margin:
+        return keep  # not beaten by more than the margin: the frozen rule stays
+    return winner
 
 
 def main() -> None:
@@ -85,14 +101,13 @@ def main() -> None:
     ap.add_argument("--out", help="also write the Markdown tables to this file")
     ap.add_argument("--keep", help="the frozen candidate (the second study's rule: it stays unless beaten by --margin)")
     ap.add_argument("--margin", type=float, default=1.0, help="pp by which a candidate must beat --keep")
+    ap.add_argument("--among", nargs="+", help="only these candidates compete (the others are printed for information)")
     args = ap.parse_args()
     by_sweep = {name: latest_sweep_children(name) for name in args.sweeps}
     cells = [cell for kids in by_sweep.values() for cell in kids]
     all_gaps = gaps(cells)
     mean_gap = {c: statistics.fmean(g) for c, g in all_gaps.items()}
-    winner = choose(mean_gap)
-    if args.keep and mean_gap[winner] > mean_gap[args.keep] - args.margin:
-        winner = args.keep  # not beaten by more than the margin: the frozen rule stays
+    winner = decide(mean_gap, args.keep, args.among, args.margin)
     lines = [f"{len(cells)} cells ({', '.join(f'{n}: {len(k)}' for n, k in by_sweep.items())}); "
              "validation pairs only.", "",
              "| candidate | mean gap (pp) | max gap | " + " | ".join(f"{n} mean gap" for n in by_sweep) + " |",
@@ -102,6 +117,7 @@ def main() -> None:
         lines.append(f"| {cand} | {mean_gap[cand]:.1f} | {max(all_gaps[cand]):.1f} | "
                      + " | ".join(f"{statistics.fmean(per_sweep[n][cand]):.1f}" for n in by_sweep) + " |")
     keep = f"; the frozen {args.keep} stays unless beaten by more than {args.margin:g} pp" if args.keep else ""
+    keep += f"; competing: {', '.join(args.among)}" if args.among else ""
     lines += ["", f"Chosen by the decision rule{keep}: **{winner}** (mean gap {mean_gap[winner]:.1f} pp).", ""]
     per_fw: dict[str, dict[str, list[float]]] = {}
     for tags, grid in cells:

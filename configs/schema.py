@@ -171,6 +171,11 @@ class SelectionConfig(_Model):
         0.5, ge=0.0, le=1.0, description="heldout: weight of the action pairs' rate (1 - it: the similar pairs')."
     )
     seed: int = Field(0, ge=0, description="Seed of the held-out split.")
+    before_shortcuts: bool = Field(
+        False, description="cmax and lcc measure the roadmap before Connect's shortcuts are added (the planning "
+        "graph keeps them); false: with them. The same roadmap without Connect (the third selection study, "
+        "docs/selection.md).",
+    )
     compare: bool = Field(
         False, description="Also measure every other rule's features and log each rule's choice (the selection "
         "study, docs/selection.md); false measures only what the configured rule needs.",

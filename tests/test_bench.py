@@ -58,3 +58,22 @@ def test_the_replanning_rule_on_hand_made_paired_tables():
     assert adopt and "+4.8 pp" in text and "**on_deviation** becomes" in text
     assert not study.decide(table([1, 1.5, 1, 1.5]))[0]  # consistent but below 2 pp
     assert not study.decide(table([20, -15, 10, -5]))[0]  # 2.5 pp on average, the interval spans 0
+
+
+def test_the_selection_studies_decision_rule_on_hand_made_gaps():
+    """bench/selection_study.py: the smallest mean gap wins (ties within 0.5 pp by rule, then constant
+    order); a frozen candidate stays unless beaten by more than the margin; --among restricts the field."""
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location("selection_study", BENCH / "selection_study.py")
+    study = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(study)
+    gaps = {"cmax:10": 7.0, "cmax:20": 6.8, "cmax-base:10": 5.5, "lcc:0.8": 2.0, "lcc-base:0.8": 2.3}
+    assert study.decide(gaps) == "lcc:0.8"  # lcc-base:0.8 is tied, lcc comes first
+    assert study.decide(gaps, keep="cmax:10", margin=1.0) == "lcc:0.8"
+    among = ["cmax:10", "cmax-base:10"]
+    assert study.decide(gaps, keep="cmax:10", among=among, margin=1.0) == "cmax-base:10"  # 1.5 pp better
+    assert study.decide({**gaps, "cmax-base:10": 6.2}, keep="cmax:10", among=among, margin=1.0) == "cmax:10"
+    assert study.decide({"cmax:10": 3.0, "cmax:20": 2.8}) == "cmax:10"  # tied: the constant listed first
+    with pytest.raises(SystemExit, match="cmax-base:10"):
+        study.decide({"cmax:10": 1.0}, keep="cmax:10", among=among)

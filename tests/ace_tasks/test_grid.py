@@ -193,6 +193,28 @@ def test_each_rule_picks_from_hand_made_rows():
     assert set(picks) == {f"{r}:{c:g}" for r in ("cmax", "lcc") for c in selection.CANDIDATES[r]}
 
 
+def test_before_shortcuts_cmax_and_lcc_read_the_roadmaps_own_counts():
+    """With Connect, a row carries the counts before the shortcuts (``base_*``): shortcuts join the
+    fragments early, so cmax 10 counted with them picks a smaller w than counted without them."""
+    def row(w, comps, edges, lcc, base_comps, base_edges, base_lcc):
+        return {"w": w, "n_graph_components": comps, "n_edges": edges, "sel_lcc_share": lcc,
+                "base_n_graph_components": base_comps, "base_n_edges": base_edges, "base_sel_lcc_share": base_lcc}
+
+    rows = [row(0.0, 8, 900, 0.90, 40, 850, 0.50), row(0.5, 5, 800, 0.95, 9, 780, 0.85),
+            row(1.0, 3, 600, 0.99, 4, 590, 0.97), {"w": -1.0, "skipped": "threshold <= 0"}]
+    assert selection.choose(rows, "cmax", 10) == 0.0
+    assert selection.choose(rows, "cmax", 10, before_shortcuts=True) == 0.5
+    assert selection.choose(rows, "lcc", 0.8) == 0.0
+    assert selection.choose(rows, "lcc", 0.8, before_shortcuts=True) == 0.5
+    assert selection.base_view(rows[0])["n_graph_components"] == 40 and rows[0]["n_graph_components"] == 8
+    plain = [{k: v for k, v in r.items() if not k.startswith("base_")} for r in rows]  # no Connect: the same rule
+    assert selection.choose(plain, "cmax", 10, before_shortcuts=True) == selection.choose(plain, "cmax", 10)
+    assert choose_w(rows, roadmap_cfg(before_shortcuts=True))["label_free"] == 0.5
+    picks = selection.candidates(rows, ("cmax",))
+    assert picks["cmax:10"] == 0.0 and picks["cmax-base:10"] == 0.5 and picks["lcc-base:0.8"] == 0.5
+    assert not any("-base" in c for c in selection.candidates(plain, ("cmax",)))
+
+
 def cloud_latents(seed: int, n_bridges: int = 6, spacing: float = 2.0):
     """Latents from a real pair plan (ace_tasks.generation.plan_pairs): every state a tight cloud in
     16-d; ``n_bridges`` chains of glitched observations (similar pairs) each joining two states
@@ -266,3 +288,40 @@ def test_the_projection_draws_every_kept_node_and_tells_shortcuts_from_data_edge
     assert pic["shortcuts"] == [[index[1], index[3]]]
     png = plots.roadmap_projection_png(pic["xy"], pic["edges"], pic["shortcuts"], "t")
     assert png[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def test_the_grid_counts_the_roadmap_before_connects_shortcuts():
+    """A Connect that chains every node to the next makes the planning graph one piece at every w;
+    the rows' ``base_*`` counts are those of the same grid without Connect, and with
+    ``before_shortcuts`` the label-free w is the one chosen without Connect."""
+    from ace_tasks.connect import Shortcut
+    from ace_tasks.roadmap import similar_pair_stats
+    from ace_tasks.scoring import point_states, sample_eval_pairs
+
+    z1, z2, is_action, action, s1, s2, hz, hs = cloud_latents(seed=1)
+    mu0, sigma0 = similar_pair_stats(z1, z2, is_action)
+
+    def chain(rm):
+        return [Shortcut(int(a), int(b), 0) for a, b in zip(rm.nodes[:-1], rm.nodes[1:]) if not rm.graph.has_edge(a, b)]
+
+    def grid(connect, **sel):
+        cfg = RoadmapConfig(v2_grid={"start": -1.0, "stop": 3.0, "step": 0.5}, selection=SelectionConfig(**sel))
+        return evaluate_grid(points_of(z1, z2), point_states(s1, s2), is_action, action, mu0, sigma0, hz, hs,
+                             sample_eval_pairs(len(hz), 0, 100, seed=1), cfg, max_paths=20, connect=connect)
+
+    plain, joined = grid(None), grid(chain, before_shortcuts=True)
+    rows = {r["w"]: r for r in plain["rows"] if "skipped" not in r}
+    assert len(rows) >= 5
+    for r in joined["rows"]:
+        if "skipped" in r:
+            continue
+        assert r["n_graph_components"] == 1  # the chain joins everything
+        base = rows[r["w"]]
+        assert (r["base_n_graph_components"], r["base_n_edges"]) == (base["n_graph_components"], base["n_edges"])
+        assert r["base_sel_lcc_share"] == base["sel_lcc_share"] and r["n_edges"] > base["n_edges"]
+    assert joined["choices"]["label_free"] == plain["choices"]["label_free"]
+    # Counting the chain, every w qualifies and cmax takes the most edges: a fragmented roadmap
+    # (measured: w = -0.5, 671 components before the chain, against 0.62 with 9).
+    counted = grid(chain)["choices"]["label_free"]
+    assert counted < joined["choices"]["label_free"] and rows[counted]["n_graph_components"] > 10
+    assert not any(k.startswith("base_") for r in plain["rows"] for k in r)
