@@ -18,8 +18,8 @@ import pandas as pd
 from ace_tasks.closed_loop import REPLAN
 from ace_tasks.statistics import confidence_interval
 from configs.loader import load_sweep
-from flows import report, tracking
-from flows.sweep import sweep_key
+from flows import report
+from flows.sweep import parent_run
 
 METRIC = "exec/pct_success"
 MIN_GAIN_PP = 2.0  # on_deviation needs a mean paired gain above this, with its 95 % interval above 0
@@ -28,14 +28,12 @@ MIN_GAIN_PP = 2.0  # on_deviation needs a mean paired gain above this, with its 
 def success_by_cell(sweep_name: str, replan: str) -> pd.DataFrame:
     """(framework, ratio, seed, exec/pct_success) of the sweep's cells run with this policy on validation pairs."""
     sweep, cells = load_sweep(sweep_name, ["execution.pairs=validation", f"execution.replan={replan}"])
-    experiment = cells[0].mlflow.experiment
-    exp = tracking.client().get_experiment_by_name(experiment)
-    parent = tracking.find_run(exp.experiment_id, sweep_key(sweep, cells)) if exp else None
+    parent = parent_run(sweep, cells)
     if parent is None:
         raise SystemExit(f"{sweep_name} with execution.replan={replan} on validation pairs has not run here: "
                          f"ace run experiments/{sweep_name} --set execution.pairs=validation "
                          f"--set execution.replan={replan}")
-    df = report.collect_runs(experiment, parent_run_id=parent)
+    df = report.collect_runs(cells[0].mlflow.experiment, parent_run_id=parent)
     return df[["framework", "ratio", "seed", METRIC]].rename(columns={METRIC: replan})
 
 

@@ -222,13 +222,21 @@ def _artifact_key(sweep: SweepConfig, what: str) -> str:
     return re.sub(r"[^a-z0-9-]", "-", f"sweep-{sweep.name}-{what}".lower())
 
 
+def parent_run(sweep: SweepConfig, cells: list[ExperimentConfig] | None = None) -> str | None:
+    """The sweep's MLflow parent run, found by its deterministic key tag; None if it has not run here."""
+    cells = expand(sweep) if cells is None else cells
+    exp = tracking.client().get_experiment_by_name(cells[0].mlflow.experiment)
+    return tracking.find_run(exp.experiment_id, sweep_key(sweep, cells)) if exp else None
+
+
 def cell_runs(sweep: SweepConfig) -> dict[str, str | None]:
     """Each cell's existing MLflow child run (None where there is none yet), by cell label."""
     cells = expand(sweep)
-    exp = tracking.client().get_experiment_by_name(cells[0].mlflow.experiment)
-    parent = tracking.find_run(exp.experiment_id, sweep_key(sweep, cells)) if exp else None
-    return {cell_label(sweep, cfg): tracking.find_run(exp.experiment_id, run_key(cfg, parent)) if parent else None
-            for cfg in cells}
+    parent = parent_run(sweep, cells)
+    if parent is None:
+        return {cell_label(sweep, cfg): None for cfg in cells}
+    exp_id = tracking.client().get_run(parent).info.experiment_id
+    return {cell_label(sweep, cfg): tracking.find_run(exp_id, run_key(cfg, parent)) for cfg in cells}
 
 
 def plan_sweep(sweep: SweepConfig, runs: dict[str, str | None] | None = None) -> Plan:

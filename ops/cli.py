@@ -230,15 +230,14 @@ def cmd_report(args: argparse.Namespace) -> int:
 
 
 def _sweep_report(args: argparse.Namespace) -> int:
-    from flows import report, tracking
-    from flows.sweep import sweep_key
+    from flows import report
+    from flows.sweep import parent_run
 
     sweep, cells = _load_sweep(args)
     _prepare()
     if not _has_store():
         return 1
-    exp = tracking.client().get_experiment_by_name(cells[0].mlflow.experiment)
-    parent = tracking.find_run(exp.experiment_id, sweep_key(sweep, cells)) if exp else None
+    parent = parent_run(sweep, cells)
     if parent is None:
         print(f"sweep {sweep.name} has not run here yet (no MLflow parent run)", file=sys.stderr)
         return 1
