@@ -167,15 +167,11 @@ class SelectionConfig(_Model):
     lcc_share: float = Field(0.8, gt=0.0, le=1.0, description="lcc: share of T_z in the largest component.")
     hdbscan_min_cluster_size: int = Field(10, ge=2, description="hdbscan: HDBSCAN's min_cluster_size.")
     heldout_share: float = Field(0.2, gt=0.0, lt=1.0, description="heldout: share of the training pairs held out.")
-    heldout_weight: float = Field(
-        0.5, ge=0.0, le=1.0, description="heldout: weight of the action pairs' rate (1 - it: the similar pairs')."
-    )
+    heldout_weight: float = Field(0.5, ge=0.0, le=1.0, description="heldout: weight of the action pairs' rate "
+                                  "(1 - it: the similar pairs').")
     seed: int = Field(0, ge=0, description="Seed of the held-out split.")
-    before_shortcuts: bool = Field(
-        False, description="cmax and lcc measure the roadmap before Connect's shortcuts are added (the planning "
-        "graph keeps them); false: with them. The same roadmap without Connect (the third selection study, "
-        "docs/selection.md).",
-    )
+    before_shortcuts: bool = Field(False, description="cmax and lcc count the roadmap before Connect's shortcuts "
+                                   "(planning keeps them); no effect without Connect (docs/selection.md).")
     compare: bool = Field(
         False, description="Also measure every other rule's features and log each rule's choice (the selection "
         "study, docs/selection.md); false measures only what the configured rule needs.",
