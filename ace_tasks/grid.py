@@ -34,7 +34,7 @@ from ace_tasks.roadmap import (
     with_shortcuts,
 )
 from ace_tasks.scoring import EvalPairs, Truth, box_truth, node_states, score_cases, score_shortcuts, truth_diagnostics
-from configs.schema import RoadmapConfig
+from configs.schema import RoadmapConfig, SelectionConfig
 from sim.task import Task
 
 Connect = Callable[[Roadmap], list]
@@ -49,7 +49,7 @@ class _Family:
         self.cfg, self.connect = cfg, connect
         self.codes: np.ndarray | None = task.codes() if task is not None else None
         self.code_high = task.code_high() if task is not None else 2
-        self.rules = selection.RULES if sel.compare else (sel.rule,)
+        self.rules = selection.RULES if sel.compare else (rule_of(sel, connect is not None),)
         self.points, self.is_action, self.action = points, np.asarray(is_action, bool), np.asarray(action)
         self.tree = LinkageTree(points, METHODS[cfg.method])
         if "heldout" in self.rules:
@@ -166,7 +166,7 @@ def evaluate_grid(
             row.update({f"{split}_{k}": v for k, v in m.items()})
         rows.append(row)
         roadmaps[w] = (rm, ns, shortcuts)
-    choices = choose_w(rows, cfg)
+    choices = choose_w(rows, cfg, connected=connect is not None)
     plans: list[dict] = []
     picture: dict[str, Any] = {}
     chosen: dict[str, Any] = {}
@@ -201,8 +201,14 @@ def projection(rm: Roadmap, shortcuts: list) -> dict[str, Any]:
     return {"xy": np.round(xy, 4).tolist(), "edges": edges, "shortcuts": extra}
 
 
-def choose_w(rows: list[dict], cfg: RoadmapConfig) -> dict[str, float | None]:
-    """The three choices of w: the configured label-free rule, best validation and best test % any."""
+def rule_of(sel: SelectionConfig, connected: bool) -> str:
+    """The label-free rule of a grid: ``connect_rule`` where Connect adds shortcuts (if set), else ``rule``."""
+    return sel.connect_rule if connected and sel.connect_rule is not None else sel.rule
+
+
+def choose_w(rows: list[dict], cfg: RoadmapConfig, connected: bool = False) -> dict[str, float | None]:
+    """The three choices of w: the configured label-free rule (:func:`rule_of`; ``connected``: the
+    rows' roadmaps carry Connect's shortcuts), best validation and best test % any."""
     valid = [r for r in rows if "skipped" not in r]
 
     def best(key: str) -> float | None:
@@ -212,9 +218,10 @@ def choose_w(rows: list[dict], cfg: RoadmapConfig) -> dict[str, float | None]:
         return max(scored, key=lambda r: (r[key], r[key.replace("pct_any", "pct_all")], -abs(r["w"])))["w"]
 
     sel = cfg.selection
+    rule = rule_of(sel, connected)
     constant = {"cmax": sel.max_components, "lcc": sel.lcc_share, "hdbscan": sel.hdbscan_min_cluster_size,
-                "heldout": sel.heldout_weight}[sel.rule]
-    return {"label_free": selection.choose(rows, sel.rule, constant, sel.before_shortcuts),
+                "heldout": sel.heldout_weight}[rule]
+    return {"label_free": selection.choose(rows, rule, constant, sel.before_shortcuts),
             "validation": best("val_pct_any"),
             "test_best": best("test_pct_any")}
 

@@ -101,14 +101,9 @@ class VAEConfig(_Model):
     rec_reference_size: int | None = Field(
         256, ge=16, description="Scale REC by (this / image size)^2 to keep V2's 256-px loss balance; null = off."
     )
-    steps_reference_pairs: int | None = Field(
-        2500,
-        ge=2,
-        description=(
-            "If set, an epoch is as many optimisation steps as one pass over this many pairs, whatever the data"
-            " size, so every subsample (and an augmented set) gets the same optimisation; null = one pass (V2)."
-        ),
-    )
+    steps_reference_pairs: int | None = Field(2500, ge=2, description=(
+        "If set, an epoch is as many optimisation steps as one pass over this many pairs, whatever the data"
+        " size, so every subsample (and an augmented set) gets the same optimisation; null = one pass (V2)."))
     max_epochs: int = Field(60, ge=1, description="Hard cap on epochs (V2: 1000).")
     min_epochs: int = Field(45, ge=1, description="No early stop before this many epochs (V2: 501).")
     patience: int = Field(20, ge=1, description="Epochs without a better validation loss before stopping (V2: 300).")
@@ -154,15 +149,20 @@ class V2Grid(WGrid):
     step: float = Field(0.25, gt=0.0, description="Grid step.")
 
 
+Rule = Literal["cmax", "lcc", "hdbscan", "heldout"]
+
+
 class SelectionConfig(_Model):
     """The label-free rule that chooses w (ace_tasks/selection.py), frozen by the second selection study
     (docs/selection.md; a fresh data seed, 7 frameworks): cmax 10, mean gap 3.6 pp (lcc 0.8: 11.5)."""
 
-    rule: Literal["cmax", "lcc", "hdbscan", "heldout"] = Field(
+    rule: Rule = Field(
         "cmax", description="cmax: V2's most edges with <= max_components graph components; lcc: smallest w whose "
         "largest component holds lcc_share of T_z; hdbscan: best agreement with an HDBSCAN partition; heldout: "
         "held-out training pairs land on one node (similar) or on an edge with their action (action pairs).",
     )
+    connect_rule: Rule | None = Field(None, description="The rule where Connect adds shortcuts (C-LSR, ACE-LSR), "
+                                      "with the same constants; null: `rule` (docs/selection.md, fourth study).")
     max_components: int = Field(10, ge=1, description="cmax: at most this many graph components (V2: 20).")
     lcc_share: float = Field(0.8, gt=0.0, le=1.0, description="lcc: share of T_z in the largest component.")
     hdbscan_min_cluster_size: int = Field(10, ge=2, description="hdbscan: HDBSCAN's min_cluster_size.")

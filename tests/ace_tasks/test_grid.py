@@ -34,6 +34,15 @@ def test_choose_w():
     assert choose_w(rows, roadmap_cfg(rule="cmax", max_components=2))["label_free"] == 0.5  # none: fewest
 
 
+def test_connect_rule_chooses_only_where_connect_adds_shortcuts():
+    rows = [{"w": 0.0, "n_graph_components": 30, "n_edges": 900, "sel_lcc_share": 0.85},
+            {"w": 0.5, "n_graph_components": 8, "n_edges": 700, "sel_lcc_share": 0.95}]
+    per_framework = roadmap_cfg(connect_rule="lcc", lcc_share=0.8)  # cmax 10 elsewhere
+    assert choose_w(rows, per_framework)["label_free"] == 0.5
+    assert choose_w(rows, per_framework, connected=True)["label_free"] == 0.0
+    assert choose_w(rows, roadmap_cfg(), connected=True)["label_free"] == 0.5  # unset: `rule` everywhere
+
+
 def test_example_plans_carry_the_path_latents_actions_and_verdict():
 
     rm, ns = hand_roadmap()
@@ -325,3 +334,7 @@ def test_the_grid_counts_the_roadmap_before_connects_shortcuts():
     counted = grid(chain)["choices"]["label_free"]
     assert counted < joined["choices"]["label_free"] and rows[counted]["n_graph_components"] > 10
     assert not any(k.startswith("base_") for r in plain["rows"] for k in r)
+    # A rule of its own where Connect runs: its features are measured and it makes the choice.
+    own = grid(chain, connect_rule="hdbscan")
+    assert own["choices"]["label_free"] == own["candidates"]["hdbscan:10"]
+    assert all("sel_hdbscan_ami_10" in r for r in own["rows"] if "skipped" not in r)
