@@ -19,6 +19,7 @@
 # No ``from __future__ import annotations`` here: Prefect builds the deployment's parameter
 # model from ace_sweep's signature, which needs real (not string) annotations.
 import concurrent.futures
+import contextlib
 import contextvars
 import inspect
 import logging
@@ -139,8 +140,8 @@ def ace_sweep(sweep: SweepConfig) -> dict[str, Any]:
                     len(skip), len(cells))
         logger.info(progress.line())
     todo = interleave([c for c in cells if cell_label(sweep, c) not in skip])
-    with live_display(progress, attempt, plan, n_workers, logger), \
-            concurrent.futures.ThreadPoolExecutor(n_workers, thread_name_prefix="cell") as pool:
+    pool = concurrent.futures.ThreadPoolExecutor(n_workers, thread_name_prefix="cell")
+    with live_display(progress, attempt, plan, n_workers, logger), _no_wait_on_abort(pool):
         futures = {pool.submit(contextvars.copy_context().run, run_cell, cfg): cfg for cfg in todo}
         for fut in concurrent.futures.as_completed(futures):
             cfg = futures[fut]
@@ -186,6 +187,20 @@ def ace_sweep(sweep: SweepConfig) -> dict[str, Any]:
         raise SweepFailed(f"sweep {sweep.name}: {len(failures)} of {len(cells)} cells failed (the others finished; "
                           f"finished steps are kept):\n{lines}")
     return summary
+
+
+@contextlib.contextmanager
+def _no_wait_on_abort(pool: concurrent.futures.ThreadPoolExecutor):
+    """Shut the cells' pool down after the block; when the block is aborted (SIGTERM, which
+    Prefect's flow engine raises here as ``TerminationSignal``, or Ctrl-C) do not wait for the
+    running cells: the abort reaches the process's handler (ops/session.py) at once, which marks
+    the runs killed and ends the process; finished steps are kept."""
+    try:
+        yield
+    except BaseException:
+        pool.shutdown(wait=False, cancel_futures=True)
+        raise
+    pool.shutdown(wait=True)
 
 
 CELL_DEPLOYMENT = "ace-run/cell"  # the deployment a worker runs cells from (ops/stack.py deploys it)

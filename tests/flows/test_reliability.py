@@ -152,6 +152,20 @@ def test_parallel_sweeps_agree_exactly_and_survive_kills_signals_and_a_second_pr
     assert after_sigint["sweep__rel"]["status"] == "KILLED"
     assert live_prefect_runs(shared) == []  # its Prefect runs were cancelled, not left running
 
+    # SIGTERM (a scheduler's stop) while cells run: Prefect's flow engine raises it in the sweep as
+    # an exception; the process still ends at once, not after its running cells (154 s measured).
+    proc = start(path, shared, prefect_api)
+    wait_for_ledger(shared, proc, len((shared / "ledger.jsonl").read_text().splitlines()) + 1)
+    sent = time.time()
+    os.killpg(proc.pid, signal.SIGTERM)
+    rc, err = finish(proc, timeout=300)
+    stopped = time.time() - sent
+    assert rc == 128 + signal.SIGTERM and stopped < 10, (rc, stopped, err[-2000:])
+    after_sigterm = snapshot(shared)
+    assert {r["status"] for r in after_sigterm.values()} <= {"KILLED", "FINISHED"}
+    assert after_sigterm["sweep__rel"]["status"] == "KILLED"
+    assert live_prefect_runs(shared) == []
+
     rng = random.Random(13)
     for point, n in (("checkpoint", 2), ("commit", 4), ("log", 3), ("time", rng.randint(1, 3))):
         proc = start(path, shared, prefect_api, point if point != "time" else "none", n)
