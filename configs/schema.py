@@ -149,20 +149,17 @@ class V2Grid(WGrid):
     step: float = Field(0.25, gt=0.0, description="Grid step.")
 
 
-Rule = Literal["cmax", "lcc", "hdbscan", "heldout"]
-
-
 class SelectionConfig(_Model):
     """The label-free rule that chooses w (ace_tasks/selection.py), frozen by the second selection study
     (docs/selection.md; a fresh data seed, 7 frameworks): cmax 10, mean gap 3.6 pp (lcc 0.8: 11.5)."""
 
-    rule: Rule = Field(
+    rule: Literal["cmax", "lcc", "hdbscan", "heldout"] = Field(
         "cmax", description="cmax: V2's most edges with <= max_components graph components; lcc: smallest w whose "
         "largest component holds lcc_share of T_z; hdbscan: best agreement with an HDBSCAN partition; heldout: "
         "held-out training pairs land on one node (similar) or on an edge with their action (action pairs).",
     )
-    connect_rule: Rule | None = Field(None, description="The rule where Connect adds shortcuts (C-LSR, ACE-LSR), "
-                                      "with the same constants; null: `rule` (docs/selection.md, fourth study).")
+    connect_rule: Literal["cmax", "lcc", "hdbscan", "heldout"] | None = Field(None, description=(
+        "The rule where Connect adds shortcuts (C-LSR, ACE-LSR), same constants; null: `rule` (docs/selection.md)."))
     max_components: int = Field(10, ge=1, description="cmax: at most this many graph components (V2: 20).")
     lcc_share: float = Field(0.8, gt=0.0, le=1.0, description="lcc: share of T_z in the largest component.")
     hdbscan_min_cluster_size: int = Field(10, ge=2, description="hdbscan: HDBSCAN's min_cluster_size.")
