@@ -150,15 +150,16 @@ class V2Grid(WGrid):
 
 
 class SelectionConfig(_Model):
-    """The label-free rule that chooses w (ace_tasks/selection.py), frozen by the second selection study
-    (docs/selection.md; a fresh data seed, 7 frameworks): cmax 10, mean gap 3.6 pp (lcc 0.8: 11.5)."""
+    """The label-free rule that chooses w (ace_tasks/selection.py), frozen on validation pairs only
+    (docs/selection.md): cmax 10 (second study, 7 frameworks: mean gap 3.6 pp, lcc 0.8 11.5); where
+    Connect adds shortcuts, lcc 0.8 (fourth study, C and ACE, data seed 3: 0.3 pp, cmax 10 3.3)."""
 
     rule: Literal["cmax", "lcc", "hdbscan", "heldout"] = Field(
         "cmax", description="cmax: V2's most edges with <= max_components graph components; lcc: smallest w whose "
         "largest component holds lcc_share of T_z; hdbscan: best agreement with an HDBSCAN partition; heldout: "
         "held-out training pairs land on one node (similar) or on an edge with their action (action pairs).",
     )
-    connect_rule: Literal["cmax", "lcc", "hdbscan", "heldout"] | None = Field(None, description=(
+    connect_rule: Literal["cmax", "lcc", "hdbscan", "heldout"] | None = Field("lcc", description=(
         "The rule where Connect adds shortcuts (C-LSR, ACE-LSR), same constants; null: `rule` (docs/selection.md)."))
     max_components: int = Field(10, ge=1, description="cmax: at most this many graph components (V2: 20).")
     lcc_share: float = Field(0.8, gt=0.0, le=1.0, description="lcc: share of T_z in the largest component.")

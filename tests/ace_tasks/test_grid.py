@@ -37,10 +37,12 @@ def test_choose_w():
 def test_connect_rule_chooses_only_where_connect_adds_shortcuts():
     rows = [{"w": 0.0, "n_graph_components": 30, "n_edges": 900, "sel_lcc_share": 0.85},
             {"w": 0.5, "n_graph_components": 8, "n_edges": 700, "sel_lcc_share": 0.95}]
-    per_framework = roadmap_cfg(connect_rule="lcc", lcc_share=0.8)  # cmax 10 elsewhere
+    per_framework = roadmap_cfg()  # the frozen rule: lcc 0.8 where Connect runs, cmax 10 elsewhere
+    sel = per_framework.selection
+    assert (sel.rule, sel.max_components, sel.connect_rule, sel.lcc_share) == ("cmax", 10, "lcc", 0.8)
     assert choose_w(rows, per_framework)["label_free"] == 0.5
     assert choose_w(rows, per_framework, connected=True)["label_free"] == 0.0
-    assert choose_w(rows, roadmap_cfg(), connected=True)["label_free"] == 0.5  # unset: `rule` everywhere
+    assert choose_w(rows, roadmap_cfg(connect_rule=None), connected=True)["label_free"] == 0.5  # `rule` everywhere
 
 
 def test_example_plans_carry_the_path_latents_actions_and_verdict():
@@ -313,7 +315,8 @@ def test_the_grid_counts_the_roadmap_before_connects_shortcuts():
     def chain(rm):
         return [Shortcut(int(a), int(b), 0) for a, b in zip(rm.nodes[:-1], rm.nodes[1:]) if not rm.graph.has_edge(a, b)]
 
-    def grid(connect, **sel):
+    def grid(connect, **sel):  # cmax with and without Connect unless told otherwise
+        sel = {"connect_rule": None, **sel}
         cfg = RoadmapConfig(v2_grid={"start": -1.0, "stop": 3.0, "step": 0.5}, selection=SelectionConfig(**sel))
         return evaluate_grid(points_of(z1, z2), point_states(s1, s2), is_action, action, mu0, sigma0, hz, hs,
                              sample_eval_pairs(len(hz), 0, 100, seed=1), cfg, max_paths=20, connect=connect)
