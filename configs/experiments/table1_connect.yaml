@@ -1,11 +1,12 @@
 # The frameworks with Connect (C- and ACE-LSR) of Table I again, T_50, data seed 0, MM seeds 0-4:
-# the last step of the fourth selection study (docs/selection.md), run with the rule it froze.
+# the last step of the fourth selection study (docs/selection.md), run with the rule it froze;
+# eps-LSR beside them (its MM is theirs: one grid more a seed) for ACE's margin over it.
 # fp32 pinned, so the numbers do not depend on which CPU resumes the sweep (bf16 on AMX machines
 # only); every rule's choice is in the grids' candidates, the old rule's test numbers beside the new.
 sweep:
   name: table1_connect
   profile: default
-  frameworks: [c-lsr, ace-lsr]
+  frameworks: [eps-lsr, c-lsr, ace-lsr]
   ratios: [0.5]
   seeds: [0, 1, 2, 3, 4]
   overrides: [compute.precision=fp32]
