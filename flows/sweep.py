@@ -191,12 +191,16 @@ def ace_sweep(sweep: SweepConfig) -> dict[str, Any]:
 
 @contextlib.contextmanager
 def _no_wait_on_abort(pool: concurrent.futures.ThreadPoolExecutor):
-    """Shut the cells' pool down after the block; when the block is aborted (SIGTERM, which
-    Prefect's flow engine raises here as ``TerminationSignal``, or Ctrl-C) do not wait for the
-    running cells: the abort reaches the process's handler (ops/session.py) at once, which marks
-    the runs killed and ends the process; finished steps are kept."""
+    """Shut the cells' pool down after the block, waiting for its running cells, unless the block
+    is aborted (SIGTERM, which Prefect's flow engine raises here as ``TerminationSignal``, Ctrl-C,
+    an exit: a ``BaseException`` that is not an ``Exception``): then the queued cells are cancelled
+    and the abort goes on at once to the process's handler (ops/session.py), which marks the runs
+    killed and ends the process; finished steps are kept."""
     try:
         yield
+    except Exception:
+        pool.shutdown(wait=True)
+        raise
     except BaseException:
         pool.shutdown(wait=False, cancel_futures=True)
         raise

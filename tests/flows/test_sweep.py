@@ -327,25 +327,37 @@ def test_the_live_status_names_each_running_cell_s_step_and_an_eta(ace_home):
     assert len(beats) >= 3
 
 
-@pytest.mark.parametrize("abort", [KeyboardInterrupt, SystemExit])
+def _termination():
+    from prefect.exceptions import TerminationSignal
+
+    return TerminationSignal(signal.SIGTERM)
+
+
+@pytest.mark.parametrize("abort", [_termination, KeyboardInterrupt, SystemExit])
 def test_an_aborted_sweep_does_not_wait_for_its_running_cells(abort):
     """SIGTERM reaches a sweep as an exception (Prefect's TerminationSignal, a BaseException); the
-    pool must let it through at once, queued cells cancelled, so the process's handler can end it."""
+    pool must let it through at once, queued cells cancelled, so the process's handler can end it.
+    An ordinary error, or a normal end, waits for the running cells."""
     import concurrent.futures
     import threading
 
     from flows.sweep import _no_wait_on_abort
 
+    kind = type(abort())
     release = threading.Event()
     pool = concurrent.futures.ThreadPoolExecutor(1)
     running = pool.submit(release.wait, 60)
     queued = pool.submit(lambda: "ran")
     try:
-        with pytest.raises(abort), _no_wait_on_abort(pool):
+        with pytest.raises(kind), _no_wait_on_abort(pool):
             raise abort()
         assert not running.done() and queued.cancelled()  # it did not wait for the running cell
     finally:
         release.set()
     with _no_wait_on_abort(done := concurrent.futures.ThreadPoolExecutor(1)):
-        result = done.submit(lambda: "ran")
-    assert result.result(timeout=0) == "ran"  # a normal end waits for every cell
+        result = done.submit(time.sleep, 0.2)
+    assert result.done()  # a normal end waits for every cell
+    with pytest.raises(RuntimeError), _no_wait_on_abort(failed := concurrent.futures.ThreadPoolExecutor(1)):
+        result = failed.submit(time.sleep, 0.2)
+        raise RuntimeError("a bug in the sweep's loop")
+    assert result.done()  # so does an ordinary error: the running cells finish and log
