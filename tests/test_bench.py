@@ -77,3 +77,26 @@ def test_the_selection_studies_decision_rule_on_hand_made_gaps():
     assert study.decide({"cmax:10": 3.0, "cmax:20": 2.8}) == "cmax:10"  # tied: the constant listed first
     with pytest.raises(SystemExit, match="cmax-base:10"):
         study.decide({"cmax:10": 1.0}, keep="cmax:10", among=among)
+
+
+def test_the_closed_loop_study_s_decision_rule_on_hand_made_scores():
+    """bench/closed_loop_study.py's pre-registered rule: the frozen lcc:0.8 stays unless a challenger's
+    mean paired gain exceeds 2 pp with its 95 % interval above 0; of several, the highest mean."""
+    import importlib.util
+
+    import pandas as pd
+
+    spec = importlib.util.spec_from_file_location("closed_loop_study", BENCH / "closed_loop_study.py")
+    study = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(study)
+    keep = [50.0, 60.0, 70.0, 40.0, 55.0, 65.0]
+
+    def table(cmax_gain, lcc9_gain):
+        return pd.DataFrame({"lcc:0.8": keep, "cmax:10": [k + g for k, g in zip(keep, cmax_gain)],
+                             "lcc:0.9": [k + g for k, g in zip(keep, lcc9_gain)]})
+
+    winner, lines = study.decide(table([10, 12, 9, 11, 10, 12], [3, 4, 3, 4, 3, 4]))
+    assert winner == "cmax:10" and len(lines) == 2 and "cmax:10 - lcc:0.8: +10.7 pp" in lines[0]
+    assert study.decide(table([3, 4, 3, 4, 3, 4], [10, 12, 9, 11, 10, 12]))[0] == "lcc:0.9"  # the higher mean
+    assert study.decide(table([1, 2, 1, 2, 1, 2], [0, 0, 0, 0, 0, 0]))[0] == "lcc:0.8"  # consistent, <= 2 pp
+    assert study.decide(table([30, -20, 25, -15, 10, -10], [0] * 6))[0] == "lcc:0.8"  # 3.3 pp, interval spans 0
