@@ -200,9 +200,15 @@ def _base_env() -> dict[str, str]:
 
 
 def up(n_workers: int = 2) -> dict:
-    """Start every service (or report the running stack); returns the state."""
-    if (running := read_state()) is not None and all(_alive(p) for p in _pids(running)):
-        return running
+    """Start every service (or report the running stack); returns the state. On a stack whose
+    servers run but a worker died, only that worker is started again (same name); what is left of a
+    stack whose servers died is stopped before a fresh one starts."""
+    if (running := read_state()) is not None:
+        if all(_alive(p) for p in _pids(running)):
+            return running
+        if all(running.get(s) and _alive(running[s]["pid"]) for s in ("prefect", "mlflow")):
+            return _revive_workers(running)
+        down()
     stack_dir().mkdir(parents=True, exist_ok=True)
     started = time.time()
     state: dict = {"workers": []}
@@ -235,19 +241,11 @@ def up(n_workers: int = 2) -> dict:
         _write_state(state)
         _wait_http(f"http://127.0.0.1:{port}/health", "the MLflow server", proc, log, 180)
 
-        cenv = {**_base_env(), **client_env(state), "ACE_PROJECT_DIR": str(REPO)}
-        deploy = subprocess.run([sys.executable, "-m", "ops.stack", "_deploy"], env=cenv, cwd=REPO,
+        deploy = subprocess.run([sys.executable, "-m", "ops.stack", "_deploy"], env=_worker_env(state), cwd=REPO,
                                 capture_output=True, text=True, timeout=300)
         if deploy.returncode:
             raise StackError(f"applying the deployments failed:\n{deploy.stderr[-3000:]}")
-        threads = max(1, (os.cpu_count() or 1) // max(1, n_workers))
-        for i in range(n_workers):
-            name = f"ace-worker-{i + 1}"
-            wenv = {**cenv, "ACE_WORKER_NAME": name, "OMP_NUM_THREADS": str(threads),
-                    "PREFECT_WORKER_QUERY_SECONDS": "2", "PREFECT_WORKER_PREFETCH_SECONDS": "2"}
-            proc, _ = _spawn(name, [sys.executable, "-m", "prefect", "worker", "start", "--pool", POOL, "--type",
-                                    "process", "--name", name, "--limit", "1"], wenv)
-            state["workers"].append({"name": name, "pid": proc.pid})
+        state["workers"] = [_start_worker(f"ace-worker-{i + 1}", state, n_workers) for i in range(n_workers)]
         _write_state(state)
         state["startup_seconds"] = round(time.time() - started, 1)
         _write_state(state)
@@ -255,6 +253,28 @@ def up(n_workers: int = 2) -> dict:
     except BaseException:
         down()
         raise
+
+
+def _worker_env(state: dict) -> dict[str, str]:
+    return {**_base_env(), **client_env(state), "ACE_PROJECT_DIR": str(REPO)}
+
+
+def _start_worker(name: str, state: dict, n_workers: int) -> dict:
+    """One process worker of the pool (one flow run at a time; the CPU's threads split over the workers)."""
+    threads = max(1, (os.cpu_count() or 1) // max(1, n_workers))
+    env = {**_worker_env(state), "ACE_WORKER_NAME": name, "OMP_NUM_THREADS": str(threads),
+           "PREFECT_WORKER_QUERY_SECONDS": "2", "PREFECT_WORKER_PREFETCH_SECONDS": "2"}
+    proc, _ = _spawn(name, [sys.executable, "-m", "prefect", "worker", "start", "--pool", POOL, "--type",
+                            "process", "--name", name, "--limit", "1"], env)
+    return {"name": name, "pid": proc.pid}
+
+
+def _revive_workers(state: dict) -> dict:
+    """Start again, under their names, the workers of a running stack that died."""
+    n = len(state["workers"])
+    state["workers"] = [w if _alive(w["pid"]) else _start_worker(w["name"], state, n) for w in state["workers"]]
+    _write_state(state)
+    return state
 
 
 def _deploy() -> None:
@@ -289,6 +309,11 @@ def _pids(state: dict) -> list[int]:
 
 def _alive(pid: int) -> bool:
     try:
+        if os.waitpid(pid, os.WNOHANG)[0] == pid:
+            return False  # a child of this process that died: reaped now, not counted as a zombie
+    except ChildProcessError:
+        pass  # not our child (or already reaped)
+    try:
         os.kill(pid, 0)
     except OSError:
         return False
@@ -301,11 +326,7 @@ def _kill(pid: int, timeout: float = 20) -> None:
     except OSError:
         return
     deadline = time.time() + timeout
-    while time.time() < deadline and _alive(pid):
-        try:
-            os.waitpid(pid, os.WNOHANG)
-        except ChildProcessError:
-            pass
+    while time.time() < deadline and _alive(pid):  # (_alive reaps a child that has ended)
         time.sleep(0.2)
     if _alive(pid):
         try:

@@ -50,10 +50,12 @@ def stack(postgres_programs, tmp_path_factory):
     home = tmp_path_factory.mktemp("stack-home")
     old = os.environ.get("ACE_HOME")
     os.environ["ACE_HOME"] = str(home)
+    state: dict = {}
     try:
         state = stack_mod.up(n_workers=2)
         yield {"home": home, "state": state, "env": {**os.environ, **stack_mod.client_env(state)}}
     finally:
+        state = stack_mod.read_state() or state  # a test may have restarted a worker
         stack_mod.down()
         if old is not None:
             os.environ["ACE_HOME"] = old
@@ -93,29 +95,60 @@ def mlflow_client(env):
 
 
 @needs_postgres
-def test_sweep_runs_on_two_workers_and_matches_the_embedded_run(stack, tmp_path):
+def test_a_sweep_on_the_workers_survives_a_killed_worker_and_matches_the_embedded_run(stack, tmp_path):
+    """Cells go to the two workers through the deployment; a worker killed mid-cell (and the sweep
+    waiting on it) is started again by ``up``; the rerun finishes every cell once, on the MLflow
+    server, with the numbers of the same sweep run embedded."""
+    from ops import stack as stack_mod
+
     env = stack["env"]
     path = sweep_file(tmp_path, "stacked", seeds=(0, 1))
+    proc = subprocess.Popen([sys.executable, "-m", "ops.cli", "run", str(path), "--dispatch", "deployment"],
+                            env=env, cwd=REPO, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+                            start_new_session=True)
+    deadline = time.time() + 240
+    victim = None
+    while time.time() < deadline and victim is None:
+        for ev, worker, name in worker_events(env["PREFECT_API_URL"], env):
+            if ev == "prefect.worker.submitted-flow-run" and name.startswith("stacked-"):
+                victim = worker
+                break
+        time.sleep(0.5)
+    assert victim is not None, "no cell reached a worker"
+    before = {w["name"]: w["pid"] for w in stack_mod.read_state()["workers"]}
+    stack_mod.stop_worker(victim, hard=True)  # the worker and the flow run it was running
+    os.killpg(proc.pid, signal.SIGKILL)  # and the sweep waiting on it
+    proc.wait()
+
+    revived = {w["name"]: w["pid"] for w in stack_mod.up(n_workers=2)["workers"]}  # only the dead one restarts
+    assert set(revived) == set(before) and revived[victim] != before[victim]
+    assert all(revived[n] == before[n] for n in before if n != victim)
+    assert all(stack_mod._alive(pid) for pid in revived.values())
+
     out = run_ace(["run", str(path), "--dispatch", "deployment", "--json"], env)
     assert out.returncode == 0, out.stderr[-3000:]
     summary = json.loads(out.stdout)
 
-    # Prefect: every cell ran once, as a flow run of the cell deployment, on one of the workers.
+    # Prefect: every cell was a flow run of the cell deployment on one of the workers (the killed one again).
     events = [e for e in worker_events(env["PREFECT_API_URL"], env) if e[2].startswith("stacked-")]
     submitted = Counter(name for ev, _, name in events if ev == "prefect.worker.submitted-flow-run")
-    assert submitted == Counter({f"stacked-{fw}__T50__seed{s}": 1 for fw in ("eps-lsr", "c-lsr") for s in (0, 1)})
+    assert set(submitted) == {f"stacked-{fw}__T50__seed{s}" for fw in ("eps-lsr", "c-lsr") for s in (0, 1)}
+    assert all(1 <= n <= 2 for n in submitted.values())
     workers = {w for _, w, _ in events}
     assert workers <= {"ace-worker-1", "ace-worker-2"} and workers
 
-    # MLflow server (on PostgreSQL): the parent and four children, their metrics, artifacts through HTTP.
+    # MLflow server (on PostgreSQL): four children of the one parent, each finished and logged once.
     c = mlflow_client(env)
     exp = c.get_experiment_by_name("ace-lsr-smoke")
-    runs = c.search_runs([exp.experiment_id])
-    assert len(runs) == 5 and all(r.info.status == "FINISHED" for r in runs)
-    kids = [r for r in runs if r.data.tags.get("mlflow.parentRunId") == summary["mlflow_run_id"]]
-    assert len(kids) == 4 and all(r.data.tags["ace.worker"] in workers for r in kids)
+    kids = c.search_runs([exp.experiment_id], f"tags.mlflow.parentRunId = '{summary['mlflow_run_id']}'")
+    assert len(kids) == 4 and all(r.info.status == "FINISHED" for r in kids)  # no duplicate runs
+    assert all(r.data.tags["ace.worker"] in workers for r in kids)
+    assert all(len(c.get_metric_history(r.info.run_id, "eval/pct_any")) == 1 for r in kids)
     local = c.download_artifacts(kids[0].info.run_id, "lsr/w_grid.json", str(tmp_path))
     assert "rows" in json.loads(Path(local).read_text())
+    ledger = [json.loads(x) for x in (stack["home"] / "ledger.jsonl").read_text().splitlines()]
+    keys = [(e["step"], e["key"]) for e in ledger]
+    assert len(keys) == len(set(keys)), "a finished step ran twice"
     stacked = {r.info.run_name: r.data.metrics["eval/pct_any"] for r in kids}
 
     # The same sweep embedded (no servers): the same numbers.
@@ -133,43 +166,6 @@ def test_sweep_runs_on_two_workers_and_matches_the_embedded_run(stack, tmp_path)
     embedded = {r.info.run_name: r.data.metrics["eval/pct_any"] for r in ec.search_runs([eexp.experiment_id])
                 if "seed" in r.data.tags}
     assert embedded == stacked
-
-
-@needs_postgres
-def test_killing_a_worker_mid_sweep_then_rerunning_finishes_without_duplicates(stack, tmp_path):
-    from ops import stack as stack_mod
-
-    env = stack["env"]
-    path = sweep_file(tmp_path, "killworker", seeds=(5, 6))
-    proc = subprocess.Popen([sys.executable, "-m", "ops.cli", "run", str(path), "--dispatch", "deployment"],
-                            env=env, cwd=REPO, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
-                            start_new_session=True)
-    deadline = time.time() + 240
-    victim = None
-    while time.time() < deadline and victim is None:
-        for ev, worker, name in worker_events(env["PREFECT_API_URL"], env):
-            if ev == "prefect.worker.submitted-flow-run" and name.startswith("killworker-"):
-                victim = worker
-                break
-        time.sleep(0.5)
-    assert victim is not None, "no cell reached a worker"
-    stack_mod.stop_worker(victim, hard=True)  # the worker and the flow run it was running
-    os.killpg(proc.pid, signal.SIGKILL)  # and the sweep waiting on it
-    proc.wait()
-
-    # the surviving worker finishes the sweep
-    out = run_ace(["run", str(path), "--dispatch", "deployment", "--json"], env)
-    assert out.returncode == 0, out.stderr[-3000:]
-    c = mlflow_client(env)
-    exp = c.get_experiment_by_name("ace-lsr-smoke")
-    parent = json.loads(out.stdout)["mlflow_run_id"]
-    kids = c.search_runs([exp.experiment_id], f"tags.mlflow.parentRunId = '{parent}'")
-    assert len(kids) == 4 and all(r.info.status == "FINISHED" for r in kids)  # no duplicate runs
-    for r in kids:
-        assert len(c.get_metric_history(r.info.run_id, "eval/pct_any")) == 1
-    ledger = [json.loads(x) for x in (stack["home"] / "ledger.jsonl").read_text().splitlines()]
-    keys = [(e["step"], e["key"]) for e in ledger]
-    assert len(keys) == len(set(keys)), "a finished step ran twice"
 
 
 @needs_postgres
