@@ -16,7 +16,6 @@ from collections.abc import Iterable, Mapping, Sequence
 from typing import Any
 
 import pandas as pd
-from scipy import stats
 
 CELL = ("profile", "config", "framework", "ratio", "seed")
 
@@ -42,6 +41,8 @@ def confidence_interval(std: float, n: int, level: float = 0.95) -> float:
     """Half-width of the t-interval of a mean over ``n`` seeds (nan for fewer than two)."""
     if n < 2 or pd.isna(std):
         return float("nan")
+    from scipy import stats  # here: scipy.stats costs every process seconds to import
+
     return float(stats.t.ppf(0.5 + level / 2, n - 1) * std / n**0.5)
 
 

@@ -25,7 +25,6 @@ from pathlib import Path
 import numpy as np
 import torch
 from scipy.spatial.distance import cdist
-from sklearn.cluster import HDBSCAN
 from torch import nn
 
 from ace_tasks.compute import autocast, init_parameters, memory_format, save_bytes
@@ -197,6 +196,8 @@ def train_sm(img1: np.ndarray, img2: np.ndarray, is_action: np.ndarray, action_i
         bar.set_postfix(loss=f"{history[-1]:.4f}")
     model = model.cpu().to(memory_format=torch.contiguous_format).eval()
     emb = embed(model, images)
+    from sklearn.cluster import HDBSCAN  # here: scikit-learn costs every process seconds to import
+
     labels = HDBSCAN(min_cluster_size=cfg.min_cluster_size, min_samples=cfg.min_samples, copy=True).fit(emb).labels_
     if (labels < 0).all():  # no structure found: one cluster of everything
         labels = np.zeros(len(labels), dtype=np.int64)

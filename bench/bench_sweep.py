@@ -88,7 +88,7 @@ def run_sweep(sweep: str, home: Path, extra_env: dict[str, str] | None = None) -
         sys.stderr.write(err[-4000:])
         raise SystemExit(f"ace run {sweep} failed with exit status {proc.returncode}")
     summary = json.loads(out[out.index("{"):]) if "{" in out else {}
-    (home / f"bench_sweep_{sweep}.stderr").write_text(err)
+    (home / f"bench_sweep_{Path(sweep).stem}.stderr").write_text(err)  # a name or a path
     return {
         "sweep": sweep,
         "wall_s": round(wall, 1),
@@ -139,7 +139,9 @@ def main() -> None:
     ap.add_argument("--ledger", action="store_true", help="only print where the time of --home's ledger went")
     args = ap.parse_args()
     if args.ledger:
-        print_time_by_step(args.home, cells=f"{args.sweep}/")
+        from configs.loader import load_sweep
+
+        print_time_by_step(args.home, cells=f"{load_sweep(args.sweep)[0].name}/")
         return
     started = time.time()
     if args.tiny or args.home is None:

@@ -7,6 +7,15 @@ from pathlib import Path
 import pytest
 
 BENCH = Path(__file__).resolve().parents[1] / "bench"
+ONE_CELL = "<one-cell sweep>"
+
+
+def one_cell_sweep(folder: Path) -> str:
+    """A one-cell sweep (eps-LSR on the smoke profile): what the sweep benchmarks run in tiny mode here."""
+    path = folder / "one_cell.yaml"
+    path.write_text("sweep:\n  name: one_cell\n  profile: smoke\n  frameworks: [eps-lsr]\n  ratios: [0.5]\n"
+                    "  seeds: [0]\n")
+    return str(path)
 
 
 @pytest.mark.parametrize(
@@ -17,21 +26,22 @@ BENCH = Path(__file__).resolve().parents[1] / "bench"
         (["bench_roadmap.py"], "partitions equal"),
         (["bench_mm.py"], "MM throughput ratio bf16 / fp32"),
         (["calibrate.py"], "choices:"),
-        (["bench_orchestration.py", "smoke_ratio"], "orchestration overhead per step call"),
+        (["bench_orchestration.py", ONE_CELL], "orchestration overhead per step call"),
     ],
 )
-def test_benchmark_runs_in_tiny_mode(script, expected):
-    out = subprocess.run([sys.executable, str(BENCH / script[0]), *script[1:], "--tiny"], capture_output=True,
+def test_benchmark_runs_in_tiny_mode(script, expected, tmp_path):
+    args = [one_cell_sweep(tmp_path) if a == ONE_CELL else a for a in script[1:]]
+    out = subprocess.run([sys.executable, str(BENCH / script[0]), *args, "--tiny"], capture_output=True,
                          text=True, timeout=600)
     assert out.returncode == 0, out.stderr[-2000:]
     assert expected in out.stdout
 
 
-def test_sweep_benchmark_second_run_is_fully_cached():
+def test_sweep_benchmark_second_run_is_fully_cached(tmp_path):
     """bench_sweep --tiny runs cold then again on the same home: the second executes nothing."""
     import json
 
-    out = subprocess.run([sys.executable, str(BENCH / "bench_sweep.py"), "smoke_ratio", "--tiny"],
+    out = subprocess.run([sys.executable, str(BENCH / "bench_sweep.py"), one_cell_sweep(tmp_path), "--tiny"],
                          capture_output=True, text=True, timeout=600)
     assert out.returncode == 0, out.stderr[-2000:]
     cold, cached = json.loads(next(line for line in out.stdout.splitlines() if line.startswith("[")))

@@ -11,6 +11,7 @@ import signal
 import subprocess
 import sys
 import time
+from collections import Counter
 from pathlib import Path
 
 import pytest
@@ -76,6 +77,14 @@ def differences(a: dict, b: dict) -> list[str]:
     return diffs
 
 
+def ran_twice(home: Path) -> list[str]:
+    """The steps of a home's ledger that executed more than once with the same key."""
+    import json
+
+    seen = Counter((e["step"], e["key"]) for e in map(json.loads, (home / "ledger.jsonl").read_text().splitlines()))
+    return [f"{step}:{key[:8]}" for (step, key), n in seen.items() if n > 1]
+
+
 def live_prefect_runs(home: Path, live_only: bool = True) -> list:
     """Prefect flow and task runs of that home still RUNNING or PENDING (on the test server);
     ``live_only=False``: all of them, in any state."""
@@ -136,6 +145,7 @@ def test_parallel_sweeps_agree_exactly_and_survive_kills_signals_and_a_second_pr
     assert all(m["mm/train_loss"][0][1] > 0 and m["eval/lsr_n_nodes"][0][1] > 0 for m in cells)
     assert differences(a, b) == []  # two processes on one home: one run per cell, the same numbers
     assert duplicates(a) == [] and duplicates(b) == []
+    assert ran_twice(twin) == []  # and each step executed once between them
 
     # Torture: SIGINT, then SIGKILLs inside a logging step, a checkpoint write, right after a
     # commit and at a random moment; then resume and compare with the uninterrupted run.
@@ -181,6 +191,7 @@ def test_parallel_sweeps_agree_exactly_and_survive_kills_signals_and_a_second_pr
     assert all(r["status"] == "FINISHED" for r in c.values())
     assert differences(a, c) == []  # every value and history equals the uninterrupted run's
     assert duplicates(c) == []
+    assert ran_twice(shared) == []  # no step that finished before a kill executed again
     assert live_prefect_runs(shared) == []  # the killed attempts' runs were marked crashed on resume
     every = live_prefect_runs(shared, live_only=False)
     assert {type(r).__name__ for r in every} == {"FlowRun", "TaskRun"}  # tagged: the check above saw them

@@ -1,7 +1,7 @@
 """Sweeps end to end through a real Prefect API server and an embedded MLflow store:
-fan-out, shared steps, resume after a failing step and after SIGKILL, plan, report, serve."""
+fan-out, shared steps, resume after a failing step, plan, report, serve (SIGKILLs and resume:
+test_reliability.py)."""
 
-import json
 import os
 import signal
 import subprocess
@@ -172,49 +172,6 @@ def test_concurrent_cells_execute_each_shared_step_once(prefect_api, ace_home, t
 
 def _env(ace_home: Path, api: str) -> dict:
     return {**os.environ, "ACE_HOME": str(ace_home), "PREFECT_API_URL": api, "PYTHONUNBUFFERED": "1"}
-
-
-def test_sweep_killed_with_sigkill_resumes_without_duplicates(prefect_api, ace_home, tmp_path):
-    path = write_sweep(tmp_path, "killed", ["eps-lsr", "ab-lsr", "c-lsr"])
-    cmd = [sys.executable, "-m", "ops.cli", "run", str(path), "--json"]
-    proc = subprocess.Popen(cmd, env=_env(ace_home, prefect_api), cwd=REPO, stdout=subprocess.DEVNULL,
-                            stderr=subprocess.DEVNULL, start_new_session=True)
-    ledger = ace_home / "ledger.jsonl"
-    deadline = time.time() + 300
-    while time.time() < deadline and proc.poll() is None:  # kill once the first MM is trained
-        if ledger.exists() and any('"train_mm"' in line for line in ledger.read_text().splitlines()):
-            break
-        time.sleep(0.2)
-    assert proc.poll() is None, "the sweep finished before it could be killed"
-    os.killpg(proc.pid, signal.SIGKILL)
-    proc.wait()
-    before = read_ledger()
-    assert any(e["step"] == "train_mm" for e in before)
-
-    out = subprocess.run(cmd, env=_env(ace_home, prefect_api), cwd=REPO, capture_output=True, text=True, timeout=600)
-    assert out.returncode == 0, out.stderr[-3000:]
-    after = read_ledger()
-    keys = [(e["step"], e["key"]) for e in after]
-    assert len(keys) == len(set(keys))  # nothing finished before the kill ran again
-    steps = Counter(e["step"] for e in after)
-    assert steps["train_mm"] == 1 and steps["update_mm"] == 1  # T_o once, then continued on the A_b set
-    runs = runs_of("ace-lsr-smoke")
-    assert len(runs) == 4 and all(r.info.status == "FINISHED" for r in runs)
-    summary = json.loads(out.stdout)
-    scores = cell_scores(summary["mlflow_run_id"])
-    c = tracking.client()
-    assert all(len(c.get_metric_history(r.info.run_id, "eval/pct_any")) == 1 for r in runs if "seed" in r.data.tags)
-
-    # Same numbers as an uninterrupted run of the same sweep.
-    fresh_home = tmp_path / "fresh"
-    fresh = subprocess.run(cmd, env=_env(fresh_home, prefect_api), cwd=REPO, capture_output=True, text=True,
-                           timeout=600)
-    assert fresh.returncode == 0, fresh.stderr[-3000:]
-    os.environ["ACE_HOME"], old = str(fresh_home), os.environ["ACE_HOME"]
-    try:
-        assert cell_scores(json.loads(fresh.stdout)["mlflow_run_id"]) == scores
-    finally:
-        os.environ["ACE_HOME"] = old
 
 
 def test_scheduled_sweep_runs_through_a_deployment(prefect_api, ace_home, tmp_path):
