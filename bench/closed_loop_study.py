@@ -3,9 +3,9 @@ shortcuts, judged by validation % any *and* closed-loop success on validation pa
 cell; the decision rule was written in docs/selection.md ("A fifth study") before the study ran.
 
     S="experiments/selection_study_connect --set dataset.seed=3 --set execution.pairs=validation"
-    ace run $S                                              # lcc:0.8 (the frozen rule)
-    ace run $S --set roadmap.selection.connect_rule=null    # cmax:10
-    ace run $S --set roadmap.selection.lcc_share=0.9        # lcc:0.9
+    ace run $S --set roadmap.selection.connect_rule=lcc     # lcc:0.8 (the rule frozen by the fourth study)
+    ace run $S --set roadmap.selection.connect_rule=null    # cmax:10 (chosen by this study: the default now)
+    ace run $S --set roadmap.selection.connect_rule=lcc --set roadmap.selection.lcc_share=0.9   # lcc:0.9
     python bench/closed_loop_study.py
 
 Only runs with ``execution.pairs: validation`` are read, and of their grids only the ``val_*``
@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import tempfile
 from pathlib import Path
 
@@ -29,9 +30,9 @@ from flows.sweep import parent_run
 SUCCESS = "exec/pct_success"
 KEEP = "lcc:0.8"
 CANDIDATES = {  # candidate: the overrides that make it the rule of the grids with Connect's shortcuts
-    "lcc:0.8": [],
+    "lcc:0.8": ["roadmap.selection.connect_rule=lcc"],
     "cmax:10": ["roadmap.selection.connect_rule=null"],
-    "lcc:0.9": ["roadmap.selection.lcc_share=0.9"],
+    "lcc:0.9": ["roadmap.selection.connect_rule=lcc", "roadmap.selection.lcc_share=0.9"],
 }
 MIN_GAIN_PP = 2.0  # a challenger's mean score must exceed the frozen rule's by more, its 95 % interval above 0
 CELL = ["framework", "ratio", "seed"]
@@ -87,6 +88,7 @@ def main() -> None:
     ap.add_argument("--set", dest="base", action="append", default=None, metavar="KEY=VALUE",
                     help="the overrides every candidate's run shares (default: dataset.seed=3)")
     args = ap.parse_args()
+    os.environ.setdefault("MLFLOW_ENABLE_ARTIFACTS_PROGRESS_BAR", "false")  # one grid a run: no bars
     base = args.base if args.base is not None else ["dataset.seed=3"]
     by = {c: cells_of(args.sweep, base, c) for c in CANDIDATES}
     table = by[KEEP][CELL]

@@ -151,16 +151,18 @@ class V2Grid(WGrid):
 
 class SelectionConfig(_Model):
     """The label-free rule that chooses w (ace_tasks/selection.py), frozen on validation pairs only
-    (docs/selection.md): cmax 10 (second study, 7 frameworks: mean gap 3.6 pp, lcc 0.8 11.5); where
-    Connect adds shortcuts, lcc 0.8 (fourth study, C and ACE, data seed 3: 0.3 pp, cmax 10 3.3)."""
+    (docs/selection.md): cmax 10 (second study, 7 frameworks: mean gap 3.6 pp, lcc 0.8 11.5), on
+    the grids with Connect's shortcuts too (fifth study, C and ACE, data seed 3, validation % any and
+    closed-loop success: cmax 10 +12.4 pp over lcc 0.8, which the fourth study had chosen there)."""
 
     rule: Literal["cmax", "lcc", "hdbscan", "heldout"] = Field(
         "cmax", description="cmax: V2's most edges with <= max_components graph components; lcc: smallest w whose "
         "largest component holds lcc_share of T_z; hdbscan: best agreement with an HDBSCAN partition; heldout: "
         "held-out training pairs land on one node (similar) or on an edge with their action (action pairs).",
     )
-    connect_rule: Literal["cmax", "lcc", "hdbscan", "heldout"] | None = Field("lcc", description=(
-        "The rule where Connect adds shortcuts (C-LSR, ACE-LSR), same constants; null: `rule` (docs/selection.md)."))
+    connect_rule: Literal["cmax", "lcc", "hdbscan", "heldout"] | None = Field(None, description=(
+        "The rule where Connect adds shortcuts (C-LSR, ACE-LSR), same constants; null: `rule` everywhere (the "
+        "fifth selection study's choice, docs/selection.md)."))
     max_components: int = Field(10, ge=1, description="cmax: at most this many graph components (V2: 20).")
     lcc_share: float = Field(0.8, gt=0.0, le=1.0, description="lcc: share of T_z in the largest component.")
     hdbscan_min_cluster_size: int = Field(10, ge=2, description="hdbscan: HDBSCAN's min_cluster_size.")

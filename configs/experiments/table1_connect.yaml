@@ -1,8 +1,9 @@
-# The frameworks with Connect (C- and ACE-LSR) of Table I again, T_50, data seed 0, MM seeds 0-4:
-# the last step of the fourth selection study (docs/selection.md), run with the rule it froze;
-# eps-LSR beside them (its MM is theirs: one grid more a seed) for ACE's margin over it.
-# fp32 pinned, so the numbers do not depend on which CPU resumes the sweep (bf16 on AMX machines
-# only); every rule's choice is in the grids' candidates, the old rule's test numbers beside the new.
+# The frameworks with Connect (C- and ACE-LSR) of Table I again, T_50, data seed 0, MM seeds 0-4,
+# measured for the fourth selection study (docs/selection.md) with its rule,
+# `--set roadmap.selection.connect_rule=lcc`, and with the default (cmax 10 everywhere, which the
+# fifth study restored); eps-LSR beside them (its MM is theirs: one grid more a seed) for ACE's
+# margin over it. fp32 pinned, so the numbers do not depend on which CPU resumes the sweep (bf16
+# on AMX machines only); every rule's choice is in the grids' candidates.
 sweep:
   name: table1_connect
   profile: default

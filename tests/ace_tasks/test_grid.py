@@ -37,12 +37,12 @@ def test_choose_w():
 def test_connect_rule_chooses_only_where_connect_adds_shortcuts():
     rows = [{"w": 0.0, "n_graph_components": 30, "n_edges": 900, "sel_lcc_share": 0.85},
             {"w": 0.5, "n_graph_components": 8, "n_edges": 700, "sel_lcc_share": 0.95}]
-    per_framework = roadmap_cfg()  # the frozen rule: lcc 0.8 where Connect runs, cmax 10 elsewhere
-    sel = per_framework.selection
-    assert (sel.rule, sel.max_components, sel.connect_rule, sel.lcc_share) == ("cmax", 10, "lcc", 0.8)
+    sel = roadmap_cfg().selection  # the frozen rule (fifth study): cmax 10 everywhere
+    assert (sel.rule, sel.max_components, sel.connect_rule, sel.lcc_share) == ("cmax", 10, None, 0.8)
+    assert choose_w(rows, roadmap_cfg(), connected=True)["label_free"] == 0.5  # `rule` everywhere
+    per_framework = roadmap_cfg(connect_rule="lcc")  # the fourth study's: lcc 0.8 where Connect runs
     assert choose_w(rows, per_framework)["label_free"] == 0.5
     assert choose_w(rows, per_framework, connected=True)["label_free"] == 0.0
-    assert choose_w(rows, roadmap_cfg(connect_rule=None), connected=True)["label_free"] == 0.5  # `rule` everywhere
 
 
 def test_example_plans_carry_the_path_latents_actions_and_verdict():
