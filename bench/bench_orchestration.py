@@ -14,7 +14,7 @@ the overhead share of a sweep of N step calls whose cold run took T seconds (for
 too long to run twice, e.g. ``table1``). Target (issue 7): <= 5 % on ``table1``.
 
     python bench/bench_orchestration.py smoke_table1 --repeats 3
-    python bench/bench_orchestration.py --tiny        # CI: smoke_table1, one repetition
+    python bench/bench_orchestration.py --tiny        # CI: one repetition, $PREFECT_API_URL's server if set
 """
 
 from __future__ import annotations
@@ -47,9 +47,13 @@ def _sequential_copy(sweep: str, folder: Path) -> Path:
     return out
 
 
+KEEP_API = False  # --tiny: use $PREFECT_API_URL where one is set (the test session's server)
+
+
 def _env(home: Path) -> dict[str, str]:
     env = {**os.environ, "ACE_HOME": str(home), "PYTHONPATH": str(REPO)}
-    env.pop("PREFECT_API_URL", None)
+    if not KEEP_API:
+        env.pop("PREFECT_API_URL", None)  # the embedded server, as a newcomer runs it
     return env
 
 
@@ -95,7 +99,7 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("sweep", nargs="?", default="smoke_table1")
     ap.add_argument("--repeats", type=int, default=3)
-    ap.add_argument("--tiny", action="store_true", help="one repetition (CI)")
+    ap.add_argument("--tiny", action="store_true", help="one repetition and $PREFECT_API_URL's server if set (CI)")
     ap.add_argument("--per-call-for", type=int, help="step calls of a larger sweep to extrapolate to")
     ap.add_argument("--cold-seconds", type=float, help="that sweep's measured cold wall-clock")
     ap.add_argument("--plain-loop", help=argparse.SUPPRESS)
@@ -104,6 +108,8 @@ def main() -> None:
         _plain_loop(args.plain_loop)
         return
     repeats = 1 if args.tiny else args.repeats
+    global KEEP_API
+    KEEP_API = args.tiny
     rows_o, rows_p = [], []
     with tempfile.TemporaryDirectory(prefix="ace-orch-") as tmp:
         sweep_file = _sequential_copy(args.sweep, Path(tmp))

@@ -8,7 +8,8 @@ step counts (executed vs naive, from its JSON summary). Run it twice on the same
 
     python bench/bench_sweep.py table1 --home /tmp/ace-bench      # cold (fresh home)
     python bench/bench_sweep.py table1 --home /tmp/ace-bench      # again: fully cached
-    python bench/bench_sweep.py smoke_ratio --tiny                # CI: a fresh temporary home
+    python bench/bench_sweep.py smoke_ratio --tiny                # CI: a fresh temporary home, cold then
+                                                                  # cached ($PREFECT_API_URL's server if set)
     python bench/bench_sweep.py table1 --home /tmp/ace-bench --ledger  # where its steps' time went
 """
 
@@ -73,9 +74,10 @@ class MemorySampler(threading.Thread):
         self.join()
 
 
-def run_sweep(sweep: str, home: Path, extra_env: dict[str, str] | None = None) -> dict:
+def run_sweep(sweep: str, home: Path, extra_env: dict[str, str] | None = None, keep_api: bool = False) -> dict:
     env = {**os.environ, "ACE_HOME": str(home), **(extra_env or {})}
-    env.pop("PREFECT_API_URL", None)  # the embedded defaults, as a newcomer runs it
+    if not keep_api:
+        env.pop("PREFECT_API_URL", None)  # the embedded defaults, as a newcomer runs it
     started = time.perf_counter()
     proc = subprocess.Popen([sys.executable, "-m", "ops.cli", "run", sweep, "--json"],
                             env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
@@ -135,7 +137,8 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("sweep", help="a sweep config name or path (e.g. table1, smoke_table1)")
     ap.add_argument("--home", type=Path, help="ACE_HOME to run in (reuse it for the cached run)")
-    ap.add_argument("--tiny", action="store_true", help="CI mode: a fresh temporary home, cold then cached")
+    ap.add_argument("--tiny", action="store_true", help="CI mode: a fresh temporary home, cold then cached, "
+                    "on $PREFECT_API_URL's server where one is set")
     ap.add_argument("--ledger", action="store_true", help="only print where the time of --home's ledger went")
     args = ap.parse_args()
     if args.ledger:
@@ -146,7 +149,7 @@ def main() -> None:
     started = time.time()
     if args.tiny or args.home is None:
         with tempfile.TemporaryDirectory(prefix="ace-bench-") as tmp:
-            rows = [run_sweep(args.sweep, Path(tmp)), run_sweep(args.sweep, Path(tmp))]
+            rows = [run_sweep(args.sweep, Path(tmp), keep_api=args.tiny) for _ in range(2)]
     else:
         rows = [run_sweep(args.sweep, args.home)]
     print("| sweep | wall s | peak tree RSS GiB | peak process RSS GiB | steps executed / naive |")

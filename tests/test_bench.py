@@ -1,5 +1,6 @@
 """The benchmarks still run (tiny mode); their full figures live in docs/performance.md."""
 
+import os
 import subprocess
 import sys
 from pathlib import Path
@@ -29,20 +30,24 @@ def one_cell_sweep(folder: Path) -> str:
         (["bench_orchestration.py", ONE_CELL], "orchestration overhead per step call"),
     ],
 )
-def test_benchmark_runs_in_tiny_mode(script, expected, tmp_path):
+def test_benchmark_runs_in_tiny_mode(script, expected, tmp_path, request):
     args = [one_cell_sweep(tmp_path) if a == ONE_CELL else a for a in script[1:]]
+    env = dict(os.environ)
+    if ONE_CELL in script:  # a sweep: on the session's Prefect server, not an embedded one per process
+        env["PREFECT_API_URL"] = request.getfixturevalue("prefect_api")
     out = subprocess.run([sys.executable, str(BENCH / script[0]), *args, "--tiny"], capture_output=True,
-                         text=True, timeout=600)
+                         text=True, timeout=600, env=env)
     assert out.returncode == 0, out.stderr[-2000:]
     assert expected in out.stdout
 
 
-def test_sweep_benchmark_second_run_is_fully_cached(tmp_path):
+def test_sweep_benchmark_second_run_is_fully_cached(tmp_path, prefect_api):
     """bench_sweep --tiny runs cold then again on the same home: the second executes nothing."""
     import json
 
+    env = {**os.environ, "PREFECT_API_URL": prefect_api}  # the session's server, not an embedded one per run
     out = subprocess.run([sys.executable, str(BENCH / "bench_sweep.py"), one_cell_sweep(tmp_path), "--tiny"],
-                         capture_output=True, text=True, timeout=600)
+                         capture_output=True, text=True, timeout=600, env=env)
     assert out.returncode == 0, out.stderr[-2000:]
     cold, cached = json.loads(next(line for line in out.stdout.splitlines() if line.startswith("[")))
     assert cold["steps_executed"] > 0 and cached["steps_executed"] == 0
