@@ -118,6 +118,7 @@ def oracle_planner(table: np.ndarray, env, goal: int) -> Planner:
 
 
 REPLAN = ("every_step", "on_deviation")
+AT_GOAL = ("node", "latent")
 
 
 class RoadmapPlanner:
@@ -132,16 +133,25 @@ class RoadmapPlanner:
     on from there, and is done (``[]``) at its last node. Anything else, or a goal image that maps
     to another node, plans afresh. Only latents are read, never a state: a state split over
     several nodes then does not send the robot on another route at every step.
+
+    When is it at the goal? ``at_goal="node"``: when the observation's nearest node is the goal
+    image's. ``"latent"``: also when the two latents lie within the roadmap's epsilon of each
+    other (the scale at which the roadmap takes two observations for one state), so that a goal
+    state split over two nodes does not send the robot away from it.
     """
 
     def __init__(self, roadmap: Roadmap, encode: Callable[[np.ndarray], np.ndarray],
-                 action_of_code: Callable[[tuple], int | None], replan: str = "on_deviation"):
+                 action_of_code: Callable[[tuple], int | None], replan: str = "on_deviation",
+                 at_goal: str = "node"):
         if replan not in REPLAN:
             raise ValueError(f"replan must be one of {REPLAN}, not {replan!r}")
+        if at_goal not in AT_GOAL:
+            raise ValueError(f"at_goal must be one of {AT_GOAL}, not {at_goal!r}")
         self.roadmap = roadmap
         self.encode = encode
         self.action_of_code = action_of_code
         self.replan = replan
+        self.at_goal = at_goal
         self.finder = PathFinder(roadmap)
         self._path: list[int] = []  # on_deviation: the plan's nodes from the one the robot is at
         self._actions: list[int] = []  # and the actions of its edges
@@ -150,14 +160,14 @@ class RoadmapPlanner:
         """Forget the plan (a new trial)."""
         self._path, self._actions = [], []
 
-    def _nodes(self, observation: np.ndarray, goal_observation: np.ndarray) -> tuple[np.ndarray, int, int]:
-        z = self.encode(np.stack([observation, goal_observation]))
+    def _nodes(self, observation: np.ndarray, goal_observation: np.ndarray) -> tuple[np.ndarray, np.ndarray, int, int]:
+        z = np.asarray(self.encode(np.stack([observation, goal_observation])), np.float64)
         start, goal = (int(v) for v in nearest_nodes(self.roadmap, z))
-        return z[0], start, goal
+        return z[0], z[1], start, goal
 
     def path(self, observation: np.ndarray, goal_observation: np.ndarray) -> list[int]:
         """The node path of the plan (empty when there is none): a visual plan decodes its centroids."""
-        _, start, goal = self._nodes(observation, goal_observation)
+        _, _, start, goal = self._nodes(observation, goal_observation)
         plans = self.finder.plan(start, goal, max_paths=1)
         return plans.paths[0] if plans.paths else []
 
@@ -166,10 +176,13 @@ class RoadmapPlanner:
         if node in self._path[1:]:
             return self._path.index(node, 1)
         expected = self.roadmap.centroids[self._path[1]]
-        return 1 if float(np.abs(np.asarray(z, np.float64) - expected).sum()) < self.roadmap.epsilon else None
+        return 1 if float(np.abs(z - expected).sum()) < self.roadmap.epsilon else None
 
     def __call__(self, observation: np.ndarray, goal_observation: np.ndarray) -> list[int] | None:
-        z, start, goal = self._nodes(observation, goal_observation)
+        z, z_goal, start, goal = self._nodes(observation, goal_observation)
+        if self.at_goal == "latent" and float(np.abs(z - z_goal).sum()) < self.roadmap.epsilon:
+            self.reset()
+            return []
         if self.replan == "on_deviation" and len(self._path) > 1 and self._path[-1] == goal:
             at = self._ahead(z, start)
             if at is not None:

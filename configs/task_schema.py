@@ -30,6 +30,10 @@ class ExecConfig(BaseModel):
         description="Plan afresh only when the new observation leaves the plan, or after every action "
         "(ace_tasks.closed_loop.RoadmapPlanner; chosen on validation pairs, docs/results.md).",
     )
+    at_goal: Literal["node", "latent"] = Field(
+        "node", description="The robot is at the goal when its observation's nearest node is the goal image's; "
+        "latent: also when the two latents are within the roadmap's epsilon (ace_tasks.closed_loop.RoadmapPlanner).",
+    )
     pairs: Literal["test", "validation"] = Field(
         "test", description="Box stacking: execute the first test pairs (reported) or validation pairs "
         "(for choosing execution settings without reading a test pair).",

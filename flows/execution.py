@@ -53,7 +53,8 @@ def execute_plans(holdout: ArtifactRef, mm: MMRefs, grid: GridRefs, sim: SimConf
         with torch_threads(compute.threads):
             return vae.encode_images(model, images)
 
-    planner = closed_loop.RoadmapPlanner(roadmap, encode, simulator.action_of_code, execution.replan)
+    planner = closed_loop.RoadmapPlanner(roadmap, encode, simulator.action_of_code, execution.replan,
+                                         execution.at_goal)
     trials = closed_loop.run_trials(simulator.make_env, planner, cases, execution.max_steps, evaluation.seed)
     out = {"exec/pct_success": round(closed_loop.success_rate(trials), 4), "exec/n_trials": float(len(trials))}
     out.update({f"exec/stop_{k.replace(' ', '_')}": float(v) for k, v in closed_loop.stop_counts(trials).items()})

@@ -50,24 +50,29 @@ def test_sweep_benchmark_second_run_is_fully_cached(tmp_path):
     assert 0 < cached["peak_tree_rss_gib"] < 24
 
 
-def test_the_replanning_rule_on_hand_made_paired_tables():
-    """bench/replan_study.py's pre-registered rule: a mean paired gain > 2 pp with its 95 % interval above 0."""
+def test_the_execution_studies_rule_on_hand_made_paired_tables():
+    """bench/execution_study.py's pre-registered rule: a mean paired gain > 2 pp with its 95 % interval above 0."""
     import importlib.util
 
     import pandas as pd
 
-    spec = importlib.util.spec_from_file_location("replan_study", BENCH / "replan_study.py")
+    spec = importlib.util.spec_from_file_location("execution_study", BENCH / "execution_study.py")
     study = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(study)
     base = [10.0, 20.0, 30.0, 40.0]
 
-    def table(gains):
-        return pd.DataFrame({"every_step": base, "on_deviation": [b + g for b, g in zip(base, gains)]})
+    def table(gains, setting="replan"):
+        baseline, challenger = study.SETTINGS[setting]
+        return pd.DataFrame({baseline: base, challenger: [b + g for b, g in zip(base, gains)]})
 
     adopt, text = study.decide(table([5, 4, 6, 4]))
     assert adopt and "+4.8 pp" in text and "**on_deviation** becomes" in text
     assert not study.decide(table([1, 1.5, 1, 1.5]))[0]  # consistent but below 2 pp
     assert not study.decide(table([20, -15, 10, -5]))[0]  # 2.5 pp on average, the interval spans 0
+    adopt, text = study.decide(table([5, 4, 6, 4], "at_goal"), "at_goal")
+    assert adopt and "**latent** becomes" in text
+    adopt, text = study.decide(table([-3, -2, -4, -3], "at_goal"), "at_goal")
+    assert not adopt and "**node** stays" in text
 
 
 def test_the_selection_studies_decision_rule_on_hand_made_gaps():

@@ -106,6 +106,32 @@ def test_replanning_at_every_step_oscillates_where_a_state_is_split_and_keeping_
     assert keep.actions == (0, 0) and keep.stop == "at goal" and keep.success
 
 
+def test_a_goal_state_split_over_two_nodes_is_recognised_by_its_latent():
+    """The goal image lands on C (2.0); the robot's observations of state 2 on C' (2.4, within
+    epsilon 0.5 of C), whose only edge goes back to B. Pairs: A -right-> B, B -right-> C, C' -left-> B."""
+    from ace_tasks.roadmap import build_roadmap
+
+    right, left = (0, 0, 1, 0), (1, 0, 0, 0)
+    points = np.array([[0.0], [1.0], [1.0], [2.0], [2.4], [1.0]])
+    roadmap = build_roadmap(points, np.array([0, 1, 1, 2, 3, 1]), np.array([True, True, True]),
+                            np.array([right, right, left]), eps=0.5)
+    latent = {0: 0.0, 1: 1.0, 2: 2.4}
+    encode = lambda imgs: np.array([[2.0 if img[0, 0, 1] == 9 else latent[int(img[0, 0, 0])]] for img in imgs])  # noqa: E731
+    action_of_code = lambda c: {right: 0, left: 1}.get(tuple(c))  # noqa: E731
+    goal = np.full((2, 2, 3), 2, np.uint8)
+    goal[..., 1] = 9  # another picture of state 2
+    by_node = RoadmapPlanner(roadmap, encode, action_of_code, "every_step", at_goal="node")
+    # at state 2 it sees C', not C, and plans C' -> B -> C: left, right, left, ... away from the goal
+    trial = run_trial(_ScriptedEnv(), by_node, 0, 2, goal, 5, 0)
+    assert trial.actions == (0, 0, 1, 0, 1) and trial.stop == "step limit" and not trial.success
+    by_latent = RoadmapPlanner(roadmap, encode, action_of_code, "every_step", at_goal="latent")
+    trial = run_trial(_ScriptedEnv(), by_latent, 0, 2, goal, 5, 0)
+    assert trial.actions == (0, 0) and trial.stop == "at goal" and trial.success
+    assert by_latent(np.full((2, 2, 3), 1, np.uint8), goal) == [0]  # 1.0 is 1.0 from the goal: not there yet
+    with pytest.raises(ValueError, match="at_goal"):
+        RoadmapPlanner(roadmap, encode, action_of_code, at_goal="close")
+
+
 def test_a_kept_plan_is_dropped_when_the_observation_leaves_it_and_at_a_new_trial():
     roadmap, encode, action_of_code = _split_state_roadmap()
     planner = RoadmapPlanner(roadmap, encode, action_of_code, "on_deviation")

@@ -1,0 +1,93 @@
+"""A closed-loop execution setting, its baseline against its challenger, by closed-loop success on
+the validation pairs of a sweep's cells, paired by cell, under the decision rule written in
+docs/results.md before each study ran (a mean paired gain above 2 pp with its 95 % interval above
+0 adopts the challenger):
+
+- ``replan`` ("Pre-registered: when to replan"): ``every_step`` against ``on_deviation``;
+- ``at_goal`` ("Pre-registered: when the robot is at the goal"): ``node`` against ``latent``.
+
+    ace run experiments/table1_5seeds --set execution.pairs=validation --set execution.replan=every_step
+    ace run experiments/table1_5seeds --set execution.pairs=validation --set execution.replan=on_deviation
+    python bench/execution_study.py table1_5seeds
+
+    S="experiments/selection_study_connect --set dataset.seed=3 --set execution.pairs=validation"
+    ace run $S --set execution.at_goal=node; ace run $S --set execution.at_goal=latent
+    python bench/execution_study.py selection_study_connect --setting at_goal --set dataset.seed=3
+
+Only runs with ``execution.pairs: validation`` are read: no test pair plays a part.
+"""
+
+from __future__ import annotations
+
+import argparse
+
+import pandas as pd
+
+from ace_tasks.closed_loop import AT_GOAL, REPLAN
+from ace_tasks.statistics import confidence_interval
+from configs.loader import load_sweep
+from flows import report
+from flows.sweep import parent_run
+
+METRIC = "exec/pct_success"
+MIN_GAIN_PP = 2.0  # the challenger needs a mean paired gain above this, with its 95 % interval above 0
+SETTINGS = {"replan": REPLAN, "at_goal": AT_GOAL}  # setting: (baseline, challenger)
+
+
+def success_by_cell(sweep_name: str, setting: str, value: str, base: list[str] = ()) -> pd.DataFrame:
+    """(framework, ratio, seed, exec/pct_success) of the sweep's cells run with this value on validation pairs."""
+    overrides = [*base, "execution.pairs=validation", f"execution.{setting}={value}"]
+    sweep, cells = load_sweep(sweep_name, overrides)
+    parent = parent_run(sweep, cells)
+    if parent is None:
+        raise SystemExit(f"{sweep_name} with {' '.join(overrides)} has not run here: ace run experiments/"
+                         f"{sweep_name} " + " ".join(f"--set {o}" for o in overrides))
+    df = report.collect_runs(cells[0].mlflow.experiment, parent_run_id=parent)
+    return df[["framework", "ratio", "seed", METRIC]].rename(columns={METRIC: value})
+
+
+def decide(df: pd.DataFrame, setting: str = "replan") -> tuple[bool, str]:
+    """Apply the rule to a paired table (a column for the baseline and one for the challenger): adopt it?"""
+    baseline, challenger = SETTINGS[setting]
+    gain = df[challenger] - df[baseline]
+    mean, n = float(gain.mean()), len(gain)
+    hw = confidence_interval(float(gain.std()), n)
+    adopt = bool(mean > MIN_GAIN_PP and mean - hw > 0)
+    return adopt, (f"{n} cells: mean paired gain of {challenger} {mean:+.1f} pp, 95 % CI [{mean - hw:+.1f}, "
+                   f"{mean + hw:+.1f}]; rule (gain > {MIN_GAIN_PP:g} pp and the interval above 0): "
+                   f"**{challenger if adopt else baseline}** {'becomes' if adopt else 'stays'} the default.")
+
+
+def study(sweep_name: str, setting: str = "replan", base: list[str] = ()) -> pd.DataFrame:
+    """One row per cell: its success with either value and the gain."""
+    baseline, challenger = SETTINGS[setting]
+    df = success_by_cell(sweep_name, setting, baseline, base).merge(
+        success_by_cell(sweep_name, setting, challenger, base), on=["framework", "ratio", "seed"])
+    df["gain"] = df[challenger] - df[baseline]
+    return df
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("sweep", nargs="?", default="table1_5seeds",
+                    help="the sweep whose cells were run on validation pairs")
+    ap.add_argument("--setting", choices=sorted(SETTINGS), default="replan")
+    ap.add_argument("--set", dest="base", action="append", default=[], metavar="KEY=VALUE",
+                    help="overrides every run of the study shares (e.g. dataset.seed=3)")
+    args = ap.parse_args()
+    df = study(args.sweep, args.setting, args.base)
+    baseline, challenger = SETTINGS[args.setting]
+    per = df.groupby("framework", sort=False)[[baseline, challenger, "gain"]].agg(["mean", "std"])
+    print(f"closed-loop success on validation pairs ({args.sweep}{''.join(f', {b}' for b in args.base)}), "
+          "mean ± std over seeds:\n")
+    print(f"| framework | {baseline} | {challenger} | gain (pp) |")
+    print("|---|---|---|---|")
+    for fw, row in per.iterrows():
+        print(f"| {fw} | {row[(baseline, 'mean')]:.1f} ± {row[(baseline, 'std')]:.1f} | "
+              f"{row[(challenger, 'mean')]:.1f} ± {row[(challenger, 'std')]:.1f} | {row[('gain', 'mean')]:+.1f} |")
+    print(f"| all | {df[baseline].mean():.1f} | {df[challenger].mean():.1f} | {df['gain'].mean():+.1f} |\n")
+    print(decide(df, args.setting)[1])
+
+
+if __name__ == "__main__":
+    main()
