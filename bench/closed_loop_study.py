@@ -23,9 +23,8 @@ from pathlib import Path
 import pandas as pd
 
 from ace_tasks.statistics import confidence_interval
-from configs.loader import load_sweep
-from flows import report, tracking
-from flows.sweep import parent_run
+from flows import tracking
+from flows.sweep import NotRunHere, finished_cells
 
 SUCCESS = "exec/pct_success"
 KEEP = "lcc:0.8"
@@ -53,13 +52,10 @@ def validation_any_at_label_free(run_id: str, candidate: str) -> float:
 
 def cells_of(sweep_name: str, base: list[str], candidate: str) -> pd.DataFrame:
     """(framework, ratio, seed, val_pct_any, exec success, score) of the sweep's cells run with the candidate."""
-    overrides = [*base, "execution.pairs=validation", *CANDIDATES[candidate]]
-    sweep, cells = load_sweep(sweep_name, overrides)
-    parent = parent_run(sweep, cells)
-    if parent is None:
-        raise SystemExit(f"{sweep_name} with {' '.join(overrides)} has not run here: ace run experiments/"
-                         f"{sweep_name} " + " ".join(f"--set {o}" for o in overrides))
-    df = report.collect_runs(cells[0].mlflow.experiment, parent_run_id=parent)
+    try:
+        df = finished_cells(sweep_name, [*base, "execution.pairs=validation", *CANDIDATES[candidate]])
+    except NotRunHere as e:
+        raise SystemExit(str(e)) from None
     df = df[[*CELL, "run_id", SUCCESS]].rename(columns={SUCCESS: "success"}).copy()
     df["val_pct_any"] = [validation_any_at_label_free(r, candidate) for r in df["run_id"]]
     df["score"] = (df["val_pct_any"] + df["success"]) / 2

@@ -25,9 +25,7 @@ import pandas as pd
 
 from ace_tasks.closed_loop import AT_GOAL, REPLAN
 from ace_tasks.statistics import confidence_interval
-from configs.loader import load_sweep
-from flows import report
-from flows.sweep import parent_run
+from flows.sweep import NotRunHere, finished_cells
 
 METRIC = "exec/pct_success"
 MIN_GAIN_PP = 2.0  # the challenger needs a mean paired gain above this, with its 95 % interval above 0
@@ -36,13 +34,10 @@ SETTINGS = {"replan": REPLAN, "at_goal": AT_GOAL}  # setting: (baseline, challen
 
 def success_by_cell(sweep_name: str, setting: str, value: str, base: list[str] = ()) -> pd.DataFrame:
     """(framework, ratio, seed, exec/pct_success) of the sweep's cells run with this value on validation pairs."""
-    overrides = [*base, "execution.pairs=validation", f"execution.{setting}={value}"]
-    sweep, cells = load_sweep(sweep_name, overrides)
-    parent = parent_run(sweep, cells)
-    if parent is None:
-        raise SystemExit(f"{sweep_name} with {' '.join(overrides)} has not run here: ace run experiments/"
-                         f"{sweep_name} " + " ".join(f"--set {o}" for o in overrides))
-    df = report.collect_runs(cells[0].mlflow.experiment, parent_run_id=parent)
+    try:
+        df = finished_cells(sweep_name, [*base, "execution.pairs=validation", f"execution.{setting}={value}"])
+    except NotRunHere as e:
+        raise SystemExit(str(e)) from None
     return df[["framework", "ratio", "seed", METRIC]].rename(columns={METRIC: value})
 
 

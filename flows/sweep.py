@@ -248,6 +248,23 @@ def parent_run(sweep: SweepConfig, cells: list[ExperimentConfig] | None = None) 
     return tracking.find_run(exp.experiment_id, sweep_key(sweep, cells)) if exp else None
 
 
+class NotRunHere(LookupError):
+    """A sweep (with these overrides) has no MLflow parent run at this tracking URI; the message says how to run it."""
+
+
+def finished_cells(sweep_name: str, overrides: list[str]):
+    """The finished cells of a sweep run here with ``overrides`` (:func:`flows.report.collect_runs`'s rows,
+    ``run_id`` included), for the studies that compare runs of one sweep under different settings."""
+    from configs.loader import load_sweep
+
+    sweep, cells = load_sweep(sweep_name, overrides)
+    parent = parent_run(sweep, cells)
+    if parent is None:
+        raise NotRunHere(f"{sweep_name} with {' '.join(overrides)} has not run here: ace run experiments/"
+                         f"{sweep_name} " + " ".join(f"--set {o}" for o in overrides))
+    return report.collect_runs(cells[0].mlflow.experiment, parent_run_id=parent)
+
+
 def cell_runs(sweep: SweepConfig) -> dict[str, str | None]:
     """Each cell's existing MLflow child run (None where there is none yet), by cell label."""
     cells = expand(sweep)
