@@ -47,20 +47,18 @@ def _sequential_copy(sweep: str, folder: Path) -> Path:
     return out
 
 
-KEEP_API = False  # --tiny: use $PREFECT_API_URL where one is set (the test session's server)
-
-
-def _env(home: Path) -> dict[str, str]:
+def _env(home: Path, keep_api: bool) -> dict[str, str]:
+    """``keep_api`` (--tiny): use $PREFECT_API_URL where one is set (the test session's server)."""
     env = {**os.environ, "ACE_HOME": str(home), "PYTHONPATH": str(REPO)}
-    if not KEEP_API:
+    if not keep_api:
         env.pop("PREFECT_API_URL", None)  # the embedded server, as a newcomer runs it
     return env
 
 
-def orchestrated(sweep_file: Path, home: Path) -> dict:
+def orchestrated(sweep_file: Path, home: Path, keep_api: bool = False) -> dict:
     t0 = time.perf_counter()
-    out = subprocess.run([sys.executable, "-m", "ops.cli", "run", str(sweep_file), "--json"], env=_env(home), cwd=REPO,
-                         capture_output=True, text=True)
+    out = subprocess.run([sys.executable, "-m", "ops.cli", "run", str(sweep_file), "--json"],
+                         env=_env(home, keep_api), cwd=REPO, capture_output=True, text=True)
     wall = time.perf_counter() - t0
     if out.returncode:
         raise SystemExit(f"ace run failed:\n{out.stderr[-3000:]}")
@@ -69,10 +67,10 @@ def orchestrated(sweep_file: Path, home: Path) -> dict:
             "executed": summary["sweep/steps_executed"]}
 
 
-def plain(sweep_file: Path, home: Path) -> dict:
+def plain(sweep_file: Path, home: Path, keep_api: bool = False) -> dict:
     t0 = time.perf_counter()
-    out = subprocess.run([sys.executable, str(Path(__file__)), "--plain-loop", str(sweep_file)], env=_env(home),
-                         cwd=REPO, capture_output=True, text=True)
+    out = subprocess.run([sys.executable, str(Path(__file__)), "--plain-loop", str(sweep_file)],
+                         env=_env(home, keep_api), cwd=REPO, capture_output=True, text=True)
     wall = time.perf_counter() - t0
     if out.returncode:
         raise SystemExit(f"plain loop failed:\n{out.stderr[-3000:]}")
@@ -108,14 +106,12 @@ def main() -> None:
         _plain_loop(args.plain_loop)
         return
     repeats = 1 if args.tiny else args.repeats
-    global KEEP_API
-    KEEP_API = args.tiny
     rows_o, rows_p = [], []
     with tempfile.TemporaryDirectory(prefix="ace-orch-") as tmp:
         sweep_file = _sequential_copy(args.sweep, Path(tmp))
         for r in range(repeats):
-            rows_o.append(orchestrated(sweep_file, Path(tmp) / f"o{r}"))
-            rows_p.append(plain(sweep_file, Path(tmp) / f"p{r}"))
+            rows_o.append(orchestrated(sweep_file, Path(tmp) / f"o{r}", args.tiny))
+            rows_p.append(plain(sweep_file, Path(tmp) / f"p{r}", args.tiny))
     med = lambda rows, k: statistics.median(x[k] for x in rows)  # noqa: E731
     o_wall, p_wall, o_flow, p_loop = med(rows_o, "wall_s"), med(rows_p, "wall_s"), med(rows_o, "flow_s"), \
         med(rows_p, "loop_s")

@@ -20,6 +20,7 @@ Only runs with ``execution.pairs: validation`` are read: no test pair plays a pa
 from __future__ import annotations
 
 import argparse
+from collections.abc import Sequence
 
 import pandas as pd
 
@@ -32,7 +33,7 @@ MIN_GAIN_PP = 2.0  # the challenger needs a mean paired gain above this, with it
 SETTINGS = {"replan": REPLAN, "at_goal": AT_GOAL}  # setting: (baseline, challenger)
 
 
-def success_by_cell(sweep_name: str, setting: str, value: str, base: list[str] = ()) -> pd.DataFrame:
+def success_by_cell(sweep_name: str, setting: str, value: str, base: Sequence[str] = ()) -> pd.DataFrame:
     """(framework, ratio, seed, exec/pct_success) of the sweep's cells run with this value on validation pairs."""
     try:
         df = finished_cells(sweep_name, [*base, "execution.pairs=validation", f"execution.{setting}={value}"])
@@ -53,7 +54,7 @@ def decide(df: pd.DataFrame, setting: str = "replan") -> tuple[bool, str]:
                    f"**{challenger if adopt else baseline}** {'becomes' if adopt else 'stays'} the default.")
 
 
-def study(sweep_name: str, setting: str = "replan", base: list[str] = ()) -> pd.DataFrame:
+def study(sweep_name: str, setting: str = "replan", base: Sequence[str] = ()) -> pd.DataFrame:
     """One row per cell: its success with either value and the gain."""
     baseline, challenger = SETTINGS[setting]
     df = success_by_cell(sweep_name, setting, baseline, base).merge(
