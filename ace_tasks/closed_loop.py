@@ -6,6 +6,14 @@ trial stops when the planner finds itself at the goal (its plan is empty), when 
 plan, or after ``max_steps`` actions. Success is ground truth, read only here: the final state
 equals the goal's.
 
+How trials went, beyond success (ground truth too, for scoring only; :func:`diagnostics`):
+success with fewer allowed actions (:func:`budget_curve`: the planner is deterministic and each
+trial's observations are seeded, so a trial cut at ``k`` actions is the first ``k`` actions of
+the longer one), the same for a planner that knows the true transitions, success weighted by
+path length (SPL, Anderson et al. 2018: the shortest true plan's length over the actions taken),
+trials that were in the goal state and walked away from it, and trials that came back to a
+state they had left (a loop).
+
 A planner is any callable ``(observation, goal_observation) -> list[int] | None``: the action
 ids of its plan, ``[]`` when it sees itself at the goal, None when it has no plan; one with a
 ``reset()`` method is reset at the start of every trial. :class:`RoadmapPlanner` plans on a
@@ -19,6 +27,7 @@ from __future__ import annotations
 from collections import deque
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
@@ -39,6 +48,7 @@ class Trial:
     actions: tuple[int, ...]
     valid: tuple[bool, ...]
     stop: str  # one of STOPS
+    states: tuple[int, ...] = ()  # the true state after each action (scoring only)
 
     @property
     def success(self) -> bool:
@@ -53,6 +63,7 @@ def run_trial(env, planner: Planner, start: int, goal: int, goal_observation: np
         planner.reset()
     actions: list[int] = []
     valid: list[bool] = []
+    states: list[int] = []
     stop = "step limit"
     for _ in range(max_steps):
         plan = planner(obs, goal_observation)
@@ -68,7 +79,8 @@ def run_trial(env, planner: Planner, start: int, goal: int, goal_observation: np
         obs, _, _, _, info = env.step(int(plan[0]))
         actions.append(int(plan[0]))
         valid.append(bool(info["valid"]))
-    return Trial(int(start), int(goal), int(info["state_index"]), tuple(actions), tuple(valid), stop)
+        states.append(int(info["state_index"]))
+    return Trial(int(start), int(goal), int(info["state_index"]), tuple(actions), tuple(valid), stop, tuple(states))
 
 
 def run_trials(make_env: Callable[[], object], planner: Planner, cases: Sequence[tuple[int, int, np.ndarray]],
@@ -85,6 +97,56 @@ def success_rate(trials: Sequence[Trial]) -> float:
 
 def stop_counts(trials: Sequence[Trial]) -> dict[str, int]:
     return {s: sum(t.stop == s for t in trials) for s in STOPS}
+
+
+def state_after(trial: Trial, k: int) -> int:
+    """The true state after the trial's first ``k`` actions (its final state when it took fewer)."""
+    return trial.states[k - 1] if 0 < k <= len(trial.states) else (trial.start if k <= 0 else trial.final)
+
+
+def budget_curve(trials: Sequence[Trial], max_steps: int) -> list[float]:
+    """Success in % with 0, 1, ..., ``max_steps`` actions allowed (the trials ran with ``max_steps``)."""
+    if not trials:
+        return [0.0] * (max_steps + 1)
+    return [100.0 * float(np.mean([state_after(t, k) == t.goal for t in trials])) for k in range(max_steps + 1)]
+
+
+def optimal_lengths(table: np.ndarray, trials: Sequence[Trial]) -> list[int | None]:
+    """The length of each trial's shortest true plan (None: the goal cannot be reached)."""
+    plans = [true_plan(table, t.start, t.goal) for t in trials]
+    return [None if p is None else len(p) for p in plans]
+
+
+def diagnostics(trials: Sequence[Trial], table: np.ndarray, max_steps: int) -> dict[str, Any]:
+    """Ground-truth view of how the trials went (module doc); percentages over all trials.
+
+    ``optimal_curve`` is :func:`budget_curve` for a planner that knows the true transitions:
+    the share of trials whose shortest true plan fits in ``k`` actions.
+    """
+    n = len(trials)
+    lengths = optimal_lengths(table, trials)
+    spl = [float(t.success) * (L / max(L, len(t.actions)) if L else 1.0)
+           for t, L in zip(trials, lengths) if L is not None]
+    left = sum(not t.success and t.goal in (t.start, *t.states) for t in trials)
+    revisit = sum(_returns(t) for t in trials)
+    extra = [len(t.actions) - L for t, L in zip(trials, lengths) if t.success and L is not None]
+    pct = (lambda c: 100.0 * c / n) if n else (lambda c: 0.0)
+    return {
+        "success_path_weighted": 100.0 * float(np.mean(spl)) if spl else 0.0,
+        "pct_left_goal": pct(left),
+        "pct_revisit": pct(revisit),
+        "pct_reachable": pct(sum(L is not None and L <= max_steps for L in lengths)),
+        "mean_extra_actions": float(np.mean(extra)) if extra else 0.0,
+        "curve": budget_curve(trials, max_steps),
+        "optimal_curve": [pct(sum(L is not None and L <= k for L in lengths)) for k in range(max_steps + 1)],
+    }
+
+
+def _returns(trial: Trial) -> bool:
+    """Whether the trial came back to a state it had left (an action that left the state as it was does not count)."""
+    seq = [trial.start, *trial.states]
+    moves = [s for i, s in enumerate(seq) if i == 0 or s != seq[i - 1]]
+    return len(set(moves)) < len(moves)
 
 
 def true_plan(table: np.ndarray, start: int, goal: int) -> list[int] | None:

@@ -1,5 +1,5 @@
 """Pictures people would rather look at than read: sample pairs, MM curves, the w grid, plans,
-what Augment, Connect and Explore did, and the ratio figure.
+what Augment, Connect and Explore did, closed-loop success by the actions allowed, and the ratio figure.
 
 Functions return PNG bytes or figures and never log anything; flows decide where they go.
 matplotlib is imported lazily and always with the headless Agg backend.
@@ -197,6 +197,22 @@ def plans_png(cases: list[dict], title: str = "", task: Task | None = None) -> b
     legend = "(pick col,level)->(place col,level)" if task.name == "box_stacking" else "the folds"
     fig.suptitle(f"visual action plans{': ' + title if title else ''}\ndecoded roadmap nodes, edge actions "
                  f"{legend}", fontsize=9)
+    return figure_png(fig)
+
+
+def budget_curve_png(curves: dict[str, list[float]], title: str = "") -> bytes:
+    """Closed-loop success (%) against the actions a trial may take, one line a planner
+    (``curves``: name -> success with 0, 1, ... actions; ``optimal`` drawn dashed)."""
+    plt = _pyplot()
+    fig, ax = plt.subplots(figsize=(5.5, 3.5))
+    for name, values in curves.items():
+        ax.plot(range(len(values)), values, "--" if name == "optimal" else "-o", ms=3,
+                label="shortest true plan" if name == "optimal" else name)
+    ax.set_xlabel("actions allowed")
+    ax.set_ylabel("% success")
+    ax.set_ylim(0, 100)
+    ax.legend(fontsize=8, loc="lower right")
+    ax.set_title(title, fontsize=9)
     return figure_png(fig)
 
 

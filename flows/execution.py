@@ -7,7 +7,11 @@ validation``); each trial starts from a fresh observation of the pair's start st
 its goal image. Folding: the paper's protocol, from the flat
 shirt to each of the five goal folds (:data:`sim.folding.GOAL_FOLDS`), ``execution.fold_trials``
 trials each, every trial with a fresh observation of the start and of the goal; ``exec/success_fold{k}``
-per fold. ``log_execution`` puts ``exec/*`` beside the headline in the run.
+per fold. Beside success, how the trials went (:func:`ace_tasks.closed_loop.diagnostics`):
+``exec/success_path_weighted`` (SPL), ``exec/pct_left_goal``, ``exec/pct_revisit``,
+``exec/pct_reachable``, ``exec/mean_extra_actions``, and success against the actions allowed
+(``budget`` in ``execution.json``, ``exec/success_by_budget.png``). ``log_execution`` puts
+``exec/*`` beside the headline in the run.
 """
 
 from __future__ import annotations
@@ -75,10 +79,13 @@ def execute_plans(holdout: ArtifactRef, mm: MMRefs, grid: GridRefs, sim: SimConf
     out["exec/mean_actions"] = round(sum(len(t.actions) for t in trials) / max(len(trials), 1), 4)
     out["exec/pct_invalid_actions"] = round(100.0 * sum(not v for t in trials for v in t.valid)
                                             / max(sum(len(t.valid) for t in trials), 1), 4)
-    records = [{"start": t.start, "goal": t.goal, "final": t.final, "actions": list(t.actions), "stop": t.stop}
-               for t in trials]
+    how = closed_loop.diagnostics(trials, simulator.transition_table(), execution.max_steps)
+    budget = {"planner": how.pop("curve"), "optimal": how.pop("optimal_curve")}
+    out.update({f"exec/{k}": round(v, 4) for k, v in how.items()})
+    records = [{"start": t.start, "goal": t.goal, "final": t.final, "actions": list(t.actions), "stop": t.stop,
+                "states": list(t.states)} for t in trials]
     images = store.save_npz("execution_plans.npz", pictures) if pictures else None
-    return store.save_json("execution.json", {"metrics": out, "trials": records,
+    return store.save_json("execution.json", {"metrics": out, "budget": budget, "trials": records,
                                               "plans": images.model_dump(mode="json") if images else None})
 
 
@@ -95,6 +102,10 @@ def log_execution(run_id: str, executed: ArtifactRef, task: TaskConfig) -> int:
     doc = store.load_json(executed)
     tracking.log_metrics(run_id, doc["metrics"])
     tracking.log_artifact_as(run_id, store.open(executed), "execution.json", "exec")
+    if doc.get("budget") and doc["trials"]:
+        name = tracking.client().get_run(run_id).info.run_name
+        picture = plots.budget_curve_png(doc["budget"], f"closed-loop success by actions allowed: {name}")
+        tracking.log_bytes(run_id, picture, "success_by_budget.png", "exec")
     if doc.get("plans"):
         arrays = datasets.load_npz(store.open(ArtifactRef.model_validate(doc["plans"])))
         n = len([k for k in arrays if k.startswith("start")])

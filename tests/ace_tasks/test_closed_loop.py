@@ -3,7 +3,17 @@
 import numpy as np
 import pytest
 
-from ace_tasks.closed_loop import RoadmapPlanner, Trial, oracle_planner, run_trial, stop_counts, success_rate, true_plan
+from ace_tasks.closed_loop import (
+    RoadmapPlanner,
+    Trial,
+    budget_curve,
+    diagnostics,
+    oracle_planner,
+    run_trial,
+    stop_counts,
+    success_rate,
+    true_plan,
+)
 from configs.schema import SimConfig
 from sim.task import TASKS, get_task
 
@@ -35,6 +45,9 @@ def test_the_oracle_planner_succeeds_every_time(name):
     assert success_rate(trials) == 100.0
     assert stop_counts(trials)["at goal"] == len(trials)
     assert all(all(t.valid) and len(t.actions) == len(true_plan(table, t.start, t.goal)) for t in trials)
+    how = diagnostics(trials, table, 12)  # the oracle is the curve of the shortest true plans
+    assert how["curve"] == pytest.approx(how["optimal_curve"]) and how["success_path_weighted"] == 100.0
+    assert how["pct_left_goal"] == how["pct_revisit"] == how["mean_extra_actions"] == 0.0
 
 
 class _ScriptedEnv:
@@ -61,7 +74,7 @@ def test_stops_and_step_limit():
     goal = np.full((2, 2, 3), 2, np.uint8)
     assert run_trial(env, lambda o, g: None, 0, 2, goal, 5, 0).stop == "no plan"
     wrong = run_trial(env, lambda o, g: [1], 0, 2, goal, 3, 0)  # an invalid action, over and over
-    assert wrong == Trial(0, 2, 0, (1, 1, 1), (False, False, False), "step limit") and not wrong.success
+    assert wrong == Trial(0, 2, 0, (1, 1, 1), (False, False, False), "step limit", (0, 0, 0)) and not wrong.success
     assert run_trial(env, lambda o, g: [-1], 0, 2, goal, 3, 0).stop == "no action"
 
 
@@ -128,6 +141,14 @@ def test_a_goal_state_split_over_two_nodes_is_recognised_by_its_latent():
     trial = run_trial(_ScriptedEnv(), by_latent, 0, 2, goal, 5, 0)
     assert trial.actions == (0, 0) and trial.stop == "at goal" and trial.success
     assert by_latent(np.full((2, 2, 3), 1, np.uint8), goal) == [0]  # 1.0 is 1.0 from the goal: not there yet
+    # a trial cut at k actions is the first k actions of the longer one: the budget curve's premise
+    long = run_trial(_ScriptedEnv(), by_node, 0, 2, goal, 5, 0)
+    assert long.states == (1, 2, 1, 2, 1)
+    curve = budget_curve([long], 5)
+    for k in range(1, 6):
+        assert run_trial(_ScriptedEnv(), by_node, 0, 2, goal, k, 0).success == (curve[k] == 100.0)
+    assert curve == [0.0, 0.0, 100.0, 0.0, 100.0, 0.0]
+    assert diagnostics([long], CHAIN, 5)["pct_left_goal"] == 100.0
     with pytest.raises(ValueError, match="at_goal"):
         RoadmapPlanner(roadmap, encode, action_of_code, at_goal="close")
 
@@ -144,3 +165,27 @@ def test_a_kept_plan_is_dropped_when_the_observation_leaves_it_and_at_a_new_tria
     assert planner._path == [] and planner(obs(2), obs(2)) == []
     with pytest.raises(ValueError, match="replan"):
         RoadmapPlanner(roadmap, encode, action_of_code, "sometimes")
+
+
+CHAIN = np.array([[1, -1], [2, 0], [-1, 1]])  # _ScriptedEnv's chain 0 - 1 - 2: action 0 right, 1 left
+
+
+def test_how_trials_went_on_hand_made_trials():
+    straight = Trial(0, 2, 2, (0, 0), (True, True), "at goal", (1, 2))  # optimal
+    away = Trial(0, 2, 0, (0, 0, 1, 1), (True,) * 4, "step limit", (1, 2, 1, 0))  # reached the goal, walked away
+    detour = Trial(0, 1, 1, (0, 0, 1), (True,) * 3, "at goal", (1, 2, 1))  # 3 actions where 1 would do
+    trials = [straight, away, detour]
+    assert budget_curve(trials, 4) == pytest.approx([0.0, 100 / 3, 200 / 3, 200 / 3, 200 / 3])
+    how = diagnostics(trials, CHAIN, 4)
+    assert how["curve"] == budget_curve(trials, 4)
+    assert how["optimal_curve"] == pytest.approx([0.0, 100 / 3, 100.0, 100.0, 100.0])  # shortest plans 2, 2, 1
+    assert how["success_path_weighted"] == pytest.approx(100 * (1 + 0 + 1 / 3) / 3)  # SPL
+    assert how["pct_left_goal"] == pytest.approx(100 / 3)
+    assert how["pct_revisit"] == pytest.approx(200 / 3)  # away and detour come back to state 1
+    assert how["pct_reachable"] == 100.0 and diagnostics(trials, CHAIN, 1)["pct_reachable"] == pytest.approx(100 / 3)
+    assert how["mean_extra_actions"] == 1.0  # successes: 0 and 2 extra
+    stuck = Trial(0, 2, 0, (1, 1), (False, False), "step limit", (0, 0))  # invalid actions do not make a loop
+    assert diagnostics([stuck], CHAIN, 2)["pct_revisit"] == 0.0
+    assert diagnostics([], CHAIN, 2) == {"success_path_weighted": 0.0, "pct_left_goal": 0.0, "pct_revisit": 0.0,
+                                         "pct_reachable": 0.0, "mean_extra_actions": 0.0, "curve": [0.0] * 3,
+                                         "optimal_curve": [0.0] * 3}

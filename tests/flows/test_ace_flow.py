@@ -94,6 +94,14 @@ def test_eps_lsr_flow_logs_every_metric_and_reuses_the_mm(prefect_api, ace_home,
     assert m["exec/n_trials"] == min(cfg.execution.n_pairs, cfg.eval.n_test_pairs)
     assert 0 <= m["exec/pct_success"] <= 100 and m["exec/pct_success"] == out["eval"]["exec/pct_success"]
     assert sum(m[f"exec/stop_{s}"] for s in ("at_goal", "no_plan", "step_limit", "no_action")) == m["exec/n_trials"]
+    assert 0 <= m["exec/success_path_weighted"] <= m["exec/pct_success"] <= m["exec/pct_reachable"] <= 100
+    assert {"exec/pct_left_goal", "exec/pct_revisit", "exec/mean_extra_actions"} <= set(m)
+    executed_doc = json.loads(Path(c.download_artifacts(run.info.run_id, "exec/execution.json",
+                                                        str(tmp_path))).read_text())
+    assert executed_doc["budget"]["planner"][-1] == pytest.approx(m["exec/pct_success"], abs=1e-3)  # all allowed
+    assert len(executed_doc["budget"]["optimal"]) == cfg.execution.max_steps + 1
+    assert {a.path for a in c.list_artifacts(run.info.run_id, "exec")} == {"exec/execution.json",
+                                                                          "exec/success_by_budget.png"}
     # per-epoch MM curves and per-w grid curves, one point per step
     assert len(c.get_metric_history(run.info.run_id, "mm/train_loss")) == cfg.vae.max_epochs
     for key in ("mm/beta", "mm/dm", "mm/gap", "mm/val_loss"):

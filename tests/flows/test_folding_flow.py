@@ -29,7 +29,8 @@ def test_ace_lsr_on_the_folding_task_logs_the_folding_protocol(prefect_api, ace_
     assert card["subsets"]["T100"]["n_pairs"] == cfg.dataset.n_pairs
     assert len(card["holdout"]["state_counts"]) == 146  # the folding task's states, not the box task's 288
     logged = {a.path for a in tracking.client().list_artifacts(run.info.run_id, "exec")}
-    assert logged == {"exec/execution.json", "exec/fold_plans.png"}  # the visual plan to each goal fold
+    # the visual plan to each goal fold, and success by the actions allowed
+    assert logged == {"exec/execution.json", "exec/fold_plans.png", "exec/success_by_budget.png"}
     steps = {e["step"] for e in read_ledger()}
     assert {"generate_dataset", "train_sm", "explore_data", "execute_plans", "log_execution"} <= steps
     df = report.collect_runs(cfg.mlflow.experiment)
