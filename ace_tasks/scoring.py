@@ -194,6 +194,8 @@ def score_cases(
     for i, k in enumerate(kept):
         k["correct"] = path_ok[offsets[i]:offsets[i + 1]].tolist()
     trans = len(edge_act)
+    fail = _failure_causes(node_state, start_nodes, goal_nodes, start_states, goal_states, n_plans,
+                           np.bincount(case, weights=path_ok, minlength=n) > 0)
     metrics = {
         "pct_any": 100.0 * any_ok / n if n else 0.0,
         "pct_all": 100.0 * all_ok / n if n else 0.0,
@@ -206,8 +208,30 @@ def score_cases(
         "no_path_cases": int((n_plans == 0).sum()),
         "truncated_cases": truncated,
         "n_cases": n,
+        **fail,
     }
     return metrics, kept
+
+
+def _failure_causes(node_state: np.ndarray, start_nodes: np.ndarray, goal_nodes: np.ndarray,
+                    start_states: np.ndarray, goal_states: np.ndarray, n_plans: np.ndarray,
+                    solved: np.ndarray) -> dict[str, float]:
+    """Why the unsolved cases failed, in % of all cases (with % any they add up to 100):
+    ``pct_fail_ends``: the start or the goal image lies nearest a node of another state (the
+    latent space or the clustering took it for another state); ``pct_fail_no_path``: both ends
+    right (or no node at all), no plan joins them; ``pct_fail_edges``: both ends right, every
+    plan crosses a wrong transition."""
+    n = len(start_nodes)
+    if n == 0:
+        return {"pct_fail_ends": 0.0, "pct_fail_no_path": 0.0, "pct_fail_edges": 0.0}
+    s, g = np.asarray(start_nodes, np.int64), np.asarray(goal_nodes, np.int64)
+    has = (s >= 0) & (g >= 0)
+    ends = has & ((node_state[np.where(has, s, 0)] != np.asarray(start_states))
+                  | (node_state[np.where(has, g, 0)] != np.asarray(goal_states)))
+    no_path = ~ends & (n_plans == 0)
+    edges = ~ends & (n_plans > 0) & ~solved
+    return {k: 100.0 * float(v.sum()) / n for k, v in
+            (("pct_fail_ends", ends), ("pct_fail_no_path", no_path), ("pct_fail_edges", edges))}
 
 
 def _per_case(case: np.ndarray, path_ok: np.ndarray, n_plans: np.ndarray) -> tuple[int, int]:

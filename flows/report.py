@@ -31,9 +31,11 @@ COLUMNS = (
     ("eval/pct_any", "% any"),
 )
 EXTRA = ("eval/pct_any_strict", "eval/pct_all_strict", "eval_val/pct_any", "eval_testbest/pct_any",
-         "exec/pct_success", "sm/precision", "sm/recall", "mm/train_seconds")
+         "eval/pct_fail_ends", "eval/pct_fail_no_path", "eval/pct_fail_edges",
+         "exec/pct_success", "exec/success_path_weighted", "sm/precision", "sm/recall", "mm/train_seconds")
 EXTRA_HEADS = ("strict % any", "strict % all", "% any (validation w)", "% any (test-best w)",
-               "% success (closed loop)", "SM precision", "SM recall", "MM seconds")
+               "failed: node of another state", "failed: no plan", "failed: wrong edge",
+               "% success (closed loop)", "SPL (closed loop)", "SM precision", "SM recall", "MM seconds")
 # The folding table (paper Sec. VI): closed-loop success per goal fold and over all five.
 FOLD_COLUMNS = (*((f"exec/success_fold{i}", f"fold {i}") for i in range(1, 6)), ("exec/pct_success", "all folds"))
 CELL_PARAMS = ("framework", "ratio", "seed")  # what varies inside one config group

@@ -60,6 +60,10 @@ def test_scores_on_a_hand_built_graph():
     assert m["pct_any"] == pytest.approx(100 * 2 / 7)  # cases 0 and 2
     assert m["pct_all"] == pytest.approx(100 * 2 / 7)
     assert m["no_path_cases"] == 1 and m["n_cases"] == 7
+    # why the other five failed: wrong ends (cases 3, 4), no plan (6), every plan a wrong transition (1, 5)
+    assert m["pct_fail_ends"] == pytest.approx(100 * 2 / 7) and m["pct_fail_no_path"] == pytest.approx(100 / 7)
+    assert m["pct_fail_edges"] == pytest.approx(100 * 2 / 7)
+    assert m["pct_any"] + m["pct_fail_ends"] + m["pct_fail_no_path"] + m["pct_fail_edges"] == pytest.approx(100)
     assert m["plans_per_case"] == pytest.approx(6 / 7)
     # strict: every edge action of these paths is the true one
     assert m["pct_trans_strict"] == pytest.approx(m["pct_trans"])
