@@ -17,8 +17,9 @@ state they had left (a loop).
 A planner is any callable ``(observation, goal_observation) -> list[int] | None``: the action
 ids of its plan, ``[]`` when it sees itself at the goal, None when it has no plan; one with a
 ``reset()`` method is reset at the start of every trial. :class:`RoadmapPlanner` plans on a
-Latent Space Roadmap, replanning after every action (``every_step``) or only when the new
-observation leaves its plan (``on_deviation``); :func:`oracle_planner` plans on the true
+Latent Space Roadmap, replanning after every action (``every_step``), only when the new
+observation leaves its plan (``on_deviation``) or only when a plan is done short of the goal
+(``at_end``); :func:`oracle_planner` plans on the true
 transitions (a test of the loop and the simulators, never a result).
 """
 
@@ -179,7 +180,7 @@ def oracle_planner(table: np.ndarray, env, goal: int) -> Planner:
     return plan
 
 
-REPLAN = ("every_step", "on_deviation")
+REPLAN = ("every_step", "on_deviation", "at_end")
 AT_GOAL = ("node", "latent")
 
 
@@ -194,7 +195,9 @@ class RoadmapPlanner:
     roadmap's epsilon (the scale Connect uses) of the node the plan expected next; the plan goes
     on from there, and is done (``[]``) at its last node. Anything else, or a goal image that maps
     to another node, plans afresh. Only latents are read, never a state: a state split over
-    several nodes then does not send the robot on another route at every step.
+    several nodes then does not send the robot on another route at every step. ``"at_end"``
+    carries the plan out to its end whatever the observations say, then looks: at the goal, or
+    plan afresh from there.
 
     When is it at the goal? ``at_goal="node"``: when the observation's nearest node is the goal
     image's. ``"latent"``: also when the two latents lie within the roadmap's epsilon of each
@@ -245,11 +248,12 @@ class RoadmapPlanner:
         if self.at_goal == "latent" and float(np.abs(z - z_goal).sum()) < self.roadmap.epsilon:
             self.reset()
             return []
-        if self.replan == "on_deviation" and len(self._path) > 1 and self._path[-1] == goal:
-            at = self._ahead(z, start)
+        if self.replan != "every_step" and len(self._path) > 1 and self._path[-1] == goal:
+            at = 1 if self.replan == "at_end" else self._ahead(z, start)  # at_end: one action done
             if at is not None:
                 self._path, self._actions = self._path[at:], self._actions[at:]
-                return list(self._actions)
+                if self._actions or self.replan == "on_deviation" or start == goal:
+                    return list(self._actions)
         plans = self.finder.plan(start, goal, max_paths=1)
         if not plans.paths:
             self.reset()

@@ -4,7 +4,9 @@ docs/results.md before each study ran (a mean paired gain above 2 pp with its 95
 0 adopts the challenger):
 
 - ``replan`` ("Pre-registered: when to replan"): ``every_step`` against ``on_deviation``;
-- ``at_goal`` ("Pre-registered: when the robot is at the goal"): ``node`` against ``latent``.
+- ``at_goal`` ("Pre-registered: when the robot is at the goal"): ``node`` against ``latent``;
+- ``replan`` again ("Pre-registered: carry the plan to its end"): ``on_deviation`` against
+  ``at_end`` (``--versus on_deviation at_end``).
 
     ace run experiments/table1_5seeds --set execution.pairs=validation --set execution.replan=every_step
     ace run experiments/table1_5seeds --set execution.pairs=validation --set execution.replan=on_deviation
@@ -13,6 +15,7 @@ docs/results.md before each study ran (a mean paired gain above 2 pp with its 95
     S="experiments/selection_study_connect --set dataset.seed=3 --set execution.pairs=validation"
     ace run $S --set execution.at_goal=node; ace run $S --set execution.at_goal=latent
     python bench/execution_study.py selection_study_connect --setting at_goal --set dataset.seed=3
+    python bench/execution_study.py selection_study_connect --versus on_deviation at_end --set dataset.seed=3
 
 Only runs with ``execution.pairs: validation`` are read: no test pair plays a part.
 """
@@ -30,7 +33,8 @@ from flows.sweep import NotRunHere, finished_cells
 
 METRIC = "exec/pct_success"
 MIN_GAIN_PP = 2.0  # the challenger needs a mean paired gain above this, with its 95 % interval above 0
-SETTINGS = {"replan": REPLAN, "at_goal": AT_GOAL}  # setting: (baseline, challenger)
+SETTINGS = {"replan": REPLAN, "at_goal": AT_GOAL}  # setting: the values it takes
+FIRST_STUDY = {"replan": ("every_step", "on_deviation"), "at_goal": ("node", "latent")}  # (baseline, challenger)
 
 
 def success_by_cell(sweep_name: str, setting: str, value: str, base: Sequence[str] = ()) -> pd.DataFrame:
@@ -42,9 +46,8 @@ def success_by_cell(sweep_name: str, setting: str, value: str, base: Sequence[st
     return df[["framework", "ratio", "seed", METRIC]].rename(columns={METRIC: value})
 
 
-def decide(df: pd.DataFrame, setting: str = "replan") -> tuple[bool, str]:
+def decide(df: pd.DataFrame, baseline: str, challenger: str) -> tuple[bool, str]:
     """Apply the rule to a paired table (a column for the baseline and one for the challenger): adopt it?"""
-    baseline, challenger = SETTINGS[setting]
     gain = df[challenger] - df[baseline]
     mean, n = float(gain.mean()), len(gain)
     hw = confidence_interval(float(gain.std()), n)
@@ -54,9 +57,8 @@ def decide(df: pd.DataFrame, setting: str = "replan") -> tuple[bool, str]:
                    f"**{challenger if adopt else baseline}** {'becomes' if adopt else 'stays'} the default.")
 
 
-def study(sweep_name: str, setting: str = "replan", base: Sequence[str] = ()) -> pd.DataFrame:
+def study(sweep_name: str, setting: str, baseline: str, challenger: str, base: Sequence[str] = ()) -> pd.DataFrame:
     """One row per cell: its success with either value and the gain."""
-    baseline, challenger = SETTINGS[setting]
     df = success_by_cell(sweep_name, setting, baseline, base).merge(
         success_by_cell(sweep_name, setting, challenger, base), on=["framework", "ratio", "seed"])
     df["gain"] = df[challenger] - df[baseline]
@@ -68,11 +70,15 @@ def main() -> None:
     ap.add_argument("sweep", nargs="?", default="table1_5seeds",
                     help="the sweep whose cells were run on validation pairs")
     ap.add_argument("--setting", choices=sorted(SETTINGS), default="replan")
+    ap.add_argument("--versus", nargs=2, metavar=("BASELINE", "CHALLENGER"),
+                    help="the two values compared (default: the setting's first study)")
     ap.add_argument("--set", dest="base", action="append", default=[], metavar="KEY=VALUE",
                     help="overrides every run of the study shares (e.g. dataset.seed=3)")
     args = ap.parse_args()
-    df = study(args.sweep, args.setting, args.base)
-    baseline, challenger = SETTINGS[args.setting]
+    baseline, challenger = args.versus or FIRST_STUDY[args.setting]
+    if not {baseline, challenger} <= set(SETTINGS[args.setting]) or baseline == challenger:
+        ap.error(f"--versus: two different values of execution.{args.setting} {SETTINGS[args.setting]}")
+    df = study(args.sweep, args.setting, baseline, challenger, args.base)
     per = df.groupby("framework", sort=False)[[baseline, challenger, "gain"]].agg(["mean", "std"])
     print(f"closed-loop success on validation pairs ({args.sweep}{''.join(f', {b}' for b in args.base)}), "
           "mean ± std over seeds:\n")
@@ -82,7 +88,7 @@ def main() -> None:
         print(f"| {fw} | {row[(baseline, 'mean')]:.1f} ± {row[(baseline, 'std')]:.1f} | "
               f"{row[(challenger, 'mean')]:.1f} ± {row[(challenger, 'std')]:.1f} | {row[('gain', 'mean')]:+.1f} |")
     print(f"| all | {df[baseline].mean():.1f} | {df[challenger].mean():.1f} | {df['gain'].mean():+.1f} |\n")
-    print(decide(df, args.setting)[1])
+    print(decide(df, baseline, challenger)[1])
 
 
 if __name__ == "__main__":

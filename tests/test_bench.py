@@ -66,18 +66,21 @@ def test_the_execution_studies_rule_on_hand_made_paired_tables():
     spec.loader.exec_module(study)
     base = [10.0, 20.0, 30.0, 40.0]
 
-    def table(gains, setting="replan"):
-        baseline, challenger = study.SETTINGS[setting]
-        return pd.DataFrame({baseline: base, challenger: [b + g for b, g in zip(base, gains)]})
+    def decide(gains, baseline="every_step", challenger="on_deviation"):
+        df = pd.DataFrame({baseline: base, challenger: [b + g for b, g in zip(base, gains)]})
+        return study.decide(df, baseline, challenger)
 
-    adopt, text = study.decide(table([5, 4, 6, 4]))
+    adopt, text = decide([5, 4, 6, 4])
     assert adopt and "+4.8 pp" in text and "**on_deviation** becomes" in text
-    assert not study.decide(table([1, 1.5, 1, 1.5]))[0]  # consistent but below 2 pp
-    assert not study.decide(table([20, -15, 10, -5]))[0]  # 2.5 pp on average, the interval spans 0
-    adopt, text = study.decide(table([5, 4, 6, 4], "at_goal"), "at_goal")
+    assert not decide([1, 1.5, 1, 1.5])[0]  # consistent but below 2 pp
+    assert not decide([20, -15, 10, -5])[0]  # 2.5 pp on average, the interval spans 0
+    adopt, text = decide([5, 4, 6, 4], "node", "latent")
     assert adopt and "**latent** becomes" in text
-    adopt, text = study.decide(table([-3, -2, -4, -3], "at_goal"), "at_goal")
+    adopt, text = decide([-3, -2, -4, -3], "node", "latent")
     assert not adopt and "**node** stays" in text
+    adopt, text = decide([3, 2.5, 3.5, 2.5], "on_deviation", "at_end")
+    assert adopt and "**at_end** becomes" in text
+    assert study.FIRST_STUDY["replan"] == ("every_step", "on_deviation") and "at_end" in study.SETTINGS["replan"]
 
 
 def test_the_selection_studies_decision_rule_on_hand_made_gaps():

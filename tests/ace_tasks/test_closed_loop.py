@@ -189,3 +189,36 @@ def test_how_trials_went_on_hand_made_trials():
     assert diagnostics([], CHAIN, 2) == {"success_path_weighted": 0.0, "pct_left_goal": 0.0, "pct_revisit": 0.0,
                                          "pct_reachable": 0.0, "mean_extra_actions": 0.0, "curve": [0.0] * 3,
                                          "optimal_curve": [0.0] * 3}
+
+
+def test_carrying_the_plan_to_its_end_ignores_a_state_seen_far_from_its_node():
+    """State 1's observations land on B' (latent 5.0), far from B (1.0) and outside epsilon;
+    B' only has an edge back to A. Pairs: A -right-> B, B -right-> C (2.0), B' -left-> A."""
+    from ace_tasks.roadmap import build_roadmap
+
+    right, left = (0, 0, 1, 0), (1, 0, 0, 0)
+    points = np.array([[0.0], [1.0], [1.0], [2.0], [5.0], [0.0]])
+    roadmap = build_roadmap(points, np.array([0, 1, 1, 2, 3, 0]), np.array([True, True, True]),
+                            np.array([right, right, left]), eps=0.5)
+    latent = {0: 0.0, 1: 5.0, 2: 2.0}
+    encode = lambda imgs: np.array([[latent[int(v)]] for v in imgs[:, 0, 0, 0]])  # noqa: E731
+    action_of_code = lambda c: {right: 0, left: 1}.get(tuple(c))  # noqa: E731
+    goal = np.full((2, 2, 3), 2, np.uint8)
+    seen = run_trial(_ScriptedEnv(), RoadmapPlanner(roadmap, encode, action_of_code, "on_deviation"), 0, 2, goal, 6, 0)
+    assert seen.actions == (0, 1, 0, 1, 0, 1) and not seen.success  # B' -> A -> B -> C, again and again
+    kept = run_trial(_ScriptedEnv(), RoadmapPlanner(roadmap, encode, action_of_code, "at_end"), 0, 2, goal, 6, 0)
+    assert kept.actions == (0, 0) and kept.stop == "at goal" and kept.success
+
+
+def test_carrying_the_plan_to_its_end_plans_afresh_when_it_ends_short_of_the_goal():
+    """An edge A -> C whose action (right) only reaches state 1: the plan ends at B, not C."""
+    from ace_tasks.roadmap import build_roadmap
+
+    right = (0, 0, 1, 0)
+    points = np.array([[0.0], [2.0], [1.0], [2.0]])
+    roadmap = build_roadmap(points, np.array([0, 2, 1, 2]), np.array([True, True]), np.array([right, right]), eps=0.5)
+    planner = RoadmapPlanner(roadmap, lambda imgs: imgs[:, 0, 0, :1].astype(float), lambda c: 0, "at_end")
+    obs = lambda s: np.full((2, 2, 3), s, np.uint8)  # noqa: E731
+    assert planner(obs(0), obs(2)) == [0]  # A -> C in one action
+    assert planner(obs(1), obs(2)) == [0] and planner._path == [1, 2]  # done, at B: planned afresh, B -> C
+    assert planner(obs(2), obs(2)) == []  # the plan's end, at the goal
