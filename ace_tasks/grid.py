@@ -245,7 +245,8 @@ def example_plans(rm: Roadmap, node_state: np.ndarray, holdout_z: np.ndarray, ho
 
 HEADLINE = ("pct_any", "pct_all", "pct_any_strict", "pct_all_strict", "pct_trans", "pct_trans_strict",
             "plans_per_case", "plans_per_case_std",
-            "no_path_cases", "truncated_cases", "pct_fail_ends", "pct_fail_no_path", "pct_fail_edges")
+            "no_path_cases", "truncated_cases", "pct_fail_ends", "pct_fail_no_path", "pct_fail_edges",
+            "pct_trans_shortcut", "pct_wrong_on_shortcuts")
 _ROADMAP_STATS = ("n_nodes", "n_edges", "node_purity", "states_covered", "true_transitions_covered",
                   "collapsed_pairs", "n_graph_components")
 

@@ -146,10 +146,12 @@ def score_cases(
     edge_b: list[int] = []
     edge_u: list[int] = []
     edge_path: list[int] = []
+    edge_short: list[bool] = []  # the transition is one of Connect's shortcuts
     path_case: list[int] = []
     path_first: list[int] = []
     path_last: list[int] = []
     action_ids: dict[tuple[int, int], int] = {}
+    shortcut: dict[tuple[int, int], bool] = {}
     n_plans, truncated = np.zeros(n, np.int64), 0
     kept: list[dict[str, Any]] = []
     for i in range(n):
@@ -167,10 +169,14 @@ def score_cases(
                 if u is None:
                     uid = None if act is None else truth.action_of_code(act)
                     u = action_ids[(a, b)] = -1 if uid is None else uid
+                if (a, b) not in shortcut:
+                    attrs = roadmap.edges.get((a, b)) or roadmap.edges.get((b, a)) or {}
+                    shortcut[(a, b)] = bool(attrs.get("shortcut", False))
                 edge_a.append(a)
                 edge_b.append(b)
                 edge_u.append(u)
                 edge_path.append(p)
+                edge_short.append(shortcut[(a, b)])
         if len(kept) < keep_cases:
             kept.append({"start_node": start, "goal_node": int(goal_nodes[i]), "paths": plans.paths,
                          "actions": plans.actions, "correct": []})
@@ -203,6 +209,10 @@ def score_cases(
         "pct_all_strict": 100.0 * all_strict / n if n else 0.0,
         "pct_trans": 100.0 * float(good.sum()) / trans if trans else 0.0,
         "pct_trans_strict": 100.0 * float(strict.sum()) / trans if trans else 0.0,
+        # where the plans' transitions run: on Connect's shortcuts, all of them and the wrong ones
+        "pct_trans_shortcut": 100.0 * float(np.sum(edge_short)) / trans if trans else 0.0,
+        "pct_wrong_on_shortcuts": (100.0 * float((~good & np.array(edge_short, bool)).sum()) / float((~good).sum())
+                                   if (~good).any() else 0.0),
         "plans_per_case": float(n_plans.mean()) if n else 0.0,
         "plans_per_case_std": float(n_plans.std()) if n else 0.0,
         "no_path_cases": int((n_plans == 0).sum()),

@@ -64,10 +64,24 @@ def test_scores_on_a_hand_built_graph():
     assert m["pct_fail_ends"] == pytest.approx(100 * 2 / 7) and m["pct_fail_no_path"] == pytest.approx(100 / 7)
     assert m["pct_fail_edges"] == pytest.approx(100 * 2 / 7)
     assert m["pct_any"] + m["pct_fail_ends"] + m["pct_fail_no_path"] + m["pct_fail_edges"] == pytest.approx(100)
+    assert m["pct_trans_shortcut"] == 0.0 and m["pct_wrong_on_shortcuts"] == 0.0  # no shortcut here
     assert m["plans_per_case"] == pytest.approx(6 / 7)
     # strict: every edge action of these paths is the true one
     assert m["pct_trans_strict"] == pytest.approx(m["pct_trans"])
     assert m["pct_any_strict"] == m["pct_any"] and m["pct_all_strict"] == m["pct_all"]
+
+
+def test_the_share_of_plan_transitions_and_of_wrong_ones_on_shortcuts():
+    from ace_tasks.roadmap import with_shortcuts
+
+    rm, ns = hand_roadmap()
+    rm = with_shortcuts(rm, [(0, 4, 0)])  # node 0 (S0) -> node 4 (S3): no single move does it
+    cases = [(0, 4, S0, S3), (0, 1, S0, S1)]  # 0 -> 4 on the shortcut (wrong); 0 -> 1 on data (right)
+    s, g, ss, gs = (np.array(c) for c in zip(*cases))
+    m, kept = score_cases(rm, ns, s, g, ss, gs, max_paths=10, keep_cases=2)
+    assert kept[0]["paths"] == [[0, 4]] and kept[1]["paths"] == [[0, 1]]
+    assert m["pct_trans_shortcut"] == 50.0 and m["pct_wrong_on_shortcuts"] == 100.0
+    assert m["pct_any"] == 50.0 and m["pct_fail_edges"] == 50.0
 
 
 def test_strict_transitions_check_the_edge_action():
