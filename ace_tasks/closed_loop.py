@@ -119,7 +119,8 @@ def optimal_lengths(table: np.ndarray, trials: Sequence[Trial]) -> list[int | No
 
 
 def diagnostics(trials: Sequence[Trial], table: np.ndarray, max_steps: int) -> dict[str, Any]:
-    """Ground-truth view of how the trials went (module doc); percentages over all trials.
+    """Ground-truth view of how the trials went (module doc); percentages over all trials, SPL
+    over those whose goal can be reached at all.
 
     ``optimal_curve`` is :func:`budget_curve` for a planner that knows the true transitions:
     the share of trials whose shortest true plan fits in ``k`` actions.
