@@ -2,9 +2,11 @@
 
 For every node z_i of the LSR (the kept, non-isolated nodes): decode it (done by the
 caller, which holds the MM), suggest its actions with the SM, and predict z_n = LPM(z_i, u)
-for each suggested u. If some other node z_j has ||z_j - z_n||_1 < epsilon (the nearest
-such node), the shortcut i -> j carrying u is added, unless the planning graph already
-joins i and j. One shortcut per node pair: the first action id that finds it.
+for each suggested u. If some other node z_j has ||z_j - z_n||_1 < reliability_factor x
+epsilon (the nearest such node; LPM-R's check, whose factor the paper raised to 1.5 on
+folding "to obtain more novel connections"), the shortcut i -> j carrying u is added, unless
+the planning graph already joins i and j. One shortcut per node pair: the first action id
+that finds it.
 """
 
 from __future__ import annotations
@@ -28,7 +30,8 @@ class Shortcut(NamedTuple):
     action_id: int
 
 
-def find_shortcuts(roadmap: Roadmap, suggested: np.ndarray, model: lpm_mod.LPM) -> list[Shortcut]:
+def find_shortcuts(roadmap: Roadmap, suggested: np.ndarray, model: lpm_mod.LPM,
+                   reliability_factor: float = 1.0) -> list[Shortcut]:
     """Algorithm 2's new edges. ``suggested`` is (len(roadmap.nodes), 48) bool, row k for node nodes[k]."""
     nodes = roadmap.nodes
     if len(nodes) < 2:
@@ -39,7 +42,7 @@ def find_shortcuts(roadmap: Roadmap, suggested: np.ndarray, model: lpm_mod.LPM) 
     d = cdist(pred, cent, "cityblock")
     d[np.arange(len(d)), k_idx] = np.inf  # i != j
     j_idx = d.argmin(1)
-    hit = d[np.arange(len(d)), j_idx] < roadmap.epsilon
+    hit = d[np.arange(len(d)), j_idx] < reliability_factor * roadmap.epsilon
     out, seen = [], set()
     g = roadmap.graph
     for k, j, u in zip(k_idx[hit], j_idx[hit], act[hit]):
@@ -52,8 +55,8 @@ def find_shortcuts(roadmap: Roadmap, suggested: np.ndarray, model: lpm_mod.LPM) 
     return out
 
 
-def shortcut_finder(decoder: VAE, sm: SuggestionModule, model: lpm_mod.LPM, threads: int = 1
-                    ) -> Callable[[Roadmap], list[Shortcut]]:
+def shortcut_finder(decoder: VAE, sm: SuggestionModule, model: lpm_mod.LPM, threads: int = 1,
+                    reliability_factor: float = 1.0) -> Callable[[Roadmap], list[Shortcut]]:
     """Algorithm 2 as a function of a roadmap: decode its nodes with the MM, suggest their
     actions with the SM, link them with the LPM (:func:`find_shortcuts`)."""
 
@@ -62,6 +65,6 @@ def shortcut_finder(decoder: VAE, sm: SuggestionModule, model: lpm_mod.LPM, thre
             return []
         with torch_threads(threads):
             suggested = sm.suggest(decode_latents(decoder, roadmap.centroids[roadmap.nodes]))
-        return find_shortcuts(roadmap, suggested, model)
+        return find_shortcuts(roadmap, suggested, model, reliability_factor)
 
     return connect

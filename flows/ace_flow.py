@@ -220,7 +220,8 @@ def framework(cfg: ExperimentConfig, data: refs.DatasetRefs, run_id: str) -> dic
             train = train.plus(ex.pairs, has_actions=True)
             latents = tasks.encode_latents(train, data.holdout, mm, cfg.compute)
         if comp.connect:
-            connect = refs.ConnectModels(mm=mm, sm=sm, lpm=lpm, compute=cfg.compute)
+            connect = refs.ConnectModels(mm=mm, sm=sm, lpm=lpm, compute=cfg.compute,
+                                         reliability_factor=ace.lpm.reliability_factor)
     if extends_lsr:
         grid = tasks.evaluate_roadmaps(train, data.holdout, latents, cfg.roadmap, cfg.eval, connect)
     plans = tasks.draw_plans(data.holdout, mm, grid, cfg.compute)

@@ -190,7 +190,8 @@ def _connect_fn(store: ArtifactStore, connect: ConnectModels | None):
         return None
     return shortcut_finder(vae.load_vae(store.open(connect.mm.weights)),
                            suggestion.load_sm(store.open(connect.sm.weights)),
-                           lpm.load_lpm(store.open(connect.lpm.weights)), connect.compute.threads)
+                           lpm.load_lpm(store.open(connect.lpm.weights)), connect.compute.threads,
+                           connect.reliability_factor)
 
 
 @step(version="1")

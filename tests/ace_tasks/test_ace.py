@@ -175,6 +175,17 @@ def test_connect_adds_exactly_the_planted_shortcut():
     assert scoring.score_shortcuts(np.array([s, 0, s, 0]), shortcuts)["pct_edges"] == 0.0
 
 
+def test_connect_s_reliability_factor_scales_how_close_a_prediction_must_land():
+    rm = _four_node_roadmap()  # epsilon 0.5
+    model = shift_lpm({U: (0.0, 3.6)})  # from A lands 0.6 from C: beyond epsilon, within 1.5 epsilon
+    sug = np.zeros((4, N_ACTIONS), bool)
+    sug[0, U] = True
+    assert find_shortcuts(rm, sug, model) == []
+    assert find_shortcuts(rm, sug, model, reliability_factor=1.5) == [(0, 2, U)]  # the paper's folding factor
+    near = shift_lpm({U: (0.0, 3.3)})  # 0.3 from C: within epsilon, not within half of it
+    assert find_shortcuts(rm, sug, near) == [(0, 2, U)] and find_shortcuts(rm, sug, near, 0.5) == []
+
+
 # --- Explore (Algorithm 3) and E_b ------------------------------------------------------
 
 
