@@ -26,9 +26,9 @@ class ExecConfig(BaseModel):
         10, ge=1, description="Folding: trials per goal fold, each with fresh nuisance (paper: 5 on the robot)."
     )
     replan: Literal["every_step", "on_deviation", "at_end"] = Field(
-        "on_deviation",
-        description="Plan afresh only when the new observation leaves the plan, after every action, or only "
-        "when a plan is done and the robot is not at the goal (ace_tasks.closed_loop.RoadmapPlanner; chosen on "
+        "at_end",
+        description="Plan afresh only when a plan is done and the robot is not at the goal, when the new "
+        "observation leaves the plan, or after every action (ace_tasks.closed_loop.RoadmapPlanner; chosen on "
         "validation pairs, docs/results.md).",
     )
     at_goal: Literal["node", "latent"] = Field(
