@@ -220,10 +220,10 @@ def framework(cfg: ExperimentConfig, data: refs.DatasetRefs, run_id: str) -> dic
             train = train.plus(ex.pairs, has_actions=True)
             latents = tasks.encode_latents(train, data.holdout, mm, cfg.compute)
         if comp.connect:
-            connect = refs.ConnectModels(mm=mm, sm=sm, lpm=lpm, compute=cfg.compute,
-                                         reliability_factor=ace.lpm.reliability_factor)
+            connect = refs.ConnectModels(mm=mm, sm=sm, lpm=lpm, compute=cfg.compute)
     if extends_lsr:
-        grid = tasks.evaluate_roadmaps(train, data.holdout, latents, cfg.roadmap, cfg.eval, connect)
+        grid = tasks.evaluate_roadmaps(train, data.holdout, latents, cfg.roadmap, cfg.eval, connect,
+                                       ace.lpm.reliability_factor)
     plans = tasks.draw_plans(data.holdout, mm, grid, cfg.compute)
     tasks.log_lsr(run_id, mm, grid, plans, cfg.task)
     executed = execution.execute_plans(data.holdout, mm, grid, cfg.sim, cfg.eval, cfg.execution, cfg.compute,

@@ -110,14 +110,13 @@ class SMRefs(Ref):
 
 
 class ConnectModels(Ref):
-    """What Connect (Algorithm 2) needs: the MM to decode nodes, the SM and the LPM with its
-    reliability factor (``ace.lpm.reliability_factor``), and how they compute."""
+    """What Connect (Algorithm 2) needs: the MM to decode nodes, the SM and the LPM, and how
+    they compute."""
 
     mm: MMRefs
     sm: SMRefs
     lpm: LPMRefs
     compute: ComputeConfig
-    reliability_factor: float = 1.0
 
 
 class AugmentRefs(Ref):

@@ -184,24 +184,25 @@ def encode_latents(train: TrainingSet, holdout: ArtifactRef, mm: MMRefs, compute
     return store.save_npz("latents.npz", z)
 
 
-def _connect_fn(store: ArtifactStore, connect: ConnectModels | None):
+def _connect_fn(store: ArtifactStore, connect: ConnectModels | None, reliability_factor: float):
     """Algorithm 2 as a function of a roadmap, from the stored models (None: no Connect)."""
     if connect is None:
         return None
     return shortcut_finder(vae.load_vae(store.open(connect.mm.weights)),
                            suggestion.load_sm(store.open(connect.sm.weights)),
                            lpm.load_lpm(store.open(connect.lpm.weights)), connect.compute.threads,
-                           connect.reliability_factor)
+                           reliability_factor)
 
 
 @step(version="1")
 def evaluate_roadmaps(
     train: TrainingSet, holdout: ArtifactRef, latents: ArtifactRef, roadmap: RoadmapConfig, evaluation: EvalConfig,
-    connect: ConnectModels | None = None,
+    connect: ConnectModels | None = None, reliability_factor: float = 1.0,
 ) -> GridRefs:
-    """Build and score the LSR at every w of the method's grid (with Connect's shortcuts if asked); choose w."""
+    """Build and score the LSR at every w of the method's grid (with Connect's shortcuts if asked, their
+    match radius ``reliability_factor`` x epsilon: ``ace.lpm.reliability_factor``); choose w."""
     store = ArtifactStore()
-    connect_fn = _connect_fn(store, connect)
+    connect_fn = _connect_fn(store, connect, reliability_factor)
 
     pairs = train.load(store)
     hold = datasets.load_holdout(store.open(holdout))
