@@ -91,18 +91,18 @@ def test_roadmap_planner_replans_from_what_it_sees():
     assert trial.success and trial.actions == (0, 0) and trial.stop == "at goal"
 
 
-def _split_state_roadmap():
+def _split_state_roadmap(b_prime: float = 1.4):
     """State 1 split over two nodes: B (latent 1.0) and B' (1.4), which only has an edge to A (0.0).
 
     Pairs: A -right-> B, B -right-> C (2.0), B' -left-> A. The robot's observations of state 1
-    land on B' (latent 1.4), 0.4 from B, within epsilon 0.5."""
+    land on B' (latent ``b_prime``; 1.4 is 0.4 from B, within epsilon 0.5)."""
     from ace_tasks.roadmap import build_roadmap
 
     right, left = (0, 0, 1, 0), (1, 0, 0, 0)
-    points = np.array([[0.0], [1.0], [1.0], [2.0], [1.4], [0.0]])
+    points = np.array([[0.0], [1.0], [1.0], [2.0], [b_prime], [0.0]])
     roadmap = build_roadmap(points, np.array([0, 1, 1, 2, 3, 0]), np.array([True, True, True]),
                             np.array([right, right, left]), eps=0.5)
-    latent = {0: 0.0, 1: 1.4, 2: 2.0}
+    latent = {0: 0.0, 1: b_prime, 2: 2.0}
     encode = lambda imgs: np.array([[latent[int(v)]] for v in imgs[:, 0, 0, 0]])  # noqa: E731
     action_of_code = {right: 0, left: 1}.get
     return roadmap, encode, lambda c: action_of_code(tuple(c))
@@ -192,17 +192,8 @@ def test_how_trials_went_on_hand_made_trials():
 
 
 def test_carrying_the_plan_to_its_end_ignores_a_state_seen_far_from_its_node():
-    """State 1's observations land on B' (latent 5.0), far from B (1.0) and outside epsilon;
-    B' only has an edge back to A. Pairs: A -right-> B, B -right-> C (2.0), B' -left-> A."""
-    from ace_tasks.roadmap import build_roadmap
-
-    right, left = (0, 0, 1, 0), (1, 0, 0, 0)
-    points = np.array([[0.0], [1.0], [1.0], [2.0], [5.0], [0.0]])
-    roadmap = build_roadmap(points, np.array([0, 1, 1, 2, 3, 0]), np.array([True, True, True]),
-                            np.array([right, right, left]), eps=0.5)
-    latent = {0: 0.0, 1: 5.0, 2: 2.0}
-    encode = lambda imgs: np.array([[latent[int(v)]] for v in imgs[:, 0, 0, 0]])  # noqa: E731
-    action_of_code = lambda c: {right: 0, left: 1}.get(tuple(c))  # noqa: E731
+    """State 1's observations land on B' (latent 5.0), far from B (1.0) and outside epsilon."""
+    roadmap, encode, action_of_code = _split_state_roadmap(b_prime=5.0)
     goal = np.full((2, 2, 3), 2, np.uint8)
     seen = run_trial(_ScriptedEnv(), RoadmapPlanner(roadmap, encode, action_of_code, "on_deviation"), 0, 2, goal, 6, 0)
     assert seen.actions == (0, 1, 0, 1, 0, 1) and not seen.success  # B' -> A -> B -> C, again and again
