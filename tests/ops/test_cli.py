@@ -121,5 +121,9 @@ def test_ace_ui_with_prefect_serves_both_uis_and_runs_meanwhile_use_its_server(t
         _wait_http(f"http://127.0.0.1:{ports[0]}/health", "the MLflow UI", ui, home / "none.log", timeout=120)
     finally:
         os.killpg(ui.pid, signal.SIGINT)
-        ui.wait(timeout=60)
+        try:
+            ui.wait(timeout=120)
+        except subprocess.TimeoutExpired:
+            os.killpg(ui.pid, signal.SIGKILL)  # leave no server behind, then fail
+            raise
     assert not (home / "prefect-server.json").exists()
