@@ -342,7 +342,6 @@ _state = _State()
 def _mark_killed(signame: str) -> None:
     """This process's MLflow runs -> KILLED, its Prefect runs -> Cancelled (best effort)."""
     from flows import tracking
-
     closed = tracking.close_runs("KILLED")
     with contextlib.suppress(Exception):  # one line per interrupted run, by its name in the UI
         for run_id in closed:
