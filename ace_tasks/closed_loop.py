@@ -133,14 +133,15 @@ def diagnostics(trials: Sequence[Trial], table: np.ndarray, max_steps: int) -> d
     revisit = sum(_returns(t) for t in trials)
     extra = [len(t.actions) - L for t, L in zip(trials, lengths) if t.success and L is not None]
     pct = (lambda c: 100.0 * c / n) if n else (lambda c: 0.0)
+    optimal = [pct(sum(L is not None and L <= k for L in lengths)) for k in range(max_steps + 1)]
     return {
         "success_path_weighted": 100.0 * float(np.mean(spl)) if spl else 0.0,
         "pct_left_goal": pct(left),
         "pct_revisit": pct(revisit),
-        "pct_reachable": pct(sum(L is not None and L <= max_steps for L in lengths)),
+        "pct_reachable": optimal[-1],  # the shortest true plan fits in max_steps
         "mean_extra_actions": float(np.mean(extra)) if extra else 0.0,
         "curve": budget_curve(trials, max_steps),
-        "optimal_curve": [pct(sum(L is not None and L <= k for L in lengths)) for k in range(max_steps + 1)],
+        "optimal_curve": optimal,
     }
 
 
