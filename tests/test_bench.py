@@ -118,8 +118,34 @@ def test_the_closed_loop_study_s_decision_rule_on_hand_made_scores():
         return pd.DataFrame({"lcc:0.8": keep, "cmax:10": [k + g for k, g in zip(keep, cmax_gain)],
                              "lcc:0.9": [k + g for k, g in zip(keep, lcc9_gain)]})
 
-    winner, lines = study.decide(table([10, 12, 9, 11, 10, 12], [3, 4, 3, 4, 3, 4]))
+    frozen = study.STUDIES["connect_rule"].keep
+    winner, lines = study.decide(table([10, 12, 9, 11, 10, 12], [3, 4, 3, 4, 3, 4]), frozen)
     assert winner == "cmax:10" and len(lines) == 2 and "cmax:10 - lcc:0.8: +10.7 pp" in lines[0]
-    assert study.decide(table([3, 4, 3, 4, 3, 4], [10, 12, 9, 11, 10, 12]))[0] == "lcc:0.9"  # the higher mean
-    assert study.decide(table([1, 2, 1, 2, 1, 2], [0, 0, 0, 0, 0, 0]))[0] == "lcc:0.8"  # consistent, <= 2 pp
-    assert study.decide(table([30, -20, 25, -15, 10, -10], [0] * 6))[0] == "lcc:0.8"  # 3.3 pp, interval spans 0
+    assert study.decide(table([3, 4, 3, 4, 3, 4], [10, 12, 9, 11, 10, 12]), frozen)[0] == "lcc:0.9"  # the higher mean
+    assert study.decide(table([1, 2, 1, 2, 1, 2], [0, 0, 0, 0, 0, 0]), frozen)[0] == "lcc:0.8"  # consistent, <= 2 pp
+    assert study.decide(table([30, -20, 25, -15, 10, -10], [0] * 6), frozen)[0] == "lcc:0.8"  # 3.3 pp, spans 0
+
+
+def test_the_sixth_study_pairs_cells_and_keeps_the_papers_factor_unless_beaten():
+    """The reliability-factor study: the frozen 1.0 is the keep, candidates are the factor's overrides,
+    cells pair by (framework, ratio, seed) whatever order each candidate's runs came in."""
+    import importlib.util
+
+    import pandas as pd
+
+    spec = importlib.util.spec_from_file_location("closed_loop_study", BENCH / "closed_loop_study.py")
+    study = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(study)
+    six = study.STUDIES["reliability_factor"]
+    assert six.keep == "1.0" and six.candidates["0.5"] == ["ace.lpm.reliability_factor=0.5"]
+    cells = pd.DataFrame({"framework": ["c-lsr", "ace-lsr", "c-lsr"], "ratio": [0.5] * 3, "seed": [0, 0, 1]})
+    by = {"1.0": cells.assign(score=[50.0, 70.0, 60.0]),
+          "0.5": cells.iloc[::-1].assign(score=[64.0, 75.0, 55.0])}  # reversed: seed 1's c-lsr first
+    table = study.paired_table(by)
+    assert list(table["1.0 score"]) == [70.0, 50.0, 60.0]  # ace-lsr first, then c-lsr by seed
+    assert list(table["0.5 score"] - table["1.0 score"]) == [5.0, 5.0, 4.0]
+    scores = table[["1.0 score", "0.5 score"]].rename(columns=lambda k: k.removesuffix(" score"))
+    winner, lines = study.decide(scores, six.keep)
+    assert winner == "0.5" and "0.5 - 1.0: +4.7 pp" in lines[0]
+    winner, _ = study.decide(scores.assign(**{"0.5": scores["1.0"] + [3.0, -2.0, 4.0]}), six.keep)
+    assert winner == "1.0"  # +1.7 pp: not above the 2 pp margin
