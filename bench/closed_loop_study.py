@@ -146,7 +146,7 @@ def main() -> None:
     print("| **mean** | | " + " | ".join(
         f"{table[f'{c} val_pct_any'].mean():.1f} / {table[f'{c} success'].mean():.1f} / "
         f"{table[f'{c} score'].mean():.1f}" for c in names) + " |\n")
-    print("Informational (means): | candidate | # shortcuts | % shortcuts right | fail: wrong node | "
+    print("Informational, means over the cells:\n\n| candidate | # shortcuts | % shortcuts right | fail: wrong node | "
           "fail: no plan | fail: wrong edge |\n|---|---|---|---|---|---|")
     for c in names:
         print(f"| {c} | {table[f'{c} connect/n_edges'].mean():.0f} | {table[f'{c} connect/pct_edges'].mean():.1f} | "
