@@ -59,7 +59,7 @@ STUDIES = {
         "cmax:10": ["roadmap.selection.connect_rule=null"],
         "lcc:0.9": ["roadmap.selection.connect_rule=lcc", "roadmap.selection.lcc_share=0.9"],
     }, "A fifth study"),
-    "reliability_factor": Study("1.0", {
+    "reliability_factor": Study("1.0", {  # 1.0: the frozen factor when the study ran (0.5 since, by it)
         f: [f"ace.lpm.reliability_factor={f}"] for f in ("1.0", "0.75", "0.5")
     }, "A sixth study"),
 }

@@ -213,7 +213,10 @@ class LPMConfig(_Model):
     batch_size: int = Field(64, ge=1, description="Transitions per batch.")
     lr: float = Field(1e-3, gt=0.0, description="Adam learning rate.")
     reliability_factor: float = Field(
-        1.0, gt=0.0, description="LPM-R: reliable if the L1 distance to T_z is below factor * epsilon (paper: 1)."
+        0.5, gt=0.0,
+        description="LPM-R: reliable if the L1 distance to T_z is below factor * epsilon; also Connect's match "
+                    "radius (paper: 1 on box stacking, 1.5 on folding; 0.5 chosen on validation pairs by the sixth "
+                    "selection study, docs/selection.md; the folding profiles keep 1.5).",
     )
 
 
