@@ -212,12 +212,9 @@ class LPMConfig(_Model):
     epochs: int = Field(300, ge=1, description="Training epochs (full-batch-free Adam, batch below).")
     batch_size: int = Field(64, ge=1, description="Transitions per batch.")
     lr: float = Field(1e-3, gt=0.0, description="Adam learning rate.")
-    reliability_factor: float = Field(
-        0.5, gt=0.0,
-        description="LPM-R: reliable if the L1 distance to T_z is below factor * epsilon; also Connect's match "
-                    "radius (paper: 1 on box stacking, 1.5 on folding; 0.5 chosen on validation pairs by the sixth "
-                    "selection study, docs/selection.md; the folding profiles keep 1.5).",
-    )
+    reliability_factor: float = Field(0.5, gt=0.0, description=(  # the sixth study's choice, docs/selection.md
+        "LPM-R: reliable if the L1 distance to T_z is below factor * epsilon; Connect's match radius too "
+        "(paper: 1 on box stacking, 1.5 on folding, which the folding profiles keep)."))
 
 
 class SMConfig(_Model):

@@ -4,13 +4,14 @@ with its UI on the home's own Prefect database, which runs started meanwhile use
 While ``ace ui --prefect`` runs, ``$ACE_HOME/prefect-server.json`` names its API; a run in this
 home with no ``PREFECT_API_URL`` of its own then talks to it (:func:`persistent_prefect_url`)
 instead of starting an embedded server, so its flow runs, tags and logs are in that UI. Ctrl-C
-stops both servers and removes the file.
+(SIGINT) or SIGTERM stops both servers and removes the file.
 """
 
 from __future__ import annotations
 
 import json
 import os
+import signal
 import subprocess
 import sys
 import urllib.request
@@ -53,6 +54,10 @@ def adopt_persistent_prefect() -> None:
         print(f"Using the Prefect server of `ace ui --prefect` at {url}", file=sys.stderr)
 
 
+def _interrupt(signum: int, frame) -> None:  # noqa: ARG001 - the signal module's signature
+    raise KeyboardInterrupt(signal.Signals(signum).name)
+
+
 def serve(port: int, with_prefect: bool, prefect_port: int) -> int:
     """Run the MLflow UI (and the Prefect server) in the foreground until Ctrl-C."""
     from ops import session
@@ -60,6 +65,10 @@ def serve(port: int, with_prefect: bool, prefect_port: int) -> int:
 
     uri = settings.tracking_uri()
     procs: list[subprocess.Popen] = []
+    # Both signals end the wait below through the finally clause, even where SIGINT came in ignored
+    # (a job started with & by a script): the servers run in sessions of their own and would outlive us.
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, _interrupt)
     try:
         if with_prefect:
             home = settings.ace_home() / "prefect"

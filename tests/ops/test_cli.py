@@ -3,6 +3,7 @@ import sys
 import time
 
 import numpy as np
+import pytest
 
 from ops.cli import main
 
@@ -96,14 +97,17 @@ def test_ace_ui_with_prefect_serves_both_uis_and_runs_meanwhile_use_its_server(t
     env = {k: v for k, v in os.environ.items() if not k.startswith(("PREFECT_", "MLFLOW_"))}
     env.update(ACE_HOME=str(home))
     ports = _free_port(), _free_port()
+    # started with SIGINT ignored, as a script's `ace ui --prefect &` is: Ctrl-C must stop it all the same
     ui = subprocess.Popen([sys.executable, "-m", "ops.cli", "ui", "--prefect", "--port", str(ports[0]),
                            "--prefect-port", str(ports[1])], env=env, stdout=subprocess.DEVNULL,
-                          stderr=subprocess.PIPE, text=True, start_new_session=True)
+                          stderr=subprocess.PIPE, text=True, start_new_session=True,
+                          preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_IGN))
     try:
         deadline = time.time() + 240
         while not (home / "prefect-server.json").exists() and time.time() < deadline and ui.poll() is None:
             time.sleep(0.5)
-        api = json.loads((home / "prefect-server.json").read_text())["api_url"]
+        server = json.loads((home / "prefect-server.json").read_text())
+        api = server["api_url"]
         assert api == f"http://127.0.0.1:{ports[1]}/api"
         with urllib.request.urlopen(f"http://127.0.0.1:{ports[1]}/", timeout=10) as r:
             assert r.status == 200  # the Prefect UI
@@ -126,4 +130,6 @@ def test_ace_ui_with_prefect_serves_both_uis_and_runs_meanwhile_use_its_server(t
         except subprocess.TimeoutExpired:
             os.killpg(ui.pid, signal.SIGKILL)  # leave no server behind, then fail
             raise
-    assert not (home / "prefect-server.json").exists()
+    assert ui.returncode == 0 and not (home / "prefect-server.json").exists()
+    with pytest.raises(ProcessLookupError):  # the Prefect server, in a session of its own, stopped with it
+        os.kill(server["pid"], 0)
