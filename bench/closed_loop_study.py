@@ -154,8 +154,8 @@ def main() -> None:
     scores = table[[f"{c} score" for c in names]].rename(columns=lambda k: k.removesuffix(" score"))
     winner, lines = decide(scores, study.keep)
     print("\n" + "\n".join(lines))
-    print(f"\nBy the rule (the frozen {study.keep} stays unless beaten by > {MIN_GAIN_PP:g} pp with the interval "
-          f"above 0): **{winner}**.")
+    print(f"\nBy the rule on these cells (the frozen {study.keep} stays unless beaten by > {MIN_GAIN_PP:g} pp "
+          f"with the interval above 0): **{winner}**.")
 
 
 if __name__ == "__main__":
