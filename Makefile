@@ -22,8 +22,12 @@ run: $(STAMP)
 smoke: $(STAMP)
 	$(VENV)/bin/ace run smoke
 
+# Two xdist workers share the cores (tests/conftest.py gives each its share of torch's threads and a
+# Prefect server of its own); PYTEST_WORKERS=0 runs the suite in this one process.
+PYTEST_WORKERS ?= 2
+
 test: $(STAMP)
-	$(VENV)/bin/python -m pytest $(PYTEST_ARGS)
+	$(VENV)/bin/python -m pytest -n $(PYTEST_WORKERS) --dist worksteal $(PYTEST_ARGS)
 
 clean-state:
 	rm -rf .ace

@@ -46,6 +46,18 @@ def confidence_interval(std: float, n: int, level: float = 0.95) -> float:
     return float(stats.t.ppf(0.5 + level / 2, n - 1) * std / n**0.5)
 
 
+MIN_GAIN_PP = 2.0  # the selection studies' written rule (docs/selection.md): a gain must exceed it
+
+
+def paired_gain(gains: pd.Series, min_gain: float = MIN_GAIN_PP) -> tuple[bool, float, float, float]:
+    """The selection studies' rule on paired gains (a challenger minus the frozen setting, one per
+    cell): it passes when the mean is above ``min_gain`` and its 95 % t-interval above 0.
+    Returns (passes, mean, low, high)."""
+    mean = float(gains.mean())
+    hw = confidence_interval(float(gains.std()), len(gains))
+    return bool(mean > min_gain and mean - hw > 0), mean, mean - hw, mean + hw
+
+
 def interval(mean: float, std: float, n: int, level: float = 0.95, percent: bool = True) -> tuple[float, float]:
     """The t-interval of a mean, clipped to what the metric can be: [0, 100] for a percentage,
     [0, inf) for a count (nan bounds for fewer than two seeds)."""

@@ -36,12 +36,11 @@ from typing import NamedTuple
 
 import pandas as pd
 
-from ace_tasks.statistics import confidence_interval
+from ace_tasks.statistics import MIN_GAIN_PP, paired_gain
 from flows import tracking
 from flows.sweep import NotRunHere, finished_cells
 
 SUCCESS = "exec/pct_success"
-MIN_GAIN_PP = 2.0  # a challenger's mean score must exceed the frozen setting's by more, its 95 % interval above 0
 CELL = ["framework", "ratio", "seed"]
 FAILS = ("val_pct_fail_ends", "val_pct_fail_no_path", "val_pct_fail_edges")  # informational, at the label-free w
 CONNECTED = ("c-lsr", "ace-lsr")  # the frameworks a study of Connect reads (eps-LSR cells of a sweep are left out)
@@ -102,12 +101,10 @@ def decide(scores: pd.DataFrame, keep: str) -> tuple[str, list[str]]:
     of the paired difference above 0; of several, the highest mean. Returns (winner, one line each)."""
     lines, passed = [], []
     for cand in [c for c in scores.columns if c != keep]:
-        diff = scores[cand] - scores[keep]
-        mean, hw = float(diff.mean()), confidence_interval(float(diff.std()), len(diff))
-        ok = bool(mean > MIN_GAIN_PP and mean - hw > 0)
+        ok, mean, low, high = paired_gain(scores[cand] - scores[keep])
         passed += [cand] if ok else []
-        lines.append(f"{cand} - {keep}: {mean:+.1f} pp, 95 % CI [{mean - hw:+.1f}, {mean + hw:+.1f}] over "
-                     f"{len(diff)} cells: {'passes' if ok else 'does not pass'}")
+        lines.append(f"{cand} - {keep}: {mean:+.1f} pp, 95 % CI [{low:+.1f}, {high:+.1f}] over "
+                     f"{len(scores)} cells: {'passes' if ok else 'does not pass'}")
     winner = max(passed, key=lambda c: float(scores[c].mean())) if passed else keep
     return winner, lines
 

@@ -28,11 +28,10 @@ from collections.abc import Sequence
 import pandas as pd
 
 from ace_tasks.closed_loop import AT_GOAL, REPLAN
-from ace_tasks.statistics import confidence_interval
+from ace_tasks.statistics import MIN_GAIN_PP, paired_gain
 from flows.sweep import NotRunHere, finished_cells
 
 METRIC = "exec/pct_success"
-MIN_GAIN_PP = 2.0  # the challenger needs a mean paired gain above this, with its 95 % interval above 0
 SETTINGS = {"replan": REPLAN, "at_goal": AT_GOAL}  # setting: the values it takes
 FIRST_STUDY = {"replan": ("every_step", "on_deviation"), "at_goal": ("node", "latent")}  # (baseline, challenger)
 
@@ -48,12 +47,9 @@ def success_by_cell(sweep_name: str, setting: str, value: str, base: Sequence[st
 
 def decide(df: pd.DataFrame, baseline: str, challenger: str) -> tuple[bool, str]:
     """Apply the rule to a paired table (a column for the baseline and one for the challenger): adopt it?"""
-    gain = df[challenger] - df[baseline]
-    mean, n = float(gain.mean()), len(gain)
-    hw = confidence_interval(float(gain.std()), n)
-    adopt = bool(mean > MIN_GAIN_PP and mean - hw > 0)
-    return adopt, (f"{n} cells: mean paired gain of {challenger} {mean:+.1f} pp, 95 % CI [{mean - hw:+.1f}, "
-                   f"{mean + hw:+.1f}]; rule (gain > {MIN_GAIN_PP:g} pp and the interval above 0): "
+    adopt, mean, low, high = paired_gain(df[challenger] - df[baseline])
+    return adopt, (f"{len(df)} cells: mean paired gain of {challenger} {mean:+.1f} pp, 95 % CI [{low:+.1f}, "
+                   f"{high:+.1f}]; rule (gain > {MIN_GAIN_PP:g} pp and the interval above 0): "
                    f"**{challenger if adopt else baseline}** {'becomes' if adopt else 'stays'} the default.")
 
 

@@ -347,9 +347,9 @@ def _mark_killed(signame: str) -> None:
         for run_id in closed:
             print(f"  interrupted: {tracking.client().get_run(run_id).info.run_name}", file=sys.stderr, flush=True)
     with contextlib.suppress(Exception):  # the server may be gone already; the next start tidies up
-        for wait in (0.5, 0.0):  # a cell that was starting as the signal came creates its runs after the first pass
-            _end_prefect_runs(process_tag(), "cancelled", f"stopped by {signame}", only_dead=False)
+        for wait in (0.0, 0.5):  # a cell that was starting as the signal came creates its runs after the first pass
             time.sleep(wait)
+            _end_prefect_runs(process_tag(), "cancelled", f"stopped by {signame}", only_dead=False)
 
 
 def _on_signal(signum: int, frame) -> None:  # noqa: ARG001 - the signal module's signature

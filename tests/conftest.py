@@ -25,6 +25,10 @@ os.environ.setdefault("PREFECT_SERVER_ANALYTICS_ENABLED", "false")
 os.environ.setdefault("MLFLOW_DISABLE_TELEMETRY", "true")
 os.environ.pop("MLFLOW_TRACKING_URI", None)
 os.environ.pop("PREFECT_RESULTS_LOCAL_STORAGE_PATH", None)
+if workers := int(os.environ.get("PYTEST_XDIST_WORKER_COUNT", "0")):  # before torch starts its thread pool
+    # xdist workers share the cores: each (and the processes it starts) gets its share of torch's
+    # threads, not all of them (oversubscribed OpenMP threads spin and slow everything down).
+    os.environ.setdefault("OMP_NUM_THREADS", str(max(1, (os.cpu_count() or 1) // workers)))
 
 
 def _free_port() -> int:
@@ -43,8 +47,10 @@ def prefect_api():
         return
     port = _free_port()
     url = f"http://127.0.0.1:{port}/api"
-    home = REPO / ".pytest-prefect"  # kept between sessions: a warm database starts in seconds
-    home.mkdir(exist_ok=True)
+    # Kept between sessions (a warm database starts in seconds); one per xdist worker, each of
+    # which starts a server of its own.
+    home = REPO / ".pytest-prefect" / os.environ.get("PYTEST_XDIST_WORKER", "main")
+    home.mkdir(parents=True, exist_ok=True)
     env = {**os.environ, "PREFECT_HOME": str(home), "PREFECT_API_URL": ""}
     env.pop("PREFECT_API_URL")
     log = open(home / "server.log", "w")

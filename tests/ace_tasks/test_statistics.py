@@ -51,6 +51,15 @@ def test_interval_is_the_t_interval_clipped_to_the_metric_s_range():
     assert statistics.interval(1000.0, 100.0, 3, percent=False)[1] == pytest.approx(1248.42, abs=0.01)
 
 
+def test_the_selection_rule_wants_a_gain_above_two_points_with_its_interval_above_zero():
+    # gains 3, 4, 5: mean 4, std 1, half-width 4.3027 / sqrt(3) = 2.484
+    ok, mean, low, high = statistics.paired_gain(pd.Series([3.0, 4.0, 5.0]))
+    assert ok and mean == 4.0 and (low, high) == pytest.approx((1.516, 6.484), abs=1e-3)
+    assert not statistics.paired_gain(pd.Series([1.5, 2.0, 2.5]))[0]  # consistent, but 2.0 is not above 2
+    assert not statistics.paired_gain(pd.Series([20.0, -12.0, 4.0]))[0]  # mean 4, the interval spans 0
+    assert statistics.paired_gain(pd.Series([1.5, 2.0, 2.5]), min_gain=1.0)[0]
+
+
 def three_seeds(*values: float) -> tuple[float, float, int]:
     s = pd.Series(values)
     return float(s.mean()), float(s.std(ddof=1)), len(s)

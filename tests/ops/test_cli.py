@@ -1,6 +1,8 @@
+import contextlib
 import subprocess
 import sys
 import time
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -127,8 +129,11 @@ def test_ace_ui_with_prefect_serves_both_uis_and_runs_meanwhile_use_its_server(t
         os.killpg(ui.pid, signal.SIGINT)
         try:
             ui.wait(timeout=120)
-        except subprocess.TimeoutExpired:
-            os.killpg(ui.pid, signal.SIGKILL)  # leave no server behind, then fail
+        except subprocess.TimeoutExpired:  # leave no server behind (each in a session of its own), then fail
+            children = Path(f"/proc/{ui.pid}/task/{ui.pid}/children").read_text().split()
+            for pid in [ui.pid, *map(int, children)]:
+                with contextlib.suppress(ProcessLookupError):
+                    os.killpg(pid, signal.SIGKILL)
             raise
     assert ui.returncode == 0 and not (home / "prefect-server.json").exists()
     with pytest.raises(ProcessLookupError):  # the Prefect server, in a session of its own, stopped with it
