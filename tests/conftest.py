@@ -1,4 +1,5 @@
-"""Shared fixtures: an isolated ACE_HOME per test and one real Prefect API server per session.
+"""Shared fixtures: an isolated ACE_HOME per test and one real Prefect API server per session
+(under pytest-xdist, per worker: `make test` runs two).
 
 The server is a real ``prefect server start`` on a free loopback port (much faster here
 than ``prefect_test_harness``), started only when a test asks for ``prefect_api``, and
