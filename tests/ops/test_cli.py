@@ -130,7 +130,9 @@ def test_ace_ui_with_prefect_serves_both_uis_and_runs_meanwhile_use_its_server(t
         try:
             ui.wait(timeout=120)
         except subprocess.TimeoutExpired:  # leave no server behind (each in a session of its own), then fail
-            children = Path(f"/proc/{ui.pid}/task/{ui.pid}/children").read_text().split()
+            children = []
+            with contextlib.suppress(OSError):  # the ui may have ended just now
+                children = Path(f"/proc/{ui.pid}/task/{ui.pid}/children").read_text().split()
             for pid in [ui.pid, *map(int, children)]:
                 with contextlib.suppress(ProcessLookupError):
                     os.killpg(pid, signal.SIGKILL)
