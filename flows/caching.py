@@ -56,6 +56,7 @@ from flows.ledger import (
     why_new,
 )
 from flows.plan import Plan, PlannedStep, active_plan, direct_memo, is_pending, placeholder
+from flows.tracking import refuse_if_stopping
 
 log = logging.getLogger(__name__)
 
@@ -213,6 +214,7 @@ class Step:
         memo = direct_memo()
         if memo is not None:
             return self._direct(memo, parameters)
+        refuse_if_stopping(f"step {self.name}")
         base = self.base_key(parameters)
         append(settings.calls_ledger_path(), {"step": self.name, "key": base, "cell": current_cell(),
                                                "attempt": current_attempt(), "at": time.time()})

@@ -121,6 +121,7 @@ def ace_sweep(sweep: SweepConfig) -> dict[str, Any]:
 
     def run_cell(cfg: ExperimentConfig) -> dict:
         label = cell_label(sweep, cfg)
+        tracking.refuse_if_stopping(f"cell {label}")  # a freed thread must not start the next one
         with progress._lock:
             progress.running += 1
             progress.rows[label] = "running"
@@ -154,6 +155,9 @@ def ace_sweep(sweep: SweepConfig) -> dict[str, Any]:
                     progress.cached += cached
                     progress.done += not cached
                     progress.rows[label] = "cached" if cached else "done"
+                except tracking.Stopping:  # the signal handler ends this process in a moment
+                    progress.rows[label] = "stopped"
+                    continue
                 except Exception as err:  # noqa: BLE001 - a failed cell must not stop the sweep
                     progress.failed += 1
                     failures[label] = failure_line(err)

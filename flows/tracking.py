@@ -59,6 +59,20 @@ def ensure_store() -> None:
         client().search_experiments(max_results=1)
 
 
+def stopping() -> bool:
+    """True once :func:`close_runs` began: the process is stopping and starts nothing new."""
+    with _guard:
+        return _closed
+
+
+def refuse_if_stopping(what: str) -> None:
+    """Raise :class:`Stopping` instead of starting ``what`` (a cell, a step) once the process
+    is stopping: the signal handler ends the Prefect runs it finds, and one created after
+    its last look would stay Pending or Running on the server."""
+    if stopping():
+        raise Stopping(f"stopping: {what} is not started")
+
+
 def open_runs() -> list[str]:
     """The runs this process set RUNNING and has not finished."""
     return sorted(_open_runs)
@@ -212,7 +226,12 @@ def set_tags(run_id: str, tags: Mapping[str, str]) -> None:
 
 
 def finish_run(run_id: str, status: str) -> None:
-    """End a run: ``FINISHED``, ``FAILED`` or ``KILLED``."""
+    """End a run: ``FINISHED``, ``FAILED`` or ``KILLED``; once the process is stopping, a run
+    :func:`close_runs` already ended keeps its ``KILLED`` (a cell that fails on the way out
+    does not overwrite it)."""
+    with _guard:
+        if _closed and run_id not in _open_runs:
+            return
     client().set_terminated(run_id, status)
     _open_runs.discard(run_id)
 

@@ -42,6 +42,7 @@ from pathlib import Path
 from flows import settings
 from flows.tracking import HOST
 from ops import display
+from ops.prefect_runs import end_prefect_runs
 
 log = logging.getLogger(__name__)
 SERVER_STARTUP_TIMEOUT_S = 180  # a fresh Prefect database takes about 30 s to create here
@@ -262,57 +263,15 @@ def _dead(process: str) -> bool:
     return False
 
 
-def _end_prefect_runs(tag: str, state: str, message: str, only_dead: bool) -> tuple[int, int]:
-    """Set the RUNNING or PENDING flow runs tagged ``tag`` (``only_dead``: those whose process
-    tag names a dead process), and their live task runs, to ``state``; returns the counts."""
-    from prefect.client.orchestration import get_client
-    from prefect.client.schemas.filters import (
-        FlowRunFilter,
-        FlowRunFilterId,
-        FlowRunFilterState,
-        FlowRunFilterStateType,
-        FlowRunFilterTags,
-        TaskRunFilter,
-        TaskRunFilterState,
-        TaskRunFilterStateType,
-    )
-    from prefect.client.schemas.objects import StateType
-    from prefect.states import Cancelled, Crashed
-
-    make = {"crashed": Crashed, "cancelled": Cancelled}[state]
-    live = [StateType.RUNNING, StateType.PENDING]
-    page = 200  # the API's largest page; runs that got their new state drop out of the next query
-    with get_client(sync_client=True) as client:
-        in_flight = FlowRunFilterState(type=FlowRunFilterStateType(any_=live))
-        runs, offset = [], 0
-        while batch := client.read_flow_runs(flow_run_filter=FlowRunFilter(
-                tags=FlowRunFilterTags(all_=[tag]), state=in_flight), limit=page, offset=offset):
-            offset += len(batch)
-            runs += batch
-        if only_dead:
-            runs = [r for r in runs
-                    if any(t.startswith("ace-process:") and _dead(t.removeprefix("ace-process:")) for t in r.tags)]
-        n_tasks = 0
-        for i in range(0, len(runs), page):
-            of_runs = FlowRunFilter(id=FlowRunFilterId(any_=[r.id for r in runs[i : i + page]]))
-            live_tasks = TaskRunFilter(state=TaskRunFilterState(type=TaskRunFilterStateType(any_=live)))
-            for _ in range(100):  # bounded: a run whose state would not change must not loop forever
-                if not (tasks := client.read_task_runs(flow_run_filter=of_runs, task_run_filter=live_tasks,
-                                                       limit=page)):
-                    break
-                for t in tasks:
-                    client.set_task_run_state(t.id, make(message=message), force=True)
-                n_tasks += len(tasks)
-        for r in runs:
-            client.set_flow_run_state(r.id, make(message=message), force=True)
-    return len(runs), n_tasks
+def _left_by_dead_process(run) -> bool:
+    return any(t.startswith("ace-process:") and _dead(t.removeprefix("ace-process:")) for t in run.tags)
 
 
 def crash_stale_runs() -> dict[str, int]:
     """Mark the runs of this home that a dead process left RUNNING: Prefect flow and task runs
     as Crashed, MLflow runs as KILLED. Returns the counts."""
-    flows_n, tasks_n = _end_prefect_runs(home_tag(), "crashed", "its process ended without finishing it",
-                                         only_dead=True)
+    flows_n, tasks_n = end_prefect_runs(home_tag(), "crashed", "its process ended without finishing it",
+                                        keep=_left_by_dead_process)
     counts = {"prefect_flow_runs": flows_n, "prefect_task_runs": tasks_n, "mlflow_runs": 0}
     from flows import tracking
 
@@ -347,9 +306,10 @@ def _mark_killed(signame: str) -> None:
         for run_id in closed:
             print(f"  interrupted: {tracking.client().get_run(run_id).info.run_name}", file=sys.stderr, flush=True)
     with contextlib.suppress(Exception):  # the server may be gone already; the next start tidies up
-        for wait in (0.0, 0.5):  # a cell that was starting as the signal came creates its runs after the first pass
-            time.sleep(wait)
-            _end_prefect_runs(process_tag(), "cancelled", f"stopped by {signame}", only_dead=False)
+        for wait in (0.0, 0.5, 0.5, 0.5):  # a cell or step that was starting as the signal came (past
+            time.sleep(wait)                # tracking's gate) creates its runs after the first pass
+            if sum(end_prefect_runs(process_tag(), "cancelled", f"stopped by {signame}")) == 0 and wait:
+                break
 
 
 def _on_signal(signum: int, frame) -> None:  # noqa: ARG001 - the signal module's signature

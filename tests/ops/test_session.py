@@ -145,6 +145,62 @@ def test_a_stop_ends_runs_that_another_thread_is_starting_at_that_moment(ace_hom
     assert real_create().get_run(run_id).info.status == "KILLED"
     with pytest.raises(tracking.Stopping):
         tracking.get_or_create_run(exp, "k2", "r2")
+    tracking.finish_run(run_id, "FAILED")  # the cell failing on the way out keeps the KILLED
+    assert real_create().get_run(run_id).info.status == "KILLED"
+
+
+def test_once_stopping_no_cell_or_step_starts_and_so_creates_no_prefect_run(ace_home, monkeypatch):
+    """CI once hit it: a cell that failed with Stopping freed its thread, the pool started the
+    next cell, and that cell's Prefect runs, created after the handler's last look, stayed Pending."""
+    from flows import tracking
+    from flows.caching import step
+    from flows.ledger import read_ledger
+
+    calls = []
+
+    @step(version="1", name="gated")
+    def gated(n: int) -> int:
+        calls.append(n)
+        return n
+
+    monkeypatch.setattr(tracking, "_closed", True)
+    assert tracking.stopping()
+    with pytest.raises(tracking.Stopping, match="cell rel/x is not started"):
+        tracking.refuse_if_stopping("cell rel/x")
+    with pytest.raises(tracking.Stopping, match="step gated is not started"):
+        gated(1)  # before any Prefect task run, lock or ledger line
+    assert calls == [] and read_ledger() == []
+
+
+def test_ending_a_process_runs_finds_a_task_run_created_after_its_flow_run_ended(prefect_api, ace_home):
+    """The signal handler's second look: a task run whose flow run its first look had cancelled
+    is found by its own tags; ``keep`` leaves another process's runs alone."""
+    from prefect import flow, task
+    from prefect.client.orchestration import get_client
+    from prefect.states import Pending
+
+    from ops.prefect_runs import end_prefect_runs
+
+    @flow
+    def cell() -> None: ...
+
+    @task
+    def some_step() -> None: ...
+
+    mine, other = f"ace-process:{session.HOST}:1", f"ace-process:{session.HOST}:2"
+    home = "ace-home:test-" + os.urandom(4).hex()
+    with get_client(sync_client=True) as client:
+        run = client.create_flow_run(cell, tags=[home, mine], state=Pending())
+        assert end_prefect_runs(mine, "cancelled", "stopped") == (1, 0)
+        late = client.create_task_run(some_step, run.id, "late", extra_tags=[home, mine], state=Pending())
+        theirs = client.create_task_run(some_step, run.id, "theirs", extra_tags=[home, other], state=Pending())
+        assert end_prefect_runs(home, "crashed", "gone", keep=lambda r: mine in r.tags) == (0, 1)
+        assert client.read_task_run(late.id).state.type.value == "CRASHED"
+        assert client.read_task_run(theirs.id).state.type.value == "PENDING"
+        assert client.read_flow_run(run.id).state.type.value == "CANCELLED"
+        assert end_prefect_runs(home, "cancelled", "x") == (0, 1)  # found by its tag alone
+        assert client.read_task_run(theirs.id).state.type.value == "CANCELLED"
+        assert end_prefect_runs(home, "cancelled", "x") == (0, 0)
 
 
 def test_the_console_leaves_out_prefect_engine_chatter_but_not_warnings_or_our_lines():
