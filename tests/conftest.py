@@ -52,7 +52,8 @@ def prefect_api():
     # which starts a server of its own.
     home = REPO / ".pytest-prefect" / os.environ.get("PYTEST_XDIST_WORKER", "main")
     home.mkdir(parents=True, exist_ok=True)
-    env = {**os.environ, "PREFECT_HOME": str(home), "PREFECT_API_URL": ""}
+    env = {**os.environ, "PREFECT_HOME": str(home), "PREFECT_API_URL": "",
+           "PREFECT_SERVER_LOG_RETRYABLE_ERRORS": "true"}  # a 503 a test sees is explained in server.log
     env.pop("PREFECT_API_URL")
     log = open(home / "server.log", "w")
     proc = subprocess.Popen(
