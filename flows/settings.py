@@ -73,11 +73,6 @@ def configure_environment() -> None:
         "MLFLOW_HTTP_REQUEST_MAX_RETRIES": "3",
         "MLFLOW_HTTP_REQUEST_BACKOFF_FACTOR": "1",
         "MLFLOW_HTTP_REQUEST_TIMEOUT": "20",
-        # a Prefect API that answers "busy" (503: its SQLite database locked or its connection
-        # pool taken, as under a sweep's load on 2 cores): wait about 4 minutes (backoff 2, 4, ...
-        # 128 s), not Prefect's 5 tries (about 1 minute), before a cell fails on it
-        "PREFECT_CLIENT_MAX_RETRIES": "7",
-        "PREFECT_SERVER_LOG_RETRYABLE_ERRORS": "true",  # and the server's log says why it was busy
     }
     if "PREFECT_API_URL" not in os.environ:
         defaults["PREFECT_HOME"] = str(ace_home() / "prefect")

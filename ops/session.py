@@ -174,7 +174,7 @@ def embedded_prefect() -> Iterator[str | None]:
     prefect_dir = Path(importlib.util.find_spec("prefect").origin).parent  # type: ignore[union-attr,arg-type]
 
     env = {**os.environ, "PREFECT_HOME": str(home), "PREFECT_UI_ENABLED": "0", "PREFECT__SERVER_EPHEMERAL": "1",
-           "PREFECT__SERVER_FINAL": "1"}
+           "PREFECT__SERVER_FINAL": "1", "PREFECT_SERVER_LOG_RETRYABLE_ERRORS": "true"}  # why it said "busy"
     proc = url = None
     with open(log_path, "ab") as out:
         for _ in range(3):  # a port taken between choosing and binding: choose again

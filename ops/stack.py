@@ -35,6 +35,7 @@ import urllib.request
 from pathlib import Path
 
 from flows import settings
+from ops import PREFECT_CLIENT_DEFAULTS
 
 REPO = Path(__file__).resolve().parent.parent
 POOL = "ace-local"
@@ -195,7 +196,8 @@ def client_env(state: dict) -> dict[str, str]:
 def _base_env() -> dict[str, str]:
     env = {k: v for k, v in os.environ.items() if not k.startswith(("PREFECT_", "MLFLOW_"))}
     env.update(PREFECT_SERVER_ANALYTICS_ENABLED="false", DO_NOT_TRACK="1", MLFLOW_DISABLE_TELEMETRY="true",
-               PYTHONUNBUFFERED="1")
+               PYTHONUNBUFFERED="1", PREFECT_SERVER_LOG_RETRYABLE_ERRORS="true")
+    env.update({k: os.environ.get(k, v) for k, v in PREFECT_CLIENT_DEFAULTS.items()})  # workers too
     return env
 
 

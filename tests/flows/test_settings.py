@@ -22,12 +22,10 @@ def test_configure_environment_sets_defaults_without_overriding(ace_home, monkey
     monkeypatch.delenv("PREFECT_API_URL", raising=False)
     monkeypatch.delenv("PREFECT_HOME", raising=False)
     monkeypatch.setenv("MLFLOW_HTTP_REQUEST_TIMEOUT", "77")
-    for set_at_import in ("MLFLOW_HTTP_REQUEST_MAX_RETRIES", "PREFECT_CLIENT_MAX_RETRIES"):
-        monkeypatch.delenv(set_at_import, raising=False)
+    monkeypatch.delenv("MLFLOW_HTTP_REQUEST_MAX_RETRIES", raising=False)  # set when flows was first imported
     settings.configure_environment()
     assert os.environ["MLFLOW_HTTP_REQUEST_TIMEOUT"] == "77"  # the user's value is kept
     assert os.environ["MLFLOW_HTTP_REQUEST_MAX_RETRIES"] == "3"  # a dead server fails fast
-    assert os.environ["PREFECT_CLIENT_MAX_RETRIES"] == "7"  # a busy one (503) is waited for
     assert os.environ["PREFECT_HOME"] == str(ace_home / "prefect")
     assert not ace_home.exists()  # creates nothing: ops/session.py does, after validating
     monkeypatch.setenv("PREFECT_API_URL", "http://127.0.0.1:4200/api")

@@ -56,6 +56,16 @@ def test_bad_input_is_one_line_within_seconds_and_creates_nothing(tmp_path):
         assert not any(home.rglob("*")), f"{args} created {list(home.rglob('*'))}"
 
 
+def test_an_ace_process_waits_out_a_busy_prefect_api_longer_unless_the_user_says_otherwise(tmp_path):
+    probe = "import ops, flows; from prefect.settings import PREFECT_CLIENT_MAX_RETRIES as R; print(R.value())"
+    env = clean_env(tmp_path / "home")
+    out = subprocess.run([sys.executable, "-c", probe], env=env, cwd=REPO, capture_output=True, text=True)
+    assert out.stdout.strip() == "7", out.stderr[-2000:]  # Prefect's default, 5, gives up after ~1 min
+    env["PREFECT_CLIENT_MAX_RETRIES"] = "2"
+    out = subprocess.run([sys.executable, "-c", probe], env=env, cwd=REPO, capture_output=True, text=True)
+    assert out.stdout.strip() == "2", out.stderr[-2000:]
+
+
 def test_a_second_process_on_an_embedded_home_refuses_at_once(ace_home, monkeypatch):
     monkeypatch.delenv("PREFECT_API_URL", raising=False)
     session.check_home()
