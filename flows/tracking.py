@@ -226,12 +226,14 @@ def set_tags(run_id: str, tags: Mapping[str, str]) -> None:
 
 
 def finish_run(run_id: str, status: str) -> None:
-    """End a run: ``FINISHED``, ``FAILED`` or ``KILLED``; once the process is stopping, a run
-    :func:`close_runs` already ended keeps its ``KILLED`` (a cell that fails on the way out
-    does not overwrite it)."""
+    """End a run: ``FINISHED``, ``FAILED`` or ``KILLED``. Once the process is stopping, a run
+    that fails was stopped (its next step refused to start): it ends ``KILLED``, and one that
+    :func:`close_runs` ended already is left as it is."""
     with _guard:
         if _closed and run_id not in _open_runs:
             return
+        if _closed and status == "FAILED":
+            status = "KILLED"
     client().set_terminated(run_id, status)
     _open_runs.discard(run_id)
 

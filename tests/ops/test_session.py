@@ -157,6 +157,10 @@ def test_a_stop_ends_runs_that_another_thread_is_starting_at_that_moment(ace_hom
         tracking.get_or_create_run(exp, "k2", "r2")
     tracking.finish_run(run_id, "FAILED")  # the cell failing on the way out keeps the KILLED
     assert real_create().get_run(run_id).info.status == "KILLED"
+    late = real_create().create_run(exp).info.run_id  # a cell whose step the stop refused, before
+    tracking._open_runs.add(late)                      # close_runs came to its run: KILLED too
+    tracking.finish_run(late, "FAILED")
+    assert real_create().get_run(late).info.status == "KILLED" and late not in tracking.open_runs()
 
 
 def test_once_stopping_no_cell_or_step_starts_and_so_creates_no_prefect_run(ace_home, monkeypatch):
