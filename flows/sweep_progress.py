@@ -31,17 +31,27 @@ class Progress:
     def snapshot(self, attempt: str, plan: Plan, n_workers: int) -> tuple[str, dict[str, str]]:
         """(the counts with an ETA, {running cell: the step it is in}): the step is the cell's last
         step call in this attempt; the ETA comes from earlier runs' step times (the plan's estimates
-        of what is left, shared out over the cells that run at once)."""
+        of what is left, less the time the running steps have been at it, up to their estimates,
+        shared out over the cells that run at once)."""
+        import time
+
         from flows import settings
         from flows.ledger import read_ledger
 
         running = {k for k, v in self.rows.items() if v == "running"}
         where = dict.fromkeys(sorted(running), "starting")
+        last: dict[str, dict] = {}  # running cell -> its last step call
         for e in read_ledger(settings.calls_ledger_path()):
             if e.get("attempt") == attempt and e.get("cell") in running:
                 where[e["cell"]] = e["step"]
-        done_s = sum(plan._estimates.get(e["step"], 0.0) for e in read_ledger() if e.get("attempt") == attempt)
-        left = max(plan.total_estimate() - done_s, 0.0) / max(n_workers, 1)
+                last[e["cell"]] = e
+        executed = [e for e in read_ledger() if e.get("attempt") == attempt]
+        done_s = sum(plan._estimates.get(e["step"], 0.0) for e in executed)
+        finished = {(e.get("cell"), e.get("key")) for e in executed}
+        now = time.time()
+        at_it_s = sum(min(max(now - e["at"], 0.0), plan._estimates.get(e["step"], 0.0)) for cell, e in last.items()
+                      if "at" in e and (cell, e.get("key")) not in finished)  # a long step counts down too
+        left = max(plan.total_estimate() - done_s - at_it_s, 0.0) / max(n_workers, 1)
         eta = f"ETA ~{left / 60:.0f} min" if plan.total_estimate() else "ETA unknown (no earlier runs)"
         return f"{self.line()}; {eta}", where
 

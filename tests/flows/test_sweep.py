@@ -278,6 +278,12 @@ def test_the_live_status_names_each_running_cell_s_step_and_an_eta(ace_home):
     text = out.getvalue()  # the terminal's live display: every cell, the running ones with their step
     assert "ETA ~5 min" in text and "running: encode_latents" in text and "running: starting" in text
     assert "done" in text
+    # c's train_sm has run for 120 s of its 300: the ETA counts down while it runs, then counts it done
+    append(calls, {"step": "train_sm", "cell": "s/c", "attempt": "now", "key": "k3", "at": time.time() - 120})
+    assert "ETA ~4 min" in progress.status("now", plan, n_workers=2)  # (900 - 300 - 120) / 2 s
+    append(settings.ledger_path(), {"step": "train_sm", "key": "k3", "seconds": 310.0, "cell": "s/c",
+                                    "attempt": "now"})
+    assert "ETA ~2 min" in progress.status("now", plan, n_workers=2)  # (900 - 600) / 2 s, not less
     beats = []
     with heartbeat(lambda: beats.append(1), every=0.05):
         time.sleep(0.3)
