@@ -26,6 +26,8 @@ os.environ.setdefault("PREFECT_SERVER_ANALYTICS_ENABLED", "false")
 os.environ.setdefault("MLFLOW_DISABLE_TELEMETRY", "true")
 os.environ.pop("MLFLOW_TRACKING_URI", None)
 os.environ.pop("PREFECT_RESULTS_LOCAL_STORAGE_PATH", None)
+import ops  # noqa: E402, F401 - ast.parse one thread at a time, for sweeps run in this process too (ops/threadsafe_ast.py)
+
 if workers := int(os.environ.get("PYTEST_XDIST_WORKER_COUNT", "0")):  # before torch starts its thread pool
     # xdist workers share the cores: each (and the processes it starts) gets its share of torch's
     # threads, not all of them (oversubscribed OpenMP threads spin and slow everything down).
