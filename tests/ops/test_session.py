@@ -187,8 +187,10 @@ def test_once_stopping_no_cell_or_step_starts_and_so_creates_no_prefect_run(ace_
 
 
 def test_ending_a_process_runs_finds_a_task_run_created_after_its_flow_run_ended(prefect_api, ace_home):
-    """The signal handler's second look: a task run whose flow run its first look had cancelled
-    is found by its own tags; ``keep`` leaves another process's runs alone."""
+    """The signal handler's second look: a task run whose flow run its first look had ended is
+    found by its own tags; ``keep`` leaves another process's runs alone. (The first look crashes
+    the flow run: the server itself cancels the task runs of a *cancelled* flow run, within its
+    cleanup loop's 20 s, which raced this test's reads.)"""
     from prefect import flow, task
     from prefect.client.orchestration import get_client
     from prefect.states import Pending
@@ -205,13 +207,13 @@ def test_ending_a_process_runs_finds_a_task_run_created_after_its_flow_run_ended
     home = "ace-home:test-" + os.urandom(4).hex()
     with get_client(sync_client=True) as client:
         run = client.create_flow_run(cell, tags=[home, mine], state=Pending())
-        assert end_prefect_runs(mine, "cancelled", "stopped") == (1, 0)
+        assert end_prefect_runs(mine, "crashed", "stopped") == (1, 0)
         late = client.create_task_run(some_step, run.id, "late", extra_tags=[home, mine], state=Pending())
         theirs = client.create_task_run(some_step, run.id, "theirs", extra_tags=[home, other], state=Pending())
         assert end_prefect_runs(home, "crashed", "gone", keep=lambda r: mine in r.tags) == (0, 1)
         assert client.read_task_run(late.id).state.type.value == "CRASHED"
         assert client.read_task_run(theirs.id).state.type.value == "PENDING"
-        assert client.read_flow_run(run.id).state.type.value == "CANCELLED"
+        assert client.read_flow_run(run.id).state.type.value == "CRASHED"
         assert end_prefect_runs(home, "cancelled", "x") == (0, 1)  # found by its tag alone
         assert client.read_task_run(theirs.id).state.type.value == "CANCELLED"
         assert end_prefect_runs(home, "cancelled", "x") == (0, 0)
