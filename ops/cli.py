@@ -46,7 +46,8 @@ def cmd_run(args: argparse.Namespace) -> int:
         from flows.caching import failure_line
 
         try:
-            summary = ace_run(cfg)
+            with _log_heartbeat(cfg.name):
+                summary = ace_run(cfg)
         except Exception as err:  # noqa: BLE001 - one traceback, then what failed and how to go on
             _print_traceback(err, args.verbose)
             print(f"\nrun failed: {failure_line(err)}\nfinished steps are kept; resume with: "
@@ -60,6 +61,20 @@ def cmd_run(args: argparse.Namespace) -> int:
     display.finish(table, [f"MLflow run {summary['mlflow_run_id']}; browse: "
                            f"{display.ui_hint(settings.tracking_uri())}"], time.time() - STARTED)
     return 0
+
+
+def _log_heartbeat(name: str):
+    """Without a terminal (a pipe, a log file) a run shows no progress bars: say every 30 s where
+    it is instead, as a sweep does (:func:`ops.display.run_status`)."""
+    import contextlib
+
+    from flows import sweep_progress
+    from ops import display
+
+    if sys.stderr.isatty():
+        return contextlib.nullcontext()
+    return sweep_progress.heartbeat(lambda: print(f"{time.strftime('%H:%M:%S')} | {display.run_status(name, STARTED)}",
+                                                  file=sys.stderr, flush=True), every=sweep_progress.HEARTBEAT_S)
 
 
 def _run_sweep(args: argparse.Namespace) -> int:

@@ -96,6 +96,24 @@ def sweep_rows(runs_csv: str | None) -> list[dict[str, Any]]:
             for row in df.to_dict("records")]
 
 
+def run_status(name: str, since: float, now: float | None = None) -> str:
+    """A single run's line for a log (no terminal, so no progress bars): the step it is in, for how
+    long, and how many steps it has called and computed since ``since`` (read from the ledgers)."""
+    import time
+
+    from flows import settings
+    from flows.ledger import read_ledger
+
+    calls = [e for e in read_ledger(settings.calls_ledger_path()) if e.get("at", 0.0) >= since]
+    computed = [e for e in read_ledger() if e.get("at", 0.0) >= since]
+    if not calls:
+        return f"{name}: starting"
+    last, now = calls[-1], time.time() if now is None else now
+    finished = any(e.get("key") == last.get("key") and e.get("step") == last["step"] for e in computed)
+    where = f"after {last['step']}" if finished else f"in {last['step']} for {now - last['at']:.0f} s"
+    return f"{name}: {where}; {len(calls)} steps called, {len(computed)} computed (the rest cached)"
+
+
 class _QuietEngine(logging.Filter):
     """Drops Prefect's engine chatter from the console: below WARNING every task run's lines, and a
     flow run's start, link and final-state lines; and the engine's copies of a failure (its

@@ -87,6 +87,31 @@ def test_a_failing_run_prints_one_traceback_of_its_own_frames_and_how_to_resume(
     assert "Finished in state" not in out.stderr  # the engine's lines stay in Prefect's logs
 
 
+def test_a_run_without_a_terminal_says_every_so_often_which_step_it_is_in(ace_home, monkeypatch, capsys):
+    """No progress bars in a log: a line every HEARTBEAT_S with the running step and the counts."""
+    from flows import settings, sweep_progress
+    from flows.ledger import append
+    from ops import cli, display
+
+    since = time.time()
+    assert display.run_status("r", since) == "r: starting"
+    ace_home.mkdir(parents=True)
+    append(settings.calls_ledger_path(), {"step": "old_step", "key": "k0", "at": since - 100})  # an earlier run's
+    append(settings.calls_ledger_path(), {"step": "generate_dataset", "key": "k1", "at": since + 1})
+    append(settings.ledger_path(), {"step": "generate_dataset", "key": "k1", "seconds": 1.0, "at": since + 2})
+    tail = "computed (the rest cached)"
+    assert display.run_status("r", since, now=since + 3) == f"r: after generate_dataset; 1 steps called, 1 {tail}"
+    append(settings.calls_ledger_path(), {"step": "train_mm", "key": "k2", "at": since + 3})
+    assert display.run_status("r", since, now=since + 45) == f"r: in train_mm for 42 s; 2 steps called, 1 {tail}"
+
+    monkeypatch.setattr(sweep_progress, "HEARTBEAT_S", 0.05)
+    monkeypatch.setattr(cli, "STARTED", since)
+    with cli._log_heartbeat("smoke"):  # capsys: stderr is no terminal
+        time.sleep(0.3)
+    lines = capsys.readouterr().err.splitlines()
+    assert len(lines) >= 2 and all(" | smoke: in train_mm for " in line for line in lines)
+
+
 def test_ace_ui_with_prefect_serves_both_uis_and_runs_meanwhile_use_its_server(tmp_path):
     import json
     import os
