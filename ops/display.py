@@ -98,14 +98,18 @@ def sweep_rows(runs_csv: str | None) -> list[dict[str, Any]]:
 
 def run_status(name: str, since: float, now: float | None = None) -> str:
     """A single run's line for a log (no terminal, so no progress bars): the step it is in, for how
-    long, and how many steps it has called and computed since ``since`` (read from the ledgers)."""
+    long, and how many steps it has called and computed since ``since`` (read from the ledgers; a
+    sweep's cells on the same home, which name their cell there, are left out)."""
     import time
 
     from flows import settings
     from flows.ledger import read_ledger
 
-    calls = [e for e in read_ledger(settings.calls_ledger_path()) if e.get("at", 0.0) >= since]
-    computed = [e for e in read_ledger() if e.get("at", 0.0) >= since]
+    def mine(e: dict) -> bool:
+        return e.get("at", 0.0) >= since and e.get("cell") is None
+
+    calls = [e for e in read_ledger(settings.calls_ledger_path()) if mine(e)]
+    computed = [e for e in read_ledger() if mine(e)]
     if not calls:
         return f"{name}: starting"
     last, now = calls[-1], time.time() if now is None else now

@@ -102,12 +102,13 @@ def test_a_run_without_a_terminal_says_every_so_often_which_step_it_is_in(ace_ho
     tail = "computed (the rest cached)"
     assert display.run_status("r", since, now=since + 3) == f"r: after generate_dataset; 1 steps called, 1 {tail}"
     append(settings.calls_ledger_path(), {"step": "train_mm", "key": "k2", "at": since + 3})
+    append(settings.calls_ledger_path(), {"step": "log_lsr", "key": "k3", "cell": "sw/c", "at": since + 4})  # a sweep's
     assert display.run_status("r", since, now=since + 45) == f"r: in train_mm for 42 s; 2 steps called, 1 {tail}"
 
     monkeypatch.setattr(sweep_progress, "HEARTBEAT_S", 0.05)
     monkeypatch.setattr(cli, "STARTED", since)
     with cli._log_heartbeat("smoke"):  # capsys: stderr is no terminal
-        time.sleep(0.3)
+        time.sleep(0.5)
     lines = capsys.readouterr().err.splitlines()
     assert len(lines) >= 2 and all(" | smoke: in train_mm for " in line for line in lines)
 
