@@ -16,7 +16,6 @@ comparison only). ``candidates`` holds every rule's choice at every compared con
 
 from __future__ import annotations
 
-import math
 from collections.abc import Callable
 from typing import Any
 
@@ -255,8 +254,7 @@ _ROADMAP_STATS = ("n_nodes", "n_edges", "node_purity", "states_covered", "true_t
 def headline_metrics(res: dict) -> dict[str, float]:
     """The scores of a w grid (:func:`evaluate_grid`) that a run reports: ``eval/*`` at the
     label-free w (the headline), ``eval_val/*`` and ``eval_testbest/*`` (diagnostics) beside it,
-    and ``connect/*`` at the headline w. An undefined score (NaN: Connect's % edges where it found
-    no shortcut) is left out, so a report averages it over the runs that have it."""
+    and ``connect/*`` at the headline w."""
     rows = {r["w"]: r for r in res["rows"] if "skipped" not in r}
     out: dict[str, float] = {}
     for prefix, choice in (("eval", "label_free"), ("eval_val", "validation"), ("eval_testbest", "test_best")):
@@ -273,4 +271,4 @@ def headline_metrics(res: dict) -> dict[str, float]:
                 out[f"{prefix}/connect_{k}"] = row[f"connect_{k}"]
                 if prefix == "eval":
                     out[f"connect/{k}"] = row[f"connect_{k}"]
-    return {k: v for k, v in out.items() if not (isinstance(v, float) and math.isnan(v))}
+    return out

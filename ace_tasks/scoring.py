@@ -17,7 +17,6 @@ test pair uses). A whole grid of roadmaps is built and scored in :mod:`ace_tasks
 
 from __future__ import annotations
 
-import math
 from collections.abc import Callable
 from dataclasses import dataclass
 from functools import cache
@@ -252,18 +251,18 @@ def _per_case(case: np.ndarray, path_ok: np.ndarray, n_plans: np.ndarray) -> tup
 
 
 def score_new_pairs(state1: np.ndarray, state2: np.ndarray) -> dict[str, float]:
-    """Augment: # pairs and % pairs (share whose two observations show the same true state; NaN when
-    there are no pairs: a share of nothing is undefined, not 0, and no run logs it)."""
+    """Augment: # pairs and % pairs (share whose two observations show the same true state). Without
+    pairs there is no % pairs: a share of nothing is undefined, not 0, so no run logs one."""
     n = len(state1)
-    return {"n_pairs": n, "pct_pairs": 100.0 * float(np.mean(state1 == state2)) if n else math.nan}
+    return {"n_pairs": n, "pct_pairs": 100.0 * float(np.mean(state1 == state2))} if n else {"n_pairs": 0}
 
 
 def score_shortcuts(node_state: np.ndarray, shortcuts, truth: Truth | None = None) -> dict[str, float]:
     """Connect: # edges and % edges (share where the edge's action takes its source's state to its
-    target's; NaN without shortcuts, as for Augment's % pairs)."""
+    target's); no % edges without shortcuts, as for Augment's % pairs."""
     table = (truth or box_truth()).table
     ok = [table[node_state[s], u] == node_state[d] for s, d, u in shortcuts]
-    return {"n_edges": len(ok), "pct_edges": 100.0 * float(np.mean(ok)) if ok else math.nan}
+    return {"n_edges": len(ok), "pct_edges": 100.0 * float(np.mean(ok))} if ok else {"n_edges": 0}
 
 
 def score_suggestions(suggested: np.ndarray, states: np.ndarray, truth: Truth | None = None) -> dict[str, float]:

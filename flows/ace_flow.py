@@ -200,8 +200,8 @@ def framework(cfg: ExperimentConfig, data: refs.DatasetRefs, run_id: str) -> dic
             aug = tasks.augment_data(train, latents, grid, comp.augment, ace.augment, ace.lpm, cfg.compute, sm, lpm)
             scores.update(_prefixed(f"{prefix}augment/", aug.stats))
             if not planning:
-                logger.info("Augment (%s): %d new similar pairs, %.1f%% truly similar", comp.augment,
-                            aug.stats["n_pairs"], aug.stats["pct_pairs"])
+                logger.info("Augment (%s): %d new similar pairs, %s truly similar", comp.augment, aug.stats["n_pairs"],
+                            f"{aug.stats['pct_pairs']:.1f} %" if "pct_pairs" in aug.stats else "none")
             train = train.plus(aug.pairs, has_actions=False)
             if ace.update.mm == "retrain":  # update models on T_o-bar
                 mm = tasks.train_mm(train, cfg.sim.image_size, cfg.vae, cfg.seed, cfg.compute)

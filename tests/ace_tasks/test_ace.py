@@ -1,7 +1,5 @@
 """ACE components on hand-made latent worlds with known answers, and the SM on tiny real data."""
 
-import math
-
 import numpy as np
 import pytest
 import torch
@@ -132,8 +130,7 @@ def test_new_similar_pairs_carry_images_and_states():
     assert new.state1.tolist() == [ds.state1[0], ds.state2[2]]
     assert not new.is_action.any() and (new.action_id == -1).all()
     assert scoring.score_new_pairs(np.array([1, 2]), np.array([1, 3])) == {"n_pairs": 2, "pct_pairs": 50.0}
-    none = scoring.score_new_pairs(np.array([], int), np.array([], int))
-    assert none["n_pairs"] == 0 and math.isnan(none["pct_pairs"])  # a share of no pairs is undefined, not 0
+    assert scoring.score_new_pairs(np.array([], int), np.array([], int)) == {"n_pairs": 0}  # no share of none
 
 
 def _tiny_pairs(n: int) -> datasets.PairDataset:
@@ -177,8 +174,7 @@ def test_connect_adds_exactly_the_planted_shortcut():
     node_state = np.array([s, 0, table[s, U], 0])
     assert scoring.score_shortcuts(node_state, shortcuts) == {"n_edges": 1, "pct_edges": 100.0}
     assert scoring.score_shortcuts(np.array([s, 0, s, 0]), shortcuts)["pct_edges"] == 0.0
-    none = scoring.score_shortcuts(node_state, [])  # Connect found nothing: % edges undefined, not 0 % right
-    assert none["n_edges"] == 0 and math.isnan(none["pct_edges"])
+    assert scoring.score_shortcuts(node_state, []) == {"n_edges": 0}  # Connect found none: no % edges, not 0 %
 
 
 def test_connect_s_reliability_factor_scales_how_close_a_prediction_must_land():

@@ -70,10 +70,11 @@ def test_headline_metrics_report_the_label_free_row_and_the_diagnostics_beside_i
     m = headline_metrics(res)
     assert m["eval/w"] == -0.5 and m["eval/pct_any"] == 40.0 and m["eval_val/pct_any"] == 60.0
     assert m["eval/lsr_n_graph_components"] == 2 and not any(k.startswith("eval_testbest") for k in m)
-    res["rows"][0] |= {"connect_n_edges": 0, "connect_pct_edges": float("nan")}  # Connect found nothing
+    res["rows"][0] |= {"connect_n_edges": 0}  # Connect found nothing: the row has no % edges ...
+    res["rows"][1] |= {"connect_n_edges": 3, "connect_pct_edges": 100.0}
     m = headline_metrics(res)
-    assert m["connect/n_edges"] == 0 and m["eval/connect_n_edges"] == 0
-    assert "connect/pct_edges" not in m and "eval/connect_pct_edges" not in m  # undefined: not logged as 0
+    assert m["connect/n_edges"] == 0 and m["eval/connect_n_edges"] == 0 and m["eval_val/connect_pct_edges"] == 100.0
+    assert "connect/pct_edges" not in m and "eval/connect_pct_edges" not in m  # ... and the run logs none, not 0
 
 
 # --- LSR-v2: average linkage and V2's cut optimisation -------------------------------------

@@ -190,9 +190,9 @@ def test_seven_frameworks_run_end_to_end_and_share_steps(prefect_api, ace_home):
         assert 0 <= m["eval/pct_all"] <= m["eval/pct_any"] <= 100
     # each framework logs its components' scores, and only those
     expect = {
-        "ab-lsr": {"augment/n_pairs", "augment/pct_pairs"},
-        "a-lsr": {"augment/n_pairs", "augment/pct_pairs", "sm/precision", "sm/recall"},
-        "c-lsr": {"connect/n_edges", "connect/pct_edges", "sm/precision"},
+        "ab-lsr": {"augment/n_pairs", "augment/pct_pairs"},  # A_b's random pairs: never none
+        "a-lsr": {"augment/n_pairs", "sm/precision", "sm/recall"},
+        "c-lsr": {"connect/n_edges", "sm/precision"},
         "eb-lsr": {"explore/pct_valid"},
         "e-lsr": {"explore/pct_valid", "sm/precision"},
         "ace-lsr": {"augment/n_pairs", "connect/n_edges", "explore/pct_valid", "sm/recall"},
@@ -200,6 +200,9 @@ def test_seven_frameworks_run_end_to_end_and_share_steps(prefect_api, ace_home):
     for fw, keys in expect.items():
         m = c.get_run(outs[fw]["mlflow_run_id"]).data.metrics
         assert keys <= set(m), f"{fw} lacks {keys - set(m)}"
+        for count, share in (("augment/n_pairs", "augment/pct_pairs"), ("connect/n_edges", "connect/pct_edges")):
+            if count in m:  # a share of no pairs or no shortcuts is undefined: logged only with some
+                assert (share in m) == (m[count] > 0), f"{fw}: {count} {m[count]}, {share} {m.get(share)}"
     eps = c.get_run(outs["eps-lsr"]["mlflow_run_id"]).data.metrics
     assert not any(k.startswith(("augment/", "explore/", "connect/", "sm/")) for k in eps)
     # ... and a picture of what each component did
