@@ -86,7 +86,7 @@ def cells_of(sweep_name: str, base: Sequence[str], study: Study, candidate: str)
     except NotRunHere as e:
         raise SystemExit(str(e)) from None
     df = df[df["framework"].isin(CONNECTED)]
-    out = df[[*CELL, "connect/n_edges", "connect/pct_edges"]].copy()
+    out = df.reindex(columns=[*CELL, "connect/n_edges", "connect/pct_edges"])  # no shortcut anywhere: no % edges
     out["success"] = df[SUCCESS]
     rows = [grid_at_label_free(r, candidate) for r in df["run_id"]]
     for key in ("val_pct_any", *FAILS):
@@ -125,8 +125,14 @@ def main() -> None:
                     help="the overrides every candidate's run shares (default: dataset.seed=3)")
     ap.add_argument("--candidates", nargs="+", metavar="NAME",
                     help="the candidates read (default: all of the study's; the frozen one always)")
+    ap.add_argument("--keep", metavar="NAME", help="the candidate that stays unless beaten (default: the one frozen "
+                    "when the study was written; the seventh study, on the epsilon method, keeps 0.5)")
     args = ap.parse_args()
     study = STUDIES[args.study]
+    if args.keep is not None:
+        if args.keep not in study.candidates:
+            ap.error(f"--keep: {args.keep!r} is not among {args.study}'s {sorted(study.candidates)}")
+        study = study._replace(keep=args.keep)
     names = [study.keep, *[c for c in (args.candidates or study.candidates) if c != study.keep]]
     if unknown := sorted(set(names) - set(study.candidates)):
         ap.error(f"--candidates: {unknown} are not among {args.study}'s {sorted(study.candidates)}")
