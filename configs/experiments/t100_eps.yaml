@@ -1,10 +1,11 @@
 # eps-LSR and ACE-LSR on the full data (T_100), 3 MM seeds, with the eps-LSR roadmap (single linkage).
 # The rule is lcc 0.8, the one docs/selection.md prescribes for the epsilon method (cmax 10, the
-# default, was chosen for v2 and lost 17.9 pp on the epsilon method's validation pairs).
+# default, was chosen for v2 and lost 17.9 pp on the epsilon method's validation pairs), and Connect's
+# factor the paper's 1.0 (the seventh study: +21.1 pp over the default 0.5, chosen for v2, on validation pairs).
 sweep:
   name: t100_eps
   profile: default
   frameworks: [eps-lsr, ace-lsr]
   ratios: [1.0]
   seeds: [0, 1, 2]
-  overrides: [roadmap.method=epsilon, roadmap.selection.rule=lcc]
+  overrides: [roadmap.method=epsilon, roadmap.selection.rule=lcc, ace.lpm.reliability_factor=1.0]
