@@ -1,7 +1,7 @@
 # eps-LSR and ACE-LSR on the full data (T_100), 3 MM seeds, with the eps-LSR roadmap (single linkage).
-# The rule is lcc 0.8, the one docs/selection.md prescribes for the epsilon method (cmax 10, the
-# default, was chosen for v2 and lost 17.9 pp on the epsilon method's validation pairs), and Connect's
-# factor the paper's 1.0 (the seventh study: +21.1 pp over the default 0.5, chosen for v2, on validation pairs).
+# Its settings are the ones docs/selection.md prescribes for the epsilon method, not the defaults
+# (chosen for v2): the rule lcc 0.8 (first selection study, epsilon cells: mean gap to the validation
+# w 3.9 pp, cmax 10 17.9) and Connect's factor 1.0, the paper's (seventh study: +21.1 pp over 0.5).
 sweep:
   name: t100_eps
   profile: default

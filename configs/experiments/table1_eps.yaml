@@ -1,8 +1,8 @@
 # Table I with the eps-LSR roadmap of the ACE paper (single linkage; roadmap.method=epsilon):
 # 7 frameworks, T_50, 3 MM seeds. `table1` runs the default roadmap (LSR-v2).
-# The rule is lcc 0.8, the one docs/selection.md prescribes for the epsilon method (cmax 10, the
-# default, was chosen for v2 and lost 17.9 pp on the epsilon method's validation pairs), and Connect's
-# factor the paper's 1.0 (the seventh study: +21.1 pp over the default 0.5, chosen for v2, on validation pairs).
+# Its settings are the ones docs/selection.md prescribes for the epsilon method, not the defaults
+# (chosen for v2): the rule lcc 0.8 (first selection study, epsilon cells: mean gap to the validation
+# w 3.9 pp, cmax 10 17.9) and Connect's factor 1.0, the paper's (seventh study: +21.1 pp over 0.5).
 sweep:
   name: table1_eps
   profile: default
