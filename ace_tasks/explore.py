@@ -1,6 +1,6 @@
 """Explore (paper Algorithm 3) and the E_b baseline, executed in the simulator.
 
-The simulator is the task's Gymnasium environment (box: :class:`sim.env.BoxStackEnv`); an episode
+The simulator is the task's Gymnasium environment (box: :class:`sim.box.env.BoxStackEnv`); an episode
 starts from a random state (uniform over the 288, seeded). At each of the
 ``n_steps`` attempts the explorer proposes an action for the current observation O_i:
 
@@ -33,7 +33,7 @@ from ace_tasks.progress import Progress
 from ace_tasks.progress import bar as progress_bar
 from ace_tasks.suggestion import SuggestionModule
 from configs.schema import ExploreConfig, SimConfig
-from sim.task import Task, get_task
+from sim.task import Task
 
 
 @dataclass(frozen=True)
@@ -70,14 +70,15 @@ def explore(
     sim: SimConfig,
     cfg: ExploreConfig,
     seed: int,
+    *,
+    task: Task,
     progress: Progress = False,
-    task: Task | None = None,
 ) -> ExploreResult:
     """Run ``cfg.n_steps`` exploration attempts; returns the new pairs and the attempt log."""
     if mode == "ace" and (sm is None or lpm is None):
         raise ValueError("ACE exploration needs the SM and the LPM")
     with torch_threads(1):  # one observation at a time: many tiny operations (ace_tasks/compute.py)
-        return _explore(mode, mm, sm, lpm, covered, task or get_task("box_stacking", sim), sim.image_size, cfg, seed,
+        return _explore(mode, mm, sm, lpm, covered, task, sim.image_size, cfg, seed,
                         progress)
 
 

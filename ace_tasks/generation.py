@@ -25,7 +25,7 @@ from ace_tasks.datasets import Holdout, PairDataset, code_dtype, draw_subsamples
 from ace_tasks.progress import Progress
 from ace_tasks.progress import bar as progress_bar
 from configs.schema import DatasetConfig, SimConfig
-from sim.task import Task, get_task
+from sim.task import Task
 
 _SPLIT_PLAN, _SPLIT_TRAIN, _SPLIT_HOLDOUT, _SPLIT_ACTION = 0, 1, 2, 3
 
@@ -39,13 +39,12 @@ def n_transitions(task: Task) -> int:
     return int((task.transition_table() >= 0).sum())
 
 
-def plan_pairs(cfg: DatasetConfig, task: Task | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def plan_pairs(cfg: DatasetConfig, task: Task) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Choose which pairs are action pairs, their start states and action ids.
 
     Returns:
         is_action (N,) bool, state1 (N,) int16, action_id (N,) int16 (-1 for similar).
     """
-    task = task or get_task()
     rng = _rng(cfg.seed, _SPLIT_PLAN)
     n = cfg.n_pairs
     is_action = np.zeros(n, dtype=bool)
@@ -62,13 +61,12 @@ def plan_pairs(cfg: DatasetConfig, task: Task | None = None) -> tuple[np.ndarray
     return is_action, state1, action_id
 
 
-def generate_pairs(sim: SimConfig, cfg: DatasetConfig, progress: Progress = False,
-                   task: Task | None = None) -> tuple[PairDataset, int]:
+def generate_pairs(sim: SimConfig, cfg: DatasetConfig, task: Task,
+                   progress: Progress = False) -> tuple[PairDataset, int]:
     """Render T_100. Returns the dataset and the number of drops redone because a box toppled.
 
     The pairs record each action's code (:meth:`sim.task.Task.record_action`: the box task's grid
     cells; the folding robot's pick and place pixels, scattered in their bins)."""
-    task = task or get_task("box_stacking", sim)
     is_action, state1, action_id = plan_pairs(cfg, task)
     table = task.transition_table()
     state2 = np.where(is_action, table[state1, np.maximum(action_id, 0)], state1).astype(np.int16)
@@ -100,10 +98,9 @@ def generate_pairs(sim: SimConfig, cfg: DatasetConfig, progress: Progress = Fals
     return pairs, redone
 
 
-def generate_holdout(sim: SimConfig, cfg: DatasetConfig, progress: Progress = False,
-                     task: Task | None = None) -> tuple[Holdout, int]:
+def generate_holdout(sim: SimConfig, cfg: DatasetConfig, task: Task,
+                     progress: Progress = False) -> tuple[Holdout, int]:
     """Render the holdout observations. Returns them and the number of redone drops."""
-    task = task or get_task("box_stacking", sim)
     states = task.sample_states(_rng(cfg.seed, _SPLIT_HOLDOUT), cfg.n_holdout)
     size = sim.image_size
     images = np.empty((cfg.n_holdout, size, size, 3), dtype=np.uint8)
@@ -124,19 +121,17 @@ class Dataset:
     redone_drops: int
 
 
-def build_dataset(sim: SimConfig, cfg: DatasetConfig, progress: Progress = False, task: Task | None = None) -> Dataset:
+def build_dataset(sim: SimConfig, cfg: DatasetConfig, task: Task, progress: Progress = False) -> Dataset:
     """Render T_100 and the holdout and draw the nested subsamples (the step, ``ace dataset``
-    and bench/calibrate.py all build data with this)."""
-    task = task or get_task("box_stacking", sim)
-    pairs, redone_pairs = generate_pairs(sim, cfg, progress, task)
-    holdout, redone_holdout = generate_holdout(sim, cfg, progress, task)
+    and bench/studies/calibration.py all build data with this)."""
+    pairs, redone_pairs = generate_pairs(sim, cfg, task, progress)
+    holdout, redone_holdout = generate_holdout(sim, cfg, task, progress)
     subsamples = draw_subsamples(cfg.n_pairs, cfg.ratios, cfg.subsample_seed)
     return Dataset(pairs, holdout, subsamples, redone_pairs + redone_holdout)
 
 
-def describe_pairs(pairs: PairDataset, task: Task | None = None) -> dict:
+def describe_pairs(pairs: PairDataset, task: Task) -> dict:
     """Counts per state and per action and transition coverage of a pair set."""
-    task = task or get_task()
     act = pairs.is_action
     state_counts = np.bincount(np.concatenate([pairs.state1, pairs.state2]), minlength=task.n_states)
     action_counts = np.bincount(pairs.action_id[act], minlength=task.n_actions)
@@ -154,9 +149,8 @@ def describe_pairs(pairs: PairDataset, task: Task | None = None) -> dict:
 
 
 def describe_dataset(pairs: PairDataset, holdout: Holdout, subsamples: dict[str, np.ndarray],
-                     task: Task | None = None) -> dict:
+                     task: Task) -> dict:
     """The dataset card: ``{"subsets": {"T100": ..., "T50": ...}, "holdout": ...}``."""
-    task = task or get_task()
     return {
         "subsets": {name: describe_pairs(pairs.subset(idx), task) for name, idx in subsamples.items()},
         "holdout": {
@@ -167,9 +161,8 @@ def describe_dataset(pairs: PairDataset, holdout: Holdout, subsamples: dict[str,
     }
 
 
-def card_markdown(card: dict, task: Task | None = None) -> str:
+def card_markdown(card: dict, task: Task) -> str:
     """A human-readable summary of :func:`describe_dataset`'s card."""
-    task = task or get_task()
     n_states, n_trans = task.n_states, n_transitions(task)
     lines = [
         "| subset | pairs | action | similar | states covered | transitions covered | "
@@ -185,6 +178,6 @@ def card_markdown(card: dict, task: Task | None = None) -> str:
         )
     h = card["holdout"]
     lines.append(f"\nHoldout: {h['n_observations']} observations of {h['states_covered']}/{n_states} states.")
-    if "redone_drops" in card and task.name == "box_stacking":
-        lines.append(f"Drops redone because a box toppled: {card['redone_drops']}.")
+    if "redone_drops" in card and task.redo_label:
+        lines.append(f"{task.redo_label}: {card['redone_drops']}.")
     return "\n".join(lines) + "\n"

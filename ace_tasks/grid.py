@@ -33,7 +33,7 @@ from ace_tasks.roadmap import (
     optimise_cut,
     with_shortcuts,
 )
-from ace_tasks.scoring import EvalPairs, Truth, box_truth, node_states, score_cases, score_shortcuts, truth_diagnostics
+from ace_tasks.scoring import EvalPairs, Truth, node_states, score_cases, score_shortcuts, truth_diagnostics
 from configs.schema import RoadmapConfig, SelectionConfig
 from sim.task import Task
 
@@ -44,11 +44,11 @@ class _Family:
     """One method's trees (all pairs, and the fit part of the held-out split) and its features."""
 
     def __init__(self, points: np.ndarray, is_action: np.ndarray, action: np.ndarray, cfg: RoadmapConfig,
-                 connect: Connect | None, task: Task | None = None):
+                 connect: Connect | None, task: Task):
         sel = cfg.selection
         self.cfg, self.connect = cfg, connect
-        self.codes: np.ndarray | None = task.codes() if task is not None else None
-        self.code_high = task.code_high() if task is not None else 2
+        self.codes = task.codes()
+        self.code_high = task.code_high()
         self.rules = selection.RULES if sel.compare else (rule_of(sel, connect is not None),)
         self.points, self.is_action, self.action = points, np.asarray(is_action, bool), np.asarray(action)
         self.tree = LinkageTree(points, METHODS[cfg.method])
@@ -121,10 +121,11 @@ def evaluate_grid(
     pairs: EvalPairs,
     cfg: RoadmapConfig,
     max_paths: int,
+    *,
+    task: Task,
     connect: Connect | None = None,
     keep_plans: int = 0,
     keep_roadmap: bool = False,
-    task: Task | None = None,
 ) -> dict:
     """Build and score the roadmap at every w of the configured method's grid; choose w.
 
@@ -137,7 +138,7 @@ def evaluate_grid(
     ``keep_roadmap``: add ``"roadmap"``, the label-free w's :class:`Roadmap` (shortcuts included;
     not JSON: the caller stores it), for closed-loop execution.
     """
-    truth = Truth.of(task) if task is not None else box_truth()
+    truth = Truth.of(task)
     family = _Family(np.asarray(points, np.float64), is_action, action, cfg, connect, task)
     values = list(grid_values(cfg))
     optimised = family.optimised_w(mu0, sigma0) if cfg.method == "v2" else None
@@ -227,7 +228,7 @@ def choose_w(rows: list[dict], cfg: RoadmapConfig, connected: bool = False) -> d
 
 
 def example_plans(rm: Roadmap, node_state: np.ndarray, holdout_z: np.ndarray, holdout_states: np.ndarray,
-                  pairs: EvalPairs, max_paths: int, n: int, truth: Truth | None = None) -> list[dict]:
+                  pairs: EvalPairs, max_paths: int, n: int, truth: Truth) -> list[dict]:
     """The first ``n`` test cases, each with its first plan: start and goal holdout indices, the
     latent centroids along the path (empty without a path), its actions and whether it is correct."""
     s_idx, g_idx = pairs.test_start[:n], pairs.test_goal[:n]
@@ -244,7 +245,7 @@ def example_plans(rm: Roadmap, node_state: np.ndarray, holdout_z: np.ndarray, ho
 
 
 HEADLINE = ("pct_any", "pct_all", "pct_any_strict", "pct_all_strict", "pct_trans", "pct_trans_strict",
-            "plans_per_case", "plans_per_case_std",
+            "plans_per_case", "plans_per_case_std", "mean_plan_actions",
             "no_path_cases", "truncated_cases", "pct_fail_ends", "pct_fail_no_path", "pct_fail_edges",
             "pct_trans_shortcut", "pct_wrong_on_shortcuts")
 _ROADMAP_STATS = ("n_nodes", "n_edges", "node_purity", "states_covered", "true_transitions_covered",

@@ -31,21 +31,21 @@ from ace_tasks.progress import Progress
 from ace_tasks.progress import bar as progress_bar
 from ace_tasks.vae import device
 from configs.schema import LPMConfig
-from sim.task import Task, get_task
+from sim.task import Task
 
 
-def encode_actions(action_ids: np.ndarray, features: np.ndarray | None = None) -> np.ndarray:
-    """(n,) action ids -> (n, k) float32 rows of the task's action features (default: box, k = 12)."""
-    table = get_task().action_features() if features is None else np.asarray(features, np.float32)
+def encode_actions(action_ids: np.ndarray, features: np.ndarray) -> np.ndarray:
+    """(n,) action ids -> (n, k) float32 rows of the task's action features (box: k = 12)."""
+    table = np.asarray(features, np.float32)
     return table[np.asarray(action_ids, np.int64).ravel()]
 
 
 class LPM(nn.Module):
     """(z, u) -> z' as z + MLP([z, features of u]); ``features`` is the task's table (n_actions, k)."""
 
-    def __init__(self, latent_dim: int, hidden: tuple[int, ...], features: np.ndarray | None = None):
+    def __init__(self, latent_dim: int, hidden: tuple[int, ...], features: np.ndarray):
         super().__init__()
-        self.features = get_task().action_features() if features is None else np.asarray(features, np.float32)
+        self.features = np.asarray(features, np.float32)
         layers, width = [], latent_dim + self.features.shape[1]
         for h in hidden:
             layers += [nn.Linear(width, h), nn.ReLU()]
@@ -59,12 +59,12 @@ class LPM(nn.Module):
 
 
 def transitions(z1: np.ndarray, z2: np.ndarray, action_id: np.ndarray, use_reverse: bool,
-                reverse: np.ndarray | None = None):
+                reverse: np.ndarray):
     """The LPM's training triples (z, u, z') from action pairs (optionally both directions, where
-    the task has a reverse action: ``reverse[u]``, -1 for none; default box)."""
+    the task has a reverse action: ``reverse[u]``, -1 for none)."""
     z1, z2, u = np.asarray(z1), np.asarray(z2), np.asarray(action_id, dtype=np.int64)
     if use_reverse and len(u):
-        rev = (get_task().reverse_ids() if reverse is None else np.asarray(reverse))[u]
+        rev = np.asarray(reverse)[u]
         ok = rev >= 0
         z1, z2, u = np.concatenate([z1, z2[ok]]), np.concatenate([z2, z1[ok]]), np.concatenate([u, rev[ok]])
     return z1, u, z2
@@ -77,9 +77,8 @@ class LPMResult:
 
 
 def train_lpm(z1: np.ndarray, z2: np.ndarray, action_id: np.ndarray, cfg: LPMConfig, seed: int,
-              progress: Progress = False, task: Task | None = None) -> LPMResult:
+              *, task: Task, progress: Progress = False) -> LPMResult:
     """Fit the LPM on action pairs (encoder means ``z1 -> z2`` under ``action_id``) with an L1 loss."""
-    task = task or get_task()
     zin, u, zout = transitions(z1, z2, action_id, cfg.use_reverse, task.reverse_ids())
     features = task.action_features()
     if len(u) == 0:
@@ -149,7 +148,7 @@ def save_lpm(model: LPM, path: Path) -> None:
 
 def load_lpm(path: Path) -> LPM:
     d = torch.load(path, map_location="cpu", weights_only=False)
-    model = LPM(d["latent_dim"], tuple(d["hidden"]), d.get("features"))
+    model = LPM(d["latent_dim"], tuple(d["hidden"]), d["features"])
     model.load_state_dict(d["state"])
     return model.eval()
 

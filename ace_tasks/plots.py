@@ -13,7 +13,7 @@ from typing import Any
 import numpy as np
 
 from ace_tasks.datasets import PairDataset
-from sim.task import Task, get_task
+from sim.task import Task
 
 
 def _pyplot():
@@ -32,9 +32,8 @@ def figure_png(fig) -> bytes:
     return buf.getvalue()
 
 
-def pair_grid_png(pairs: PairDataset, n_per_kind: int = 6, seed: int = 0, task: Task | None = None) -> bytes:
+def pair_grid_png(pairs: PairDataset, task: Task, n_per_kind: int = 6, seed: int = 0) -> bytes:
     """Similar pairs (left) and action pairs (right), each pair side by side, with labels."""
-    task = task or get_task()
     plt = _pyplot()
     rng = np.random.default_rng(seed)
     similar = np.nonzero(~pairs.is_action)[0]
@@ -58,7 +57,7 @@ def pair_grid_png(pairs: PairDataset, n_per_kind: int = 6, seed: int = 0, task: 
                 b.set_title(f"{task.describe_state(int(pairs.state2[i]))}  u={u}", fontsize=8)
             else:
                 b.set_title(f"{task.describe_state(int(pairs.state2[i]))}  (similar)", fontsize=8)
-    note = "; state = columns bottom-up" if task.name == "box_stacking" else ""
+    note = f"; {task.state_note}" if task.state_note else ""
     fig.suptitle(f"similar pairs (left)  |  action pairs (right){note}", fontsize=9)
     return figure_png(fig)
 
@@ -160,21 +159,13 @@ def roadmap_projection_png(xy: np.ndarray, edges: list[tuple[int, int]], shortcu
     return figure_png(fig)
 
 
-def plans_png(cases: list[dict], title: str = "", task: Task | None = None) -> bytes:
+def plans_png(cases: list[dict], task: Task, title: str = "") -> bytes:
     """Visual plans: start image, decoded nodes with the actions between them, goal image.
 
     Each case: {"start": img, "goal": img, "nodes": [img, ...], "actions": [action code, ...],
     "correct": bool | None}. Actions are captioned by the task (box: the grid cells, folding: the
     fold's name); ``correct`` may also be a string, shown as it is.
     """
-    task = task or get_task()
-
-    def caption(code) -> str:
-        if task.name == "box_stacking":
-            return f"({code[0]},{code[1]})->({code[2]},{code[3]})"
-        u = task.action_of_code(code)
-        return "?" if u is None else task.describe_action(u)
-
     plt = _pyplot()
     rows = max(1, len(cases))
     cols = max([len(c["nodes"]) for c in cases] + [1]) + 2
@@ -188,13 +179,13 @@ def plans_png(cases: list[dict], title: str = "", task: Task | None = None) -> b
             axes[r, j + 1].imshow(img)
             if j > 0:
                 act = case["actions"][j - 1]
-                txt = "?" if act is None else caption(act)
+                txt = "?" if act is None else task.describe_code(tuple(act))
                 axes[r, j + 1].set_title(txt, fontsize=7)
         axes[r, cols - 1].imshow(case["goal"])
         verdict = case.get("correct")
         verdict = verdict if isinstance(verdict, str) else {True: "correct", False: "wrong", None: "no plan"}[verdict]
         axes[r, cols - 1].set_title(f"goal ({verdict})", fontsize=8)
-    legend = "(pick col,level)->(place col,level)" if task.name == "box_stacking" else "the folds"
+    legend = task.action_legend
     fig.suptitle(f"visual action plans{': ' + title if title else ''}\ndecoded roadmap nodes, edge actions "
                  f"{legend}", fontsize=9)
     return figure_png(fig)

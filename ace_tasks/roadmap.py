@@ -32,8 +32,6 @@ import numpy as np
 from scipy.cluster.hierarchy import fcluster, linkage
 from scipy.spatial.distance import pdist
 
-from sim.task import get_task
-
 
 class RoadmapError(ValueError):
     """A roadmap cannot be built from these inputs (e.g. epsilon <= 0)."""
@@ -232,13 +230,13 @@ def build_roadmap(
     )
 
 
-def with_shortcuts(roadmap: Roadmap, shortcuts, codes: np.ndarray | None = None) -> Roadmap:
+def with_shortcuts(roadmap: Roadmap, shortcuts, codes: np.ndarray) -> Roadmap:
     """A copy of the roadmap with extra edges (src, dst, action_id), e.g. Connect's shortcuts.
 
     A shortcut edge has no data support (count 0), its own action (``codes[u]``, the task's
-    action codes; default box) and ``shortcut: True``.
+    action codes) and ``shortcut: True``.
     """
-    codes = get_task().codes() if codes is None else np.asarray(codes)
+    codes = np.asarray(codes)
     edges = dict(roadmap.edges)
     graph = roadmap.graph.copy()
     for src, dst, u in shortcuts:

@@ -19,7 +19,6 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from dataclasses import dataclass
-from functools import cache
 from typing import Any
 
 import numpy as np
@@ -29,7 +28,7 @@ from ace_tasks.roadmap import (
     Roadmap,
     interleave,
 )
-from sim.task import Task, get_task
+from sim.task import Task
 
 
 @dataclass(frozen=True)
@@ -52,12 +51,6 @@ class Truth:
         rows, cols = np.nonzero(table >= 0)
         linked[rows, table[rows, cols]] = True
         return cls(table, linked, task.action_of_code)
-
-
-@cache
-def box_truth() -> Truth:
-    """The box-stacking task's truth (the default of every scoring function)."""
-    return Truth.of(get_task("box_stacking"))
 
 
 @dataclass(frozen=True)
@@ -90,9 +83,9 @@ def point_states(state1: np.ndarray, state2: np.ndarray) -> np.ndarray:
 
 
 def node_states(labels: np.ndarray, point_states: np.ndarray, n_components: int,
-                truth: Truth | None = None) -> tuple[np.ndarray, np.ndarray]:
+                truth: Truth) -> tuple[np.ndarray, np.ndarray]:
     """Majority true state and purity of every component."""
-    n_states = (truth or box_truth()).n_states
+    n_states = truth.n_states
     counts = np.bincount(labels * n_states + point_states, minlength=n_components * n_states)
     counts = counts.reshape(n_components, n_states)
     majority = counts.argmax(axis=1)
@@ -102,11 +95,11 @@ def node_states(labels: np.ndarray, point_states: np.ndarray, n_components: int,
 
 
 def truth_diagnostics(roadmap: Roadmap, node_state: np.ndarray, purity: np.ndarray,
-                      truth: Truth | None = None) -> dict[str, float]:
+                      truth: Truth) -> dict[str, float]:
     """Ground-truth view of a roadmap: purity, states covered, true transitions covered."""
     nodes = roadmap.nodes
     sizes = np.bincount(roadmap.labels, minlength=roadmap.n_components)[nodes]
-    linked = (truth or box_truth()).linked
+    linked = truth.linked
     covered = set()
     for a, b in roadmap.graph.edges:
         sa, sb = int(node_state[a]), int(node_state[b])
@@ -121,6 +114,99 @@ def truth_diagnostics(roadmap: Roadmap, node_state: np.ndarray, purity: np.ndarr
     }
 
 
+@dataclass(frozen=True)
+class PlanTransitions:
+    """Every plan of every case, flattened: plan ``p`` belongs to case ``case[p]`` and runs from
+    node ``first[p]`` to ``last[p]``; transition ``t`` of all plans goes ``a[t] -> b[t]`` by action
+    id ``u[t]`` (-1: none) in plan ``path[t]``, over one of Connect's shortcuts if ``shortcut[t]``."""
+
+    n_plans: np.ndarray  # (cases,) plans found per case
+    truncated: int  # cases whose plans were cut at max_paths
+    case: np.ndarray  # (plans,)
+    first: np.ndarray
+    last: np.ndarray
+    a: np.ndarray  # (transitions,)
+    b: np.ndarray
+    u: np.ndarray
+    path: np.ndarray
+    shortcut: np.ndarray
+    kept: list[dict[str, Any]]  # the first cases' plans, for pictures
+
+
+def enumerate_plans(roadmap: Roadmap, start_nodes: np.ndarray, goal_nodes: np.ndarray, max_paths: int,
+                    truth: Truth, keep_cases: int = 0) -> PlanTransitions:
+    """All shortest plans (at most ``max_paths``) of every case, flattened (:class:`PlanTransitions`).
+    The edges' action codes are read as action ids once per edge."""
+    finder = PathFinder(roadmap)
+    dist = finder.distances(start_nodes)  # one compiled breadth-first search per distinct start
+    n_plans, truncated = np.zeros(len(start_nodes), np.int64), 0
+    plans_of: list[tuple[int, list[int]]] = []  # (case, node path)
+    edges: list[tuple[int, int, int]] = []  # (from node, to node, plan)
+    kept: list[dict[str, Any]] = []
+    for i, (start, goal) in enumerate(zip(np.asarray(start_nodes).tolist(), np.asarray(goal_nodes).tolist())):
+        plans = finder.plan(start, goal, max_paths, dist.get(start))
+        truncated += plans.truncated
+        n_plans[i] = len(plans.paths)
+        for path in plans.paths:
+            edges += [(a, b, len(plans_of)) for a, b in zip(path, path[1:])]
+            plans_of.append((i, path))
+        if len(kept) < keep_cases:
+            kept.append({"start_node": start, "goal_node": goal, "paths": plans.paths, "actions": plans.actions,
+                         "correct": []})
+    action_of, on_shortcut = _edge_lookups(roadmap, truth, {(a, b) for a, b, _ in edges})
+    columns = np.array(edges, np.int64).reshape(-1, 3)  # from node, to node, plan
+    return PlanTransitions(
+        n_plans=n_plans, truncated=truncated,
+        case=np.array([c for c, _ in plans_of], np.int64),
+        first=np.array([p[0] for _, p in plans_of], np.int64),
+        last=np.array([p[-1] for _, p in plans_of], np.int64),
+        a=columns[:, 0], b=columns[:, 1], path=columns[:, 2],
+        u=np.array([action_of[(a, b)] for a, b, _ in edges], np.int64),
+        shortcut=np.array([on_shortcut[(a, b)] for a, b, _ in edges], bool),
+        kept=kept,
+    )
+
+
+def _edge_lookups(roadmap: Roadmap, truth: Truth, pairs: set[tuple[int, int]]
+                  ) -> tuple[dict[tuple[int, int], int], dict[tuple[int, int], bool]]:
+    """For each traversed edge: its action's id (-1 if its code names no action) and whether it is a
+    shortcut (an undirected roadmap stores an edge under one orientation)."""
+    action_of, on_shortcut = {}, {}
+    for a, b in pairs:
+        code = roadmap.edge_action(a, b)
+        uid = None if code is None else truth.action_of_code(code)
+        action_of[(a, b)] = -1 if uid is None else uid
+        attrs = roadmap.edges.get((a, b)) or roadmap.edges.get((b, a)) or {}
+        on_shortcut[(a, b)] = bool(attrs.get("shortcut", False))
+    return action_of, on_shortcut
+
+
+@dataclass(frozen=True)
+class PlanVerdicts:
+    """Ground truth's verdict on :class:`PlanTransitions`: per transition whether a valid action
+    links its nodes' states (``good``) and whether its own action does (``strict``); per plan
+    whether it is correct, leniently and strictly."""
+
+    good: np.ndarray
+    strict: np.ndarray
+    path_ok: np.ndarray
+    path_ok_strict: np.ndarray
+
+
+def judge_plans(plans: PlanTransitions, node_state: np.ndarray, start_states: np.ndarray,
+                goal_states: np.ndarray, truth: Truth) -> PlanVerdicts:
+    """A plan is correct if its ends are the true start and goal states and every transition is."""
+    s, t = node_state[plans.a], node_state[plans.b]
+    good = truth.linked[s, t].astype(bool)
+    strict = good & (plans.u >= 0) & (truth.table[s, np.maximum(plans.u, 0)] == t)
+    n_paths = len(plans.case)
+    bad_edges = np.bincount(plans.path, weights=~good, minlength=n_paths)
+    bad_actions = np.bincount(plans.path, weights=~strict, minlength=n_paths)
+    ends_ok = ((node_state[plans.first] == np.asarray(start_states)[plans.case])
+               & (node_state[plans.last] == np.asarray(goal_states)[plans.case])) if n_paths else np.zeros(0, bool)
+    return PlanVerdicts(good, strict, ends_ok & (bad_edges == 0), ends_ok & (bad_actions == 0))
+
+
 def score_cases(
     roadmap: Roadmap,
     node_state: np.ndarray,
@@ -129,98 +215,62 @@ def score_cases(
     start_states: np.ndarray,
     goal_states: np.ndarray,
     max_paths: int,
+    *,
+    truth: Truth,
     keep_cases: int = 0,
-    truth: Truth | None = None,
 ) -> tuple[dict[str, float], list[dict]]:
     """Plan every case and score it; returns the metrics and the first ``keep_cases`` cases.
 
-    The paths are enumerated case by case; their transitions are then checked all at once
-    (one flat array of edges, each tagged with its path, each path with its case).
+    The paths are enumerated case by case (:func:`enumerate_plans`); their transitions are then
+    judged all at once (:func:`judge_plans`).
     """
-    truth = truth or box_truth()
-    linked, table = truth.linked, truth.table
+    plans = enumerate_plans(roadmap, start_nodes, goal_nodes, max_paths, truth, keep_cases)
+    verdict = judge_plans(plans, node_state, start_states, goal_states, truth)
+    offsets = np.concatenate([[0], np.cumsum(plans.n_plans)])
+    for i, k in enumerate(plans.kept):
+        k["correct"] = verdict.path_ok[offsets[i]:offsets[i + 1]].tolist()
     n = len(start_nodes)
-    finder = PathFinder(roadmap)
-    dist = finder.distances(start_nodes)  # one compiled breadth-first search per distinct start
-    edge_a: list[int] = []  # every transition of every plan: from node, to node, action id (-1: none)
-    edge_b: list[int] = []
-    edge_u: list[int] = []
-    edge_path: list[int] = []
-    edge_short: list[bool] = []  # the transition is one of Connect's shortcuts
-    path_case: list[int] = []
-    path_first: list[int] = []
-    path_last: list[int] = []
-    action_ids: dict[tuple[int, int], int] = {}
-    shortcut: dict[tuple[int, int], bool] = {}
-    n_plans, truncated = np.zeros(n, np.int64), 0
-    kept: list[dict[str, Any]] = []
-    for i in range(n):
-        start = int(start_nodes[i])
-        plans = finder.plan(start, int(goal_nodes[i]), max_paths, dist.get(start))
-        truncated += plans.truncated
-        n_plans[i] = len(plans.paths)
-        for path, acts in zip(plans.paths, plans.actions):
-            p = len(path_case)
-            path_case.append(i)
-            path_first.append(path[0])
-            path_last.append(path[-1])
-            for a, b, act in zip(path, path[1:], acts):
-                u = action_ids.get((a, b))
-                if u is None:
-                    uid = None if act is None else truth.action_of_code(act)
-                    u = action_ids[(a, b)] = -1 if uid is None else uid
-                if (a, b) not in shortcut:
-                    attrs = roadmap.edges.get((a, b)) or roadmap.edges.get((b, a)) or {}
-                    shortcut[(a, b)] = bool(attrs.get("shortcut", False))
-                edge_a.append(a)
-                edge_b.append(b)
-                edge_u.append(u)
-                edge_path.append(p)
-                edge_short.append(shortcut[(a, b)])
-        if len(kept) < keep_cases:
-            kept.append({"start_node": start, "goal_node": int(goal_nodes[i]), "paths": plans.paths,
-                         "actions": plans.actions, "correct": []})
-    s, t = node_state[np.array(edge_a, np.int64)], node_state[np.array(edge_b, np.int64)]
-    edge_act = np.array(edge_u, np.int64)
-    good = linked[s, t].astype(bool)
-    strict = good & (edge_act >= 0) & (table[s, np.maximum(edge_act, 0)] == t)
-    case = np.array(path_case, np.int64)
-    n_paths = len(case)
-    paths = np.array(edge_path, np.int64)
-    bad_edges = np.bincount(paths, weights=~good, minlength=n_paths)
-    bad_actions = np.bincount(paths, weights=~strict, minlength=n_paths)
-    ends_ok = ((node_state[np.array(path_first, np.int64)] == np.asarray(start_states)[case])
-               & (node_state[np.array(path_last, np.int64)] == np.asarray(goal_states)[case])
-               ) if n_paths else np.zeros(0, bool)
-    path_ok = ends_ok & (bad_edges == 0)
-    path_ok_strict = ends_ok & (bad_actions == 0)
-    any_ok, all_ok = _per_case(case, path_ok, n_plans)
-    any_strict, all_strict = _per_case(case, path_ok_strict, n_plans)
-    offsets = np.concatenate([[0], np.cumsum(n_plans)])
-    for i, k in enumerate(kept):
-        k["correct"] = path_ok[offsets[i]:offsets[i + 1]].tolist()
-    trans = len(edge_act)
-    fail = _failure_causes(node_state, start_nodes, goal_nodes, start_states, goal_states, n_plans,
-                           np.bincount(case, weights=path_ok, minlength=n) > 0)
-    metrics = {
-        "pct_any": 100.0 * any_ok / n if n else 0.0,
-        "pct_all": 100.0 * all_ok / n if n else 0.0,
-        "pct_any_strict": 100.0 * any_strict / n if n else 0.0,
-        "pct_all_strict": 100.0 * all_strict / n if n else 0.0,
-        "pct_trans": 100.0 * float(good.sum()) / trans if trans else 0.0,
-        "pct_trans_strict": 100.0 * float(strict.sum()) / trans if trans else 0.0,
+    solved = np.bincount(plans.case, weights=verdict.path_ok, minlength=n) > 0
+    fail = _failure_causes(node_state, start_nodes, goal_nodes, start_states, goal_states, plans.n_plans, solved)
+    return {**_plan_metrics(plans, verdict, n), **fail}, plans.kept
+
+
+def _plan_metrics(plans: PlanTransitions, verdict: PlanVerdicts, n: int) -> dict[str, float]:
+    """% any, % all (lenient and strict), % trans., where the transitions run, plans per case."""
+    any_ok, all_ok = _per_case(plans.case, verdict.path_ok, plans.n_plans)
+    any_strict, all_strict = _per_case(plans.case, verdict.path_ok_strict, plans.n_plans)
+    good, strict, trans = verdict.good, verdict.strict, len(plans.u)
+    lengths = np.bincount(plans.path, minlength=len(plans.case))  # actions of each plan
+    first_plan = offsets_first(plans.n_plans)
+    return {
+        "pct_any": _share(any_ok, n),
+        "pct_all": _share(all_ok, n),
+        "pct_any_strict": _share(any_strict, n),
+        "pct_all_strict": _share(all_strict, n),
+        "pct_trans": _share(good.sum(), trans),
+        "pct_trans_strict": _share(strict.sum(), trans),
         # where the plans' transitions run: on Connect's shortcuts, all of them and the wrong ones
-        "pct_trans_shortcut": 100.0 * float(np.sum(edge_short)) / trans if trans else 0.0,
-        "pct_wrong_on_shortcuts": (100.0 * float((~good & np.array(edge_short, bool)).sum()) / float((~good).sum())
-                                   if (~good).any() else 0.0),
-        "plans_per_case": float(n_plans.mean()) if n else 0.0,
-        "plans_per_case_std": float(n_plans.std()) if n else 0.0,
-        "no_path_cases": int((n_plans == 0).sum()),
-        "truncated_cases": truncated,
+        "pct_trans_shortcut": _share(plans.shortcut.sum(), trans),
+        "pct_wrong_on_shortcuts": _share((~good & plans.shortcut).sum(), (~good).sum()),
+        "plans_per_case": float(plans.n_plans.mean()) if n else 0.0,
+        "plans_per_case_std": float(plans.n_plans.std()) if n else 0.0,
+        # actions of the (shortest) plans of the cases that have one
+        "mean_plan_actions": float(lengths[first_plan].mean()) if len(first_plan) else 0.0,
+        "no_path_cases": int((plans.n_plans == 0).sum()),
+        "truncated_cases": plans.truncated,
         "n_cases": n,
-        **fail,
     }
-    return metrics, kept
+
+
+def _share(count, whole) -> float:
+    """``count`` in % of ``whole``; 0 of nothing."""
+    return 100.0 * float(count) / whole if whole else 0.0
+
+
+def offsets_first(n_plans: np.ndarray) -> np.ndarray:
+    """The index of each case's first plan, for the cases that have plans."""
+    starts = np.concatenate([[0], np.cumsum(n_plans)[:-1]]).astype(np.int64)
+    return starts[np.asarray(n_plans) > 0]
 
 
 def _failure_causes(node_state: np.ndarray, start_nodes: np.ndarray, goal_nodes: np.ndarray,
@@ -257,17 +307,17 @@ def score_new_pairs(state1: np.ndarray, state2: np.ndarray) -> dict[str, float]:
     return {"n_pairs": n, "pct_pairs": 100.0 * float(np.mean(state1 == state2))} if n else {"n_pairs": 0}
 
 
-def score_shortcuts(node_state: np.ndarray, shortcuts, truth: Truth | None = None) -> dict[str, float]:
+def score_shortcuts(node_state: np.ndarray, shortcuts, truth: Truth) -> dict[str, float]:
     """Connect: # edges and % edges (share where the edge's action takes its source's state to its
     target's); no % edges without shortcuts, as for Augment's % pairs."""
-    table = (truth or box_truth()).table
+    table = truth.table
     ok = [table[node_state[s], u] == node_state[d] for s, d, u in shortcuts]
     return {"n_edges": len(ok), "pct_edges": 100.0 * float(np.mean(ok))} if ok else {"n_edges": 0}
 
 
-def score_suggestions(suggested: np.ndarray, states: np.ndarray, truth: Truth | None = None) -> dict[str, float]:
+def score_suggestions(suggested: np.ndarray, states: np.ndarray, truth: Truth) -> dict[str, float]:
     """SM against the truly valid actions of each observation's state (micro precision and recall)."""
-    valid = (truth or box_truth()).table[np.asarray(states)] >= 0  # (n, n_actions)
+    valid = truth.table[np.asarray(states)] >= 0  # (n, n_actions)
     sug = np.asarray(suggested, bool)
     tp = float((sug & valid).sum())
     return {"precision": 100.0 * tp / max(sug.sum(), 1), "recall": 100.0 * tp / max(valid.sum(), 1),

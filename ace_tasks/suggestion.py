@@ -32,7 +32,7 @@ from ace_tasks.progress import Progress
 from ace_tasks.progress import bar as progress_bar
 from ace_tasks.vae import device
 from configs.schema import SMConfig
-from sim.task import Task, get_task, pick_groups
+from sim.task import Task, pick_groups
 
 
 class Siamese(nn.Module):
@@ -58,14 +58,14 @@ class Siamese(nn.Module):
 
 
 def records(img1: np.ndarray, img2: np.ndarray, is_action: np.ndarray, action_id: np.ndarray,
-            use_reverse: bool, reverse: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+            use_reverse: bool, reverse: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """(images (n, H, W, 3), action ids (n,)) of the observations actions were applied from.
 
     ``reverse``: the task's reverse of each action id (-1: none; such records are not added)."""
     act = np.nonzero(np.asarray(is_action, bool))[0]
     images, ids = [img1[act]], [np.asarray(action_id)[act].astype(np.int64)]
     if use_reverse:
-        rev = (get_task().reverse_ids() if reverse is None else np.asarray(reverse))[ids[0]]
+        rev = np.asarray(reverse)[ids[0]]
         images.append(img2[act][rev >= 0])
         ids.append(rev[rev >= 0].astype(np.int64))
     return np.concatenate(images), np.concatenate(ids)
@@ -153,8 +153,7 @@ class SuggestionModule:
 
 
 def train_sm(img1: np.ndarray, img2: np.ndarray, is_action: np.ndarray, action_id: np.ndarray, cfg: SMConfig,
-             seed: int, precision: str = "fp32", progress: Progress = False, task: Task | None = None
-             ) -> SuggestionModule:
+             seed: int, *, task: Task, precision: str = "fp32", progress: Progress = False) -> SuggestionModule:
     """Build the SM from a pair dataset's action pairs (steps 1-4 of the module docstring).
 
     ``precision="bf16"`` trains the network under autocast on a channels-last model (the
@@ -162,7 +161,6 @@ def train_sm(img1: np.ndarray, img2: np.ndarray, is_action: np.ndarray, action_i
     ``cfg.group_by="pick"`` makes two records similar when their actions share the pick (the
     paper's folding SM); the clusters are still labelled with the actions applied.
     """
-    task = task or get_task()
     images, ids = records(img1, img2, is_action, action_id, cfg.use_reverse, task.reverse_ids())
     if len(ids) < 2:
         raise ValueError("the SM needs at least two action pairs")

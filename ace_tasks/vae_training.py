@@ -16,7 +16,7 @@ the epoch's sampled training distances, as in V2).
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -171,16 +171,89 @@ def train_vae(
     Returns:
         The final model in eval mode (default memory layout), the per-epoch history and why training stopped.
     """
-    dev = device()
-    train_idx, val_idx = split_train_val(len(pairs), cfg.val_fraction, cfg.split_seed)
-    rec_scale = (cfg.rec_reference_size / image_size) ** 2 if cfg.rec_reference_size else 1.0
-    n_steps = steps_per_epoch(len(train_idx), cfg)
+    data = _TrainingData.split(pairs, image_size, cfg, precision)
+    run = _start_training(image_size, cfg, seed, init, data)
+    resumed = _resume_from_checkpoint(run, checkpoint, data.dev)
+    stop_reason = "max_epochs"
+    # Updated by hand (not iterated) so that an early stop can close it at 100 %.
+    bar = progress_bar(None, "MM", progress, unit="epoch", initial=run.first + resumed, total=cfg.max_epochs)
+    for epoch in range(run.first + resumed, cfg.max_epochs):
+        record = _train_epoch(run, data, cfg, epoch)
+        run.history.append(record)
+        bar.update(1)
+        bar.set_postfix(loss=f"{record['train_loss']:.1f}", rec=f"{record['train_rec']:.1f}",
+                        dm=f"{record['dm']:.1f}", gap=f"{record['gap']:.2f}")
+        stop_reason = run.end_epoch(epoch, record, cfg)
+        if checkpoint is not None:
+            save_atomic(run.checkpoint_state(), checkpoint)
+        if stop_reason != "max_epochs":
+            break
+    finish_bar(bar)  # at 100 % after an early stop too
+    run.model.to(memory_format=torch.contiguous_format).eval()  # type: ignore[call-overload]
+    return TrainResult(run.model, run.history, stop_reason, end_epoch=run.first + len(run.history), dm=run.dm)
+
+
+@dataclass(frozen=True)
+class _TrainingData:
+    """The pairs as one training sees them: its train/validation split, the device and memory
+    layout batches go to, the precision and the REC scale (module docstring)."""
+
+    pairs: PairTensors
+    train_idx: np.ndarray
+    val_idx: np.ndarray
+    dev: torch.device
+    layout: torch.memory_format
+    precision: str
+    rec_scale: float
+
+    @classmethod
+    def split(cls, pairs: PairTensors, image_size: int, cfg: VAEConfig, precision: str) -> _TrainingData:
+        train_idx, val_idx = split_train_val(len(pairs), cfg.val_fraction, cfg.split_seed)
+        rec_scale = (cfg.rec_reference_size / image_size) ** 2 if cfg.rec_reference_size else 1.0
+        return cls(pairs, train_idx, val_idx, device(), memory_format(precision), precision, rec_scale)
+
+
+@dataclass
+class _Training:
+    """What a training carries from epoch to epoch; all of it but ``first`` is its checkpoint."""
+
+    model: VAE
+    opt: torch.optim.Optimizer
+    gen: torch.Generator  # the batch order
+    noise: torch.Generator  # the initial weights, then the sampling noise and dropout
+    first: int  # the schedules' epoch at the first epoch: 0, or a warm start's
+    dm: float
+    history: list[dict[str, float]] = field(default_factory=list)
+    best_val: float = math.inf
+    since_best: int = 0  # epochs since the best validation loss (patience)
+
+    def end_epoch(self, epoch: int, record: dict[str, float], cfg: VAEConfig) -> str:
+        """After ``epoch`` (its ``record`` in the history): the d_m update, the patience count
+        and why training stops here (``max_epochs``: it does not)."""
+        self.dm = _next_dm(epoch, record["gap"], self.dm, cfg)
+        if record["val_loss"] < self.best_val:
+            self.best_val, self.since_best = record["val_loss"], 0
+        else:
+            self.since_best += 1
+        return _stop_reason(epoch, record["gap"], self.since_best, cfg)
+
+    def checkpoint_state(self) -> dict:
+        return {"model": self.model.state_dict(), "opt": self.opt.state_dict(), "gen": self.gen.get_state(),
+                "noise": self.noise.get_state(), "history": self.history, "dm": self.dm,
+                "best_val": self.best_val, "since_best": self.since_best}
+
+
+_CHECKPOINT_KEYS = ("model", "opt", "gen", "noise", "history", "dm", "best_val", "since_best")
+
+
+def _start_training(image_size: int, cfg: VAEConfig, seed: int, init: WarmStart | None,
+                    data: _TrainingData) -> _Training:
+    """The model (random initial weights from ``seed``, or a warm start's), a fresh Adam at the
+    first epoch's learning rate, and the two generators."""
     noise = torch.Generator().manual_seed(seed)  # initial weights, then sampling noise and dropout
-    layout = memory_format(precision)
-    model = init_parameters(build_vae(image_size, cfg), noise).to(dev).to(memory_format=layout)  # type: ignore[call-overload]
+    model = init_parameters(build_vae(image_size, cfg), noise).to(data.dev).to(memory_format=data.layout)  # type: ignore[call-overload]
     set_generator(model, noise)
-    first = 0
-    dm, best_val, since_best, start = cfg.dm_start, math.inf, 0, 0
+    first, dm = 0, cfg.dm_start
     if init is not None:
         if init.epoch >= cfg.max_epochs:
             raise ValueError(f"warm start at epoch {init.epoch}, but max_epochs is {cfg.max_epochs}")
@@ -188,81 +261,86 @@ def train_vae(
         first, dm = init.epoch, init.dm
     opt = torch.optim.Adam(model.parameters(), lr=lr_at(first, cfg))
     gen = torch.Generator().manual_seed(seed)
-    history: list[dict[str, float]] = []
-    if (state := load_checkpoint(checkpoint, _CHECKPOINT_KEYS, map_location=dev)) is not None:
-        model.load_state_dict(state["model"])
-        opt.load_state_dict(state["opt"])
-        gen.set_state(state["gen"])
-        noise.set_state(state["noise"])
-        history, dm, best_val, since_best = state["history"], state["dm"], state["best_val"], state["since_best"]
-        start = len(history)
-    stop_reason = "max_epochs"
-    # Updated by hand (not iterated) so that an early stop can close it at 100 %.
-    bar = progress_bar(None, "MM", progress, unit="epoch", initial=first + start, total=cfg.max_epochs)
-    for epoch in range(first + start, cfg.max_epochs):
-        beta, lr = beta_at(epoch, cfg), lr_at(epoch, cfg)
-        for g in opt.param_groups:
-            g["lr"] = lr
-        model.train()
-        sums = {"rec": 0.0, "kl": 0.0, "action": 0.0, "loss": 0.0}
-        d_act, d_sim, n_batches = [], [], 0
-        n_take = n_steps * cfg.batch_size
-        if cfg.steps_reference_pairs is None:
-            n_take = min(n_take, len(train_idx))  # one pass; a set smaller than a batch is one batch
-        perm = _epoch_order(train_idx, n_take, gen)
-        for b in range(-(-len(perm) // cfg.batch_size)):
-            idx = perm[b * cfg.batch_size : (b + 1) * cfg.batch_size]
-            x1, x2, a = pairs.batch(idx, dev, layout)
-            loss, parts, d = pair_loss(model, x1, x2, a, beta, cfg.gamma, dm, rec_scale, noise, precision)
-            opt.zero_grad(set_to_none=True)
-            loss.backward()
-            opt.step()
-            for k, v in parts.items():
-                sums[k] += v
-            sums["loss"] += loss.item()
-            n_batches += 1
-            d_act.append(d[a > 0.5].cpu())
-            d_sim.append(d[a < 0.5].cpu())
-        metrics = {f"train_{k}": v / n_batches for k, v in sums.items()}
-        d_act_t, d_sim_t = torch.cat(d_act), torch.cat(d_sim)
-        gap = _gap(d_act_t, d_sim_t, cfg.dm_gap_percentile)
-        metrics.update(
-            val_loss=_validate(model, pairs, val_idx, dev, beta, cfg, dm, rec_scale, precision),
-            beta=beta, lr=lr, dm=dm, gap=gap,
-            mean_action_dist=float(d_act_t.mean()) if len(d_act_t) else math.nan,
-            mean_similar_dist=float(d_sim_t.mean()) if len(d_sim_t) else math.nan,
-        )
-        history.append(metrics)
-        bar.update(1)
-        bar.set_postfix(loss=f"{metrics['train_loss']:.1f}", rec=f"{metrics['train_rec']:.1f}",
-                        dm=f"{dm:.1f}", gap=f"{gap:.2f}")
-        # d_m grows while the classes still overlap (V2: checked every 5 epochs after 0).
-        if epoch > 0 and epoch % cfg.dm_every == 0 and (cfg.dm_always_grow or not gap > 0):
-            dm += cfg.dm_step
-        val = metrics["val_loss"]
-        if val < best_val:
-            best_val, since_best = val, 0
-        else:
-            since_best += 1
-        done = epoch + 1 >= cfg.min_epochs
-        if done and gap > 0 and cfg.stop_when_separated:
-            stop_reason = "separated"
-        elif done and since_best > cfg.patience:
-            stop_reason = "patience"
-        else:
-            stop_reason = "max_epochs"
-        if checkpoint is not None:
-            save_atomic({"model": model.state_dict(), "opt": opt.state_dict(), "gen": gen.get_state(),
-                         "noise": noise.get_state(), "history": history, "dm": dm,
-                         "best_val": best_val, "since_best": since_best}, checkpoint)
-        if stop_reason != "max_epochs":
-            break
-    finish_bar(bar)  # at 100 % after an early stop too
-    model.to(memory_format=torch.contiguous_format).eval()
-    return TrainResult(model, history, stop_reason, end_epoch=first + len(history), dm=dm)
+    return _Training(model, opt, gen, noise, first, dm)
 
 
-_CHECKPOINT_KEYS = ("model", "opt", "gen", "noise", "history", "dm", "best_val", "since_best")
+def _resume_from_checkpoint(run: _Training, checkpoint: Path | None, dev: torch.device) -> int:
+    """Load ``checkpoint`` into ``run`` if there is one that loads; the epochs it had done (else 0)."""
+    if (state := load_checkpoint(checkpoint, _CHECKPOINT_KEYS, map_location=dev)) is None:
+        return 0
+    run.model.load_state_dict(state["model"])
+    run.opt.load_state_dict(state["opt"])
+    run.gen.set_state(state["gen"])
+    run.noise.set_state(state["noise"])
+    run.history, run.dm, run.best_val, run.since_best = (state["history"], state["dm"], state["best_val"],
+                                                         state["since_best"])
+    return len(run.history)
+
+
+def _train_epoch(run: _Training, data: _TrainingData, cfg: VAEConfig, epoch: int) -> dict[str, float]:
+    """One epoch at the schedules' ``epoch`` (learning rate, beta) and the current d_m: its
+    optimisation steps, then its record: mean training losses, validation loss, schedule
+    values, the gap and the mean distances of the epoch's sampled latents."""
+    beta, lr = beta_at(epoch, cfg), lr_at(epoch, cfg)
+    losses, d_act, d_sim = _optimise(run, data, cfg, beta, lr)
+    gap = _gap(d_act, d_sim, cfg.dm_gap_percentile)
+    return {
+        **losses,
+        "val_loss": _validate(run.model, data.pairs, data.val_idx, data.dev, beta, cfg, run.dm, data.rec_scale,
+                              data.precision),
+        "beta": beta, "lr": lr, "dm": run.dm, "gap": gap,
+        "mean_action_dist": float(d_act.mean()) if len(d_act) else math.nan,
+        "mean_similar_dist": float(d_sim.mean()) if len(d_sim) else math.nan,
+    }
+
+
+def _optimise(run: _Training, data: _TrainingData, cfg: VAEConfig, beta: float, lr: float
+              ) -> tuple[dict[str, float], torch.Tensor, torch.Tensor]:
+    """An epoch's optimisation steps at learning rate ``lr``: (the mean losses, ``train_``-named;
+    the sampled latent distances d of its action pairs; those of its similar pairs)."""
+    for g in run.opt.param_groups:
+        g["lr"] = lr
+    run.model.train()
+    sums = {"rec": 0.0, "kl": 0.0, "action": 0.0, "loss": 0.0}
+    d_act, d_sim, n_batches = [], [], 0
+    n_take = steps_per_epoch(len(data.train_idx), cfg) * cfg.batch_size
+    if cfg.steps_reference_pairs is None:
+        n_take = min(n_take, len(data.train_idx))  # one pass; a set smaller than a batch is one batch
+    perm = _epoch_order(data.train_idx, n_take, run.gen)
+    for b in range(-(-len(perm) // cfg.batch_size)):
+        idx = perm[b * cfg.batch_size : (b + 1) * cfg.batch_size]
+        x1, x2, a = data.pairs.batch(idx, data.dev, data.layout)
+        loss, parts, d = pair_loss(run.model, x1, x2, a, beta, cfg.gamma, run.dm, data.rec_scale, run.noise,
+                                   data.precision)
+        run.opt.zero_grad(set_to_none=True)
+        loss.backward()
+        run.opt.step()
+        for k, v in parts.items():
+            sums[k] += v
+        sums["loss"] += loss.item()
+        n_batches += 1
+        d_act.append(d[a > 0.5].cpu())
+        d_sim.append(d[a < 0.5].cpu())
+    return {f"train_{k}": v / n_batches for k, v in sums.items()}, torch.cat(d_act), torch.cat(d_sim)
+
+
+def _next_dm(epoch: int, gap: float, dm: float, cfg: VAEConfig) -> float:
+    """d_m for the next epoch: it grows while the classes still overlap (V2: checked every 5
+    epochs after 0; with ``dm_always_grow``, at every check)."""
+    if epoch > 0 and epoch % cfg.dm_every == 0 and (cfg.dm_always_grow or not gap > 0):
+        dm += cfg.dm_step
+    return dm
+
+
+def _stop_reason(epoch: int, gap: float, since_best: int, cfg: VAEConfig) -> str:
+    """Why training stops after ``epoch``: ``separated`` (gap > 0) or ``patience`` once
+    ``min_epochs`` are done, else ``max_epochs`` (go on, up to the cap)."""
+    done = epoch + 1 >= cfg.min_epochs
+    if done and gap > 0 and cfg.stop_when_separated:
+        return "separated"
+    if done and since_best > cfg.patience:
+        return "patience"
+    return "max_epochs"
 
 
 def steps_per_epoch(n_train: int, cfg: VAEConfig) -> int:

@@ -19,9 +19,9 @@ import numpy as np
 
 from ace_tasks import generation
 from configs.loader import load_config
-from sim.render import render_scene
-from sim.state import N_STATES, STATES
-from sim.world import SettlingError, settle_state
+from sim.box.render import render_scene
+from sim.box.state import N_STATES, STATES
+from sim.box.world import SettlingError, settle_state
 
 
 def time_parts(cfg, n: int, repeats: int) -> tuple[float, float]:

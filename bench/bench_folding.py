@@ -23,9 +23,10 @@ import numpy as np
 
 from ace_tasks import generation
 from configs.loader import load_config
-from configs.task_schema import FoldingConfig
+from configs.schema import FoldingConfig
 from sim import folding
-from sim.cloth import count_map
+from sim.folding import task as folding_task
+from sim.folding.cloth import count_map
 from sim.task import get_task
 
 DOCS = Path(__file__).resolve().parents[1] / "docs" / "images"
@@ -51,9 +52,10 @@ def pictures(task) -> list[Path]:
     from configs.schema import SimConfig
 
     clean_sim = SimConfig(image_size=128, brightness=(1.0, 1.0), temperature=(0.0, 0.0), gradient=0.0, noise_std=0.0)
-    clean = folding.FoldingTask(task.cfg.model_copy(update={"shift": 0.0, "rotation_deg": 0.0}), clean_sim)
+    clean = folding.make_task(task.cfg.model_copy(update={"shift": 0.0, "rotation_deg": 0.0}), clean_sim)
     states = (0, *task.goal_states())
-    names = ["start:the flat shirt", *(f"fold {i + 1}:" + ":".join(seq) for i, seq in enumerate(folding.GOAL_FOLDS))]
+    names = ["start:the flat shirt",
+             *(f"fold {i + 1}:" + ":".join(seq) for i, seq in enumerate(folding_task.GOAL_FOLDS))]
     fig, axes = plt.subplots(2, 6, figsize=(15, 5.6))
     rng = np.random.default_rng(0)
     for k, (s, name) in enumerate(zip(states, names)):
@@ -78,7 +80,7 @@ def main() -> None:
     ap.add_argument("--pictures", action="store_true", help="also write docs/images/folding-*.png")
     args = ap.parse_args()
     cfg = load_config("tshirt")
-    folding.enumerate_states.cache_clear()
+    folding_task.enumerate_states.cache_clear()
     t0 = time.perf_counter()
     task = get_task(cfg.task, cfg.sim)
     enum_s = time.perf_counter() - t0

@@ -25,7 +25,7 @@ from ace_tasks import scoring
 from ace_tasks.generation import plan_pairs
 from ace_tasks.roadmap import LinkageTree, points_of, similar_pair_stats
 from configs.loader import load_config
-from sim.state import ACTIONS, N_STATES, transition_table
+from sim.box.state import ACTIONS, N_STATES, transition_table
 
 
 def reference_components(points: np.ndarray, eps: float) -> np.ndarray:

@@ -1,1 +1,1 @@
-"""Typed config models (schema.py), the YAML loader (loader.py) and the profiles (*.yaml)."""
+"""Typed config models (the schema package), the YAML loader (loader.py) and the profiles (*.yaml)."""

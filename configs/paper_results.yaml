@@ -3,6 +3,8 @@
 # copied as printed (it may be a variance or a standard deviation: not stated).
 # Keys are this project's metric names.
 table1:
+  task: box_stacking     # the runs of this task are compared with this table
+  scored_by: planning   # open-loop planning scores (% any, ...); the ratio figure belongs to it
   ratio: 0.5
   frameworks:
     eps-lsr:
@@ -60,8 +62,10 @@ ratio_figure_read_off:
 
 # The folding table (Sec. VI, real robot, F_50): successes out of 5 executions per goal fold, as %
 # of trials (eps-LSR 0/5, 5/5, 0/5, 5/5, 1/5 = 11/25; ACE-LSR 4/5, 5/5, 3/5, 4/5, 4/5 = 20/25).
-# One model each, 5 trials per fold: no spread. Our goal folds are those of sim/folding.py.
+# One model each, 5 trials per fold: no spread. Our goal folds are those of sim/folding/task.py.
 folding:
+  task: folding
+  scored_by: goals      # closed-loop success per goal fold
   ratio: 0.5
   frameworks:
     eps-lsr:

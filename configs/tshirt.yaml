@@ -1,5 +1,5 @@
 # The paper's second task (Sec. VI) as a simulated stand-in: T-shirt folding by pick-and-place
-# (sim/folding.py, docs/folding.md). F_100 = 1150 pairs, F_50 a nested random half.
+# (sim/folding/task.py, docs/folding.md). F_100 = 1150 pairs, F_50 a nested random half.
 # What differs from box stacking is listed here; everything else is the default profile.
 extends: default
 name: tshirt

@@ -9,6 +9,7 @@ second framework that shares the same data, MM config and seed reuses the traine
 # No ``from __future__ import annotations`` here: Prefect builds the flow's parameter model
 # from ace_run's signature (a deployment validates it), which needs real annotations.
 import contextlib
+import dataclasses
 import logging
 import os
 from typing import Any
@@ -22,9 +23,10 @@ from ace_tasks.compute import resolve_precision
 from ace_tasks.datasets import subsample_name
 from configs.schema import FRAMEWORKS, ExperimentConfig
 from flows import execution, refs, tasks, tracking
-from flows.artifacts import ArtifactStore
+from flows.artifacts import ArtifactRef, ArtifactStore
 from flows.ledger import cell_scope
 from flows.plan import active_plan
+from sim.task import get_task
 
 
 def on_this_machine(cfg: ExperimentConfig) -> ExperimentConfig:
@@ -169,73 +171,100 @@ def framework(cfg: ExperimentConfig, data: refs.DatasetRefs, run_id: str) -> dic
     Every step is cached, so frameworks that share a step (the first MM, SM, LPM, the
     unaugmented roadmap, the A-augmented MM) compute it once.
     """
-    comp, ace = cfg.components, cfg.ace
+    comp = cfg.components
+    state = _Models(train=refs.TrainingSet(pairs=data.pairs, subsamples=data.subsamples,
+                                           subset=subsample_name(cfg.ratio), task=data.task))
+    state.mm = tasks.train_mm(state.train, cfg.sim.image_size, cfg.vae, cfg.seed, cfg.compute)
+    state.latents = tasks.encode_latents(state.train, data.holdout, state.mm, cfg.compute)
+    grid = tasks.evaluate_roadmaps(state.train, data.holdout, state.latents, cfg.roadmap, cfg.eval)
     extends_lsr = comp != FRAMEWORKS["eps-lsr"]
-    planning = active_plan() is not None
-    logger = get_run_logger() if FlowRunContext.get() else logging.getLogger(__name__)
-    train = refs.TrainingSet(pairs=data.pairs, subsamples=data.subsamples, subset=subsample_name(cfg.ratio),
-                             task=data.task)
-    mm = tasks.train_mm(train, cfg.sim.image_size, cfg.vae, cfg.seed, cfg.compute)
-    latents = tasks.encode_latents(train, data.holdout, mm, cfg.compute)
-    grid = tasks.evaluate_roadmaps(train, data.holdout, latents, cfg.roadmap, cfg.eval)
-    scores: dict[str, float] = {}
-    connect = None
-    aug: refs.AugmentRefs | None = None
-    ex: refs.ExploreRefs | None = None
-    needs_models = comp.augment == "ace" or comp.explore == "ace" or comp.connect
-    for rep in range(ace.repetitions if extends_lsr else 0):
-        prefix = "" if rep == 0 else f"rep{rep}/"
-        if rep > 0:  # build models (T_o) again on the data the last round produced
-            mm = tasks.train_mm(train, cfg.sim.image_size, cfg.vae, cfg.seed, cfg.compute)
-            latents = tasks.encode_latents(train, data.holdout, mm, cfg.compute)
-            grid = tasks.evaluate_roadmaps(train, data.holdout, latents, cfg.roadmap, cfg.eval)
-        sm = lpm = None
-        if needs_models:
-            sm = tasks.train_sm(train.action_part(), ace.sm, cfg.seed, cfg.compute)
-            lpm = tasks.train_lpm(train, latents, ace.lpm, cfg.seed)
-            sm_scores = tasks.evaluate_sm(sm, data.holdout, cfg.compute, cfg.task)
-            scores.update(_prefixed(f"{prefix}sm/", {**sm.stats, **sm_scores}))
-            scores[f"{prefix}lpm/final_l1"] = lpm.final_l1
-        if comp.augment != "none":
-            aug = tasks.augment_data(train, latents, grid, comp.augment, ace.augment, ace.lpm, cfg.compute, sm, lpm)
-            scores.update(_prefixed(f"{prefix}augment/", aug.stats))
-            if not planning:
-                logger.info("Augment (%s): %d new similar pairs, %s truly similar", comp.augment, aug.stats["n_pairs"],
-                            f"{aug.stats['pct_pairs']:.1f} %" if "pct_pairs" in aug.stats else "none")
-            train = train.plus(aug.pairs, has_actions=False)
-            if ace.update.mm == "retrain":  # update models on T_o-bar
-                mm = tasks.train_mm(train, cfg.sim.image_size, cfg.vae, cfg.seed, cfg.compute)
-            else:
-                mm = tasks.update_mm(train, cfg.sim.image_size, cfg.vae, mm, ace.update, cfg.seed, cfg.compute)
-            latents = tasks.encode_latents(train, data.holdout, mm, cfg.compute)
-            if needs_models:
-                sm = tasks.train_sm(train.action_part(), ace.sm, cfg.seed, cfg.compute)  # same records: the cached SM
-                lpm = tasks.train_lpm(train, latents, ace.lpm, cfg.seed)
-        if comp.explore != "none":
-            ex = tasks.explore_data(latents, mm, comp.explore, cfg.sim, cfg.task, ace.explore, cfg.seed, sm, lpm)
-            scores.update(_prefixed(f"{prefix}explore/", ex.stats))
-            if not planning:
-                logger.info("Explore (%s): %.1f%% of %d actions valid", comp.explore, ex.stats["pct_valid"],
-                            ex.stats["n_attempts"])
-            train = train.plus(ex.pairs, has_actions=True)
-            latents = tasks.encode_latents(train, data.holdout, mm, cfg.compute)
-        if comp.connect:
-            connect = refs.ConnectModels(mm=mm, sm=sm, lpm=lpm, compute=cfg.compute)
+    if comp.augment == "ace" or comp.explore == "ace" or comp.connect:
+        build_sm_and_lpm(cfg, data, state)
+    if comp.augment != "none":
+        augment(cfg, data, state, grid, comp.augment)
+    if comp.explore != "none":
+        explore(cfg, data, state, comp.explore)
     if extends_lsr:
-        grid = tasks.evaluate_roadmaps(train, data.holdout, latents, cfg.roadmap, cfg.eval, connect,
-                                       ace.lpm.reliability_factor)
-    plans = tasks.draw_plans(data.holdout, mm, grid, cfg.compute)
-    tasks.log_lsr(run_id, mm, grid, plans, cfg.task)
-    executed = execution.execute_plans(data.holdout, mm, grid, cfg.sim, cfg.eval, cfg.execution, cfg.compute,
+        connect = (refs.ConnectModels(mm=state.mm, sm=state.sm, lpm=state.lpm, compute=cfg.compute)
+                   if comp.connect else None)
+        grid = tasks.evaluate_roadmaps(state.train, data.holdout, state.latents, cfg.roadmap, cfg.eval, connect,
+                                       cfg.ace.lpm.reliability_factor)
+    plans = tasks.draw_plans(data.holdout, state.mm, grid, cfg.compute)
+    tasks.log_lsr(run_id, state.mm, grid, plans, cfg.task)
+    executed = execution.execute_plans(data.holdout, state.mm, grid, cfg.sim, cfg.eval, cfg.execution, cfg.compute,
                                        cfg.task)
-    if cfg.execution.n_pairs or cfg.task.name == "folding":
+    if cfg.execution.n_pairs or get_task(cfg.task, None).goal_protocol() is not None:
         execution.log_execution(run_id, executed, cfg.task)
     if extends_lsr:  # (not ``if scores``: while planning, a component's stats are still placeholders)
-        tasks.log_components(run_id, scores, grid, aug, ex)
-    if planning:
+        tasks.log_components(run_id, state.scores, grid, state.augmented, state.explored)
+    if active_plan() is not None:
         return {}
-    return {**roadmap_grid.headline_metrics(ArtifactStore().load_json(grid.results)), **scores,
+    return {**roadmap_grid.headline_metrics(ArtifactStore().load_json(grid.results)), **state.scores,
             **execution.metrics(executed)}
+
+
+@dataclasses.dataclass
+class _Models:
+    """What the Integration Algorithm carries from one component to the next: the training set
+    (T_o, then T_o-bar), the MM and the latents of that set, the SM and the LPM, and the scores."""
+
+    train: refs.TrainingSet
+    mm: refs.MMRefs = None  # type: ignore[assignment]  # set right after construction
+    latents: ArtifactRef = None  # type: ignore[assignment]
+    sm: refs.SMRefs | None = None
+    lpm: refs.LPMRefs | None = None
+    augmented: refs.AugmentRefs | None = None
+    explored: refs.ExploreRefs | None = None
+    scores: dict[str, float] = dataclasses.field(default_factory=dict)
+
+
+def build_sm_and_lpm(cfg: ExperimentConfig, data: refs.DatasetRefs, state: _Models) -> None:
+    """The Suggestion Module (on the action pairs' records) and the LPM (on the current latents),
+    and the SM's suggestions scored against the truly valid actions."""
+    state.sm = tasks.train_sm(state.train.action_part(), cfg.ace.sm, cfg.seed, cfg.compute)
+    state.lpm = tasks.train_lpm(state.train, state.latents, cfg.ace.lpm, cfg.seed)
+    sm_scores = tasks.evaluate_sm(state.sm, data.holdout, cfg.compute, cfg.task)
+    state.scores.update(_prefixed("sm/", {**state.sm.stats, **sm_scores}))
+    state.scores["lpm/final_l1"] = state.lpm.final_l1
+
+
+def augment(cfg: ExperimentConfig, data: refs.DatasetRefs, state: _Models, grid: refs.GridRefs, mode: str) -> None:
+    """Augment (Algorithm 1, or A_b): new similar pairs join the training set; the MM is updated on it
+    (retrained, or its training continued), the data encoded again and the LPM fitted to the new
+    latents. The SM is kept: Augment adds no action pair, so its records are the same."""
+    ace = cfg.ace
+    state.augmented = tasks.augment_data(state.train, state.latents, grid, mode, ace.augment, ace.lpm, cfg.compute,
+                                         state.sm, state.lpm)
+    state.scores.update(_prefixed("augment/", state.augmented.stats))
+    _say("Augment (%s): %d new similar pairs, %s truly similar", mode, state.augmented.stats.get("n_pairs", 0),
+         f"{state.augmented.stats['pct_pairs']:.1f} %" if "pct_pairs" in state.augmented.stats else "none")
+    state.train = state.train.plus(state.augmented.pairs, has_actions=False)
+    if ace.update.mm == "retrain":  # update models on T_o-bar
+        state.mm = tasks.train_mm(state.train, cfg.sim.image_size, cfg.vae, cfg.seed, cfg.compute)
+    else:
+        state.mm = tasks.update_mm(state.train, cfg.sim.image_size, cfg.vae, state.mm, ace.update, cfg.seed,
+                                   cfg.compute)
+    state.latents = tasks.encode_latents(state.train, data.holdout, state.mm, cfg.compute)
+    if state.lpm is not None:
+        state.lpm = tasks.train_lpm(state.train, state.latents, ace.lpm, cfg.seed)
+
+
+def explore(cfg: ExperimentConfig, data: refs.DatasetRefs, state: _Models, mode: str) -> None:
+    """Explore (Algorithm 3, or E_b) in the simulator; the new action pairs join the training set,
+    encoded by the current MM (Algorithm 4 does not retrain after exploring)."""
+    state.explored = tasks.explore_data(state.latents, state.mm, mode, cfg.sim, cfg.task, cfg.ace.explore, cfg.seed,
+                                        state.sm, state.lpm)
+    state.scores.update(_prefixed("explore/", state.explored.stats))
+    _say("Explore (%s): %.1f%% of %d actions valid", mode, state.explored.stats.get("pct_valid", 0.0),
+         state.explored.stats.get("n_attempts", 0))
+    state.train = state.train.plus(state.explored.pairs, has_actions=True)
+    state.latents = tasks.encode_latents(state.train, data.holdout, state.mm, cfg.compute)
+
+
+def _say(message: str, *args: Any) -> None:
+    """Log a component's outcome to the run (not while planning: its stats are placeholders then)."""
+    if active_plan() is None:
+        (get_run_logger() if FlowRunContext.get() else logging.getLogger(__name__)).info(message, *args)
 
 
 def _prefixed(prefix: str, d: dict[str, float]) -> dict[str, float]:

@@ -2,11 +2,12 @@
 
 ``execute_plans`` runs :mod:`ace_tasks.closed_loop` with a :class:`~ace_tasks.closed_loop.RoadmapPlanner`
 (the MM's encoder, the roadmap at the label-free w with Connect's shortcuts; ``execution.replan``).
-Box stacking: the first ``execution.n_pairs`` test pairs (validation pairs with ``execution.pairs:
-validation``); each trial starts from a fresh observation of the pair's start state and plans to
-its goal image. Folding: the paper's protocol, from the flat
-shirt to each of the five goal folds (:data:`sim.folding.GOAL_FOLDS`), ``execution.fold_trials``
-trials each, every trial with a fresh observation of the start and of the goal; ``exec/success_fold{k}``
+A task without a fixed protocol (box stacking, toy): the first ``execution.n_pairs`` test pairs
+(validation pairs with ``execution.pairs: validation``); each trial starts from a fresh observation
+of the pair's start state and plans to its goal image. A task with one
+(:meth:`sim.task.Task.goal_protocol`; folding: the paper's, from the flat shirt to each of the five
+goal folds): ``execution.fold_trials`` trials a goal, every trial with a fresh observation of the
+start and of the goal; ``exec/success_fold{k}``
 per fold. Beside success, how the trials went (:func:`ace_tasks.closed_loop.diagnostics`):
 ``exec/success_path_weighted`` (SPL), ``exec/pct_left_goal``, ``exec/pct_revisit``,
 ``exec/pct_reachable``, ``exec/mean_extra_actions``, and success against the actions allowed
@@ -21,37 +22,30 @@ import numpy as np
 from ace_tasks import closed_loop, datasets, plots, scoring, vae
 from ace_tasks.compute import torch_threads
 from ace_tasks.roadmap import roadmap_from_arrays
-from configs.schema import ComputeConfig, EvalConfig, SimConfig
-from configs.task_schema import ExecConfig, TaskConfig
+from configs.schema import ComputeConfig, EvalConfig, ExecConfig, SimConfig, TaskConfig
 from flows import tracking
 from flows.artifacts import ArtifactRef, ArtifactStore
 from flows.caching import step
 from flows.refs import GridRefs, MMRefs
-from sim.task import get_task
+from sim.task import Task, get_task
 
 
 @step(version="1")
 def execute_plans(holdout: ArtifactRef, mm: MMRefs, grid: GridRefs, sim: SimConfig, evaluation: EvalConfig,
                   execution: ExecConfig, compute: ComputeConfig, task: TaskConfig) -> ArtifactRef:
     """``execution.json``: ``metrics`` (``exec/pct_success``, how the trials stopped) and every
-    ``trial`` (start, goal, final state, actions, stop) on the first test pairs, in closed loop."""
+    ``trial`` (start, goal, final state, actions, stop), in closed loop."""
     store = ArtifactStore()
-    if grid.roadmap is None or (execution.n_pairs == 0 and task.name == "box_stacking"):
+    simulator = get_task(task, sim)
+    protocol = simulator.goal_protocol()
+    if grid.roadmap is None or (protocol is None and execution.n_pairs == 0):
         return store.save_json("execution.json", {"metrics": {}, "trials": []})
     model = vae.load_vae(store.open(mm.weights))
     roadmap = roadmap_from_arrays(datasets.load_npz(store.open(grid.roadmap)))
-    simulator = get_task(task, sim)
-    if task.name == "folding":
-        goals = simulator.goal_states()  # type: ignore[attr-defined]
-        rng = np.random.default_rng([evaluation.seed, 17])
-        cases = [(0, g, simulator.observe(g, rng)) for g in goals for _ in range(execution.fold_trials)]
+    if protocol is not None:
+        cases = goal_cases(simulator, protocol, execution.fold_trials, evaluation.seed)
     else:
-        hold = datasets.load_holdout(store.open(holdout))
-        pairs = scoring.sample_eval_pairs(len(hold), evaluation.n_test_pairs, evaluation.n_val_pairs, evaluation.seed)
-        starts, goals = ((pairs.test_start, pairs.test_goal) if execution.pairs == "test"
-                         else (pairs.val_start, pairs.val_goal))
-        n = min(execution.n_pairs, len(starts))
-        cases = [(int(hold.states[s]), int(hold.states[g]), hold.images[g]) for s, g in zip(starts[:n], goals[:n])]
+        cases = pair_cases(datasets.load_holdout(store.open(holdout)), evaluation, execution)
 
     def encode(images):
         with torch_threads(compute.threads):
@@ -60,33 +54,73 @@ def execute_plans(holdout: ArtifactRef, mm: MMRefs, grid: GridRefs, sim: SimConf
     planner = closed_loop.RoadmapPlanner(roadmap, encode, simulator.action_of_code, execution.replan,
                                          execution.at_goal)
     trials = closed_loop.run_trials(simulator.make_env, planner, cases, execution.max_steps, evaluation.seed)
-    out = {"exec/pct_success": round(closed_loop.success_rate(trials), 4), "exec/n_trials": float(len(trials))}
-    out.update({f"exec/stop_{k.replace(' ', '_')}": float(v) for k, v in closed_loop.stop_counts(trials).items()})
+    out = trial_metrics(trials, simulator.transition_table(), execution.max_steps)
+    budget = {"planner": out.pop("curve"), "optimal": out.pop("optimal_curve")}
     pictures: dict[str, np.ndarray] = {}
-    if task.name == "folding":
+    if protocol is not None:
         k = execution.fold_trials
+        goals = protocol[1]
         out.update({f"exec/success_fold{i + 1}": round(closed_loop.success_rate(trials[i * k:(i + 1) * k]), 4)
                     for i in range(len(goals))})
-        for i in range(len(goals)):  # the first trial's first plan to each goal fold, as a visual plan
-            start_obs = simulator.make_env().reset(seed=evaluation.seed + i * k, options={"state": 0})[0]
-            path = planner.path(start_obs, cases[i * k][2])
-            with torch_threads(compute.threads):
-                nodes = vae.decode_latents(model, roadmap.centroids[path]) if path else np.zeros((0, *start_obs.shape))
-            steps = [roadmap.edge_action(a, b) or (-1,) * 4 for a, b in zip(path, path[1:])]
-            pictures.update({f"start{i}": start_obs, f"goal{i}": cases[i * k][2],
-                             f"nodes{i}": np.asarray(nodes, np.uint8),
-                             f"actions{i}": np.array(steps, np.int64).reshape(-1, 4)})
-    out["exec/mean_actions"] = round(sum(len(t.actions) for t in trials) / max(len(trials), 1), 4)
-    out["exec/pct_invalid_actions"] = round(100.0 * sum(not v for t in trials for v in t.valid)
-                                            / max(sum(len(t.valid) for t in trials), 1), 4)
-    how = closed_loop.diagnostics(trials, simulator.transition_table(), execution.max_steps)
-    budget = {"planner": how.pop("curve"), "optimal": how.pop("optimal_curve")}
-    out.update({f"exec/{k}": round(v, 4) for k, v in how.items()})
+        pictures = goal_plan_pictures(simulator, planner, model, roadmap, cases, protocol, k, evaluation.seed,
+                                      compute)
     records = [{"start": t.start, "goal": t.goal, "final": t.final, "actions": list(t.actions), "stop": t.stop,
                 "states": list(t.states)} for t in trials]
     images = store.save_npz("execution_plans.npz", pictures) if pictures else None
     return store.save_json("execution.json", {"metrics": out, "budget": budget, "trials": records,
                                               "plans": images.model_dump(mode="json") if images else None})
+
+
+Case = tuple[int, int, np.ndarray]  # (true start state, true goal state, goal image)
+
+
+def goal_cases(simulator: Task, protocol: tuple[int, tuple[int, ...]], trials: int, seed: int) -> list[Case]:
+    """The task's fixed protocol (folding: the flat shirt to each goal fold), ``trials`` a goal, each
+    with a fresh observation of the goal."""
+    start, goals = protocol
+    rng = np.random.default_rng([seed, 17])
+    return [(start, g, simulator.observe(g, rng)) for g in goals for _ in range(trials)]
+
+
+def pair_cases(hold: datasets.Holdout, evaluation: EvalConfig, execution: ExecConfig) -> list[Case]:
+    """The first ``execution.n_pairs`` test (or validation) pairs of the holdout."""
+    pairs = scoring.sample_eval_pairs(len(hold), evaluation.n_test_pairs, evaluation.n_val_pairs, evaluation.seed)
+    starts, goals = ((pairs.test_start, pairs.test_goal) if execution.pairs == "test"
+                     else (pairs.val_start, pairs.val_goal))
+    n = min(execution.n_pairs, len(starts))
+    return [(int(hold.states[s]), int(hold.states[g]), hold.images[g]) for s, g in zip(starts[:n], goals[:n])]
+
+
+def trial_metrics(trials: list, table: np.ndarray, max_steps: int) -> dict:
+    """``exec/*`` of the trials (success, how they stopped, actions, invalid actions, the diagnostics),
+    plus the success-by-budget curves under ``curve`` and ``optimal_curve``."""
+    out = {"exec/pct_success": round(closed_loop.success_rate(trials), 4), "exec/n_trials": float(len(trials))}
+    out.update({f"exec/stop_{k.replace(' ', '_')}": float(v) for k, v in closed_loop.stop_counts(trials).items()})
+    out["exec/mean_actions"] = round(sum(len(t.actions) for t in trials) / max(len(trials), 1), 4)
+    out["exec/pct_invalid_actions"] = round(100.0 * sum(not v for t in trials for v in t.valid)
+                                            / max(sum(len(t.valid) for t in trials), 1), 4)
+    how = closed_loop.diagnostics(trials, table, max_steps)
+    curves = {"curve": how.pop("curve"), "optimal_curve": how.pop("optimal_curve")}
+    out.update({f"exec/{k}": round(v, 4) for k, v in how.items()})
+    return {**out, **curves}
+
+
+def goal_plan_pictures(simulator: Task, planner: closed_loop.RoadmapPlanner, model, roadmap, cases: list[Case],
+                       protocol: tuple[int, tuple[int, ...]], trials: int, seed: int, compute: ComputeConfig
+                       ) -> dict[str, np.ndarray]:
+    """The first trial's first plan to each goal, as a visual plan (start, decoded nodes, actions, goal)."""
+    start, goals = protocol
+    pictures: dict[str, np.ndarray] = {}
+    for i in range(len(goals)):
+        start_obs = simulator.make_env().reset(seed=seed + i * trials, options={"state": start})[0]
+        path = planner.path(start_obs, cases[i * trials][2])
+        with torch_threads(compute.threads):
+            nodes = vae.decode_latents(model, roadmap.centroids[path]) if path else np.zeros((0, *start_obs.shape))
+        steps = [roadmap.edge_action(a, b) or (-1,) * 4 for a, b in zip(path, path[1:])]
+        pictures.update({f"start{i}": start_obs, f"goal{i}": cases[i * trials][2],
+                         f"nodes{i}": np.asarray(nodes, np.uint8),
+                         f"actions{i}": np.array(steps, np.int64).reshape(-1, 4)})
+    return pictures
 
 
 def metrics(executed: ArtifactRef) -> dict[str, float]:
@@ -114,6 +148,7 @@ def log_execution(run_id: str, executed: ArtifactRef, task: TaskConfig) -> int:
                   "correct": f"fold {i + 1}, {doc['metrics'].get(f'exec/success_fold{i + 1}', 0):.0f} % of trials"}
                  for i in range(n)]
         name = tracking.client().get_run(run_id).info.run_name
-        tracking.log_bytes(run_id, plots.plans_png(cases, f"from the flat shirt to the goal folds: {name}",
-                                                   get_task(task)), "fold_plans.png", "exec")
+        tracking.log_bytes(run_id, plots.plans_png(cases, get_task(task, None),
+                                                   f"from the flat shirt to the goal folds: {name}"),
+                           "fold_plans.png", "exec")
     return len(doc["metrics"])

@@ -46,8 +46,11 @@ from flows import settings
 from flows.artifacts import ArtifactRef
 
 PROJECT = ("sim", "ace_tasks", "configs", "flows")
-# Their classes' field declarations are data (see above).
-CONFIG_MODULES = frozenset({"configs.schema", "configs.task_schema"})
+# Their classes' field declarations are data (see above): the modules of the configs.schema package.
+CONFIG_MODULES = frozenset(
+    {"configs.schema"}
+    | {f"configs.schema.{m}" for m in ("base", "sim", "data", "mapping", "roadmap", "ace", "task", "run")}
+)
 PENDING = "0" * 63 + "p"  # the sha256 of a placeholder ArtifactRef (a result not computed yet)
 
 _Def = ast.FunctionDef | ast.AsyncFunctionDef | ast.ClassDef

@@ -10,8 +10,7 @@ from __future__ import annotations
 from pydantic import BaseModel, ConfigDict
 
 from ace_tasks import datasets
-from configs.schema import ComputeConfig
-from configs.task_schema import TaskConfig
+from configs.schema import ComputeConfig, TaskConfig
 from flows.artifacts import ArtifactRef, ArtifactStore
 
 

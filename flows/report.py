@@ -109,9 +109,19 @@ def summarise(df: pd.DataFrame, ratio: float) -> pd.DataFrame:
     return statistics.summarise(df, ratio, keys, FRAMEWORK_ORDER)
 
 
-def is_folding(df: pd.DataFrame) -> bool:
-    """Whether a config group's runs are of the folding task (one task per group: it is a param)."""
-    return "task" in df.columns and bool((df["task"] == "folding").any())
+def paper_table(df: pd.DataFrame) -> str | None:
+    """The paper's table a config group's runs are compared with: the section of
+    configs/paper_results.yaml whose ``task`` the runs are of (one task per group: it is a param),
+    or None for a task the paper has no numbers for (the toy task)."""
+    tasks = set(df["task"]) if "task" in df.columns else set()
+    return next((name for name, section in paper_results().items()
+                 if isinstance(section, dict) and section.get("task") in tasks), None)
+
+
+def is_goal_table(df: pd.DataFrame) -> bool:
+    """Whether a config group is scored as the paper's folding table: closed-loop success per goal."""
+    table = paper_table(df)
+    return table is not None and paper_results()[table]["scored_by"] == "goals"
 
 
 def folding_markdown(summary: pd.DataFrame) -> str:
@@ -140,9 +150,11 @@ def _cell(mean, std, n, paper) -> str:
     return f"{ours} [{pm}" + (f" ± {ps}" if ps is not None else "") + "]"
 
 
-def table1_markdown(summary: pd.DataFrame, ratio: float = 0.5) -> str:
-    """Table I as Markdown: each cell "ours mean ± std [paper mean ± second number]"."""
-    return _table(summary, COLUMNS, paper_results()["table1"]["frameworks"] if abs(ratio - 0.5) < 1e-9 else {})
+def table1_markdown(summary: pd.DataFrame, ratio: float = 0.5, table: str | None = "table1") -> str:
+    """Table I as Markdown: each cell "ours mean ± std [paper mean ± second number]" (the paper's
+    numbers where ``table`` is Table I and the ratio is its own)."""
+    paper = paper_results()[table]["frameworks"] if table == "table1" and abs(ratio - 0.5) < 1e-9 else {}
+    return _table(summary, COLUMNS, paper)
 
 
 def extra_markdown(summary: pd.DataFrame) -> str:
@@ -156,22 +168,20 @@ def extra_markdown(summary: pd.DataFrame) -> str:
     return "\n".join(lines)
 
 
-def published_values(task: str = "box_stacking") -> dict[tuple[str, float, str], float]:
-    """{(framework, ratio, metric key): the paper's value}: for box stacking Table I at its ratio and
-    the ratio figure's % any; for folding the folding table."""
+def published_values(table: str | None = "table1") -> dict[tuple[str, float, str], float]:
+    """{(framework, ratio, metric key): the paper's value} of one of its tables (:func:`paper_table`):
+    Table I at its ratio with the ratio figure's % any, or the folding table; none for None."""
+    if table is None:
+        return {}
     paper = paper_results()
-    out = {}
-    if task == "folding":
-        ratio = float(paper["folding"]["ratio"])
-        return {(fw, ratio, key): value[0] for fw, cells in paper["folding"]["frameworks"].items()
-                for key, value in cells.items()}
-    ratio = float(paper["table1"]["ratio"])
-    for fw, cells in paper["table1"]["frameworks"].items():
-        out.update({(fw, ratio, key): value[0] for key, value in cells.items()})
-    for figure in ("ratio_figure", "ratio_figure_read_off"):
-        for fw, points in paper.get(figure, {}).items():
-            for r, value in points.items():
-                out.setdefault((fw, float(r), "eval/pct_any"), value)
+    section = paper[table]
+    ratio = float(section["ratio"])
+    out = {(fw, ratio, key): value[0] for fw, cells in section["frameworks"].items() for key, value in cells.items()}
+    if section["scored_by"] == "planning":
+        for figure in ("ratio_figure", "ratio_figure_read_off"):
+            for fw, points in paper.get(figure, {}).items():
+                for r, value in points.items():
+                    out.setdefault((fw, float(r), "eval/pct_any"), value)
     return out
 
 
@@ -189,11 +199,11 @@ def comparison(df: pd.DataFrame) -> pd.DataFrame:
     published, verdict (:func:`ace_tasks.statistics.verdict`)."""
     frames = []
     for config, sub, _ in config_groups(df):
-        if is_folding(sub):
-            comp = statistics.comparison(sub, FOLD_COLUMNS, FRAMEWORK_ORDER, published_values("folding"))
+        if is_goal_table(sub):
+            comp = statistics.comparison(sub, FOLD_COLUMNS, FRAMEWORK_ORDER, published_values(paper_table(sub)))
         else:
             comp = statistics.comparison(sub, COLUMNS + tuple(zip(EXTRA[:2], EXTRA_HEADS[:2])), FRAMEWORK_ORDER,
-                                         published_values())
+                                         published_values(paper_table(sub)))
         comp.insert(0, "config", config)
         frames.append(comp)
     return pd.concat(frames, ignore_index=True) if frames else pd.DataFrame(columns=["config", "key", "ratio"])
@@ -211,13 +221,13 @@ def report_sections(df: pd.DataFrame) -> list[str]:
             level = "###"
         for ratio in sorted(sub["ratio"].unique(), reverse=True):
             summary = summarise(sub, ratio)
-            if is_folding(sub):
+            if is_goal_table(sub):
                 parts += [f"{level} Folding, F_{round(ratio * 100)}: closed-loop success, % of trials, ours mean ± "
                           "std over seeds [paper, 5 trials on the robot]", "", folding_markdown(summary), "",
                           table1_markdown(summary, 0.0), "", extra_markdown(summary), ""]
                 continue
             parts += [f"{level} T_{round(ratio * 100)}: ours mean ± std over seeds [paper]", "",
-                      table1_markdown(summary, ratio), "", extra_markdown(summary), ""]
+                      table1_markdown(summary, ratio, paper_table(sub)), "", extra_markdown(summary), ""]
     return parts
 
 

@@ -27,6 +27,7 @@ import os
 import time
 import traceback
 import uuid
+from dataclasses import dataclass, field
 from typing import Any
 
 import yaml
@@ -39,7 +40,7 @@ from flows.ace_flow import ace_run, on_this_machine, pipeline, run_key, run_name
 from flows.caching import failure_line
 from flows.ledger import cell_scope, step_counts
 from flows.plan import Plan, planning
-from flows.sweep_progress import Progress, live_display
+from flows.sweep_progress import Outcome, Progress, live_display
 
 log = logging.getLogger(__name__)
 
@@ -97,99 +98,173 @@ def open_parent(sweep: SweepConfig, cells: list[ExperimentConfig]) -> str:
 @flow(name="ace-sweep", flow_run_name="{sweep.name}", log_prints=True)
 def ace_sweep(sweep: SweepConfig) -> dict[str, Any]:
     """Run every cell of a sweep, then its report; fails at the end if any cell failed."""
-    from prefect.artifacts import create_markdown_artifact, create_progress_artifact, update_progress_artifact
-
     logger = get_run_logger()
     cells = expand(sweep)
     parent = open_parent(sweep, cells)
-    dispatch = sweep.dispatch
-    n_workers = concurrency(sweep, cells)
-    if dispatch == "deployment":  # the workers do the work; keep them all busy
-        n_workers = len(cells)
+    n_workers = cells_at_once(sweep, cells)
     attempt = uuid.uuid4().hex  # this run's steps are counted under it, whoever else works here
     logger.info("sweep %s: %d cells, %d at once; MLflow parent run %s", sweep.name, len(cells), n_workers, parent)
     runs = cell_runs(sweep)
     plan = plan_sweep(sweep, runs)
     logger.info(plan_summary(plan))  # tell the user what will recompute, and why
     skip = up_to_date_cells(plan, runs)
-    progress = Progress(total=len(cells), rows={cell_label(sweep, c): "waiting" for c in cells})
-    progress_id = create_progress_artifact(0.0, key=_artifact_key(sweep, "progress"),
-                                           description=f"sweep {sweep.name}: share of cells finished")
-    results: dict[str, dict] = {}
-    failures: dict[str, str] = {}
+    sweep_run = SweepAttempt.begin(sweep, cells, parent, attempt, logger)
     started = time.time()
+    sweep_run.skip_up_to_date(skip)
+    sweep_run.run_cells(start_order(sweep, cells, skip), plan, n_workers)
+    naive, executed = step_totals(sweep_run, plan, skip)
+    metrics = {"sweep/cells": len(cells), "sweep/cells_failed": len(sweep_run.failures),
+               "sweep/cells_cached": sweep_run.progress.cached, "sweep/steps_naive": naive,
+               "sweep/steps_executed": executed, "sweep/steps_cached": naive - executed,
+               "sweep/wall_seconds": round(time.time() - started, 2)}
+    sweep_run.summarise(naive, executed)
+    log_sweep_metrics(parent, metrics, executed)
+    return close_sweep(sweep, parent, sweep_run.failures, metrics)
 
-    def run_cell(cfg: ExperimentConfig) -> dict:
-        label = cell_label(sweep, cfg)
+
+def cells_at_once(sweep: SweepConfig, cells: list[ExperimentConfig]) -> int:
+    """How many cells run at once: :func:`concurrency`'s share of this machine, or every cell when
+    they are dispatched to a work pool (the workers do the work; keep them all busy)."""
+    n_workers = concurrency(sweep, cells)
+    if sweep.dispatch == "deployment":
+        n_workers = len(cells)
+    return n_workers
+
+
+def start_order(sweep: SweepConfig, cells: list[ExperimentConfig], skip: dict[str, str]) -> list[ExperimentConfig]:
+    """The cells to run (all but the up-to-date ones, ``skip``), in the order they start (:func:`interleave`)."""
+    return interleave([c for c in cells if cell_label(sweep, c) not in skip])
+
+
+@dataclass
+class SweepAttempt:
+    """One attempt at a sweep while its cells run: where they log (the MLflow ``parent`` run),
+    the ``attempt`` id their steps are counted under, the progress shown, and each finished
+    cell's result or failure (by cell label, in the order they finished)."""
+
+    sweep: SweepConfig
+    labels: set[str]  # every cell's label
+    parent: str
+    attempt: str
+    logger: Any
+    progress: Progress
+    progress_id: Any  # the Prefect progress artifact
+    results: dict[str, dict] = field(default_factory=dict)
+    failures: dict[str, str] = field(default_factory=dict)  # label -> one line: why
+
+    @classmethod
+    def begin(cls, sweep: SweepConfig, cells: list[ExperimentConfig], parent: str, attempt: str,
+              logger: Any) -> "SweepAttempt":
+        """Every cell waiting, and the sweep's Prefect progress artifact at 0 %."""
+        from prefect.artifacts import create_progress_artifact
+
+        labels = [cell_label(sweep, c) for c in cells]
+        progress = Progress(total=len(cells), rows=dict.fromkeys(labels, "waiting"))
+        progress_id = create_progress_artifact(0.0, key=_artifact_key(sweep, "progress"),
+                                               description=f"sweep {sweep.name}: share of cells finished")
+        return cls(sweep, set(labels), parent, attempt, logger, progress, progress_id)
+
+    def skip_up_to_date(self, skip: dict[str, str]) -> None:
+        """The up-to-date cells ({label: MLflow run id}) count as cached, with their runs as results."""
+        for label, run_id in skip.items():
+            self.results[label] = {"mlflow_run_id": run_id, "skipped": True}
+            self.progress.up_to_date(label)
+        if skip:
+            self.logger.info("%d of %d cells are up to date (every step cached, MLflow run finished): not run "
+                             "again", len(skip), self.progress.total)
+            self.logger.info(self.progress.line())
+
+    def run_cells(self, todo: list[ExperimentConfig], plan: Plan, n_workers: int) -> None:
+        """Run ``todo`` on ``n_workers`` threads, recording each cell as it finishes; an abort
+        (SIGTERM, Ctrl-C) does not wait for the running cells (:func:`_no_wait_on_abort`)."""
+        pool = concurrent.futures.ThreadPoolExecutor(n_workers, thread_name_prefix="cell")
+        with live_display(self.progress, self.attempt, plan, n_workers, self.logger), _no_wait_on_abort(pool):
+            futures = {pool.submit(contextvars.copy_context().run, self.dispatch, cfg): cfg for cfg in todo}
+            for fut in concurrent.futures.as_completed(futures):
+                self.record(cell_label(self.sweep, futures[fut]), fut)
+
+    def dispatch(self, cfg: ExperimentConfig) -> dict:
+        """Run one cell (on a cell thread): a child flow run here, or a flow run on the work pool."""
+        label = cell_label(self.sweep, cfg)
         tracking.refuse_if_stopping(f"cell {label}")  # a freed thread must not start the next one
-        with progress._lock:
-            progress.running += 1
-            progress.rows[label] = "running"
-        if dispatch == "deployment":  # a flow run on the work pool (ace stack): any worker may take it
-            return run_on_worker(cfg, parent, label, attempt)
-        with cell_scope(label, attempt):
-            return ace_run.with_options(flow_run_name=label.replace("/", "-"))(cfg, parent_run_id=parent, cell=label,
-                                                                               attempt=attempt)
+        self.progress.started(label)
+        if self.sweep.dispatch == "deployment":  # a flow run on the work pool (ace stack): any worker may take it
+            return run_on_worker(cfg, self.parent, label, self.attempt)
+        with cell_scope(label, self.attempt):
+            return ace_run.with_options(flow_run_name=label.replace("/", "-"))(
+                cfg, parent_run_id=self.parent, cell=label, attempt=self.attempt)
 
-    labels = {cell_label(sweep, c) for c in cells}
-    for label, run_id in skip.items():
-        results[label] = {"mlflow_run_id": run_id, "skipped": True}
-        progress.cached += 1
-        progress.rows[label] = "cached (up to date: not run again)"
-    if skip:
-        logger.info("%d of %d cells are up to date (every step cached, MLflow run finished): not run again",
-                    len(skip), len(cells))
-        logger.info(progress.line())
-    todo = interleave([c for c in cells if cell_label(sweep, c) not in skip])
-    pool = concurrent.futures.ThreadPoolExecutor(n_workers, thread_name_prefix="cell")
-    with live_display(progress, attempt, plan, n_workers, logger), _no_wait_on_abort(pool):
-        futures = {pool.submit(contextvars.copy_context().run, run_cell, cfg): cfg for cfg in todo}
-        for fut in concurrent.futures.as_completed(futures):
-            cfg = futures[fut]
-            label = cell_label(sweep, cfg)
-            with progress._lock:
-                progress.running -= 1
-                try:
-                    results[label] = fut.result()
-                    cached = step_counts({label}, attempt)[label]["executed"] == 0
-                    progress.cached += cached
-                    progress.done += not cached
-                    progress.rows[label] = "cached" if cached else "done"
-                except tracking.Stopping:  # the signal handler ends this process in a moment
-                    progress.rows[label] = "stopped"
-                    continue
-                except Exception as err:  # noqa: BLE001 - a failed cell must not stop the sweep
-                    progress.failed += 1
-                    failures[label] = failure_line(err)
-                    progress.rows[label] = f"failed: {type(err).__name__}"
-                    logger.error("cell %s failed:\n%s", label, "".join(traceback.format_exception(err))[-2000:])
-                finished = progress.done + progress.cached + progress.failed
-            logger.info(progress.line())
-            update_progress_artifact(progress_id, 100.0 * finished / len(cells))  # type: ignore[arg-type]  # sync
-    counts = step_counts(labels - set(skip), attempt).values()
+    def record(self, label: str, fut: concurrent.futures.Future) -> None:
+        """A finished cell's outcome: its result, or its failure (logged with its traceback), in
+        the progress, the log and the progress artifact. A cell stopped because the process is
+        ending is only marked: the signal handler ends the process in a moment."""
+        from prefect.artifacts import update_progress_artifact
+
+        outcome, err = self._outcome(label, fut)
+        finished = self.progress.ended(label, outcome, type(err).__name__ if err is not None else "")
+        if err is not None:
+            self.logger.error("cell %s failed:\n%s", label, "".join(traceback.format_exception(err))[-2000:])
+        if outcome == "stopped":
+            return
+        self.logger.info(self.progress.line())
+        update_progress_artifact(self.progress_id, 100.0 * finished / self.progress.total)  # type: ignore[arg-type]  # sync
+
+    def _outcome(self, label: str, fut: concurrent.futures.Future) -> tuple[Outcome, Exception | None]:
+        """(how the cell ended, its error if it failed): ``cached`` when it executed no step."""
+        try:
+            self.results[label] = fut.result()
+            cached = step_counts({label}, self.attempt)[label]["executed"] == 0
+        except tracking.Stopping:  # the signal handler ends this process in a moment
+            return "stopped", None
+        except Exception as err:  # noqa: BLE001 - a failed cell must not stop the sweep
+            self.failures[label] = failure_line(err)
+            return "failed", err
+        return ("cached" if cached else "done"), None
+
+    def summarise(self, naive: int, executed: int) -> None:
+        """The state of every cell as a Markdown artifact, and the step counts in the log."""
+        from prefect.artifacts import create_markdown_artifact
+
+        create_markdown_artifact(self.progress.markdown(), key=_artifact_key(self.sweep, "cells"),
+                                 description=f"sweep {self.sweep.name}: state of every cell")
+        self.logger.info("steps executed %d of %d called (%d served by the cache or by another cell)", executed,
+                         naive, naive - executed)
+
+
+def step_totals(sweep_run: SweepAttempt, plan: Plan, skip: dict[str, str]) -> tuple[int, int]:
+    """(step calls, step executions) of the attempt: the naive count (every call, an up-to-date
+    cell's calls included: all served by the cache) and what executed."""
+    counts = step_counts(sweep_run.labels - set(skip), sweep_run.attempt).values()
     naive, executed = sum(c["calls"] for c in counts), sum(c["executed"] for c in counts)
     naive += sum(p.cell in skip for p in plan.steps)  # a skipped cell's calls, all served by the cache
-    metrics = {"sweep/cells": len(cells), "sweep/cells_failed": len(failures), "sweep/cells_cached": progress.cached,
-               "sweep/steps_naive": naive, "sweep/steps_executed": executed, "sweep/steps_cached": naive - executed,
-               "sweep/wall_seconds": round(time.time() - started, 2)}
-    create_markdown_artifact(progress.markdown(), key=_artifact_key(sweep, "cells"),
-                             description=f"sweep {sweep.name}: state of every cell")
-    logger.info("steps executed %d of %d called (%d served by the cache or by another cell)", executed, naive,
-                naive - executed)
-    # Every attempt's own counts as a history; the headline counts only when this attempt computed
-    # something, so a fully cached re-run keeps the last real execution's numbers in the UI.
+    return naive, executed
+
+
+def log_sweep_metrics(parent: str, metrics: dict[str, float], executed: int) -> None:
+    """Every attempt's own counts as a history; the headline counts only when this attempt computed
+    something, so a fully cached re-run keeps the last real execution's numbers in the UI."""
     tracking.log_metrics(parent, {f"{k}_this_attempt": v for k, v in metrics.items()
                                   if k in ("sweep/steps_executed", "sweep/wall_seconds")}, step=_attempt(parent))
     if executed or "sweep/steps_executed" not in tracking.client().get_run(parent).data.metrics:
         tracking.log_metrics(parent, metrics, step=_attempt(parent))
-    summary: dict[str, Any] = {"mlflow_run_id": parent, "cells": len(cells), "failed": failures, **metrics}
+
+
+def close_sweep(sweep: SweepConfig, parent: str, failures: dict[str, str], metrics: dict[str, Any]
+                ) -> dict[str, Any]:
+    """The sweep's summary, with its report when no cell failed; the parent run finished (or failed).
+
+    Raises:
+        SweepFailed: some cells failed (listed with why); the others finished.
+    """
+    summary: dict[str, Any] = {"mlflow_run_id": parent, "cells": metrics["sweep/cells"], "failed": failures,
+                               **metrics}
     if not failures:
         summary["report"] = report.write_sweep_report(sweep, parent)
     tracking.finish_run(parent, "FAILED" if failures else "FINISHED")
     if failures:
         lines = "\n".join(f"  {k}: {v}" for k, v in failures.items())
-        raise SweepFailed(f"sweep {sweep.name}: {len(failures)} of {len(cells)} cells failed (the others finished; "
-                          f"finished steps are kept):\n{lines}")
+        raise SweepFailed(f"sweep {sweep.name}: {len(failures)} of {metrics['sweep/cells']} cells failed (the others "
+                          f"finished; finished steps are kept):\n{lines}")
     return summary
 
 

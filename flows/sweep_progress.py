@@ -6,12 +6,18 @@ from __future__ import annotations
 import contextlib
 import threading
 from dataclasses import dataclass, field
+from typing import Literal
 
 from flows.plan import Plan
+
+Outcome = Literal["done", "cached", "failed", "stopped"]  # how a cell's run ended (see Progress.ended)
 
 
 @dataclass
 class Progress:
+    """The counts of a sweep's cells and each cell's state (its row); the cells' threads update
+    it through :meth:`started` and :meth:`ended`, under one lock."""
+
     total: int
     done: int = 0
     cached: int = 0
@@ -19,6 +25,34 @@ class Progress:
     failed: int = 0
     rows: dict[str, str] = field(default_factory=dict)
     _lock: threading.Lock = field(default_factory=threading.Lock, repr=False)
+
+    def up_to_date(self, cell: str) -> None:
+        """``cell`` has nothing to do: it counts as cached and is not run again."""
+        with self._lock:
+            self.cached += 1
+            self.rows[cell] = "cached (up to date: not run again)"
+
+    def started(self, cell: str) -> None:
+        """``cell`` starts running."""
+        with self._lock:
+            self.running += 1
+            self.rows[cell] = "running"
+
+    def ended(self, cell: str, outcome: Outcome, detail: str = "") -> int:
+        """``cell`` stopped running with ``outcome`` (its row: the outcome, then ``detail`` if any);
+        a ``stopped`` cell (the process is ending) is not counted. Returns the cells finished so far."""
+        with self._lock:
+            self.running -= 1
+            self.done += outcome == "done"
+            self.cached += outcome == "cached"
+            self.failed += outcome == "failed"
+            self.rows[cell] = f"{outcome}: {detail}" if detail else outcome
+            return self.finished
+
+    @property
+    def finished(self) -> int:
+        """Cells done, cached or failed."""
+        return self.done + self.cached + self.failed
 
     def line(self) -> str:
         return (f"cells: {self.done + self.cached}/{self.total} finished ({self.cached} fully cached), "

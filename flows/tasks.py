@@ -32,10 +32,10 @@ from configs.schema import (
     RoadmapConfig,
     SimConfig,
     SMConfig,
+    TaskConfig,
     UpdateConfig,
     VAEConfig,
 )
-from configs.task_schema import TaskConfig
 from flows import tracking
 from flows.artifacts import ArtifactRef, ArtifactStore
 from flows.caching import step
@@ -60,7 +60,7 @@ from sim.task import get_task
 def generate_dataset(sim: SimConfig, dataset: DatasetConfig, task: TaskConfig, progress: bool = True) -> DatasetRefs:
     """Render T_100 and the holdout of the task and draw the nested subsamples."""
     store = ArtifactStore()
-    data = generation.build_dataset(sim, dataset, progress=_progress(progress), task=get_task(task, sim))
+    data = generation.build_dataset(sim, dataset, get_task(task, sim), progress=_progress(progress))
     return DatasetRefs(
         pairs=store.save_npz("pairs.npz", data.pairs.arrays()),
         holdout=store.save_npz("holdout.npz", data.holdout.arrays()),
@@ -77,13 +77,13 @@ def describe_dataset(data: DatasetRefs) -> CardRefs:
     pairs = datasets.load_pairs(store.open(data.pairs))
     holdout = datasets.load_holdout(store.open(data.holdout))
     subsamples = datasets.load_npz(store.open(data.subsamples))
-    task = get_task(data.task)
+    task = get_task(data.task, None)
     card = generation.describe_dataset(pairs, holdout, subsamples, task)
     card["redone_drops"] = data.redone_drops
     return CardRefs(
         card=store.save_json("dataset_card.json", card),
         markdown=store.save_text("dataset_card.md", generation.card_markdown(card, task)),
-        samples=store.save_bytes("sample_pairs.png", plots.pair_grid_png(pairs, task=task)),
+        samples=store.save_bytes("sample_pairs.png", plots.pair_grid_png(pairs, task)),
     )
 
 
@@ -214,7 +214,7 @@ def evaluate_roadmaps(
     res = roadmap_grid.evaluate_grid(
         points_of(z["z1"], z["z2"]), states, pairs.is_action, pairs.action, mu0, sigma0, z["holdout"], hold.states,
         eval_pairs, roadmap, evaluation.max_paths, connect=connect_fn, keep_plans=evaluation.n_plan_images,
-        keep_roadmap=True, task=get_task(train.task),
+        keep_roadmap=True, task=get_task(train.task, None),
     )
     res.update(mu0=mu0, sigma0=sigma0)
     chosen = res.pop("roadmap", None)
@@ -259,7 +259,8 @@ def train_lpm(train: TrainingSet, latents: ArtifactRef, lpm_cfg: LPMConfig, seed
     z = datasets.load_npz(store.open(latents))
     act = pairs.is_action
     started = time.time()
-    result = lpm.train_lpm(z["z1"][act], z["z2"][act], pairs.action_id[act], lpm_cfg, seed, task=get_task(train.task))
+    result = lpm.train_lpm(z["z1"][act], z["z2"][act], pairs.action_id[act], lpm_cfg, seed,
+                             task=get_task(train.task, None))
     return LPMRefs(weights=store.write("lpm.pt", lambda p: lpm.save_lpm(result.model, p)),
                    final_l1=round(result.history[-1], 6), seconds=round(time.time() - started, 2))
 
@@ -273,7 +274,7 @@ def train_sm(train: TrainingSet, sm_cfg: SMConfig, seed: int, compute: ComputeCo
     with torch_threads(compute.threads):
         sm = suggestion.train_sm(pairs.img1, pairs.img2, pairs.is_action, pairs.action_id, sm_cfg, seed,
                                  precision=_precision(compute), progress=_progress(progress),
-                                 task=get_task(train.task))
+                                 task=get_task(train.task, None))
     return SMRefs(weights=store.write("sm.pt", lambda p: suggestion.save_sm(sm, p)), stats=sm.stats(),
                   seconds=round(time.time() - started, 2))
 
@@ -286,7 +287,7 @@ def evaluate_sm(sm: SMRefs, holdout: ArtifactRef, compute: ComputeConfig, task: 
     model = suggestion.load_sm(store.open(sm.weights))
     with torch_threads(compute.threads):
         suggested = model.suggest(hold.images)
-    return scoring.score_suggestions(suggested, hold.states, scoring.Truth.of(get_task(task)))
+    return scoring.score_suggestions(suggested, hold.states, scoring.Truth.of(get_task(task, None)))
 
 
 @step(version="1")
@@ -382,8 +383,8 @@ def log_lsr(run_id: str, mm: MMRefs, grid: GridRefs, plans: ArtifactRef, task: T
     name = tracking.client().get_run(run_id).info.run_name  # the run's pictures say whose they are
     tracking.log_bytes(run_id, plots.w_grid_png(res["rows"], res["choices"], res.get("method", "epsilon"), name),
                        "w_grid.png", "lsr")
-    tracking.log_bytes(run_id, plots.plans_png(_plan_cases(store, plans, res["plans"]), name,
-                                                       get_task(task)), "plans.png", "lsr")
+    tracking.log_bytes(run_id, plots.plans_png(_plan_cases(store, plans, res["plans"]), get_task(task, None), name),
+                       "plans.png", "lsr")
     tracking.log_bytes(run_id, plots.training_curves_png(history, name, first), "mm_curves.png", "mm")
     return len(headline)
 

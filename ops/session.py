@@ -35,7 +35,6 @@ import subprocess
 import sys
 import threading
 import time
-import urllib.request
 from collections.abc import Iterator
 from pathlib import Path
 
@@ -43,6 +42,8 @@ from flows import settings
 from flows.tracking import HOST
 from ops import display
 from ops.prefect_runs import end_prefect_runs
+from ops.processes import NotHealthy, health_problem, is_healthy, stop_process, wait_healthy
+from ops.ui import adopt_persistent_prefect
 
 log = logging.getLogger(__name__)
 SERVER_STARTUP_TIMEOUT_S = 180  # a fresh Prefect database takes about 30 s to create here
@@ -74,15 +75,6 @@ def check_home() -> Path:
 # --- 2. servers --------------------------------------------------------------------------
 
 
-def _answers(url: str, timeout: float) -> str | None:
-    """None when ``url`` answers with HTTP 200, else what went wrong."""
-    try:
-        with urllib.request.urlopen(url, timeout=timeout) as r:
-            return None if r.status == 200 else f"HTTP {r.status}"
-    except OSError as err:
-        return str(getattr(err, "reason", None) or err)
-
-
 def check_servers(timeout: float = 4.0) -> None:
     """A configured MLflow server and Prefect API must answer now (two tries each)."""
     checks = []
@@ -92,10 +84,10 @@ def check_servers(timeout: float = 4.0) -> None:
     if api := os.environ.get("PREFECT_API_URL"):
         checks.append(("Prefect API", "PREFECT_API_URL", api, api.rstrip("/") + "/health"))
     for what, var, url, health in checks:
-        problem = _answers(health, timeout)
+        problem = health_problem(health, timeout)
         if problem is not None:
             time.sleep(0.5)
-            problem = _answers(health, timeout)
+            problem = health_problem(health, timeout)
         if problem is not None:
             raise SessionError(f"the {what} at {url} ({var}) does not answer: {problem}; start it, or unset "
                                f"{var} to use the embedded one")
@@ -185,12 +177,12 @@ def embedded_prefect() -> Iterator[str | None]:
                  "prefect.server.api.server:create_app", "--host", "127.0.0.1", "--port", str(port), "--log-level",
                  "error", "--lifespan", "on"],
                 env=env, stdout=out, stderr=subprocess.STDOUT, start_new_session=True, preexec_fn=_die_with_parent)
-            deadline = time.time() + SERVER_STARTUP_TIMEOUT_S
-            while time.time() < deadline and proc.poll() is None and _answers(f"{url}/health", 2) is not None:
-                time.sleep(0.2)
+            with contextlib.suppress(NotHealthy):  # it exited (its port taken?): another port; too slow: below
+                wait_healthy(f"{url}/health", "the embedded Prefect server", proc, log_path, SERVER_STARTUP_TIMEOUT_S,
+                             interval=0.2, probe_timeout=2)
             if proc.poll() is None:
                 break
-    if proc is None or proc.poll() is not None or _answers(f"{url}/health", 5) is not None:
+    if proc is None or proc.poll() is not None or not is_healthy(f"{url}/health", 5):
         stop_process(proc)
         raise SessionError(f"the embedded Prefect server did not start within {SERVER_STARTUP_TIMEOUT_S} s; "
                            f"see {log_path}")
@@ -219,18 +211,6 @@ def _drain_prefect(timeout: float = 5) -> None:
     for service in (APILogWorker, EventsWorker):
         with contextlib.suppress(Exception):
             service.drain_all(timeout=timeout)
-
-
-def stop_process(proc: subprocess.Popen | None) -> None:
-    """SIGTERM, then SIGKILL after 5 s, and reap."""
-    if proc is None or proc.poll() is not None:
-        return
-    proc.terminate()
-    try:
-        proc.wait(timeout=5)
-    except subprocess.TimeoutExpired:
-        proc.kill()
-        proc.wait()
 
 
 # --- 5. runs left behind by a process that died -------------------------------------------
@@ -339,8 +319,6 @@ def work_session(verbose: bool = False) -> Iterator[None]:
     """Steps 1-6 of the module docstring, for a command that runs flows (``verbose``: Prefect's
     engine lines on the console too)."""
     check_home()
-    from ops.ui import adopt_persistent_prefect
-
     adopt_persistent_prefect()  # a running `ace ui --prefect` of this home, if any
     check_servers()
     settings.configure_environment()

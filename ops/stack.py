@@ -19,6 +19,7 @@ State and logs live in ``$ACE_HOME/stack/``.
 
 from __future__ import annotations
 
+import functools
 import glob
 import hashlib
 import inspect
@@ -31,11 +32,11 @@ import subprocess
 import sys
 import tempfile
 import time
-import urllib.request
 from pathlib import Path
 
 from flows import settings
 from ops import PREFECT_CLIENT_DEFAULTS
+from ops.processes import wait_healthy
 
 REPO = Path(__file__).resolve().parent.parent
 POOL = "ace-local"
@@ -66,19 +67,8 @@ def _free_port() -> int:
         return s.getsockname()[1]
 
 
-def _wait_http(url: str, what: str, proc: subprocess.Popen | None, log: Path, timeout: float) -> None:
-    deadline = time.time() + timeout
-    while time.time() < deadline:
-        if proc is not None and proc.poll() is not None:
-            raise StackError(f"{what} exited with code {proc.returncode}; see {log}")
-        try:
-            with urllib.request.urlopen(url, timeout=3) as r:
-                if r.status == 200:
-                    return
-        except OSError:
-            pass
-        time.sleep(0.5)
-    raise StackError(f"{what} not healthy at {url} after {timeout:.0f} s; see {log}")
+# The old name, still imported by tests/flows/test_mlflow_server.py; new code: ops.processes.wait_healthy.
+_wait_http = functools.partial(wait_healthy, error=StackError)
 
 
 # --- PostgreSQL ------------------------------------------------------------------------
@@ -229,7 +219,7 @@ def up(n_workers: int = 2) -> dict:
                                               "127.0.0.1", "--port", str(port)], env)
         state["prefect"] = {"port": port, "pid": proc.pid}
         _write_state(state)
-        _wait_http(f"http://127.0.0.1:{port}/api/health", "the Prefect server", proc, log, 180)
+        wait_healthy(f"http://127.0.0.1:{port}/api/health", "the Prefect server", proc, log, 180, error=StackError)
 
         port = _free_port()
         artifacts = stack_dir() / "mlartifacts"
@@ -241,7 +231,7 @@ def up(n_workers: int = 2) -> dict:
                                       "--artifacts-destination", str(artifacts)], env)
         state["mlflow"] = {"port": port, "pid": proc.pid}
         _write_state(state)
-        _wait_http(f"http://127.0.0.1:{port}/health", "the MLflow server", proc, log, 180)
+        wait_healthy(f"http://127.0.0.1:{port}/health", "the MLflow server", proc, log, 180, error=StackError)
 
         deploy = subprocess.run([sys.executable, "-m", "ops.stack", "_deploy"], env=_worker_env(state), cwd=REPO,
                                 capture_output=True, text=True, timeout=300)

@@ -14,22 +14,14 @@ import os
 import signal
 import subprocess
 import sys
-import urllib.request
 from pathlib import Path
 
 from flows import settings
+from ops.processes import NotHealthy, is_healthy, stop_process, wait_healthy
 
 
 def server_file() -> Path:
     return settings.ace_home() / "prefect-server.json"
-
-
-def _healthy(api_url: str) -> bool:
-    try:
-        with urllib.request.urlopen(f"{api_url}/health", timeout=3) as r:
-            return r.status == 200
-    except OSError:
-        return False
 
 
 def persistent_prefect_url() -> str | None:
@@ -39,7 +31,7 @@ def persistent_prefect_url() -> str | None:
         url = json.loads(path.read_text())["api_url"]
     except (OSError, ValueError, KeyError):
         return None
-    if _healthy(url):
+    if is_healthy(f"{url}/health"):
         return url
     path.unlink(missing_ok=True)
     return None
@@ -60,9 +52,6 @@ def _interrupt(signum: int, frame) -> None:  # noqa: ARG001 - the signal module'
 
 def serve(port: int, with_prefect: bool, prefect_port: int) -> int:
     """Run the MLflow UI (and the Prefect server) in the foreground until Ctrl-C."""
-    from ops import session
-    from ops.stack import StackError, _wait_http
-
     uri = settings.tracking_uri()
     procs: list[subprocess.Popen] = []
     # Both signals end the wait below through the finally clause, even where SIGINT came in ignored
@@ -82,8 +71,8 @@ def serve(port: int, with_prefect: bool, prefect_port: int) -> int:
                                                "127.0.0.1", "--port", str(prefect_port)], env=env, stdout=out,
                                               stderr=subprocess.STDOUT, start_new_session=True))
             try:
-                _wait_http(f"{api}/health", "the Prefect server", procs[0], log, timeout=180)
-            except StackError as err:
+                wait_healthy(f"{api}/health", "the Prefect server", procs[0], log, timeout=180)
+            except NotHealthy as err:
                 print(f"error: {err}", file=sys.stderr)
                 return 1
             server_file().write_text(json.dumps({"api_url": api, "pid": procs[0].pid}))
@@ -107,4 +96,4 @@ def serve(port: int, with_prefect: bool, prefect_port: int) -> int:
         if with_prefect:
             server_file().unlink(missing_ok=True)
         for proc in reversed(procs):
-            session.stop_process(proc)
+            stop_process(proc)

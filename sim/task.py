@@ -6,7 +6,7 @@ coordinates a pair records and the LPM reads), a Gymnasium environment that carr
 out, and ground-truth equivalence of configurations. Everything here is ground truth: data
 generation and scoring use it; a model or a selection rule never does.
 
-    task = get_task("folding", sim=SimConfig(), folding=FoldingConfig())
+    task = get_task(TaskConfig(name="folding"), SimConfig())
     env = task.make_env(); obs, info = env.reset(seed=0, options={"state": 0})
     obs, _, _, _, info = env.step(u)      # info["state_index"], info["valid"]
 """
@@ -17,8 +17,7 @@ from typing import Any, Protocol, runtime_checkable
 
 import numpy as np
 
-from configs.schema import SimConfig
-from configs.task_schema import FoldingConfig, TaskConfig, TaskName
+from configs.schema import SimConfig, TaskConfig, TaskName
 
 
 @runtime_checkable
@@ -89,86 +88,21 @@ class Task(Protocol):
         """A small ground-truth picture of each state (box: the 3x3 grid; folding: a 16x16 layer-count map)."""
         ...
 
+    def goal_protocol(self) -> tuple[int, tuple[int, ...]] | None:
+        """The closed-loop protocol's fixed start state and goal states (folding: the flat shirt and
+        the five goal folds), or None where plans are executed between test pairs (box stacking)."""
+        ...
 
-class BoxStackingTask:
-    """The box-stacking task (sim.state, sim.scene, sim.env) behind the :class:`Task` interface."""
+    def describe_code(self, code: tuple[int, ...]) -> str:
+        """A short caption of an action code (what a visual plan writes over an edge)."""
+        ...
 
-    name = "box_stacking"
-
-    def __init__(self, sim: SimConfig | None = None):
-        from sim import state
-
-        self.sim = sim or SimConfig()
-        self._state = state
-        self.n_states = state.N_STATES
-        self.n_actions = state.N_ACTIONS
-
-    def transition_table(self) -> np.ndarray:
-        return self._state.transition_table()
-
-    def reverse_action(self, u: int) -> int | None:
-        return self._state.reverse_action_id(u)
-
-    def action_code(self, u: int) -> tuple[int, int, int, int]:
-        return tuple(self._state.ACTIONS[u])  # type: ignore[return-value]
-
-    def action_of_code(self, code) -> int | None:
-        return self._state.ACTION_ID.get(self._state.Action(*(int(v) for v in code)))
-
-    def configuration(self, state: int):
-        return self._state.STATES[state]
-
-    def equivalent(self, a, b) -> bool:
-        return a == b
-
-    def observe(self, state: int, rng: np.random.Generator) -> np.ndarray:
-        return self.render(state, rng)[0]
-
-    def render(self, state: int, rng: np.random.Generator) -> tuple[np.ndarray, int]:
-        from sim.scene import observe
-
-        return observe(self._state.STATES[state], rng, self.sim)
-
-    def make_env(self):
-        from sim.env import BoxStackEnv
-
-        return BoxStackEnv(self.sim)
-
-    def describe_state(self, state: int) -> str:
-        return str(self._state.STATES[state])
-
-    def describe_action(self, u: int) -> str:
-        pc, pl, qc, ql = self._state.ACTIONS[u]
-        return f"({pc},{pl})->({qc},{ql})"
-
-    def codes(self) -> np.ndarray:
-        return np.array(self._state.ACTIONS, dtype=np.int64)
-
-    def code_high(self) -> int:
-        return self._state.N_COLUMNS - 1
-
-    def record_action(self, u: int, rng: np.random.Generator) -> tuple[int, ...]:
-        return self.action_code(u)
-
-    def action_features(self) -> np.ndarray:
-        """The four grid coordinates, each one-hot over {0, 1, 2}: 12 numbers (what is common to
-        actions that share a pick or a place cell, which a one-hot over the 48 ids would hide)."""
-        codes = self.codes()
-        out = np.zeros((len(codes), 12), dtype=np.float32)
-        for k in range(4):
-            out[np.arange(len(codes)), 3 * k + codes[:, k]] = 1.0
-        return out
-
-    def reverse_ids(self) -> np.ndarray:
-        return np.array([self._state.reverse_action_id(u) for u in range(self.n_actions)], dtype=np.int64)
-
-    def sample_states(self, rng: np.random.Generator, n: int) -> np.ndarray:
-        return rng.integers(0, self.n_states, size=n).astype(np.int16)
-
-    def state_arrays(self, states: np.ndarray) -> np.ndarray:
-        if len(states) == 0:
-            return np.zeros((0, 3, 3), np.int8)
-        return np.stack([self._state.STATES[s].grid() for s in states]).astype(np.int8)
+    #: What a picture of pairs adds to its title about how states are written ("" if nothing).
+    state_note: str
+    #: How a visual plan's edge captions read (its title's legend).
+    action_legend: str
+    #: What the count of re-done renders in the data card means, or None where no render is redone.
+    redo_label: str | None
 
 
 def pick_groups(task: Task) -> np.ndarray:
@@ -177,22 +111,28 @@ def pick_groups(task: Task) -> np.ndarray:
     return np.unique(task.codes()[:, :2], axis=0, return_inverse=True)[1].ravel()
 
 
-TASKS: tuple[str, ...] = ("box_stacking", "folding")
+TASKS: tuple[str, ...] = ("box_stacking", "folding", "toy")
 
 
-def get_task(name: TaskName | TaskConfig | str = "box_stacking", sim: SimConfig | None = None,
-             folding: FoldingConfig | None = None) -> Task:
-    """The task called ``name`` (or described by a :class:`TaskConfig`), built from its configs.
+def get_task(task: TaskConfig | TaskName, sim: SimConfig | None) -> Task:
+    """The task a :class:`TaskConfig` (or a bare task name, with that task's default settings) describes.
 
-    ``sim`` is needed only to render (observations, the env); the symbolic side does not read it.
+    ``sim`` is what renders observations and drives the env; ``None`` builds the task symbolic only
+    (its states, actions and transitions: what scoring reads), and rendering then refuses.
     """
-    if isinstance(name, TaskConfig):
-        spec: TaskConfig = name
-        name, folding = spec.name, spec.folding
-    if name == "box_stacking":
-        return BoxStackingTask(sim)
-    if name == "folding":
-        from sim.folding import FoldingTask
+    if not isinstance(task, TaskConfig) and task not in TASKS:
+        raise ValueError(f"unknown task {task!r} (one of {', '.join(TASKS)})")
+    spec = task if isinstance(task, TaskConfig) else TaskConfig.model_validate(task)
+    if spec.name == "box_stacking":
+        from sim.box.task import BoxStackingTask
 
-        return FoldingTask(folding, sim)
-    raise ValueError(f"unknown task {name!r} (one of {', '.join(TASKS)})")
+        return BoxStackingTask(sim)
+    if spec.name == "folding":
+        from sim.folding import make_task
+
+        return make_task(spec.folding, sim)
+    if spec.name == "toy":
+        from sim.toy import make_task as make_toy
+
+        return make_toy(sim)
+    raise ValueError(f"unknown task {spec.name!r} (one of {', '.join(TASKS)})")

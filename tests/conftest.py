@@ -65,13 +65,13 @@ def prefect_api():
         stderr=subprocess.STDOUT,
     )
     try:
-        from ops.stack import _wait_http  # the stack's own health wait (after ACE_HOME is set above)
+        from ops.processes import wait_healthy  # the servers' own health wait
 
-        _wait_http(f"{url}/health", "the test Prefect server", proc, home / "server.log", timeout=180)
+        wait_healthy(f"{url}/health", "the test Prefect server", proc, home / "server.log", timeout=180)
         with temporary_settings({PREFECT_API_URL: url}):
             yield url
     finally:
-        from ops.session import stop_process
+        from ops.processes import stop_process
 
         stop_process(proc)
         log.close()

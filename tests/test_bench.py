@@ -8,6 +8,7 @@ from pathlib import Path
 import pytest
 
 BENCH = Path(__file__).resolve().parents[1] / "bench"
+STUDIES = BENCH / "studies"  # the scripts that recorded a decision (bench/studies/README.md)
 ONE_CELL = "<one-cell sweep>"
 
 
@@ -26,7 +27,7 @@ def one_cell_sweep(folder: Path) -> str:
         (["bench_folding.py"], "| F_100 + holdout"),
         (["bench_roadmap.py"], "partitions equal"),
         (["bench_mm.py"], "MM throughput ratio bf16 / fp32"),
-        (["calibrate.py"], "choices:"),
+        (["studies/calibration.py"], "choices:"),
         (["bench_orchestration.py", ONE_CELL], "orchestration overhead per step call"),
     ],
 )
@@ -56,12 +57,13 @@ def test_sweep_benchmark_second_run_is_fully_cached(tmp_path, prefect_api):
 
 
 def test_the_execution_studies_rule_on_hand_made_paired_tables():
-    """bench/execution_study.py's pre-registered rule: a mean paired gain > 2 pp with its 95 % interval above 0."""
+    """bench/studies/closed_loop_execution.py's pre-registered rule: a mean paired gain > 2 pp with its 95 % interval
+    above 0."""
     import importlib.util
 
     import pandas as pd
 
-    spec = importlib.util.spec_from_file_location("execution_study", BENCH / "execution_study.py")
+    spec = importlib.util.spec_from_file_location("closed_loop_execution", STUDIES / "closed_loop_execution.py")
     study = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(study)
     base = [10.0, 20.0, 30.0, 40.0]
@@ -84,11 +86,11 @@ def test_the_execution_studies_rule_on_hand_made_paired_tables():
 
 
 def test_the_selection_studies_decision_rule_on_hand_made_gaps():
-    """bench/selection_study.py: the smallest mean gap wins (ties within 0.5 pp by rule, then constant
+    """bench/studies/selection_study.py: the smallest mean gap wins (ties within 0.5 pp by rule, then constant
     order); a frozen candidate stays unless beaten by more than the margin; --among restricts the field."""
     import importlib.util
 
-    spec = importlib.util.spec_from_file_location("selection_study", BENCH / "selection_study.py")
+    spec = importlib.util.spec_from_file_location("selection_study", STUDIES / "selection_study.py")
     study = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(study)
     gaps = {"cmax:10": 7.0, "cmax:20": 6.8, "cmax-base:10": 5.5, "lcc:0.8": 2.0, "lcc-base:0.8": 2.3}
@@ -103,13 +105,13 @@ def test_the_selection_studies_decision_rule_on_hand_made_gaps():
 
 
 def test_the_closed_loop_study_s_decision_rule_on_hand_made_scores():
-    """bench/closed_loop_study.py's pre-registered rule: the frozen lcc:0.8 stays unless a challenger's
+    """bench/studies/selection_closed_loop.py's pre-registered rule: the frozen lcc:0.8 stays unless a challenger's
     mean paired gain exceeds 2 pp with its 95 % interval above 0; of several, the highest mean."""
     import importlib.util
 
     import pandas as pd
 
-    spec = importlib.util.spec_from_file_location("closed_loop_study", BENCH / "closed_loop_study.py")
+    spec = importlib.util.spec_from_file_location("selection_closed_loop", STUDIES / "selection_closed_loop.py")
     study = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(study)
     keep = [50.0, 60.0, 70.0, 40.0, 55.0, 65.0]
@@ -133,7 +135,7 @@ def test_the_sixth_study_pairs_cells_and_keeps_the_papers_factor_unless_beaten()
 
     import pandas as pd
 
-    spec = importlib.util.spec_from_file_location("closed_loop_study", BENCH / "closed_loop_study.py")
+    spec = importlib.util.spec_from_file_location("selection_closed_loop", STUDIES / "selection_closed_loop.py")
     study = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(study)
     six = study.STUDIES["reliability_factor"]

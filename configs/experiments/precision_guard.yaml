@@ -2,7 +2,7 @@
 # ACE-LSR at T_50, seeds 0-2, run once per precision on the same data:
 #   ace run experiments/precision_guard --set compute.precision=fp32
 #   ace run experiments/precision_guard --set compute.precision=bf16
-#   python bench/precision_guard.py      # the paired differences and the rule's verdict
+#   python bench/studies/precision_guard.py      # the paired differences and the rule's verdict
 sweep:
   name: precision_guard
   profile: default

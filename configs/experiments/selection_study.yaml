@@ -1,6 +1,6 @@
 # The selection study of the label-free rule (docs/selection.md): eps-LSR and C-LSR at T_50,
 # data seed 0, model seeds 0-2, roadmap.method epsilon; its twin selection_study_v2 runs LSR-v2.
-# bench/selection_study.py reads the validation rows of both (never the test rows).
+# bench/studies/selection_study.py reads the validation rows of both (never the test rows).
 sweep:
   name: selection_study
   profile: default

@@ -8,7 +8,11 @@ from ace_tasks import augment, datasets, explore, generation, lpm, scoring, sugg
 from ace_tasks.connect import find_shortcuts
 from ace_tasks.roadmap import build_roadmap, with_shortcuts
 from configs.schema import DatasetConfig, ExploreConfig, LPMConfig, SimConfig, SMConfig, VAEConfig
-from sim.state import ACTION_ID, ACTIONS, N_ACTIONS, Action, reverse_action_id, transition_table
+from sim.box.state import ACTION_ID, ACTIONS, N_ACTIONS, Action, reverse_action_id, transition_table
+from sim.task import get_task
+
+BOX = get_task("box_stacking", None)  # symbolic: its actions, features and truth
+BOX_TRUTH = scoring.Truth.of(BOX)
 
 U = ACTION_ID[Action(0, 0, 1, 0)]  # three distinct action ids for the hand-made worlds
 V = ACTION_ID[Action(0, 0, 2, 0)]
@@ -24,7 +28,7 @@ class _TableLPM(lpm.LPM):
     """Reads the action id back from its code and adds a fixed shift per action."""
 
     def __init__(self, dim, shifts):
-        super().__init__(dim, (1,))
+        super().__init__(dim, (1,), BOX.action_features())
         self.table = torch.zeros(N_ACTIONS, dim)
         for u, s in shifts.items():
             self.table[u] = torch.tensor(s)
@@ -55,7 +59,7 @@ def test_lpm_r_accepts_within_epsilon_and_rejects_beyond():
 
 
 def test_action_encoding_is_four_one_hots():
-    code = lpm.encode_actions(np.array([ACTION_ID[Action(2, 1, 0, 0)]]))
+    code = lpm.encode_actions(np.array([ACTION_ID[Action(2, 1, 0, 0)]]), BOX.action_features())
     assert code.shape == (1, 12) and code.sum() == 4
     assert np.nonzero(code[0])[0].tolist() == [2, 4, 6, 9]
 
@@ -67,8 +71,8 @@ def test_lpm_learns_known_dynamics_and_is_deterministic():
     z1 = rng.normal(size=(300, 2))
     z2 = z1 + np.stack([shift[int(u)] for u in ids])
     cfg = LPMConfig(epochs=60, use_reverse=False)
-    a = lpm.train_lpm(z1, z2, ids, cfg, seed=3)
-    b = lpm.train_lpm(z1, z2, ids, cfg, seed=3)
+    a = lpm.train_lpm(z1, z2, ids, cfg, seed=3, task=BOX)
+    b = lpm.train_lpm(z1, z2, ids, cfg, seed=3, task=BOX)
     assert a.history == b.history
     assert a.history[-1] < 0.25 * a.history[0]
     pred = lpm.predict(a.model, np.zeros((3, 2)), np.array([U, V, W]))
@@ -77,7 +81,7 @@ def test_lpm_learns_known_dynamics_and_is_deterministic():
 
 def test_lpm_training_uses_reversed_pairs_when_asked():
     z1, z2 = np.zeros((1, 2)), np.ones((1, 2))
-    zin, u, zout = lpm.transitions(z1, z2, np.array([U]), use_reverse=True)
+    zin, u, zout = lpm.transitions(z1, z2, np.array([U]), use_reverse=True, reverse=BOX.reverse_ids())
     assert u.tolist() == [U, reverse_action_id(U)]
     np.testing.assert_array_equal(zin[1], z2[0])
     np.testing.assert_array_equal(zout[1], z1[0])
@@ -166,15 +170,16 @@ def test_connect_adds_exactly_the_planted_shortcut():
     sug[:, [U, V, W]] = True
     shortcuts = find_shortcuts(rm, sug, model)
     assert shortcuts == [(0, 2, U)]
-    rm2 = with_shortcuts(rm, shortcuts)
+    rm2 = with_shortcuts(rm, shortcuts, BOX.codes())
     assert rm2.graph.has_edge(0, 2) and rm2.edge_action(0, 2) == tuple(ACTIONS[U])
     assert rm2.edges[(0, 2)]["shortcut"] and not rm.graph.has_edge(0, 2)  # the input is unchanged
     table = transition_table()
     s = int(np.nonzero(table[:, U] >= 0)[0][0])
     node_state = np.array([s, 0, table[s, U], 0])
-    assert scoring.score_shortcuts(node_state, shortcuts) == {"n_edges": 1, "pct_edges": 100.0}
-    assert scoring.score_shortcuts(np.array([s, 0, s, 0]), shortcuts)["pct_edges"] == 0.0
-    assert scoring.score_shortcuts(node_state, []) == {"n_edges": 0}  # Connect found none: no % edges, not 0 %
+    assert scoring.score_shortcuts(node_state, shortcuts, BOX_TRUTH) == {"n_edges": 1, "pct_edges": 100.0}
+    assert scoring.score_shortcuts(np.array([s, 0, s, 0]), shortcuts, BOX_TRUTH)["pct_edges"] == 0.0
+    # Connect found none: no % edges, not 0 %
+    assert scoring.score_shortcuts(node_state, [], BOX_TRUTH) == {"n_edges": 0}
 
 
 def test_connect_s_reliability_factor_scales_how_close_a_prediction_must_land():
@@ -213,12 +218,13 @@ def tiny_mm():
 
 
 SIM16 = SimConfig(image_size=16, supersample=1)
+BOX16 = get_task("box_stacking", SIM16)
 
 
 def test_explore_never_undoes_and_resets_after_invalid(tiny_mm):
-    model = lpm.LPM(16, (8,))
+    model = lpm.LPM(16, (8,), BOX.action_features())
     cfg = ExploreConfig(n_steps=120, seed=5)
-    res = explore.explore("ace", tiny_mm, _AllActionsSM(), model, np.zeros((1, 16)), SIM16, cfg, seed=0)
+    res = explore.explore("ace", tiny_mm, _AllActionsSM(), model, np.zeros((1, 16)), SIM16, cfg, seed=0, task=BOX16)
     table = transition_table()
     for t in range(cfg.n_steps):
         ok = table[res.states[t], res.attempted[t]] >= 0
@@ -233,14 +239,14 @@ def test_explore_never_undoes_and_resets_after_invalid(tiny_mm):
     np.testing.assert_array_equal(res.pairs.state2, table[res.states[res.valid], res.attempted[res.valid]])
     assert res.stats()["pct_valid"] == pytest.approx(100 * res.valid.mean())
     # same seed, same exploration
-    again = explore.explore("ace", tiny_mm, _AllActionsSM(), model, np.zeros((1, 16)), SIM16, cfg, seed=0)
+    again = explore.explore("ace", tiny_mm, _AllActionsSM(), model, np.zeros((1, 16)), SIM16, cfg, seed=0, task=BOX16)
     np.testing.assert_array_equal(again.attempted, res.attempted)
     np.testing.assert_array_equal(again.pairs.img2, res.pairs.img2)
 
 
 def test_explore_after_an_invalid_action_starts_afresh(tiny_mm):
     cfg = ExploreConfig(n_steps=80, seed=1)
-    res = explore.explore("baseline", tiny_mm, None, None, np.zeros((1, 16)), SIM16, cfg, seed=0)
+    res = explore.explore("baseline", tiny_mm, None, None, np.zeros((1, 16)), SIM16, cfg, seed=0, task=BOX16)
     invalid = np.nonzero(~res.valid[:-1])[0]
     assert len(invalid) > 10
     # after an invalid action no undo rule applies, and the state is a fresh draw, not the old one
@@ -250,7 +256,7 @@ def test_explore_after_an_invalid_action_starts_afresh(tiny_mm):
 
 def test_baseline_explorer_draws_from_all_48_actions(tiny_mm):
     cfg = ExploreConfig(n_steps=700, seed=2)
-    res = explore.explore("baseline", tiny_mm, None, None, np.zeros((1, 16)), SIM16, cfg, seed=0)
+    res = explore.explore("baseline", tiny_mm, None, None, np.zeros((1, 16)), SIM16, cfg, seed=0, task=BOX16)
     assert res.stats()["distinct_actions"] == N_ACTIONS
     # random actions are mostly invalid (about 4.25 of 48 are valid in a state on average)
     assert 3 < res.stats()["pct_valid"] < 20
@@ -263,8 +269,8 @@ def test_baseline_explorer_draws_from_all_48_actions(tiny_mm):
 def sm_data():
     sim = SimConfig(image_size=32)
     dcfg = DatasetConfig(n_pairs=300, action_fraction=0.99, n_holdout=120, ratios=(1.0,), seed=3)
-    pairs, _ = generation.generate_pairs(sim, dcfg)
-    hold, _ = generation.generate_holdout(sim, dcfg)
+    pairs, _ = generation.generate_pairs(sim, dcfg, get_task("box_stacking", sim))
+    hold, _ = generation.generate_holdout(sim, dcfg, get_task("box_stacking", sim))
     return pairs, hold
 
 
@@ -283,12 +289,12 @@ def test_sm_pairs_are_balanced_and_labelled_by_action():
 def test_sm_suggestions_beat_chance_on_real_images(sm_data):
     pairs, hold = sm_data
     cfg = SMConfig(epochs=8, max_pairs=600)
-    sm = suggestion.train_sm(pairs.img1, pairs.img2, pairs.is_action, pairs.action_id, cfg, seed=0)
-    q = scoring.score_suggestions(sm.suggest(hold.images), hold.states)
+    sm = suggestion.train_sm(pairs.img1, pairs.img2, pairs.is_action, pairs.action_id, cfg, seed=0, task=BOX)
+    q = scoring.score_suggestions(sm.suggest(hold.images), hold.states, BOX_TRUTH)
     chance = 100 * (transition_table()[hold.states] >= 0).mean()  # precision of suggesting all 48
     assert chance < 10
     assert q["precision"] > 4 * chance and q["recall"] > 40, q
     # same seed, same module
-    again = suggestion.train_sm(pairs.img1, pairs.img2, pairs.is_action, pairs.action_id, cfg, seed=0)
+    again = suggestion.train_sm(pairs.img1, pairs.img2, pairs.is_action, pairs.action_id, cfg, seed=0, task=BOX)
     assert again.history == sm.history
     np.testing.assert_array_equal(again.suggest(hold.images[:20]), sm.suggest(hold.images[:20]))

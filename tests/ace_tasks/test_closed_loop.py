@@ -30,12 +30,12 @@ def test_true_plan_on_a_hand_made_table():
 
 @pytest.mark.parametrize("name", TASKS)
 def test_the_oracle_planner_succeeds_every_time(name):
-    task = get_task(name, sim=SIM)
+    task = get_task(name, SIM)
     table = task.transition_table()
     env = task.make_env()
     rng = np.random.default_rng(3)
-    if name == "folding":
-        cases = [(0, g) for g in task.goal_states() for _ in range(2)]  # the folding protocol, 2 trials each
+    if (protocol := task.goal_protocol()) is not None:  # folding's protocol, 2 trials a goal
+        cases = [(protocol[0], g) for g in protocol[1] for _ in range(2)]
     else:
         cases = [tuple(int(v) for v in rng.choice(task.n_states, 2, replace=False)) for _ in range(15)]
     trials = []

@@ -3,15 +3,17 @@ import pytest
 
 from ace_tasks import datasets, generation
 from configs.schema import DatasetConfig, SimConfig
-from sim.state import ACTIONS, STATES, transition_table
+from sim.box.state import ACTIONS, STATES, transition_table
+from sim.task import get_task
 
 SIM = SimConfig(image_size=24)
+BOX = get_task("box_stacking", SIM)
 DS = DatasetConfig(n_pairs=60, n_holdout=12, action_fraction=0.65, ratios=(1.0, 0.8, 0.5, 0.3))
 
 
 @pytest.fixture(scope="module")
 def pairs():
-    return generation.generate_pairs(SIM, DS)[0]
+    return generation.generate_pairs(SIM, DS, BOX)[0]
 
 
 def test_pair_invariants(pairs):
@@ -34,7 +36,7 @@ def test_pair_invariants(pairs):
 
 
 def test_holdout():
-    holdout, _ = generation.generate_holdout(SIM, DS)
+    holdout, _ = generation.generate_holdout(SIM, DS, BOX)
     assert holdout.images.shape == (12, 24, 24, 3) and holdout.states.shape == (12,)
     assert all(np.array_equal(holdout.grids[i], STATES[holdout.states[i]].grid()) for i in range(12))
 
@@ -54,20 +56,20 @@ def test_subsamples_are_nested_sized_and_seeded():
 
 
 def test_same_seed_gives_byte_identical_files(tmp_path, pairs):
-    again, _ = generation.generate_pairs(SIM, DS)
+    again, _ = generation.generate_pairs(SIM, DS, BOX)
     datasets.save_npz(tmp_path / "a.npz", pairs.arrays())
     datasets.save_npz(tmp_path / "b.npz", again.arrays())
     assert (tmp_path / "a.npz").read_bytes() == (tmp_path / "b.npz").read_bytes()
     loaded = datasets.load_pairs(tmp_path / "a.npz")
     assert np.array_equal(loaded.img2, pairs.img2) and np.array_equal(loaded.grid1, pairs.grid1)
-    other, _ = generation.generate_pairs(SIM, DS.model_copy(update={"seed": 1}))
+    other, _ = generation.generate_pairs(SIM, DS.model_copy(update={"seed": 1}), BOX)
     assert not np.array_equal(other.img1, pairs.img1)
 
 
 def test_card_counts(pairs):
-    holdout, _ = generation.generate_holdout(SIM, DS)
+    holdout, _ = generation.generate_holdout(SIM, DS, BOX)
     subs = datasets.draw_subsamples(len(pairs), DS.ratios, 0)
-    card = generation.describe_dataset(pairs, holdout, subs)
+    card = generation.describe_dataset(pairs, holdout, subs, BOX)
     full = card["subsets"]["T100"]
     assert sum(full["state_counts"]) == 2 * len(pairs)
     assert sum(full["action_counts"]) == pairs.is_action.sum()
@@ -76,7 +78,7 @@ def test_card_counts(pairs):
     assert full["transition_coverage"] == pytest.approx(expected / 1152)
     assert card["subsets"]["T30"]["n_pairs"] == 18
     assert card["subsets"]["T30"]["transitions_covered"] <= full["transitions_covered"]
-    md = generation.card_markdown(card)
+    md = generation.card_markdown(card, BOX)
     assert "| T100 | 60 |" in md and "Holdout: 12 observations" in md
 
 
@@ -92,17 +94,17 @@ def test_describe_pairs_on_a_hand_made_set():
         grid1=np.zeros((3, 3, 3), np.int8),
         grid2=np.zeros((3, 3, 3), np.int8),
     )
-    c = generation.describe_pairs(p)
+    c = generation.describe_pairs(p, BOX)
     assert c["transitions_covered"] == 1  # the same (state, action) twice
     assert c["states_covered"] == 3 and c["state_counts"][9] == 2
     assert c["action_counts"][0] == 2 and c["n_similar_pairs"] == 1
 
 
 def test_folding_data_follows_folding_sequences_and_records_binned_pixels():
-    from configs.task_schema import FoldingConfig
-    from sim.folding import FoldingTask
+    from configs.schema import FoldingConfig
+    from sim.folding import make_task
 
-    task = FoldingTask(FoldingConfig(), SimConfig(image_size=32))
+    task = make_task(FoldingConfig(), SimConfig(image_size=32))
     cfg = DatasetConfig(n_pairs=60, n_holdout=20, ratios=(1.0, 0.5))
     data = generation.build_dataset(task.sim, cfg, task=task)
     pairs, table = data.pairs, task.transition_table()

@@ -10,9 +10,13 @@ from scipy.spatial.distance import cdist
 from ace_tasks import selection
 from ace_tasks.grid import HEADLINE, choose_w, evaluate_grid, example_plans, headline_metrics
 from ace_tasks.roadmap import Cut, LinkageTree, best_cut, build_roadmap, optimise_cut, points_of
-from ace_tasks.scoring import EvalPairs
+from ace_tasks.scoring import EvalPairs, Truth
 from configs.schema import RoadmapConfig, SelectionConfig
+from sim.task import get_task
 from tests.ace_tasks.test_scoring import S0, S2, S4, U01, U12, hand_roadmap
+
+BOX = get_task("box_stacking", None)
+BOX_TRUTH = Truth.of(BOX)
 
 
 def roadmap_cfg(**selection_kw) -> RoadmapConfig:
@@ -51,7 +55,7 @@ def test_example_plans_carry_the_path_latents_actions_and_verdict():
     holdout_z = np.array([[0.1, 0.0], [20.2, 0.0], [30.0, 0.0]])  # near nodes 0, 2 and 3
     holdout_states = np.array([S0, S2, S4])
     pairs = EvalPairs(np.array([0, 1]), np.array([1, 2]), np.array([], int), np.array([], int))
-    plans = example_plans(rm, ns, holdout_z, holdout_states, pairs, max_paths=10, n=2)
+    plans = example_plans(rm, ns, holdout_z, holdout_states, pairs, max_paths=10, n=2, truth=BOX_TRUTH)
     assert [(p["start"], p["goal"]) for p in plans] == [(0, 1), (1, 2)]
     assert plans[0]["path"] == [[0.0, 0.0], [10.0, 0.0], [20.0, 0.0]]  # nodes 0-1-2, their centroids
     assert plans[0]["actions"] == [list(U01), list(U12)] and plans[0]["correct"] is True
@@ -238,10 +242,10 @@ def cloud_latents(seed: int, n_bridges: int = 6, spacing: float = 2.0):
     passes the spacing, long after the clouds are whole."""
     from ace_tasks.generation import plan_pairs
     from configs.schema import DatasetConfig
-    from sim.state import ACTIONS, N_STATES, transition_table
+    from sim.box.state import ACTIONS, N_STATES, transition_table
 
     table = transition_table()
-    is_action, s1, aid = plan_pairs(DatasetConfig(n_pairs=1500))
+    is_action, s1, aid = plan_pairs(DatasetConfig(n_pairs=1500), BOX)
     s2 = np.where(is_action, table[s1, np.maximum(aid, 0)], s1)
     action = np.array([ACTIONS[u] if u >= 0 else (-1, -1, -1, -1) for u in aid])
     rng = np.random.default_rng(seed)
@@ -275,7 +279,7 @@ def test_the_frozen_rule_stops_before_a_planted_bridge_chains_states(method):
                         v2_grid={"start": -1.5, "stop": 6.0, "step": 0.25})
     assert (cfg.selection.rule, cfg.selection.max_components) == ("cmax", 10)  # the frozen rule
     res = evaluate_grid(points_of(z1, z2), point_states(s1, s2), is_action, action, mu0, sigma0, hz, hs,
-                        sample_eval_pairs(len(hz), 0, 300, seed=1), cfg, max_paths=100)
+                        sample_eval_pairs(len(hz), 0, 300, seed=1), cfg, max_paths=100, task=BOX)
     rows = {r["w"]: r for r in res["rows"] if "skipped" not in r}
     pick = rows[res["choices"]["label_free"]]
     # The rule as defined: the most edges among the roadmaps with at most 10 graph components.
@@ -297,7 +301,7 @@ def test_the_projection_draws_every_kept_node_and_tells_shortcuts_from_data_edge
     from ace_tasks.roadmap import with_shortcuts
 
     rm, _ = hand_roadmap()
-    with_cut = with_shortcuts(rm, [(1, 3, 0)])
+    with_cut = with_shortcuts(rm, [(1, 3, 0)], BOX.codes())
     pic = projection(with_cut, [(1, 3, 0)])
     assert len(pic["xy"]) == 5 and len(pic["edges"]) == 4 and len(pic["shortcuts"]) == 1
     index = {int(n): i for i, n in enumerate(with_cut.nodes)}
@@ -324,7 +328,8 @@ def test_the_grid_counts_the_roadmap_before_connects_shortcuts():
         sel = {"connect_rule": None, **sel}
         cfg = RoadmapConfig(v2_grid={"start": -1.0, "stop": 3.0, "step": 0.5}, selection=SelectionConfig(**sel))
         return evaluate_grid(points_of(z1, z2), point_states(s1, s2), is_action, action, mu0, sigma0, hz, hs,
-                             sample_eval_pairs(len(hz), 0, 100, seed=1), cfg, max_paths=20, connect=connect)
+                             sample_eval_pairs(len(hz), 0, 100, seed=1), cfg, max_paths=20, task=BOX,
+                             connect=connect)
 
     plain, joined = grid(None), grid(chain, before_shortcuts=True)
     rows = {r["w"]: r for r in plain["rows"] if "skipped" not in r}

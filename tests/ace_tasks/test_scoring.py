@@ -4,13 +4,18 @@ import pytest
 from ace_tasks.planning import nearest_nodes, plan
 from ace_tasks.roadmap import build_roadmap, points_of
 from ace_tasks.scoring import (
+    Truth,
     node_states,
     point_states,
     sample_eval_pairs,
     score_cases,
     truth_diagnostics,
 )
-from sim.state import STATES, Action, BoxState
+from sim.box.state import STATES, Action, BoxState
+from sim.task import get_task
+
+BOX_TRUTH = Truth.of(get_task("box_stacking", None))
+BOX_CODES = get_task("box_stacking", None).codes()
 
 
 def st(*cols) -> int:
@@ -52,7 +57,7 @@ def test_scores_on_a_hand_built_graph():
         (0, -1, S0, S2),  # no node: no path
     ]
     s, g, ss, gs = (np.array(c) for c in zip(*cases))
-    m, kept = score_cases(rm, ns, s, g, ss, gs, max_paths=10, keep_cases=7)
+    m, kept = score_cases(rm, ns, s, g, ss, gs, max_paths=10, truth=BOX_TRUTH, keep_cases=7)
     # transitions: case0 2 ok; case1 1 bad; case4 2 ok; case5 path 4-2-1-0-3: 4->2 (S3->S2) bad,
     # 2->1 ok, 1->0 ok, 0->3 (S0->S4) bad -> 6 ok of 9
     assert kept[5]["paths"] == [[4, 2, 1, 0, 3]]
@@ -75,10 +80,10 @@ def test_the_share_of_plan_transitions_and_of_wrong_ones_on_shortcuts():
     from ace_tasks.roadmap import with_shortcuts
 
     rm, ns = hand_roadmap()
-    rm = with_shortcuts(rm, [(0, 4, 0)])  # node 0 (S0) -> node 4 (S3): no single move does it
+    rm = with_shortcuts(rm, [(0, 4, 0)], BOX_CODES)  # node 0 (S0) -> node 4 (S3): no single move does it
     cases = [(0, 4, S0, S3), (0, 1, S0, S1)]  # 0 -> 4 on the shortcut (wrong); 0 -> 1 on data (right)
     s, g, ss, gs = (np.array(c) for c in zip(*cases))
-    m, kept = score_cases(rm, ns, s, g, ss, gs, max_paths=10, keep_cases=2)
+    m, kept = score_cases(rm, ns, s, g, ss, gs, max_paths=10, truth=BOX_TRUTH, keep_cases=2)
     assert kept[0]["paths"] == [[0, 4]] and kept[1]["paths"] == [[0, 1]]
     assert m["pct_trans_shortcut"] == 50.0 and m["pct_wrong_on_shortcuts"] == 100.0
     assert m["pct_any"] == 50.0 and m["pct_fail_edges"] == 50.0
@@ -86,7 +91,7 @@ def test_the_share_of_plan_transitions_and_of_wrong_ones_on_shortcuts():
 
 def test_strict_transitions_check_the_edge_action():
     rm, ns = hand_roadmap(wrong_action=True)
-    m, _ = score_cases(rm, ns, np.array([0]), np.array([2]), np.array([S0]), np.array([S2]), 10)
+    m, _ = score_cases(rm, ns, np.array([0]), np.array([2]), np.array([S0]), np.array([S2]), 10, truth=BOX_TRUTH)
     assert m["pct_trans"] == 100.0 and m["pct_any"] == 100.0 and m["pct_all"] == 100.0
     assert m["pct_trans_strict"] == 50.0  # 1->2 carries an action that does not do it
     assert m["pct_any_strict"] == 0.0 and m["pct_all_strict"] == 0.0  # executing the plan fails
@@ -101,7 +106,8 @@ def test_strict_any_and_all_with_one_plan_of_two_carrying_a_wrong_action():
     wrong = (0, 1, 2, 0)
     rm = build_roadmap(points_of(z1, z2), labels, np.ones(4, bool), np.array([U01, wrong, U12, U12]), 1.0)
     ns = np.array([S0, S1, S1, S2])
-    m, _ = score_cases(rm, ns, np.array([0, 1]), np.array([3, 3]), np.array([S0, S1]), np.array([S2, S2]), 10)
+    m, _ = score_cases(rm, ns, np.array([0, 1]), np.array([3, 3]), np.array([S0, S1]), np.array([S2, S2]), 10,
+                        truth=BOX_TRUTH)
     assert m["pct_any"] == 100.0 and m["pct_all"] == 100.0
     assert m["pct_any_strict"] == 100.0 and m["pct_all_strict"] == 50.0  # case 0: one of its two plans fails
 
@@ -113,7 +119,7 @@ def test_any_versus_all_with_two_shortest_paths():
     labels = np.array([0, 1, 0, 2, 1, 3, 2, 3])
     rm = build_roadmap(points_of(z1, z2), labels, np.ones(4, bool), np.array([U01, U01, U12, U12]), 1.0)
     ns = np.array([S0, S1, S3, S2])
-    m, _ = score_cases(rm, ns, np.array([0]), np.array([3]), np.array([S0]), np.array([S2]), 10)
+    m, _ = score_cases(rm, ns, np.array([0]), np.array([3]), np.array([S0]), np.array([S2]), 10, truth=BOX_TRUTH)
     assert m["plans_per_case"] == 2
     assert m["pct_any"] == 100.0 and m["pct_all"] == 0.0
     assert m["pct_trans"] == 50.0
@@ -139,10 +145,10 @@ def test_point_states_follow_points_of():
 def test_node_states_and_truth_diagnostics():
     labels = np.array([0, 0, 0, 1, 1])
     states = np.array([S0, S0, S1, S2, S2])
-    major, purity = node_states(labels, states, 2)
+    major, purity = node_states(labels, states, 2, BOX_TRUTH)
     assert major.tolist() == [S0, S2] and purity.tolist() == pytest.approx([2 / 3, 1.0])
     rm, ns = hand_roadmap()
-    d = truth_diagnostics(rm, ns, np.ones(5))
+    d = truth_diagnostics(rm, ns, np.ones(5), BOX_TRUTH)
     assert d["states_covered"] == 5
     assert d["true_transitions_covered"] == 4  # S0<->S1 and S1<->S2, both directions
 

@@ -4,11 +4,10 @@ import numpy as np
 import pytest
 
 from ace_tasks import generation, lpm, suggestion
-from configs.schema import DatasetConfig, LPMConfig, SimConfig, SMConfig
-from configs.task_schema import FoldingConfig
-from sim.folding import FoldingTask
+from configs.schema import DatasetConfig, FoldingConfig, LPMConfig, SimConfig, SMConfig
+from sim.folding import make_task
 
-TASK = FoldingTask(FoldingConfig(), SimConfig(image_size=16))
+TASK = make_task(FoldingConfig(), SimConfig(image_size=16))
 
 
 @pytest.fixture(scope="module")
@@ -39,7 +38,7 @@ def test_reverse_transitions_only_where_the_task_has_a_reverse():
 def test_the_sm_groups_by_pick_and_suggests_over_the_task_s_actions(pairs):
     from sim.task import get_task, pick_groups
 
-    box = get_task("box_stacking")
+    box = get_task("box_stacking", None)
     groups = pick_groups(box)  # 48 actions, picked from 9 cells
     assert len(set(groups.tolist())) == 9 and (groups == groups[np.argsort(box.codes()[:, 0])][0]).any()
     ids = np.random.default_rng(0).integers(0, 48, 60)

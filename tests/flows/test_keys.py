@@ -133,8 +133,8 @@ def test_the_project_steps_reach_the_modules_they_call():
     assert "ace_tasks.vae" in keys.reached_modules(tasks.evaluate_roadmaps.fn)
     assert "ace_tasks.suggestion" in keys.reached_modules(tasks.augment_data.fn)
     data = keys.reached_modules(tasks.generate_dataset.fn)
-    assert "sim.render" in data and "ace_tasks.vae" not in data
-    assert "sim.folding" in data and "sim.cloth" in data  # the dataset step renders either task
+    assert "sim.box.render" in data and "ace_tasks.vae" not in data
+    assert "sim.folding" in data and "sim.folding.cloth" in data  # the dataset step renders either task
 
 
 def test_the_mm_steps_reach_no_simulator():

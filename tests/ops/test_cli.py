@@ -148,9 +148,9 @@ def test_ace_ui_with_prefect_serves_both_uis_and_runs_meanwhile_use_its_server(t
         with urllib.request.urlopen(req, timeout=30) as r:
             names = {f["name"] for f in json.loads(r.read())}
         assert "smoke-eps-lsr" in names  # the run is in the persistent server's UI
-        from ops.stack import _wait_http
+        from ops.processes import wait_healthy
 
-        _wait_http(f"http://127.0.0.1:{ports[0]}/health", "the MLflow UI", ui, home / "none.log", timeout=120)
+        wait_healthy(f"http://127.0.0.1:{ports[0]}/health", "the MLflow UI", ui, home / "none.log", timeout=120)
     finally:
         os.killpg(ui.pid, signal.SIGINT)
         try:

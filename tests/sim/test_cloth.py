@@ -1,10 +1,10 @@
-"""Folding geometry with known answers (sim.cloth)."""
+"""Folding geometry with known answers (sim.folding.cloth)."""
 
 import numpy as np
 import pytest
 from shapely.geometry import box
 
-from sim.cloth import Cloth, count_iou, count_map, fold
+from sim.folding.cloth import Cloth, count_iou, count_map, fold
 
 CENTRE_LEFT, CENTRE_RIGHT = (0.4, 0.6), (0.6, 0.6)  # their bisector is the shirt's centre line x = 0.5
 

@@ -3,8 +3,8 @@ import pytest
 from gymnasium.utils.env_checker import check_env
 
 from configs.schema import SimConfig
-from sim.env import BoxStackEnv
-from sim.state import ACTIONS, STATES, Action, BoxState, action_id
+from sim.box.env import BoxStackEnv
+from sim.box.state import ACTIONS, STATES, Action, BoxState, action_id
 
 CFG = SimConfig(image_size=24)
 

@@ -2,11 +2,12 @@
 
 import numpy as np
 
-from configs.task_schema import FoldingConfig
-from sim.cloth import count_iou_many
-from sim.folding import FOLDS, GOAL_FOLDS, FoldingTask, enumerate_states
+from configs.schema import FoldingConfig, SimConfig
+from sim.folding import make_task
+from sim.folding.cloth import count_iou_many
+from sim.folding.task import FOLDS, GOAL_FOLDS, enumerate_states
 
-TASK = FoldingTask()
+TASK = make_task(FoldingConfig(), SimConfig())
 
 
 def test_default_state_set():

@@ -1,9 +1,9 @@
 import numpy as np
 
 from configs.schema import SimConfig
-from sim.render import box_colours
-from sim.scene import observe
-from sim.state import STATES
+from sim.box.render import box_colours
+from sim.box.scene import observe
+from sim.box.state import STATES
 
 
 def test_shape_dtype_and_determinism():

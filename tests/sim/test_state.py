@@ -2,7 +2,7 @@ import networkx as nx
 import numpy as np
 import pytest
 
-from sim.state import (
+from sim.box.state import (
     ACTIONS,
     N_ACTIONS,
     N_STATES,

@@ -1,11 +1,10 @@
-"""One interface suite, run on both tasks (sim.task)."""
+"""One interface suite, run on every task (sim.task)."""
 
 import numpy as np
 import pytest
 from gymnasium.utils.env_checker import check_env
 
 from configs.schema import SimConfig
-from configs.task_schema import FoldingConfig
 from sim.task import TASKS, Task, get_task
 
 SIM = SimConfig(image_size=32)
@@ -13,7 +12,7 @@ SIM = SimConfig(image_size=32)
 
 @pytest.fixture(scope="module", params=TASKS)
 def task(request) -> Task:
-    return get_task(request.param, sim=SIM, folding=FoldingConfig())
+    return get_task(request.param, SIM)
 
 
 def test_is_a_task_with_a_consistent_transition_table(task):
@@ -48,7 +47,7 @@ def test_the_env_carries_actions_out_as_the_table_says(task):
     env = task.make_env()
     table = task.transition_table()
     rng = np.random.default_rng(0)
-    for s in rng.choice(task.n_states, 12, replace=False):
+    for s in rng.choice(task.n_states, min(12, task.n_states), replace=False):
         for u in rng.choice(task.n_actions, 4, replace=False):
             _, info = env.reset(seed=int(s), options={"state": int(s)})
             assert info["state_index"] == s
@@ -64,7 +63,7 @@ def test_gymnasium_env_checker(task):
 
 def test_unknown_task_is_a_clear_error():
     with pytest.raises(ValueError, match="unknown task 'laundry'"):
-        get_task("laundry")
+        get_task("laundry", SIM)
 
 
 def test_the_arrays_a_pipeline_reads(task):
@@ -83,7 +82,27 @@ def test_the_arrays_a_pipeline_reads(task):
 
 
 def test_a_task_config_can_be_a_name():
-    from configs.task_schema import TaskConfig
+    from configs.schema import TaskConfig
 
     assert TaskConfig.model_validate("folding").name == "folding"
-    assert get_task(TaskConfig.model_validate("folding")).name == "folding"
+    assert get_task(TaskConfig.model_validate("folding"), None).name == "folding"
+
+
+def test_a_symbolic_task_refuses_to_render():
+    for name in TASKS:
+        task = get_task(name, None)
+        assert task.transition_table().shape == (task.n_states, task.n_actions)
+        with pytest.raises(ValueError, match="without a sim config"):
+            task.observe(0, np.random.default_rng(0))
+
+
+def test_every_task_answers_what_the_glue_asks(task):
+    """Execution cases, plot captions and the card's notes come from the task, never from its name."""
+    protocol = task.goal_protocol()
+    if protocol is not None:
+        start, goals = protocol
+        assert 0 <= start < task.n_states and goals and all(0 <= g < task.n_states for g in goals)
+    assert isinstance(task.state_note, str) and task.action_legend
+    assert task.redo_label is None or task.redo_label
+    for u in range(task.n_actions):
+        assert task.describe_code(task.action_code(u)) == task.describe_action(u)

@@ -2,8 +2,8 @@ import numpy as np
 import pytest
 
 from configs.schema import SimConfig
-from sim.state import STATES
-from sim.world import MAX_TILT_DEG, SettlingError, column_centre, settle_state
+from sim.box.state import STATES
+from sim.box.world import MAX_TILT_DEG, SettlingError, column_centre, settle_state
 
 
 def test_settled_boxes_sit_in_their_cells_in_order_and_never_float():

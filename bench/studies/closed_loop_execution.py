@@ -10,12 +10,13 @@ docs/results.md before each study ran (a mean paired gain above 2 pp with its 95
 
     ace run experiments/table1_5seeds --set execution.pairs=validation --set execution.replan=every_step
     ace run experiments/table1_5seeds --set execution.pairs=validation --set execution.replan=on_deviation
-    python bench/execution_study.py table1_5seeds
+    python bench/studies/closed_loop_execution.py table1_5seeds
 
     S="experiments/selection_study_connect --set dataset.seed=3 --set execution.pairs=validation"
     ace run $S --set execution.at_goal=node; ace run $S --set execution.at_goal=latent
-    python bench/execution_study.py selection_study_connect --setting at_goal --set dataset.seed=3
-    python bench/execution_study.py selection_study_connect --versus on_deviation at_end --set dataset.seed=3
+    python bench/studies/closed_loop_execution.py selection_study_connect --setting at_goal --set dataset.seed=3
+    python bench/studies/closed_loop_execution.py selection_study_connect --versus on_deviation at_end \
+        --set dataset.seed=3
 
 Only runs with ``execution.pairs: validation`` are read: no test pair plays a part.
 """

@@ -10,7 +10,7 @@ only as two seeds do. The headline is ``eval/pct_any`` (w chosen without labels)
 
     ace run experiments/precision_guard --set compute.precision=fp32
     ace run experiments/precision_guard --set compute.precision=bf16
-    python bench/precision_guard.py
+    python bench/studies/precision_guard.py
 """
 
 from __future__ import annotations

@@ -4,8 +4,8 @@ Runs the same ``ace_tasks`` functions as the flow, without Prefect or MLflow, so
 setting can be tried in one command (see docs/calibration.md for what was tried):
 
     ace dataset default --out /tmp/ds64
-    python bench/calibrate.py --data /tmp/ds64 --ratio 1.0 --seed 0 [--set vae.max_epochs=40]
-    python bench/calibrate.py --ratio 1.0      # without --data: builds the profile's data first
+    python bench/studies/calibration.py --data /tmp/ds64 --ratio 1.0 --seed 0 [--set vae.max_epochs=40]
+    python bench/studies/calibration.py --ratio 1.0      # without --data: builds the profile's data first
 """
 
 from __future__ import annotations

@@ -10,8 +10,8 @@ are read: the test pairs play no part.
 
     ace run experiments/selection_study
     ace run experiments/selection_study_v2
-    python bench/selection_study.py [--out docs/selection-study.md]
-    python bench/selection_study.py --sweeps selection_study_connect --keep cmax:10 \
+    python bench/studies/selection_study.py [--out docs/selection-study.md]
+    python bench/studies/selection_study.py --sweeps selection_study_connect --keep cmax:10 \
         --among cmax:10 cmax-base:10 --margin 1.0      # the third study (docs/selection.md)
 """
 

@@ -20,7 +20,7 @@ import numpy as np
 import pymunk
 
 from configs.schema import SimConfig
-from sim.state import N_LEVELS, BoxState
+from sim.box.state import N_LEVELS, BoxState
 
 # Physical constants that are not configuration (the configurable ones are in SimConfig).
 DROP_GAP = 0.002  # gap under each box at drop time, in cell pitches

@@ -12,7 +12,7 @@ from typing import Literal
 
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
-TaskName = Literal["box_stacking", "folding"]
+TaskName = Literal["box_stacking", "folding", "toy"]
 
 
 class ExecConfig(BaseModel):
@@ -23,7 +23,9 @@ class ExecConfig(BaseModel):
     n_pairs: int = Field(200, ge=0, description="Box stacking: test pairs executed (the first ones; 0: no execution).")
     max_steps: int = Field(10, ge=1, le=100, description="Actions a trial may take before it stops.")
     fold_trials: int = Field(
-        10, ge=1, description="Folding: trials per goal fold, each with fresh nuisance (paper: 5 on the robot)."
+        10,
+        ge=1,
+        description="Folding: trials per goal fold, each with fresh nuisance (paper: 5 on the robot).",
     )
     replan: Literal["every_step", "on_deviation", "at_end"] = Field(
         "at_end",
@@ -32,11 +34,13 @@ class ExecConfig(BaseModel):
         "validation pairs, docs/results.md).",
     )
     at_goal: Literal["node", "latent"] = Field(
-        "node", description="The robot is at the goal when its observation's nearest node is the goal image's; "
+        "node",
+        description="The robot is at the goal when its observation's nearest node is the goal image's; "
         "latent: also when the two latents are within the roadmap's epsilon (ace_tasks.closed_loop.RoadmapPlanner).",
     )
     pairs: Literal["test", "validation"] = Field(
-        "test", description="Box stacking: execute the first test pairs (reported) or validation pairs "
+        "test",
+        description="Box stacking: execute the first test pairs (reported) or validation pairs "
         "(for choosing execution settings without reading a test pair).",
     )
 
@@ -49,13 +53,19 @@ class FoldingConfig(BaseModel):
     bins: int = Field(7, ge=3, le=20, description="Pick/place bins per image side (7: 14 % of the image; paper ~15 %).")
     max_folds: int = Field(3, ge=1, le=4, description="States are at most this many folds from the flat shirt.")
     iou_threshold: float = Field(
-        0.9, gt=0.5, lt=1.0, description="Two configurations are one state when their layer-count IoU is at least this."
+        0.9,
+        gt=0.5,
+        lt=1.0,
+        description="Two configurations are one state when their layer-count IoU is at least this.",
     )
     resolution: int = Field(64, ge=16, le=256, description="Raster of the layer-count maps the IoU compares.")
     shift: float = Field(0.03, ge=0.0, le=0.1, description="Max shift of the shirt in the image, share of its side.")
     rotation_deg: float = Field(5.0, ge=0.0, le=20.0, description="Max rotation of the shirt in the image, degrees.")
     action_noise: float = Field(
-        0.3, ge=0.0, lt=0.5, description="Recorded pick/place pixels scatter this share of a bin around its centre."
+        0.3,
+        ge=0.0,
+        lt=0.5,
+        description="Recorded pick/place pixels scatter this share of a bin around its centre.",
     )
 
 
@@ -64,7 +74,8 @@ class TaskConfig(BaseModel):
 
     model_config = ConfigDict(extra="forbid", frozen=True)
 
-    name: TaskName = Field("box_stacking", description="box_stacking (Table I) or folding (the paper's Sec. VI).")
+    name: TaskName = Field("box_stacking", description="box_stacking (Table I), folding (the paper's Sec. VI), or toy "
+                                                      "(a token on a ring: tests and a first look).")
     folding: FoldingConfig = FoldingConfig()
 
     @model_validator(mode="before")

@@ -10,15 +10,15 @@ paired by cell, each under the decision rule written in docs/selection.md before
     ace run $S --set roadmap.selection.connect_rule=lcc     # lcc:0.8 (the rule frozen by the fourth study)
     ace run $S --set roadmap.selection.connect_rule=null    # cmax:10 (chosen by this study: the default now)
     ace run $S --set roadmap.selection.connect_rule=lcc --set roadmap.selection.lcc_share=0.9   # lcc:0.9
-    python bench/closed_loop_study.py
+    python bench/studies/selection_closed_loop.py
 
     for f in 1.0 0.75 0.5; do ace run $S --set ace.lpm.reliability_factor=$f; done
-    python bench/closed_loop_study.py --study reliability_factor
+    python bench/studies/selection_closed_loop.py --study reliability_factor
     # its replication: table1_connect's C- and ACE-LSR cells (data seed 0)
     for f in 1.0 0.5; do ace run experiments/table1_connect --set execution.pairs=validation \
         --set ace.lpm.reliability_factor=$f; done
-    python bench/closed_loop_study.py --study reliability_factor --sweep table1_connect --set dataset.seed=0 \
-        --candidates 1.0 0.5
+    python bench/studies/selection_closed_loop.py --study reliability_factor --sweep table1_connect \
+        --set dataset.seed=0 --candidates 1.0 0.5
 
 Only runs with ``execution.pairs: validation`` are read, and of their grids only the ``val_*``
 fields: no test pair plays a part.

@@ -14,12 +14,12 @@ so edges are anti-aliased and sub-pixel jitter is visible.
 from __future__ import annotations
 
 import functools
-from dataclasses import dataclass
 
 import numpy as np
 
 from configs.schema import SimConfig
-from sim.world import SettledScene
+from sim.box.world import SettledScene
+from sim.lighting import sample_lighting
 
 # Visible window of the world (cell pitch = 1, table top at y = 0).
 X_MIN, X_MAX = -1.6, 1.6
@@ -39,27 +39,6 @@ BOX_COLOURS = np.array(
 )
 WALL_COLOUR = np.array([0.70, 0.76, 0.80])
 TABLE_COLOUR = np.array([0.52, 0.36, 0.22])
-
-
-@dataclass(frozen=True)
-class Lighting:
-    """The random lighting of one image."""
-
-    brightness: float
-    temperature: float  # > 0 warmer (more red, less blue)
-    gradient: float  # relative brightness change across the image
-    angle: float  # direction the light comes from, radians (0 = from the left)
-    shadow: float  # darkening under a box's shadow
-
-
-def sample_lighting(rng: np.random.Generator, cfg: SimConfig) -> Lighting:
-    return Lighting(
-        brightness=float(rng.uniform(*cfg.brightness)),
-        temperature=float(rng.uniform(*cfg.temperature)),
-        gradient=float(rng.uniform(0.0, cfg.gradient)),
-        angle=float(rng.uniform(-np.pi / 3, np.pi / 3) + (np.pi if rng.random() < 0.5 else 0.0)),
-        shadow=float(rng.uniform(*cfg.shadow)),
-    )
 
 
 def box_colours(distinctness: float) -> np.ndarray:
@@ -120,7 +99,7 @@ def render_scene(scene: SettledScene, rng: np.random.Generator, cfg: SimConfig) 
     """Render a settled scene with random lighting and sensor noise.
 
     Args:
-        scene: box positions and angles from :func:`sim.world.settle_state`.
+        scene: box positions and angles from :func:`sim.box.world.settle_state`.
         rng: source of the lighting and the sensor noise.
         cfg: image size and appearance.
 

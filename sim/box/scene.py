@@ -6,9 +6,9 @@ from __future__ import annotations
 import numpy as np
 
 from configs.schema import SimConfig
-from sim.render import render_scene
-from sim.state import BoxState
-from sim.world import SettledScene, SettlingError, settle_state
+from sim.box.render import render_scene
+from sim.box.state import BoxState
+from sim.box.world import SettledScene, SettlingError, settle_state
 
 
 def settle_with_retries(

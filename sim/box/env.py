@@ -9,8 +9,8 @@ import numpy as np
 from gymnasium import spaces
 
 from configs.schema import SimConfig
-from sim.scene import observe
-from sim.state import ACTIONS, N_ACTIONS, N_STATES, STATES, BoxState
+from sim.box.scene import observe
+from sim.box.state import ACTIONS, N_ACTIONS, N_STATES, STATES, BoxState
 
 
 class BoxStackEnv(gym.Env):
@@ -22,7 +22,7 @@ class BoxStackEnv(gym.Env):
     rendered with random lighting, so two observations of one state differ.
 
     ## Action Space
-    ``Discrete(48)``: the action id of :data:`sim.state.ACTIONS`, i.e.
+    ``Discrete(48)``: the action id of :data:`sim.box.state.ACTIONS`, i.e.
     (pick_col, pick_level, place_col, place_level) with levels from the ground.
 
     ## Observation Space
@@ -42,8 +42,8 @@ class BoxStackEnv(gym.Env):
 
     metadata = {"render_modes": ["rgb_array"], "render_fps": 4}
 
-    def __init__(self, cfg: SimConfig | None = None, render_mode: str | None = "rgb_array"):
-        self.cfg = cfg or SimConfig()
+    def __init__(self, cfg: SimConfig, render_mode: str | None = "rgb_array"):
+        self.cfg = cfg
         self.render_mode = render_mode
         size = self.cfg.image_size
         self.action_space = spaces.Discrete(N_ACTIONS)

@@ -1,6 +1,6 @@
 """The simulated T-shirt folding task: canonical folds, the state set, rendering (docs/folding.md).
 
-The robot of the paper folds a T-shirt by pick-and-place; here :mod:`sim.cloth` folds a 2-D
+The robot of the paper folds a T-shirt by pick-and-place; here :mod:`sim.folding.cloth` folds a 2-D
 outline geometrically. The task is made discrete the way the paper discretises its actions:
 pick and place are pixels, binned at ``bins`` per image side (7 bins: 14 % of the image; the
 paper ~15 %), and the robot's folds are the :data:`FOLDS`, each a pick bin and a place bin (its
@@ -23,14 +23,15 @@ rotation, shaded darker where more layers lie, with darker fold edges, random li
 from __future__ import annotations
 
 import functools
+from collections.abc import Callable
 from dataclasses import dataclass
 
+import gymnasium as gym
 import numpy as np
 
-from configs.schema import SimConfig
-from configs.task_schema import FoldingConfig
-from sim.cloth import Cloth, count_iou, count_iou_many, count_map, coverage, fold
-from sim.render import sample_lighting
+from configs.schema import FoldingConfig, SimConfig
+from sim.folding.cloth import Cloth, count_iou, count_iou_many, count_map, coverage, fold
+from sim.lighting import sample_lighting
 
 CLOTH_COLOUR = np.array([0.24, 0.42, 0.70])  # a blue shirt
 TABLE_COLOUR = np.array([0.80, 0.76, 0.68])  # light felt
@@ -134,13 +135,20 @@ def enumerate_states(cfg: FoldingConfig) -> FoldingStates:
 
 
 class FoldingTask:
-    """The folding task behind the :class:`sim.task.Task` interface."""
+    """The folding task behind the :class:`sim.task.Task` interface. Built without a ``sim`` config
+    it is symbolic only; rendering then refuses with a clear error."""
 
     name = "folding"
+    state_note = ""
+    action_legend = "the folds"
+    redo_label: str | None = None
 
-    def __init__(self, cfg: FoldingConfig | None = None, sim: SimConfig | None = None):
-        self.cfg = cfg or FoldingConfig()
-        self.sim = sim or SimConfig()
+    def __init__(self, cfg: FoldingConfig, sim: SimConfig | None, env: Callable[[FoldingTask], gym.Env]):
+        """``env`` builds the environment that carries folds out (:class:`sim.folding.env.FoldingEnv`;
+        given by :func:`sim.folding.make_task`, so that the env imports the task and not the reverse)."""
+        self.cfg = cfg
+        self._sim = sim
+        self._env = env
         self._states = enumerate_states(self.cfg)
         self.n_states = len(self._states.configurations)
         self.n_actions = len(FOLDS)
@@ -171,6 +179,17 @@ class FoldingTask:
                     raise ValueError(f"goal fold {sequence} is not valid in this task's state set")
             out.append(s)
         return tuple(out)
+
+    def goal_protocol(self) -> tuple[int, tuple[int, ...]]:
+        """From the flat shirt (state 0) to each goal fold (the paper's protocol)."""
+        return 0, self.goal_states()
+
+    @property
+    def sim(self) -> SimConfig:
+        if self._sim is None:
+            raise ValueError("this folding task was built without a sim config (symbolic only): "
+                             "build it with get_task(task, sim) to render")
+        return self._sim
 
     def depth(self, state: int) -> int:
         return int(self._states.depth[state])
@@ -259,6 +278,10 @@ class FoldingTask:
     def describe_action(self, u: int) -> str:
         return FOLDS[u].name
 
+    def describe_code(self, code: tuple[int, ...]) -> str:
+        u = self.action_of_code(code)
+        return "?" if u is None else self.describe_action(u)
+
     def describe_state(self, state: int) -> str:
         return f"folded x{self.depth(state)} #{state}"
 
@@ -269,10 +292,8 @@ class FoldingTask:
     def render(self, state: int, rng: np.random.Generator) -> tuple[np.ndarray, int]:
         return self.observe(state, rng), 0
 
-    def make_env(self):
-        from sim.folding_env import FoldingEnv
-
-        return FoldingEnv(self)
+    def make_env(self) -> gym.Env:
+        return self._env(self)
 
 
 @functools.lru_cache(maxsize=8)

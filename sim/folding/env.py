@@ -2,21 +2,20 @@
 
 from __future__ import annotations
 
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
-if TYPE_CHECKING:
-    from sim.folding import FoldingTask
+from sim.folding.task import FoldingTask
 
 
 class FoldingEnv(gym.Env):
     """Pick-and-place folds of a T-shirt on a table, observed top-down as RGB images.
 
     ## Action Space
-    ``Discrete(len(FOLDS))``: the fold id of :data:`sim.folding.FOLDS` (a pick bin and a place
+    ``Discrete(len(FOLDS))``: the fold id of :data:`sim.folding.task.FOLDS` (a pick bin and a place
     bin; ``task.action_code(u)`` gives its pixels).
 
     ## Observation Space
@@ -27,7 +26,7 @@ class FoldingEnv(gym.Env):
 
     ## Episode End
     Never on its own (the caller decides). A fold is carried out geometrically on the current
-    configuration (:func:`sim.cloth.fold`); an invalid one (off the cloth, moving nothing, off the
+    configuration (:func:`sim.folding.cloth.fold`); an invalid one (off the cloth, moving nothing, off the
     table, or beyond the task's ``max_folds``) changes nothing and reports ``info["valid"] = False``.
 
     ``info`` carries the true ``state_index`` and ``configuration``: ground truth for scoring only.

@@ -1,0 +1,56 @@
+"""The servers ``ops`` starts as child processes: whether one answers on its health URL, waiting
+until it does, and stopping one. Imports nothing of the project, so every module of ``ops`` (and
+the tests' fixtures) can use it without importing another that imports it back."""
+
+from __future__ import annotations
+
+import subprocess
+import time
+import urllib.request
+from pathlib import Path
+
+
+class NotHealthy(RuntimeError):
+    """A server did not answer on its health URL in time, or exited; the message names its log."""
+
+
+def health_problem(url: str, timeout: float = 3.0) -> str | None:
+    """One probe: None when ``url`` answers with HTTP 200 within ``timeout`` s, else what went wrong."""
+    try:
+        with urllib.request.urlopen(url, timeout=timeout) as r:
+            return None if r.status == 200 else f"HTTP {r.status}"
+    except OSError as err:
+        return str(getattr(err, "reason", None) or err)
+
+
+def is_healthy(url: str, timeout: float = 3.0) -> bool:
+    """Whether ``url`` answers with HTTP 200 now (one probe, see :func:`health_problem`)."""
+    return health_problem(url, timeout) is None
+
+
+def wait_healthy(url: str, what: str, proc: subprocess.Popen | None, log: Path, timeout: float, *,
+                 interval: float = 0.5, probe_timeout: float = 3.0,
+                 error: type[Exception] = NotHealthy) -> None:
+    """Probe ``url`` every ``interval`` s until it answers with HTTP 200. Raises ``error`` (a
+    :class:`NotHealthy` unless told) naming ``what`` and ``log`` when ``proc`` exits first or
+    ``timeout`` s pass."""
+    deadline = time.time() + timeout
+    while time.time() < deadline:
+        if proc is not None and proc.poll() is not None:
+            raise error(f"{what} exited with code {proc.returncode}; see {log}")
+        if is_healthy(url, probe_timeout):
+            return
+        time.sleep(interval)
+    raise error(f"{what} not healthy at {url} after {timeout:.0f} s; see {log}")
+
+
+def stop_process(proc: subprocess.Popen | None) -> None:
+    """SIGTERM, then SIGKILL after 5 s, and reap."""
+    if proc is None or proc.poll() is not None:
+        return
+    proc.terminate()
+    try:
+        proc.wait(timeout=5)
+    except subprocess.TimeoutExpired:
+        proc.kill()
+        proc.wait()
