@@ -126,7 +126,7 @@ def cmd_plan(args: argparse.Namespace) -> int:
         sweep = SweepConfig(name=cfg.name, profile=args.config, frameworks=(cfg.framework,), ratios=(cfg.ratio,),
                             seeds=(cfg.seed,), overrides=tuple(args.set or ()))
     _prepare()
-    from flows.sweep import plan_markdown, plan_sweep
+    from flows.sweep_plan import plan_markdown, plan_sweep
 
     print(plan_markdown(plan_sweep(sweep)))
     return 0
@@ -246,7 +246,7 @@ def cmd_report(args: argparse.Namespace) -> int:
 
 def _sweep_report(args: argparse.Namespace) -> int:
     from flows import report
-    from flows.sweep import parent_run
+    from flows.sweep_plan import parent_run
 
     sweep, cells = _load_sweep(args)
     _prepare()

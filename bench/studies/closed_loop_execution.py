@@ -30,7 +30,7 @@ import pandas as pd
 
 from ace_tasks.closed_loop import AT_GOAL, REPLAN
 from ace_tasks.statistics import MIN_GAIN_PP, paired_gain
-from flows.sweep import NotRunHere, finished_cells
+from flows.sweep_plan import NotRunHere, finished_cells
 
 METRIC = "exec/pct_success"
 SETTINGS = {"replan": REPLAN, "at_goal": AT_GOAL}  # setting: the values it takes

@@ -38,7 +38,7 @@ import pandas as pd
 
 from ace_tasks.statistics import MIN_GAIN_PP, paired_gain
 from flows import tracking
-from flows.sweep import NotRunHere, finished_cells
+from flows.sweep_plan import NotRunHere, finished_cells
 
 SUCCESS = "exec/pct_success"
 CELL = ["framework", "ratio", "seed"]

@@ -166,3 +166,22 @@ def test_closed_loop_success_is_a_percentage():
     assert statistics.is_percent("exec/success_fold3") and statistics.is_percent("exec/pct_success")
     assert not statistics.is_percent("connect/n_edges")
     assert statistics.interval(66.7, 15.3, 3, 0.95, statistics.is_percent("exec/success_fold2"))[1] == 100.0
+
+
+def test_each_task_s_runs_are_set_beside_the_paper_s_table_for_that_task_only():
+    """Box-stacking runs beside Table I, folding runs beside the folding table, toy runs beside none."""
+    from flows import report
+
+    def runs(task: str) -> pd.DataFrame:
+        return pd.DataFrame([{"profile": "p", "framework": fw, "task": task, "ratio": 0.5, "seed": seed,
+                              "start": seed, "eval/pct_any": 50.0 + seed, "eval/pct_all": 40.0, "eval/pct_trans": 60.0}
+                             for fw in ("eps-lsr", "ace-lsr") for seed in (0, 1)])
+
+    box, folding, toy = runs("box_stacking"), runs("folding"), runs("toy")
+    assert [report.paper_table(d) for d in (box, folding, toy)] == ["table1", "folding", None]
+    assert [report.is_goal_table(d) for d in (box, folding, toy)] == [False, True, False]
+    table = report.table1_markdown(report.summarise(box, 0.5), 0.5, report.paper_table(box))
+    assert "[82.6 ± 4.0]" in table and "[49.6 ± 5.7]" in table and "50.5 ± 0.7 (n=2) [49.6" in table
+    assert "[" not in report.table1_markdown(report.summarise(toy, 0.5), 0.5, report.paper_table(toy))
+    assert report.published_values(None) == {}
+    assert report.published_values("folding")[("eps-lsr", 0.5, "exec/success_fold2")] == 100

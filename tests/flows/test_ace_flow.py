@@ -77,7 +77,7 @@ def test_changed_config_is_a_new_run_and_recomputes(prefect_api, ace_home):
 def test_eps_lsr_flow_logs_every_metric_and_reuses_the_mm(prefect_api, ace_home, tmp_path):
     from flows.ace_flow import ace_run
 
-    cfg = load_config("smoke")
+    cfg = load_config("toy")  # the toy task: its plans succeed, so the scores below are real
     out = ace_run(cfg)
     c = tracking.client()
     run = c.get_run(out["mlflow_run_id"])
@@ -89,10 +89,11 @@ def test_eps_lsr_flow_logs_every_metric_and_reuses_the_mm(prefect_api, ace_home,
                   "plans_per_case", "no_path_cases", "w"):
             assert f"{prefix}/{k}" in m, f"{prefix}/{k} not logged"
     assert 0 <= m["eval/pct_all"] <= m["eval/pct_any"] <= 100
+    assert m["eval/pct_any"] >= 80 and m["eval/mean_plan_actions"] >= 2  # plans of 2+ actions, mostly right
     assert m["eval/pct_any"] == out["eval"]["eval/pct_any"]
     # the headline roadmap's plans, executed in closed loop on the first test pairs
     assert m["exec/n_trials"] == min(cfg.execution.n_pairs, cfg.eval.n_test_pairs)
-    assert 0 <= m["exec/pct_success"] <= 100 and m["exec/pct_success"] == out["eval"]["exec/pct_success"]
+    assert 0 < m["exec/pct_success"] <= 100 and m["exec/pct_success"] == out["eval"]["exec/pct_success"]
     assert sum(m[f"exec/stop_{s}"] for s in ("at_goal", "no_plan", "step_limit", "no_action")) == m["exec/n_trials"]
     assert 0 <= m["exec/success_path_weighted"] <= m["exec/pct_success"] <= m["exec/pct_reachable"] <= 100
     assert {"exec/pct_left_goal", "exec/pct_revisit", "exec/mean_extra_actions"} <= set(m)
@@ -103,7 +104,7 @@ def test_eps_lsr_flow_logs_every_metric_and_reuses_the_mm(prefect_api, ace_home,
     assert {a.path for a in c.list_artifacts(run.info.run_id, "exec")} == {"exec/execution.json",
                                                                           "exec/success_by_budget.png"}
     # per-epoch MM curves and per-w grid curves, one point per step
-    assert len(c.get_metric_history(run.info.run_id, "mm/train_loss")) == cfg.vae.max_epochs
+    assert len(c.get_metric_history(run.info.run_id, "mm/train_loss")) == m["mm/epochs"] >= cfg.vae.min_epochs
     for key in ("mm/beta", "mm/dm", "mm/gap", "mm/val_loss"):
         assert key in m
     assert cfg.roadmap.method == "v2"
@@ -117,17 +118,17 @@ def test_eps_lsr_flow_logs_every_metric_and_reuses_the_mm(prefect_api, ace_home,
     assert executed("train_mm") == 1
 
     # Another roadmap method on the same data, MM config and seed: the MM is reused.
-    other = ace_run(load_config("smoke", ["roadmap.method=epsilon"]))
+    other = ace_run(load_config("toy", ["roadmap.method=epsilon"]))
     assert other["mlflow_run_id"] != out["mlflow_run_id"]
     assert executed("train_mm") == 1 and executed("encode_latents") == 1
     assert executed("evaluate_roadmaps") == 2
     # And a re-run of the first config logs nothing twice.
     ace_run(cfg)
-    assert len(c.get_metric_history(run.info.run_id, "mm/train_loss")) == cfg.vae.max_epochs
+    assert len(c.get_metric_history(run.info.run_id, "mm/train_loss")) == m["mm/epochs"]
     assert len(c.get_metric_history(run.info.run_id, "eval/pct_any")) == 1
 
     # Execution settings chosen on validation pairs: only the execution reruns, on the validation pairs.
-    val = ace_run(load_config("smoke", ["execution.pairs=validation", "execution.replan=every_step"]))
+    val = ace_run(load_config("toy", ["execution.pairs=validation", "execution.replan=every_step"]))
     assert executed("execute_plans") == 3 and executed("train_mm") == 1 and executed("evaluate_roadmaps") == 2
     from ace_tasks import datasets, scoring
 
@@ -175,8 +176,8 @@ def test_seven_frameworks_run_end_to_end_and_share_steps(prefect_api, ace_home):
 
     with planning() as plan:  # before anything exists: what will the seven runs call and compute?
         for fw in FRAMEWORK_NAMES:
-            pipeline(load_config("smoke", [f"framework={fw}"]), run_id=f"(new run for {fw})")
-    outs = {fw: ace_run(load_config("smoke", [f"framework={fw}"])) for fw in FRAMEWORK_NAMES}
+            pipeline(load_config("toy", [f"framework={fw}"]), run_id=f"(new run for {fw})")
+    outs = {fw: ace_run(load_config("toy", [f"framework={fw}"])) for fw in FRAMEWORK_NAMES}
     calls = read_ledger(settings.calls_ledger_path())
     assert Counter(p.step for p in plan.steps) == Counter(e["step"] for e in calls)  # the plan saw every call
     assert Counter(p.step for p in plan.to_compute()) == Counter(e["step"] for e in read_ledger())
@@ -188,6 +189,10 @@ def test_seven_frameworks_run_end_to_end_and_share_steps(prefect_api, ace_home):
         for k in ("eval/pct_trans", "eval/pct_all", "eval/pct_any"):
             assert k in m, f"{fw}: {k} not logged"
         assert 0 <= m["eval/pct_all"] <= m["eval/pct_any"] <= 100
+        assert m["eval/pct_any"] > 0 and m["exec/pct_success"] > 0, f"{fw} planned nothing"
+    for fw in ("eps-lsr", "ace-lsr"):  # the toy task's plans succeed, with 2+ actions on average
+        m = c.get_run(outs[fw]["mlflow_run_id"]).data.metrics
+        assert m["eval/pct_any"] >= 80 and m["eval/mean_plan_actions"] >= 2, (fw, m["eval/pct_any"])
     # each framework logs its components' scores, and only those
     expect = {
         "ab-lsr": {"augment/n_pairs", "augment/pct_pairs"},  # A_b's random pairs: never none
@@ -217,7 +222,7 @@ def test_seven_frameworks_run_end_to_end_and_share_steps(prefect_api, ace_home):
         assert found == ("ace/connect_roadmap.png" in {a.path for a in c.list_artifacts(outs[fw]["mlflow_run_id"],
                                                                                          "ace")})
     assert not c.list_artifacts(outs["eps-lsr"]["mlflow_run_id"], "ace")
-    cfg = load_config("smoke")
+    cfg = load_config("toy")
     n_explore = c.get_run(outs["e-lsr"]["mlflow_run_id"]).data.metrics["explore/n_attempts"]
     assert n_explore == cfg.ace.explore.n_steps
 
@@ -234,19 +239,21 @@ def test_seven_frameworks_run_end_to_end_and_share_steps(prefect_api, ace_home):
     assert len(grid_keys) == len(set(grid_keys))  # no grid computed twice
     # eps-LSR's grid + one final grid for each of the six others
     assert len(grid_keys) == 1 + 6
-    # The report reads the seven runs back and puts the paper's numbers beside them.
+    # The report reads the seven runs back; the paper has no numbers for the toy task, so none are
+    # put beside them (tests/ace_tasks/test_statistics.py: Table I's numbers beside box-stacking runs).
     from flows import report
 
     df = report.collect_runs(cfg.mlflow.experiment)
     assert sorted(df["framework"]) == sorted(FRAMEWORK_NAMES) and (df["ratio"] == 0.5).all()
-    table = report.table1_markdown(report.summarise(df, 0.5))
-    assert len(table.splitlines()) == 2 + 7 and "[82.6 ± 4.0]" in table and "[49.6 ± 5.7]" in table
+    assert report.paper_table(df) is None and not report.is_goal_table(df)
+    table = report.table1_markdown(report.summarise(df, 0.5), 0.5, report.paper_table(df))
+    assert len(table.splitlines()) == 2 + 7 and "[" not in table
     ours = c.get_run(outs["ace-lsr"]["mlflow_run_id"]).data.metrics["eval/pct_any"]
-    assert "| ace-lsr | " in table and f"{ours:.1f} (n=1) [82.6" in table
+    assert "| ace-lsr | " in table and f"{ours:.1f} (n=1)" in table
 
     # And a second pass over all seven computes nothing.
     before = len(read_ledger())
-    again = {fw: ace_run(load_config("smoke", [f"framework={fw}"])) for fw in FRAMEWORK_NAMES}
+    again = {fw: ace_run(load_config("toy", [f"framework={fw}"])) for fw in FRAMEWORK_NAMES}
     assert len(read_ledger()) == before
     assert all(again[fw]["eval"] == outs[fw]["eval"] for fw in FRAMEWORK_NAMES)
 
@@ -292,7 +299,7 @@ def test_the_orchestrated_pipeline_and_direct_calls_run_the_same_steps_to_the_sa
     from flows.ace_flow import ace_run, pipeline
     from flows.plan import direct
 
-    cfg = load_config("smoke", ["framework=ace-lsr"])
+    cfg = load_config("toy", ["framework=ace-lsr"])  # its plans succeed: real numbers to compare
     orchestrated = ace_run(cfg)
     ran = Counter(e["step"] for e in read_ledger() if not e["step"].startswith("log_"))
 
@@ -302,6 +309,7 @@ def test_the_orchestrated_pipeline_and_direct_calls_run_the_same_steps_to_the_sa
     assert Counter(key.split("-")[0] for key in memo) == ran
     assert {k: v for k, v in plain["eval"].items()} == orchestrated["eval"]
     assert any(v > 0 for k, v in plain["eval"].items() if k.startswith("eval/lsr_n_nodes"))
+    assert plain["eval"]["eval/pct_any"] >= 80 and plain["eval"]["exec/pct_success"] > 0
 
 
 def test_a_run_s_name_says_what_differs_from_its_profile():

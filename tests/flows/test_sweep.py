@@ -22,9 +22,11 @@ pytestmark = pytest.mark.flow
 REPO = Path(__file__).resolve().parents[2]
 
 
-def write_sweep(tmp_path: Path, name: str, frameworks, seeds=(0,), ratios=(0.5,), extra: str = "") -> Path:
+def write_sweep(tmp_path: Path, name: str, frameworks, seeds=(0,), ratios=(0.5,), extra: str = "",
+                profile: str = "toy") -> Path:
+    """A sweep file; on the toy profile by default, whose plans succeed (the scores compared are real)."""
     path = tmp_path / f"{name}.yaml"
-    path.write_text(f"sweep:\n  name: {name}\n  profile: smoke\n  frameworks: {list(frameworks)}\n"
+    path.write_text(f"sweep:\n  name: {name}\n  profile: {profile}\n  frameworks: {list(frameworks)}\n"
                     f"  ratios: {list(ratios)}\n  seeds: {list(seeds)}\n{extra}")
     return path
 
@@ -71,7 +73,8 @@ def test_sweep_configs_load_and_reject_bad_cells(tmp_path):
 
 
 def test_sweep_resumes_after_a_failing_step(prefect_api, ace_home, tmp_path, monkeypatch):
-    from flows.sweep import SweepFailed, ace_sweep, plan_sweep
+    from flows.sweep import SweepFailed, ace_sweep
+    from flows.sweep_plan import plan_sweep
 
     path = write_sweep(tmp_path, "resume", ["eps-lsr", "c-lsr", "e-lsr"], extra="  max_concurrency: 2\n")
     sweep, cells = load_sweep(path)
@@ -121,6 +124,7 @@ def test_sweep_resumes_after_a_failing_step(prefect_api, ace_home, tmp_path, mon
 
     # The same numbers as an uninterrupted run (in a fresh home).
     resumed_scores = cell_scores(parent.info.run_id)
+    assert min(resumed_scores.values()) >= 80, resumed_scores  # real plans, not zeros
     monkeypatch.setenv("ACE_HOME", str(tmp_path / "fresh"))
     fresh = ace_sweep(sweep)
     assert cell_scores(fresh["mlflow_run_id"]) == resumed_scores
@@ -167,7 +171,8 @@ def test_concurrent_cells_execute_each_shared_step_once(prefect_api, ace_home, t
     assert [h.value for h in sorted(history, key=lambda h: h.step)] == [summary["sweep/steps_executed"], 0]
     kids = [r for r in runs_of(cells[0].mlflow.experiment) if "seed" in r.data.tags]
     assert {r.data.tags["ace.sweep"] for r in kids} == {"concurrent"}
-    assert all(r.data.tags["profile"] == "smoke" for r in kids)
+    assert all(r.data.tags["profile"] == "toy" for r in kids)
+    assert all(r.data.metrics["eval/pct_any"] > 0 for r in kids)
 
 
 def _env(ace_home: Path, api: str) -> dict:
@@ -212,7 +217,7 @@ def test_scheduled_sweep_runs_through_a_deployment(prefect_api, ace_home, tmp_pa
                 break
             time.sleep(1)
         assert state is not None and state.is_completed(), (tmp_path / "serve.log").read_text()[-4000:]
-        runs = runs_of("ace-lsr-smoke")
+        runs = runs_of("ace-lsr-toy")
         parent = next(r for r in runs if r.info.run_name == "sweep__nightly")
         c = tracking.client()
         hist = c.get_metric_history(parent.info.run_id, "sweep/steps_executed_this_attempt")
