@@ -286,6 +286,7 @@ def test_sm_pairs_are_balanced_and_labelled_by_action():
     assert len(set(zip(first.tolist(), second.tolist()))) == len(first)
 
 
+@pytest.mark.slow
 def test_sm_suggestions_beat_chance_on_real_images(sm_data):
     pairs, hold = sm_data
     cfg = SMConfig(epochs=8, max_pairs=600)

@@ -17,6 +17,7 @@ def executed(step_name: str) -> int:
     return sum(e["step"] == step_name for e in read_ledger())
 
 
+@pytest.mark.slow
 def test_dataset_flow_caches_logs_once_and_heals_broken_artifacts(prefect_api, ace_home):
     from flows.ace_flow import ace_run
 
@@ -64,6 +65,7 @@ def test_dataset_flow_caches_logs_once_and_heals_broken_artifacts(prefect_api, a
     assert len(c.search_runs([exp.experiment_id])) == 1  # still one run
 
 
+@pytest.mark.slow
 def test_changed_config_is_a_new_run_and_recomputes(prefect_api, ace_home):
     from flows.ace_flow import ace_run
 
@@ -74,6 +76,7 @@ def test_changed_config_is_a_new_run_and_recomputes(prefect_api, ace_home):
     assert executed("generate_dataset") == 2
 
 
+@pytest.mark.slow
 def test_eps_lsr_flow_logs_every_metric_and_reuses_the_mm(prefect_api, ace_home, tmp_path):
     from flows.ace_flow import ace_run
 
@@ -142,6 +145,7 @@ def test_eps_lsr_flow_logs_every_metric_and_reuses_the_mm(prefect_api, ace_home,
                                                                        hold.states[pairs.val_goal[:n]].tolist()))
 
 
+@pytest.mark.slow
 def test_precision_is_part_of_the_key_and_auto_resolves_per_machine(prefect_api, ace_home, monkeypatch):
     from ace_tasks import compute
     from flows.ace_flow import ace_run
@@ -167,6 +171,7 @@ def test_precision_is_part_of_the_key_and_auto_resolves_per_machine(prefect_api,
 FRAMEWORK_NAMES = ("eps-lsr", "ab-lsr", "a-lsr", "c-lsr", "eb-lsr", "e-lsr", "ace-lsr")
 
 
+@pytest.mark.slow
 def test_seven_frameworks_run_end_to_end_and_share_steps(prefect_api, ace_home):
     from collections import Counter
 
@@ -258,6 +263,7 @@ def test_seven_frameworks_run_end_to_end_and_share_steps(prefect_api, ace_home):
     assert all(again[fw]["eval"] == outs[fw]["eval"] for fw in FRAMEWORK_NAMES)
 
 
+@pytest.mark.slow
 def test_a_continued_mm_update_goes_on_from_the_first_mm(prefect_api, ace_home):
     """ace.update.mm=continue (the default): the A set's MM continues the T_o MM's training for
     exactly mm_epochs epochs instead of a second full training; planned and cached like any
@@ -291,6 +297,7 @@ def test_a_continued_mm_update_goes_on_from_the_first_mm(prefect_api, ace_home):
     assert retrained_steps[0] == 0  # a fresh training, logged from epoch 0
 
 
+@pytest.mark.slow
 def test_the_orchestrated_pipeline_and_direct_calls_run_the_same_steps_to_the_same_numbers(
         prefect_api, ace_home, tmp_path, monkeypatch):
     """Prefect, the result store and MLflow change how the steps run, never which or what they give."""

@@ -10,6 +10,7 @@ from flows.ledger import read_ledger
 pytestmark = pytest.mark.flow
 
 
+@pytest.mark.slow
 def test_ace_lsr_on_the_folding_task_logs_the_folding_protocol(prefect_api, ace_home):
     from flows import report
     from flows.ace_flow import ace_run

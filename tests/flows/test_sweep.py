@@ -72,6 +72,7 @@ def test_sweep_configs_load_and_reject_bad_cells(tmp_path):
         load_sweep(typo)
 
 
+@pytest.mark.slow
 def test_sweep_resumes_after_a_failing_step(prefect_api, ace_home, tmp_path, monkeypatch):
     from flows.sweep import SweepFailed, ace_sweep
     from flows.sweep_plan import plan_sweep
@@ -137,6 +138,7 @@ def test_sweep_resumes_after_a_failing_step(prefect_api, ace_home, tmp_path, mon
     assert "## Every number beside the published one" in Path(fresh["report"]["markdown"]).read_text()
 
 
+@pytest.mark.slow
 def test_concurrent_cells_execute_each_shared_step_once(prefect_api, ace_home, tmp_path):
     from flows.sweep import ace_sweep
 
@@ -179,6 +181,7 @@ def _env(ace_home: Path, api: str) -> dict:
     return {**os.environ, "ACE_HOME": str(ace_home), "PREFECT_API_URL": api, "PYTHONUNBUFFERED": "1"}
 
 
+@pytest.mark.slow
 def test_scheduled_sweep_runs_through_a_deployment(prefect_api, ace_home, tmp_path):
     from prefect.deployments import run_deployment
 
