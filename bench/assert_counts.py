@@ -19,11 +19,13 @@ from pathlib import Path
 REPO = Path(__file__).resolve().parents[1]
 
 
+def _is_pytest_raises(n: ast.AST) -> bool:
+    return (isinstance(n, ast.Call) and isinstance(n.func, ast.Attribute) and n.func.attr in ("raises", "warns")
+            and isinstance(n.func.value, ast.Name) and n.func.value.id == "pytest")
+
+
 def _checks(node: ast.AST) -> int:
-    return sum(isinstance(n, ast.Assert) or (isinstance(n, ast.Call) and isinstance(n.func, ast.Attribute)
-                                             and n.func.attr in ("raises", "warns") and isinstance(n.func.value, ast.Name)
-                                             and n.func.value.id == "pytest")
-               for n in ast.walk(node))
+    return sum(isinstance(n, ast.Assert) or _is_pytest_raises(n) for n in ast.walk(node))
 
 
 def counts(source: str) -> dict[str, int]:

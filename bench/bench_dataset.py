@@ -22,6 +22,7 @@ from configs.loader import load_config
 from sim.box.render import render_scene
 from sim.box.state import N_STATES, STATES
 from sim.box.world import SettlingError, settle_state
+from sim.task import get_task
 
 
 def time_parts(cfg, n: int, repeats: int) -> tuple[float, float]:
@@ -58,9 +59,9 @@ def main() -> None:
     if args.tiny:
         ds = ds.model_copy(update={"n_pairs": 100, "n_holdout": 100})
     t0 = time.perf_counter()
-    _, redone_p = generation.generate_pairs(cfg.sim, ds)
+    _, redone_p = generation.generate_pairs(cfg.sim, ds, get_task(cfg.task, cfg.sim))
     t1 = time.perf_counter()
-    _, redone_h = generation.generate_holdout(cfg.sim, ds)
+    _, redone_h = generation.generate_holdout(cfg.sim, ds, get_task(cfg.task, cfg.sim))
     t2 = time.perf_counter()
     n_obs = 2 * ds.n_pairs + ds.n_holdout
     total = t2 - t0

@@ -14,7 +14,7 @@ The SM's training (the Siamese network, contrastive loss) is timed in both preci
 Runs alternate, several repetitions, medians quoted.
 
     python bench/bench_mm.py           # default profile image size, T_100-sized data
-    python bench/bench_mm.py --tiny    # seconds, for CI
+    python bench/bench_mm.py --tiny    # seconds, for CI (one repetition)
 """
 
 from __future__ import annotations
@@ -29,6 +29,7 @@ import torch
 from ace_tasks import suggestion, vae, vae_training
 from ace_tasks.compute import cpu_has_native_bf16, init_parameters, memory_format
 from configs.loader import load_config
+from sim.task import get_task
 
 
 def plain_loop(data: vae_training.PairTensors, image_size: int, cfg, seed: int, epochs: int, validate: bool,
@@ -69,17 +70,19 @@ def plain_loop(data: vae_training.PairTensors, image_size: int, cfg, seed: int, 
 
 def sm_seconds(img1, img2, act, aid, cfg, seed: int, precision: str) -> float:
     t0 = time.perf_counter()
-    suggestion.train_sm(img1, img2, act, aid, cfg, seed, precision=precision)
+    suggestion.train_sm(img1, img2, act, aid, cfg, seed, task=get_task("box_stacking", None), precision=precision)
     return time.perf_counter() - t0
 
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--tiny", action="store_true")
-    ap.add_argument("--repeats", type=int, default=3)
+    ap.add_argument("--repeats", type=int, help="repetitions (default 3; 1 with --tiny)")
     ap.add_argument("--epochs", type=int, default=2)
     ap.add_argument("--threads", type=int, default=1, help="torch intra-op threads (compute.threads)")
     args = ap.parse_args()
+    if args.repeats is None:
+        args.repeats = 1 if args.tiny else 3  # tiny (CI): that every loop runs, not a measurement
     torch.set_num_threads(args.threads)
     cfg = load_config("smoke" if args.tiny else "default")
     size, n = cfg.sim.image_size, (64 if args.tiny else 2500)

@@ -26,6 +26,9 @@ from ace_tasks.generation import plan_pairs
 from ace_tasks.roadmap import LinkageTree, points_of, similar_pair_stats
 from configs.loader import load_config
 from sim.box.state import ACTIONS, N_STATES, transition_table
+from sim.task import get_task
+
+BOX = get_task("box_stacking", None)  # the box task's actions and truth (symbolic)
 
 
 def reference_components(points: np.ndarray, eps: float) -> np.ndarray:
@@ -48,7 +51,7 @@ def reference_components(points: np.ndarray, eps: float) -> np.ndarray:
 
 def synthetic(n_pairs: int, n_holdout: int, seed: int = 0):
     cfg = load_config("default", [f"dataset.n_pairs={n_pairs}"])
-    is_action, s1, aid = plan_pairs(cfg.dataset)
+    is_action, s1, aid = plan_pairs(cfg.dataset, BOX)
     s2 = np.where(is_action, transition_table()[s1, np.maximum(aid, 0)], s1)
     rng = np.random.default_rng(seed)
     centres = rng.normal(0, 1.0, (N_STATES, 16))
@@ -72,12 +75,12 @@ def main() -> None:
 
     t0 = time.perf_counter()
     res = roadmap_grid.evaluate_grid(pts, states, is_action, action, mu0, sigma0, hz, hs, pairs, cfg.roadmap,
-                                     cfg.eval.max_paths)
+                                     cfg.eval.max_paths, task=BOX)
     total = time.perf_counter() - t0
     v2_cfg = cfg.roadmap.model_copy(update={"method": "v2"})
     t0 = time.perf_counter()
     v2 = roadmap_grid.evaluate_grid(pts, states, is_action, action, mu0, sigma0, hz, hs, pairs, v2_cfg,
-                                    cfg.eval.max_paths)
+                                    cfg.eval.max_paths, task=BOX)
     v2_total = time.perf_counter() - t0
 
     t0 = time.perf_counter()

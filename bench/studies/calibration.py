@@ -21,6 +21,7 @@ import torch
 from ace_tasks import datasets, generation, grid, scoring, vae, vae_training
 from ace_tasks.roadmap import points_of, similar_pair_stats
 from configs.loader import load_config
+from sim.task import get_task
 
 
 def knn_state_purity(z1: np.ndarray, z2: np.ndarray, s1: np.ndarray, s2: np.ndarray) -> float:
@@ -56,7 +57,7 @@ def main() -> None:
         holdout = datasets.load_holdout(data / "holdout.npz")
         subsamples = datasets.load_npz(data / "subsamples.npz")
     else:
-        built = generation.build_dataset(cfg.sim, cfg.dataset, progress=True)
+        built = generation.build_dataset(cfg.sim, cfg.dataset, get_task(cfg.task, cfg.sim), progress=True)
         pairs, holdout, subsamples = built.pairs, built.holdout, built.subsamples
     subset = pairs.subset(subsamples[datasets.subsample_name(args.ratio)])
     print(f"{len(subset)} pairs, image {pairs.img1.shape[1]} px, torch threads {torch.get_num_threads()}")
@@ -82,7 +83,8 @@ def main() -> None:
     eval_pairs = scoring.EvalPairs(none, none, drawn.val_start, drawn.val_goal)
     t1 = time.time()
     res = grid.evaluate_grid(points_of(z1, z2), point_states, subset.is_action, subset.action, mu0, sigma0, hz,
-                             holdout.states, eval_pairs, cfg.roadmap, ev.max_paths)
+                             holdout.states, eval_pairs, cfg.roadmap, ev.max_paths,
+                             task=get_task(cfg.task, None))
     res["choices"].pop("test_best")
     print(f"mu0 {mu0:.3f} sigma0 {sigma0:.3f}; grid evaluated in {time.time() - t1:.1f} s")
     print("   w   nodes  edges comps purity states | val any  all trans")
