@@ -49,7 +49,7 @@ def rest(url: str, endpoint: str, body: dict | None = None, **query) -> dict:
 def test_a_sweep_s_runs_tags_and_report_are_served_by_an_mlflow_server(prefect_api, ace_home, tmp_path, mlflow_server):
     from flows.sweep import ace_sweep
 
-    sweep, cells = load_sweep(write_sweep(tmp_path, "served", ["eps-lsr", "c-lsr"]))
+    sweep, cells = load_sweep(write_sweep(tmp_path, "served", ["eps-lsr", "c-lsr"], profile="smoke"))
     summary = ace_sweep(sweep)
 
     exp = rest(mlflow_server, "experiments/get-by-name", experiment_name=cells[0].mlflow.experiment)["experiment"]
