@@ -14,7 +14,9 @@ the overhead share of a sweep of N step calls whose cold run took T seconds (for
 too long to run twice, e.g. ``table1``). Target (issue 7): <= 5 % on ``table1``.
 
     python bench/bench_orchestration.py smoke_table1 --repeats 3
-    python bench/bench_orchestration.py --tiny        # CI: one repetition, $PREFECT_API_URL's server if set
+    python bench/bench_orchestration.py --tiny        # CI: one repetition, both sides at once (so its
+                                                      # figures are no measurement), $PREFECT_API_URL's
+                                                      # server if set
 """
 
 from __future__ import annotations
@@ -27,6 +29,7 @@ import subprocess
 import sys
 import tempfile
 import time
+from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 import yaml
@@ -97,7 +100,8 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("sweep", nargs="?", default="smoke_table1")
     ap.add_argument("--repeats", type=int, default=3)
-    ap.add_argument("--tiny", action="store_true", help="one repetition and $PREFECT_API_URL's server if set (CI)")
+    ap.add_argument("--tiny", action="store_true", help="one repetition, both sides at once, and $PREFECT_API_URL's "
+                    "server if set (CI: that it runs, not what it measures)")
     ap.add_argument("--per-call-for", type=int, help="step calls of a larger sweep to extrapolate to")
     ap.add_argument("--cold-seconds", type=float, help="that sweep's measured cold wall-clock")
     ap.add_argument("--plain-loop", help=argparse.SUPPRESS)
@@ -109,9 +113,16 @@ def main() -> None:
     rows_o, rows_p = [], []
     with tempfile.TemporaryDirectory(prefix="ace-orch-") as tmp:
         sweep_file = _sequential_copy(args.sweep, Path(tmp))
-        for r in range(repeats):
-            rows_o.append(orchestrated(sweep_file, Path(tmp) / f"o{r}", args.tiny))
-            rows_p.append(plain(sweep_file, Path(tmp) / f"p{r}", args.tiny))
+        if args.tiny:  # CI: that both sides run, not what they take; they run at once, in homes of their own
+            with ThreadPoolExecutor(2) as pool:
+                both = pool.submit(orchestrated, sweep_file, Path(tmp) / "o0", True), \
+                    pool.submit(plain, sweep_file, Path(tmp) / "p0", True)
+                rows_o.append(both[0].result())
+                rows_p.append(both[1].result())
+        else:
+            for r in range(repeats):
+                rows_o.append(orchestrated(sweep_file, Path(tmp) / f"o{r}"))
+                rows_p.append(plain(sweep_file, Path(tmp) / f"p{r}"))
     med = lambda rows, k: statistics.median(x[k] for x in rows)  # noqa: E731
     o_wall, p_wall, o_flow, p_loop = med(rows_o, "wall_s"), med(rows_p, "wall_s"), med(rows_o, "flow_s"), \
         med(rows_p, "loop_s")

@@ -137,7 +137,15 @@ def experiment_id(name: str) -> str:
     location = None
     if not settings.tracking_uri().startswith(("http://", "https://", "databricks")):
         location = (settings.mlflow_artifacts_dir() / name).as_uri()
-    return c.create_experiment(name, artifact_location=location)
+    from mlflow.exceptions import MlflowException
+
+    try:
+        return c.create_experiment(name, artifact_location=location)
+    except MlflowException:  # another process (another host) created it between the lookup and here
+        exp = c.get_experiment_by_name(name)
+        if exp is None:
+            raise
+        return exp.experiment_id
 
 
 def find_run(exp_id: str, key: str) -> str | None:

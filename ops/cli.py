@@ -206,14 +206,12 @@ def cmd_info(args: argparse.Namespace) -> int:
 
 
 def cmd_report(args: argparse.Namespace) -> int:
-    from flows import report
-
     if args.config:
         return _sweep_report(args)
     _prepare()
     if not _has_store():
         return 1
-    from flows import tracking
+    from flows import report, tracking
 
     names = [args.experiment] if args.experiment else \
         sorted(e.name for e in tracking.client().search_experiments() if e.name != "Default")
@@ -364,18 +362,37 @@ def _has_store() -> bool:
 
 
 def main(argv: list[str] | None = None) -> int:
+    """The ``ace`` command on ``argv`` (None: the process's own command line; it ends with the command)."""
     args = build_parser().parse_args(argv)
-    from configs.loader import ConfigError
-    from ops.session import SessionError
-
+    if argv is None:
+        _skip_the_last_collection()
     try:
         return args.func(args)
-    except ConfigError as err:
+    except Exception as err:
+        if not _told_in_one_line(err):
+            raise
         print(f"error: {err}", file=sys.stderr)
         return 2
-    except SessionError as err:
-        print(f"error: {err}", file=sys.stderr)
-        return 2
+
+
+def _skip_the_last_collection() -> None:
+    """At exit, once the exit handlers registered after this one ran (Prefect's and MLflow's flushes),
+    exempt every object from the garbage collector, whose last passes over torch's, Prefect's and
+    MLflow's objects take 1-3 s of an ``ace`` process that is ending anyway. Objects outside
+    reference cycles are still released (files flushed and closed) as the modules are torn down."""
+    import atexit
+    import gc
+
+    atexit.register(gc.freeze)
+
+
+def _told_in_one_line(err: Exception) -> bool:
+    """Whether ``err`` is a bad config (``configs.loader.ConfigError``) or environment
+    (``ops.session.SessionError``), each looked up only if its module was loaded (else it was not
+    raised): ``ace stack`` or ``ace ui`` need not load the config schemas just to catch it."""
+    kinds = [getattr(sys.modules.get(module), name, None)
+             for module, name in (("configs.loader", "ConfigError"), ("ops.session", "SessionError"))]
+    return any(kind is not None and isinstance(err, kind) for kind in kinds)
 
 
 if __name__ == "__main__":

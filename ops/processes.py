@@ -4,9 +4,11 @@ the tests' fixtures) can use it without importing another that imports it back."
 
 from __future__ import annotations
 
+import contextlib
+import os
+import signal
 import subprocess
 import time
-import urllib.request
 from pathlib import Path
 
 
@@ -16,6 +18,8 @@ class NotHealthy(RuntimeError):
 
 def health_problem(url: str, timeout: float = 3.0) -> str | None:
     """One probe: None when ``url`` answers with HTTP 200 within ``timeout`` s, else what went wrong."""
+    import urllib.request  # here: `ace info` and the like probe nothing
+
     try:
         with urllib.request.urlopen(url, timeout=timeout) as r:
             return None if r.status == 200 else f"HTTP {r.status}"
@@ -44,13 +48,26 @@ def wait_healthy(url: str, what: str, proc: subprocess.Popen | None, log: Path, 
     raise error(f"{what} not healthy at {url} after {timeout:.0f} s; see {log}")
 
 
-def stop_process(proc: subprocess.Popen | None) -> None:
-    """SIGTERM, then SIGKILL after 5 s, and reap."""
-    if proc is None or proc.poll() is not None:
+def stop_process(proc: subprocess.Popen | None, *, group: bool = False) -> None:
+    """SIGTERM, then SIGKILL after 5 s, and reap. ``group``: ``proc`` leads a session of its own
+    (``start_new_session``) and every process in it is signalled, and whatever is left of it once
+    ``proc`` ended is killed (a server's workers, which a SIGKILL of their parent would orphan)."""
+    if proc is None or (proc.poll() is not None and not group):
         return
-    proc.terminate()
-    try:
-        proc.wait(timeout=5)
-    except subprocess.TimeoutExpired:
-        proc.kill()
-        proc.wait()
+    if proc.poll() is None:
+        _send(proc, signal.SIGTERM, group)
+        try:
+            proc.wait(timeout=5)
+        except subprocess.TimeoutExpired:
+            _send(proc, signal.SIGKILL, group)
+            proc.wait()
+    if group:
+        _send(proc, signal.SIGKILL, group)  # stragglers of the group
+
+
+def _send(proc: subprocess.Popen, sig: signal.Signals, group: bool) -> None:
+    with contextlib.suppress(ProcessLookupError):  # it (or its whole group) is gone already
+        if group:
+            os.killpg(proc.pid, sig)
+        elif proc.poll() is None:
+            proc.send_signal(sig)

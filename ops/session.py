@@ -35,12 +35,11 @@ import subprocess
 import sys
 import threading
 import time
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from pathlib import Path
 
-from flows import settings
+from flows import settings, tracking
 from flows.tracking import HOST
-from ops import display
 from ops.prefect_runs import end_prefect_runs
 from ops.processes import NotHealthy, health_problem, is_healthy, stop_process, wait_healthy
 from ops.ui import adopt_persistent_prefect
@@ -145,15 +144,20 @@ def _free_port() -> int:
 
 
 @contextlib.contextmanager
-def embedded_prefect() -> Iterator[str | None]:
+def embedded_prefect(meanwhile: Callable[[], object] = lambda: None) -> Iterator[str | None]:
     """Run this process's own Prefect API server (embedded mode) and point Prefect at it.
 
     The same server Prefect's "ephemeral" mode starts (its API app under uvicorn, no UI),
     but in a session of its own with a parent-death signal: Prefect's own one is orphaned by
     a ``kill -9`` and killed by a terminal's Ctrl-C before this process could mark its runs.
     Yields the API URL (None when a Prefect API is configured: nothing is started).
+
+    ``meanwhile`` (work of this process that does not import Prefect) is called while the server
+    starts, which takes seconds (its imports, and on a fresh home its database); at once when
+    nothing is started.
     """
     if not embedded():
+        meanwhile()
         yield None
         return
     home = Path(os.environ.get("PREFECT_HOME") or settings.ace_home() / "prefect")
@@ -169,7 +173,7 @@ def embedded_prefect() -> Iterator[str | None]:
            "PREFECT__SERVER_FINAL": "1", "PREFECT_SERVER_LOG_RETRYABLE_ERRORS": "true"}  # why it said "busy"
     proc = url = None
     with open(log_path, "ab") as out:
-        for _ in range(3):  # a port taken between choosing and binding: choose again
+        for attempt in range(3):  # a port taken between choosing and binding: choose again
             port = _free_port()
             url = f"http://127.0.0.1:{port}/api"
             proc = subprocess.Popen(
@@ -177,6 +181,12 @@ def embedded_prefect() -> Iterator[str | None]:
                  "prefect.server.api.server:create_app", "--host", "127.0.0.1", "--port", str(port), "--log-level",
                  "error", "--lifespan", "on"],
                 env=env, stdout=out, stderr=subprocess.STDOUT, start_new_session=True, preexec_fn=_die_with_parent)
+            if attempt == 0:
+                try:
+                    meanwhile()
+                except BaseException:
+                    stop_process(proc)
+                    raise
             with contextlib.suppress(NotHealthy):  # it exited (its port taken?): another port; too slow: below
                 wait_healthy(f"{url}/health", "the embedded Prefect server", proc, log_path, SERVER_STARTUP_TIMEOUT_S,
                              interval=0.2, probe_timeout=2)
@@ -253,8 +263,6 @@ def crash_stale_runs() -> dict[str, int]:
     flows_n, tasks_n = end_prefect_runs(home_tag(), "crashed", "its process ended without finishing it",
                                         keep=_left_by_dead_process)
     counts = {"prefect_flow_runs": flows_n, "prefect_task_runs": tasks_n, "mlflow_runs": 0}
-    from flows import tracking
-
     c = tracking.client()
     exps = [e.experiment_id for e in c.search_experiments()]
     if exps:
@@ -280,7 +288,6 @@ _state = _State()
 
 def _mark_killed(signame: str) -> None:
     """This process's MLflow runs -> KILLED, its Prefect runs -> Cancelled (best effort)."""
-    from flows import tracking
     closed = tracking.close_runs("KILLED")
     with contextlib.suppress(Exception):  # one line per interrupted run, by its name in the UI
         for run_id in closed:
@@ -293,6 +300,8 @@ def _mark_killed(signame: str) -> None:
 
 
 def _on_signal(signum: int, frame) -> None:  # noqa: ARG001 - the signal module's signature
+    from ops import display  # loaded already (work_session)
+
     signame = signal.Signals(signum).name
     if _state.stopping:  # a second Ctrl-C: now
         os._exit(128 + signum)
@@ -318,14 +327,13 @@ def stop_on_signals() -> None:
 def work_session(verbose: bool = False) -> Iterator[None]:
     """Steps 1-6 of the module docstring, for a command that runs flows (``verbose``: Prefect's
     engine lines on the console too)."""
+    from ops import display  # here, not for every command that imports this module (rich)
+
     check_home()
     adopt_persistent_prefect()  # a running `ace ui --prefect` of this home, if any
     check_servers()
     settings.configure_environment()
-    with home_lock(), embedded_prefect():
-        from flows import tracking
-
-        tracking.ensure_store()
+    with home_lock(), embedded_prefect(meanwhile=tracking.ensure_store):  # the MLflow store as the server starts
         try:
             crash_stale_runs()
         except Exception as err:  # noqa: BLE001 - tidying up must not stop the work

@@ -59,6 +59,7 @@ def serve(port: int, with_prefect: bool, prefect_port: int) -> int:
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, _interrupt)
     try:
+        local_store = uri.startswith(("sqlite:", "postgresql", "file:"))
         if with_prefect:
             home = settings.ace_home() / "prefect"
             home.mkdir(parents=True, exist_ok=True)
@@ -70,6 +71,11 @@ def serve(port: int, with_prefect: bool, prefect_port: int) -> int:
                 procs.append(subprocess.Popen([sys.executable, "-m", "prefect", "server", "start", "--host",
                                                "127.0.0.1", "--port", str(prefect_port)], env=env, stdout=out,
                                               stderr=subprocess.STDOUT, start_new_session=True))
+        if local_store:  # while the Prefect server starts (most of its start is its own imports and database)
+            from flows import tracking
+
+            tracking.ensure_store()  # tables made under the home's lock, never by two processes at once
+        if with_prefect:
             try:
                 wait_healthy(f"{api}/health", "the Prefect server", procs[0], log, timeout=180)
             except NotHealthy as err:
@@ -78,13 +84,14 @@ def serve(port: int, with_prefect: bool, prefect_port: int) -> int:
             server_file().write_text(json.dumps({"api_url": api, "pid": procs[0].pid}))
             print(f"Prefect UI: http://127.0.0.1:{prefect_port}  (runs in ACE_HOME={settings.ace_home()} use it "
                   "while this runs)", file=sys.stderr)
-        if uri.startswith(("sqlite:", "postgresql", "file:")):
-            from flows import tracking
-
-            tracking.ensure_store()  # tables made under the home's lock, never by two processes at once
+        if local_store:
             print(f"MLflow UI: http://127.0.0.1:{port}  (store {uri}; Ctrl-C stops it)", file=sys.stderr)
+            # One person's UI: one worker and no job runner (MLflow's defaults, 4 workers and a job
+            # runner with 8 consumers, are 13 more processes that each import MLflow), as ops/stack.py's.
+            mlflow_env = {"MLFLOW_SERVER_ENABLE_JOB_EXECUTION": "false", **os.environ}  # the user's value kept
             procs.append(subprocess.Popen([sys.executable, "-m", "mlflow", "ui", "--backend-store-uri", uri, "--host",
-                                           "127.0.0.1", "--port", str(port)], start_new_session=True))
+                                           "127.0.0.1", "--port", str(port), "--workers", "1"], env=mlflow_env,
+                                          start_new_session=True))
         else:
             print(f"MLflow UI: {uri}", file=sys.stderr)
         if procs:
@@ -96,4 +103,4 @@ def serve(port: int, with_prefect: bool, prefect_port: int) -> int:
         if with_prefect:
             server_file().unlink(missing_ok=True)
         for proc in reversed(procs):
-            stop_process(proc)
+            stop_process(proc, group=True)  # each in a session of its own, with its workers

@@ -85,3 +85,13 @@ def ace_home(tmp_path, monkeypatch) -> Path:
     monkeypatch.delenv("MLFLOW_TRACKING_URI", raising=False)
     monkeypatch.delenv("PREFECT_RESULTS_LOCAL_STORAGE_PATH", raising=False)
     return home
+
+
+@pytest.hookimpl(trylast=True)
+def pytest_unconfigure(config) -> None:
+    """The session is over: exempt every object from the garbage collector, whose passes over
+    torch's, Prefect's and MLflow's objects as the interpreter ends take seconds of each pytest
+    process (each xdist worker and the controller); objects outside cycles are still released."""
+    import gc
+
+    gc.freeze()

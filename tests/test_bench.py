@@ -26,9 +26,10 @@ def one_cell_sweep(folder: Path) -> str:
         (["bench_dataset.py"], "| physics (pymunk settle) |"),
         (["bench_folding.py"], "| F_100 + holdout"),
         (["bench_roadmap.py"], "partitions equal"),
-        (["bench_mm.py"], "MM throughput ratio bf16 / fp32"),
+        pytest.param(["bench_mm.py"], "MM throughput ratio bf16 / fp32", marks=pytest.mark.slow),
         (["studies/calibration.py"], "choices:"),
-        (["bench_orchestration.py", ONE_CELL], "orchestration overhead per step call"),
+        pytest.param(["bench_orchestration.py", ONE_CELL], "orchestration overhead per step call",
+                     marks=pytest.mark.slow),
     ],
 )
 def test_benchmark_runs_in_tiny_mode(script, expected, tmp_path, request):
@@ -42,6 +43,7 @@ def test_benchmark_runs_in_tiny_mode(script, expected, tmp_path, request):
     assert expected in out.stdout
 
 
+@pytest.mark.slow
 def test_sweep_benchmark_second_run_is_fully_cached(tmp_path, prefect_api):
     """bench_sweep --tiny runs cold then again on the same home: the second executes nothing."""
     import json

@@ -146,18 +146,34 @@ def test_the_mm_steps_reach_no_simulator():
         assert not [m for m in keys.reached_modules(step.fn) if m.split(".")[0] == "sim"], step.name
 
 
-def _plan(proj, env) -> list[dict]:
+PARTS = ("sim", "ace_tasks", "configs", "flows", "ops")  # the project, as a copy of it needs it
+
+
+def _start_plan(proj, env):
+    """``ace plan`` of ``proj``'s sweep in a process of its own (keys are computed once per process), started
+    now; :func:`_plan` waits for it. Plans create nothing, so several can read one home at once."""
     import subprocess
 
-    out = subprocess.run([sys.executable, "-m", "ops.cli", "plan", str(proj / "keys.yaml")], cwd=proj, env=env,
-                         capture_output=True, text=True, timeout=300)
-    assert out.returncode == 0, out.stderr[-3000:]
-    rows = [line.split("|")[1:-1] for line in out.stdout.splitlines() if line.startswith("| ") and "---" not in line]
+    out, err = (open(proj / f"plan.{name}", "w") for name in ("out", "err"))  # files: no pipe to fill meanwhile
+    with out, err:
+        return subprocess.Popen([sys.executable, "-m", "ops.cli", "plan", str(proj / "keys.yaml")], cwd=proj,
+                                env={**env, "PYTHONPATH": str(proj)}, stdout=out, stderr=err, text=True)
+
+
+def _plan(proj, started) -> list[dict]:
+    started.wait(timeout=300)
+    assert started.returncode == 0, (proj / "plan.err").read_text()[-3000:]
+    stdout = (proj / "plan.out").read_text()
+    rows = [line.split("|")[1:-1] for line in stdout.splitlines() if line.startswith("| ") and "---" not in line]
     return [dict(zip(("cell", "step", "status", "reason", "estimate"), map(str.strip, r))) for r in rows[1:]]
 
 
 @pytest.mark.flow
+@pytest.mark.slow
 def test_a_code_edit_in_a_copy_of_the_project_recomputes_exactly_the_steps_that_reach_it(prefect_api, tmp_path):
+    """One run in a copy of the project, then three plans on its home, each from a copy of that copy: as it
+    is, with ace_tasks/vae.py edited, and with only a docstring, a comment and a blank line of it changed.
+    The plans run at once (each reads its own copy's code, none writes the home)."""
     import os
     import shutil
     import subprocess
@@ -167,7 +183,7 @@ def test_a_code_edit_in_a_copy_of_the_project_recomputes_exactly_the_steps_that_
 
     repo = Path(__file__).resolve().parents[2]
     proj = tmp_path / "proj"
-    for part in ("sim", "ace_tasks", "configs", "flows", "ops"):
+    for part in PARTS:
         shutil.copytree(repo / part, proj / part, ignore=shutil.ignore_patterns("__pycache__"))
     env = {k: v for k, v in os.environ.items() if not k.startswith(("PREFECT_", "MLFLOW_"))}
     env.update(ACE_HOME=str(tmp_path / "home"), PREFECT_API_URL=prefect_api, PYTHONPATH=str(proj))
@@ -176,27 +192,40 @@ def test_a_code_edit_in_a_copy_of_the_project_recomputes_exactly_the_steps_that_
     run = subprocess.run([sys.executable, "-m", "ops.cli", "run", str(proj / "keys.yaml")], cwd=proj, env=env,
                          capture_output=True, text=True, timeout=600)
     assert run.returncode == 0, run.stderr[-3000:]
-    assert {r["status"] for r in _plan(proj, env)} == {"cached"}
 
-    vae = proj / "ace_tasks" / "vae.py"
-    original = vae.read_text()
-    vae.write_text(original + "\n_EDITED = 1\n")
-    rows = _plan(proj, env)
-    steps = {**vars(execution), **vars(tasks)}  # the steps' modules
-    reaches = {r["step"]: "ace_tasks.vae" in keys.reached_modules(steps[r["step"]].fn) for r in rows}
-    assert reaches["evaluate_roadmaps"] and reaches["train_mm"] and not reaches["generate_dataset"]
-    for r in rows:
-        if reaches[r["step"]]:
-            assert "changed code" in r["reason"], r
-        else:
-            assert r["status"] == "cached" or r["reason"] == "upstream recomputes", r
-    assert any(r["status"] == "cached" for r in rows)
-
+    edited, reworded = tmp_path / "edited", tmp_path / "reworded"
+    for copy in (edited, reworded):
+        for part in PARTS:
+            shutil.copytree(proj / part, copy / part)
+        shutil.copy2(proj / "keys.yaml", copy / "keys.yaml")
+    original = (proj / "ace_tasks" / "vae.py").read_text()
+    (edited / "ace_tasks" / "vae.py").write_text(original + "\n_EDITED = 1\n")
     # a comment, a docstring and a blank line: nothing recomputes
+    vae = reworded / "ace_tasks" / "vae.py"
     vae.write_text(original.replace('"""Write the weights;', '"""Write the weights (reworded);', 1)
                    .replace("def load_vae(path: Path) -> VAE:", "def load_vae(path: Path) -> VAE:  # a comment\n", 1))
     assert vae.read_text() != original
-    assert {r["status"] for r in _plan(proj, env)} == {"cached"}
+    plans = {copy: _start_plan(copy, env) for copy in (proj, edited, reworded)}
+    try:
+        assert {r["status"] for r in _plan(proj, plans[proj])} == {"cached"}
+
+        rows = _plan(edited, plans[edited])
+        steps = {**vars(execution), **vars(tasks)}  # the steps' modules
+        reaches = {r["step"]: "ace_tasks.vae" in keys.reached_modules(steps[r["step"]].fn) for r in rows}
+        assert reaches["evaluate_roadmaps"] and reaches["train_mm"] and not reaches["generate_dataset"]
+        for r in rows:
+            if reaches[r["step"]]:
+                assert "changed code" in r["reason"], r
+            else:
+                assert r["status"] == "cached" or r["reason"] == "upstream recomputes", r
+        assert any(r["status"] == "cached" for r in rows)
+
+        assert {r["status"] for r in _plan(reworded, plans[reworded])} == {"cached"}
+    finally:
+        for started in plans.values():
+            if started.poll() is None:
+                started.kill()
+                started.wait()
 
 
 def test_a_config_class_s_fields_are_data_and_its_methods_code(pkg, monkeypatch):

@@ -3,6 +3,7 @@ children, their tags and the report artifacts are all served through MLflow's RE
 UI and any other client read), not only through the Python client the platform writes with."""
 
 import json
+import os
 import subprocess
 import sys
 import urllib.parse
@@ -16,15 +17,21 @@ from tests.flows.test_sweep import write_sweep
 
 
 @pytest.fixture
-def mlflow_server(tmp_path, monkeypatch):
+def mlflow_server(tmp_path, monkeypatch, request):
+    """A real ``mlflow server`` on a SQLite store; it boots while the session's Prefect API
+    (``prefect_api``, asked for here, after the spawn) starts, when that has not started yet."""
     port = _free_port()
     url = f"http://127.0.0.1:{port}"
     log = open(tmp_path / "mlflow.log", "w")
     proc = subprocess.Popen([sys.executable, "-m", "mlflow", "server", "--host", "127.0.0.1", "--port", str(port),
                              "--backend-store-uri", f"sqlite:///{tmp_path / 'mlflow.db'}",
                              "--artifacts-destination", str(tmp_path / "artifacts"), "--workers", "1"],
-                            stdout=log, stderr=subprocess.STDOUT)
+                            stdout=log, stderr=subprocess.STDOUT,
+                            # as the stack's server (ops/stack.py): no job runner and its 8 huey consumers,
+                            # which run (about 40 CPU s here) for MLflow's server-side jobs this test never uses
+                            env={**os.environ, "MLFLOW_SERVER_ENABLE_JOB_EXECUTION": "false"})
     try:
+        request.getfixturevalue("prefect_api")
         from ops.stack import _wait_http
 
         _wait_http(f"{url}/health", "the test MLflow server", proc, tmp_path / "mlflow.log", timeout=120)
@@ -46,7 +53,9 @@ def rest(url: str, endpoint: str, body: dict | None = None, **query) -> dict:
         return json.loads(r.read())
 
 
-def test_a_sweep_s_runs_tags_and_report_are_served_by_an_mlflow_server(prefect_api, ace_home, tmp_path, mlflow_server):
+@pytest.mark.slow
+def test_a_sweep_s_runs_tags_and_report_are_served_by_an_mlflow_server(ace_home, tmp_path, mlflow_server):
+    # (mlflow_server asks for prefect_api itself: named here, the session's server would start first, alone)
     from flows.sweep import ace_sweep
 
     sweep, cells = load_sweep(write_sweep(tmp_path, "served", ["eps-lsr", "c-lsr"], profile="smoke"))

@@ -3,10 +3,17 @@ logging, crash-safe resume, clean stops, and two processes sharing one home.
 
 Every comparison is of every final metric and every metric history of every run (by run
 name), not of one score; timings (``*seconds*``) and the sweep's own counters are left out.
+
+Each ``ace`` command is a process of its own, forked from one of two launchers that imported
+torch, Prefect, MLflow and the project once (``kill_harness.py --serve``; :class:`Launcher`):
+ten commands no longer import them ten times, which was most of what a killed attempt cost.
 """
 
+import contextlib
+import json
 import os
 import random
+import select
 import signal
 import subprocess
 import sys
@@ -28,18 +35,99 @@ def sweep_file(tmp_path: Path) -> Path:
     path = tmp_path / "rel.yaml"
     # fp32: on the smoke profile only fp32's plans happen to score above zero (bf16's are all 0.0,
     # measured), and comparing zeros proves nothing; bf16 under concurrency is tested in test_vae.
+    # Closed-loop execution of 4 test pairs per cell, not all 20: the same steps and metrics, 16
+    # trials instead of 80 (1-2 s of the sweep's ~20 s of CPU, measured). The toy profile, whose
+    # plans do succeed, costs twice smoke's CPU here (38 s against 20 s for this sweep, measured);
+    # cut to smoke's cost (2-3 MM epochs) its plans score ~0 as well.
     path.write_text("sweep:\n  name: rel\n  profile: smoke\n  frameworks: [eps-lsr, ace-lsr]\n  ratios: [0.5]\n"
-                    "  seeds: [0, 1]\n  max_concurrency: 2\n  overrides: [compute.precision=fp32]\n")
+                    "  seeds: [0, 1]\n  max_concurrency: 2\n"
+                    "  overrides: [compute.precision=fp32, execution.n_pairs=4]\n")
     return path
 
 
-def start(path: Path, home: Path, api: str, point: str = "none", n: int = 0) -> subprocess.Popen:
-    env = {**os.environ, "ACE_HOME": str(home), "PREFECT_API_URL": api, "PYTHONUNBUFFERED": "1"}
-    return subprocess.Popen([sys.executable, str(HARNESS), point, str(n), "run", str(path)], env=env, cwd=REPO,
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True)
+class Command:
+    """One started ``ace`` command: as much of ``Popen`` as the test uses (``pid``, ``poll``,
+    ``communicate``, ``returncode``), its output in files and its exit status from its launcher."""
+
+    def __init__(self, pid: int, files: dict[str, Path], launcher: subprocess.Popen):
+        self.pid, self.files, self.launcher, self.returncode = pid, files, launcher, None
+
+    def poll(self) -> int | None:
+        if self.returncode is None and self.files["rc"].exists():
+            self.returncode = int(self.files["rc"].read_text())
+        return self.returncode
+
+    def communicate(self, timeout: float) -> tuple[str, str]:
+        deadline = time.time() + timeout
+        while self.poll() is None:
+            if time.time() > deadline:
+                raise subprocess.TimeoutExpired(f"ace (pid {self.pid})", timeout)
+            if self.launcher.poll() is not None and self.poll() is None:
+                raise AssertionError(f"the launcher of pid {self.pid} ended first; logs in {self.files['rc'].parent}")
+            time.sleep(0.02)
+        return self.files["out"].read_text(), self.files["err"].read_text()
 
 
-def finish(proc: subprocess.Popen, timeout: float = 600) -> tuple[int, str]:
+class Launcher:
+    """Starts the test's ``ace`` commands (``kill_harness.py POINT N run SWEEP``) as forks of two
+    warm ``kill_harness.py --serve`` processes, in turn: each command is a process of its own
+    (own pid, session, environment, exit status) without importing torch, Prefect and MLflow
+    again (7-12 s of CPU each, most of what a killed attempt cost). Consecutive commands come
+    from different launchers, so two processes that must agree never share a hash seed."""
+
+    def __init__(self, folder: Path, api: str, n: int = 2):
+        folder.mkdir(parents=True)
+        self.folder, self.api, self.started, self.commands = folder, api, 0, []
+        env = {**os.environ, "ACE_HOME": str(folder / "home"), "PREFECT_API_URL": api, "PYTHONUNBUFFERED": "1"}
+        self.logs = [open(folder / f"launcher{i}.log", "w") for i in range(n)]
+        self.servers = [subprocess.Popen([sys.executable, str(HARNESS), "--serve"], env=env, cwd=REPO,
+                                         stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=log,
+                                         start_new_session=True) for log in self.logs]
+
+    def start(self, path: Path, home: Path, api: str, point: str = "none", n: int = 0) -> Command:
+        assert api == self.api  # Prefect read its API URL when the launchers imported it
+        i, self.started = self.started, self.started + 1
+        files = {k: self.folder / f"{i}.{k}" for k in ("out", "err", "rc")}
+        env = {**os.environ, "ACE_HOME": str(home), "PREFECT_API_URL": api, "PYTHONUNBUFFERED": "1"}
+        server = self.servers[i % len(self.servers)]
+        server.stdin.write(json.dumps({"argv": [point, str(n), "run", str(path)], "env": env, "cwd": str(REPO),
+                                       **{k: str(v) for k, v in files.items()}}).encode() + b"\n")
+        server.stdin.flush()
+        ready = select.select([server.stdout], [], [], 300)[0]  # the first answer waits for the imports
+        pid = server.stdout.readline() if ready else b""
+        if not pid:
+            log = (self.folder / f"launcher{i % len(self.servers)}.log").read_text()
+            raise AssertionError(f"launcher {i % len(self.servers)} ended or hung: {log[-3000:]}")
+        self.commands.append(Command(int(pid), files, server))
+        return self.commands[-1]
+
+    def close(self) -> None:
+        """Kill what still runs (a failed test's commands), then end the launchers."""
+        for c in self.commands:
+            if c.poll() is None:
+                with contextlib.suppress(ProcessLookupError):
+                    os.killpg(c.pid, signal.SIGKILL)
+        for s in self.servers:
+            s.stdin.close()
+        for s in self.servers:
+            try:
+                s.wait(timeout=30)
+            except subprocess.TimeoutExpired:
+                s.kill()
+        for log in self.logs:
+            log.close()
+
+
+@pytest.fixture
+def launcher(prefect_api, tmp_path):
+    launcher = Launcher(tmp_path / "launchers", prefect_api)
+    try:
+        yield launcher
+    finally:
+        launcher.close()
+
+
+def finish(proc: Command, timeout: float = 600) -> tuple[int, str]:
     _, err = proc.communicate(timeout=timeout)
     return proc.returncode, err
 
@@ -79,8 +167,6 @@ def differences(a: dict, b: dict) -> list[str]:
 
 def ran_twice(home: Path) -> list[str]:
     """The steps of a home's ledger that executed more than once with the same key."""
-    import json
-
     seen = Counter((e["step"], e["key"]) for e in map(json.loads, (home / "ledger.jsonl").read_text().splitlines()))
     return [f"{step}:{key[:8]}" for (step, key), n in seen.items() if n > 1]
 
@@ -117,7 +203,7 @@ def live_prefect_runs(home: Path, live_only: bool = True) -> list:
     return [*flows, *tasks]
 
 
-def wait_for_ledger(home: Path, proc: subprocess.Popen, lines: int, timeout: float = 300) -> None:
+def wait_for_ledger(home: Path, proc: Command, lines: int, timeout: float = 300) -> None:
     ledger = home / "ledger.jsonl"
     deadline = time.time() + timeout
     while time.time() < deadline and proc.poll() is None:
@@ -127,14 +213,18 @@ def wait_for_ledger(home: Path, proc: subprocess.Popen, lines: int, timeout: flo
     raise AssertionError(f"the sweep ended or stalled before {lines} executed steps")
 
 
-def test_parallel_sweeps_agree_exactly_and_survive_kills_signals_and_a_second_process(prefect_api, tmp_path):
+@pytest.mark.slow
+def test_parallel_sweeps_agree_exactly_and_survive_kills_signals_and_a_second_process(prefect_api, tmp_path,
+                                                                                     launcher):
     path = sweep_file(tmp_path)
     ref, twin, shared = tmp_path / "ref", tmp_path / "twin", tmp_path / "shared"
 
-    # Three at once: two fresh homes (determinism), and a second process on one of them.
-    procs = [start(path, ref, prefect_api), start(path, twin, prefect_api)]
+    # Three at once: two fresh homes (determinism), and a second process on one of them, started
+    # while the first creates the home's stores and experiment (flows/tracking.py's experiment_id
+    # once failed here with "Experiment already exists" when both looked it up before either made it).
+    procs = [launcher.start(path, ref, prefect_api), launcher.start(path, twin, prefect_api)]
     time.sleep(1.0)
-    procs.append(start(path, twin, prefect_api))
+    procs.append(launcher.start(path, twin, prefect_api))
     for p in procs:
         rc, err = finish(p)
         assert rc == 0, err[-3000:]
@@ -149,7 +239,7 @@ def test_parallel_sweeps_agree_exactly_and_survive_kills_signals_and_a_second_pr
 
     # Torture: SIGINT, then SIGKILLs inside a logging step, a checkpoint write, right after a
     # commit and at a random moment; then resume and compare with the uninterrupted run.
-    proc = start(path, shared, prefect_api)
+    proc = launcher.start(path, shared, prefect_api)
     wait_for_ledger(shared, proc, 1)
     sent = time.time()
     os.killpg(proc.pid, signal.SIGINT)
@@ -164,7 +254,7 @@ def test_parallel_sweeps_agree_exactly_and_survive_kills_signals_and_a_second_pr
 
     # SIGTERM (a scheduler's stop) while cells run: Prefect's flow engine raises it in the sweep as
     # an exception; the process still ends at once, not after its running cells (154 s measured).
-    proc = start(path, shared, prefect_api)
+    proc = launcher.start(path, shared, prefect_api)
     wait_for_ledger(shared, proc, len((shared / "ledger.jsonl").read_text().splitlines()) + 1)
     sent = time.time()
     os.killpg(proc.pid, signal.SIGTERM)
@@ -178,14 +268,14 @@ def test_parallel_sweeps_agree_exactly_and_survive_kills_signals_and_a_second_pr
 
     rng = random.Random(13)
     for point, n in (("checkpoint", 2), ("commit", 4), ("log", 3), ("time", rng.randint(1, 3))):
-        proc = start(path, shared, prefect_api, point if point != "time" else "none", n)
+        proc = launcher.start(path, shared, prefect_api, point if point != "time" else "none", n)
         if point == "time":
             done = len((shared / "ledger.jsonl").read_text().splitlines())
             wait_for_ledger(shared, proc, done + n)
             os.killpg(proc.pid, signal.SIGKILL)
         rc, err = finish(proc)
         assert rc == -signal.SIGKILL, f"{point}:{n} did not kill the run (rc {rc}): {err[-2000:]}"
-    rc, err = finish(start(path, shared, prefect_api))
+    rc, err = finish(launcher.start(path, shared, prefect_api))
     assert rc == 0, err[-3000:]
     c = snapshot(shared)
     assert all(r["status"] == "FINISHED" for r in c.values())

@@ -73,6 +73,7 @@ def test_the_end_of_a_sweep_is_a_table_of_its_cells(tmp_path):
     assert display.sweep_rows(str(tmp_path / "missing.csv")) == []
 
 
+@pytest.mark.slow
 def test_a_failing_run_prints_one_traceback_of_its_own_frames_and_how_to_resume(tmp_path):
     import os
 
@@ -113,6 +114,7 @@ def test_a_run_without_a_terminal_says_every_so_often_which_step_it_is_in(ace_ho
     assert len(lines) >= 2 and all(" | smoke: in train_mm for " in line for line in lines)
 
 
+@pytest.mark.slow
 def test_ace_ui_with_prefect_serves_both_uis_and_runs_meanwhile_use_its_server(tmp_path):
     import json
     import os
@@ -130,10 +132,11 @@ def test_ace_ui_with_prefect_serves_both_uis_and_runs_meanwhile_use_its_server(t
                            "--prefect-port", str(ports[1])], env=env, stdout=subprocess.DEVNULL,
                           stderr=subprocess.PIPE, text=True, start_new_session=True,
                           preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_IGN))
+    servers: list[int] = []  # the servers `ace ui` started, each leading a session of its own
     try:
         deadline = time.time() + 240
         while not (home / "prefect-server.json").exists() and time.time() < deadline and ui.poll() is None:
-            time.sleep(0.5)
+            time.sleep(0.1)
         server = json.loads((home / "prefect-server.json").read_text())
         api = server["api_url"]
         assert api == f"http://127.0.0.1:{ports[1]}/api"
@@ -151,18 +154,34 @@ def test_ace_ui_with_prefect_serves_both_uis_and_runs_meanwhile_use_its_server(t
         from ops.processes import wait_healthy
 
         wait_healthy(f"http://127.0.0.1:{ports[0]}/health", "the MLflow UI", ui, home / "none.log", timeout=120)
+        servers = _children(ui.pid)
     finally:
         os.killpg(ui.pid, signal.SIGINT)
         try:
             ui.wait(timeout=120)
         except subprocess.TimeoutExpired:  # leave no server behind (each in a session of its own), then fail
-            children = []
-            with contextlib.suppress(OSError):  # the ui may have ended just now
-                children = Path(f"/proc/{ui.pid}/task/{ui.pid}/children").read_text().split()
-            for pid in [ui.pid, *map(int, children)]:
+            for pid in [ui.pid, *_children(ui.pid)]:
                 with contextlib.suppress(ProcessLookupError):
                     os.killpg(pid, signal.SIGKILL)
             raise
     assert ui.returncode == 0 and not (home / "prefect-server.json").exists()
     with pytest.raises(ProcessLookupError):  # the Prefect server, in a session of its own, stopped with it
         os.kill(server["pid"], 0)
+    assert len(servers) == 2 and not [p for s in servers for p in _in_session(s)]  # nor any worker of theirs
+
+
+def _children(pid: int) -> list[int]:
+    with contextlib.suppress(OSError):  # it may have ended just now
+        return [int(p) for p in Path(f"/proc/{pid}/task/{pid}/children").read_text().split()]
+    return []
+
+
+def _in_session(sid: int) -> list[int]:
+    """The live processes of session ``sid`` (zombies are ended: their parent has yet to reap them)."""
+    found = []
+    for stat in Path("/proc").glob("[0-9]*/stat"):
+        with contextlib.suppress(OSError):
+            state, _ppid, _pgrp, session = stat.read_text().rsplit(")", 1)[1].split()[:4]
+            if int(session) == sid and state != "Z":
+                found.append(int(stat.parent.name))
+    return found

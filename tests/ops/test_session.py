@@ -59,11 +59,13 @@ def test_bad_input_is_one_line_within_seconds_and_creates_nothing(tmp_path):
 def test_an_ace_process_waits_out_a_busy_prefect_api_longer_unless_the_user_says_otherwise(tmp_path):
     probe = "import ops, flows; from prefect.settings import PREFECT_CLIENT_MAX_RETRIES as R; print(R.value())"
     env = clean_env(tmp_path / "home")
-    out = subprocess.run([sys.executable, "-c", probe], env=env, cwd=REPO, capture_output=True, text=True)
-    assert out.stdout.strip() == "7", out.stderr[-2000:]  # Prefect's default, 5, gives up after ~1 min
-    env["PREFECT_CLIENT_MAX_RETRIES"] = "2"
-    out = subprocess.run([sys.executable, "-c", probe], env=env, cwd=REPO, capture_output=True, text=True)
-    assert out.stdout.strip() == "2", out.stderr[-2000:]
+    default, users = [subprocess.Popen([sys.executable, "-c", probe], env=e, cwd=REPO, stdout=subprocess.PIPE,
+                                       stderr=subprocess.PIPE, text=True)  # both at once: each imports Prefect
+                      for e in (env, {**env, "PREFECT_CLIENT_MAX_RETRIES": "2"})]
+    out, err = default.communicate()
+    assert out.strip() == "7", err[-2000:]  # Prefect's default, 5, gives up after ~1 min
+    out, err = users.communicate()
+    assert out.strip() == "2", err[-2000:]
 
 
 def test_a_second_process_on_an_embedded_home_refuses_at_once(ace_home, monkeypatch):
@@ -92,6 +94,7 @@ def _alive(pid: int) -> bool:
 
 
 @pytest.mark.flow
+@pytest.mark.slow
 def test_the_embedded_server_dies_with_a_killed_parent(ace_home):
     proc = subprocess.Popen([sys.executable, "-m", "ops.cli", "run", "smoke"], env=clean_env(ace_home), cwd=REPO,
                             stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)

@@ -14,7 +14,7 @@ from pathlib import Path
 import httpx
 import pytest
 
-pytestmark = pytest.mark.flow
+pytestmark = [pytest.mark.flow, pytest.mark.slow]  # a PostgreSQL, a Prefect and an MLflow server, two workers
 
 REPO = Path(__file__).resolve().parents[2]
 HAVE_POSTGRES = bool(list(Path("/usr/lib/postgresql").glob("*/bin/initdb")) or shutil.which("initdb"))
@@ -50,6 +50,13 @@ def stack(postgres_programs, tmp_path_factory):
     home = tmp_path_factory.mktemp("stack-home")
     old = os.environ.get("ACE_HOME")
     os.environ["ACE_HOME"] = str(home)
+    # The services inherit this process's ignored signals. Run from a shell's background job (`cmd &`
+    # in a script), pytest has SIGINT ignored, and so would the workers: a Prefect worker stops on
+    # SIGTERM by sending itself SIGINT, so each would sit out `down`'s 20 s grace until its SIGKILL
+    # (40 s of teardown). The stack is started as from a terminal instead.
+    sigint = signal.getsignal(signal.SIGINT)
+    if sigint == signal.SIG_IGN:
+        signal.signal(signal.SIGINT, signal.default_int_handler)
     state: dict = {}
     try:
         state = stack_mod.up(n_workers=2)
@@ -57,6 +64,7 @@ def stack(postgres_programs, tmp_path_factory):
     finally:
         state = stack_mod.read_state() or state  # a test may have restarted a worker
         stack_mod.down()
+        signal.signal(signal.SIGINT, sigint)
         if old is not None:
             os.environ["ACE_HOME"] = old
     assert stack_mod.read_state() is None
@@ -68,6 +76,40 @@ def stack(postgres_programs, tmp_path_factory):
 def run_ace(args, env, timeout=600) -> subprocess.CompletedProcess:
     return subprocess.run([sys.executable, "-m", "ops.cli", *args], env=env, cwd=REPO, capture_output=True,
                           text=True, timeout=timeout)
+
+
+def start_ace(args, env, logs: Path) -> subprocess.Popen:
+    """``ace ARGS`` in the background (its own session), stdout and stderr to files under ``logs``."""
+    logs.mkdir(parents=True, exist_ok=True)
+    with open(logs / "stdout", "w") as out, open(logs / "stderr", "w") as err:
+        return subprocess.Popen([sys.executable, "-m", "ops.cli", *args], env=env, cwd=REPO, stdout=out, stderr=err,
+                                start_new_session=True)
+
+
+def finish_ace(proc: subprocess.Popen, logs: Path, timeout=600) -> subprocess.CompletedProcess:
+    """Wait for :func:`start_ace`'s process; its result as :func:`run_ace` gives it."""
+    proc.wait(timeout=timeout)
+    return subprocess.CompletedProcess(proc.args, proc.returncode, (logs / "stdout").read_text(),
+                                       (logs / "stderr").read_text())
+
+
+@pytest.fixture
+def background():
+    """Keeps a :func:`start_ace` process; kills what is left of it (its session) when the test ends."""
+    procs: list[subprocess.Popen] = []
+
+    def keep(proc: subprocess.Popen) -> subprocess.Popen:
+        procs.append(proc)
+        return proc
+
+    yield keep
+    for proc in procs:
+        if proc.poll() is None:
+            try:
+                os.killpg(proc.pid, signal.SIGKILL)
+            except OSError:
+                pass
+            proc.wait()
 
 
 def _auth(env) -> tuple[str, str]:
@@ -95,14 +137,26 @@ def mlflow_client(env):
 
 
 @needs_postgres
-def test_a_sweep_on_the_workers_survives_a_killed_worker_and_matches_the_embedded_run(stack, tmp_path):
+def test_a_sweep_on_the_workers_survives_a_killed_worker_and_matches_the_embedded_run(stack, tmp_path, background):
     """Cells go to the two workers through the deployment; a worker killed mid-cell (and the sweep
     waiting on it) is started again by ``up``; the rerun finishes every cell once, on the MLflow
     server, with the numbers of the same sweep run embedded."""
     from ops import stack as stack_mod
 
     env = stack["env"]
-    path = sweep_file(tmp_path, "stacked", seeds=(0, 1))
+    seeds = (0, 1)
+    path = sweep_file(tmp_path, "stacked", seeds=seeds)
+
+    # The same sweep embedded (no servers), for its numbers: it shares nothing with the stack's
+    # run but the Prefect API (its own ACE_HOME and MLflow store), so it runs beside it.
+    embedded_env = {k: v for k, v in os.environ.items() if not k.startswith("MLFLOW_")}
+    embedded_env.update(ACE_HOME=str(tmp_path / "embedded"), PREFECT_API_URL=os.environ.get("PREFECT_API_URL", ""))
+    if not embedded_env["PREFECT_API_URL"]:  # the stack's Prefect API, with its credentials
+        embedded_env["PREFECT_API_URL"] = env["PREFECT_API_URL"]
+        embedded_env["PREFECT_API_AUTH_STRING"] = env["PREFECT_API_AUTH_STRING"]
+    embedded_logs = tmp_path / "embedded-logs"
+    embedded_proc = background(start_ace(["run", str(path), "--json"], embedded_env, embedded_logs))
+
     proc = subprocess.Popen([sys.executable, "-m", "ops.cli", "run", str(path), "--dispatch", "deployment"],
                             env=env, cwd=REPO, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
                             start_new_session=True)
@@ -132,16 +186,16 @@ def test_a_sweep_on_the_workers_survives_a_killed_worker_and_matches_the_embedde
     # Prefect: every cell was a flow run of the cell deployment on one of the workers (the killed one again).
     events = [e for e in worker_events(env["PREFECT_API_URL"], env) if e[2].startswith("stacked-")]
     submitted = Counter(name for ev, _, name in events if ev == "prefect.worker.submitted-flow-run")
-    assert set(submitted) == {f"stacked-{fw}__T50__seed{s}" for fw in ("eps-lsr", "c-lsr") for s in (0, 1)}
+    assert set(submitted) == {f"stacked-{fw}__T50__seed{s}" for fw in ("eps-lsr", "c-lsr") for s in seeds}
     assert all(1 <= n <= 2 for n in submitted.values())
     workers = {w for _, w, _ in events}
     assert workers <= {"ace-worker-1", "ace-worker-2"} and workers
 
-    # MLflow server (on PostgreSQL): four children of the one parent, each finished and logged once.
+    # MLflow server (on PostgreSQL): a child of the one parent per cell, each finished and logged once.
     c = mlflow_client(env)
     exp = c.get_experiment_by_name("ace-lsr-smoke")
     kids = c.search_runs([exp.experiment_id], f"tags.mlflow.parentRunId = '{summary['mlflow_run_id']}'")
-    assert len(kids) == 4 and all(r.info.status == "FINISHED" for r in kids)  # no duplicate runs
+    assert len(kids) == 2 * len(seeds) and all(r.info.status == "FINISHED" for r in kids)  # no duplicate runs
     assert all(r.data.tags["ace.worker"] in workers for r in kids)
     assert all(len(c.get_metric_history(r.info.run_id, "eval/pct_any")) == 1 for r in kids)
     local = c.download_artifacts(kids[0].info.run_id, "lsr/w_grid.json", str(tmp_path))
@@ -151,13 +205,8 @@ def test_a_sweep_on_the_workers_survives_a_killed_worker_and_matches_the_embedde
     assert len(keys) == len(set(keys)), "a finished step ran twice"
     stacked = {r.info.run_name: r.data.metrics["eval/pct_any"] for r in kids}
 
-    # The same sweep embedded (no servers): the same numbers.
-    embedded_env = {k: v for k, v in os.environ.items() if not k.startswith("MLFLOW_")}
-    embedded_env.update(ACE_HOME=str(tmp_path / "embedded"), PREFECT_API_URL=os.environ.get("PREFECT_API_URL", ""))
-    if not embedded_env["PREFECT_API_URL"]:  # the stack's Prefect API, with its credentials
-        embedded_env["PREFECT_API_URL"] = env["PREFECT_API_URL"]
-        embedded_env["PREFECT_API_AUTH_STRING"] = env["PREFECT_API_AUTH_STRING"]
-    out = run_ace(["run", str(path), "--json"], embedded_env)
+    # The same sweep embedded (no servers), started above: the same numbers.
+    out = finish_ace(embedded_proc, embedded_logs)
     assert out.returncode == 0, out.stderr[-3000:]
     from mlflow.tracking import MlflowClient
 
