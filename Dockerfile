@@ -16,8 +16,10 @@ WORKDIR /app
 COPY pyproject.toml README.md ./
 COPY sim ./sim
 COPY ace_tasks ./ace_tasks
+COPY storage ./storage
 COPY configs ./configs
 COPY flows ./flows
+COPY ops ./ops
 COPY prefect.yaml ./
 RUN pip install --no-cache-dir -e .
 

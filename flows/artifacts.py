@@ -4,8 +4,8 @@ A step writes its output (a dataset, weights, a graph) through :class:`ArtifactS
 which hashes the bytes (SHA-256) and moves the file to ``objects/<h[:2]>/<h><suffix>``.
 The step returns an :class:`ArtifactRef` (hash, name, size): small, JSON-hashable, and
 stable across processes, so it can be a Prefect task input and part of a cache key.
-Writes are atomic and durable (temp file, fsync, then rename), so a crash never leaves a
-half-written object.
+Writes are atomic and durable (temp file, fsync, then rename; on S3 one PUT), so a crash
+never leaves a half-written object; one found damaged is recomputed and rewritten.
 """
 
 from __future__ import annotations
@@ -24,6 +24,7 @@ from pydantic import BaseModel, ConfigDict, Field
 
 from ace_tasks.datasets import save_npz
 from flows import settings
+from storage import Backend, LocalBackend, NotFound
 
 
 class ArtifactError(RuntimeError):
@@ -62,18 +63,34 @@ _lock = threading.Lock()
 
 
 class ArtifactStore:
-    """A folder of immutable, content-addressed files (default: ``$ACE_HOME/artifacts``)."""
+    """Immutable, content-addressed files in the storage of step state (default: the folder
+    ``$ACE_HOME/artifacts``; with ``ACE_STORAGE_URL``, an S3 bucket read through this host's
+    capped local copy, flows/settings.py)."""
 
     def __init__(self, root: Path | None = None):
-        self.root = Path(root) if root is not None else settings.artifacts_dir()
+        self.backend: Backend = LocalBackend(Path(root)) if root is not None else settings.backend("artifacts")
+        self.cache = None if self.backend.is_local else settings.storage_cache()
+
+    @staticmethod
+    def key(ref: ArtifactRef) -> str:
+        suffix = "".join(Path(ref.name).suffixes)
+        return f"objects/{ref.sha256[:2]}/{ref.sha256}{suffix}"
+
+    def path_root(self) -> Path:
+        """The folder this host keeps the artifacts' bytes in (a remote store's: its local copy)."""
+        if self.cache is not None:
+            return self.cache.root
+        root = self.backend.local_path("")
+        assert root is not None  # a local backend has paths
+        return root
 
     def path(self, ref: ArtifactRef) -> Path:
-        suffix = "".join(Path(ref.name).suffixes)
-        return self.root / "objects" / ref.sha256[:2] / f"{ref.sha256}{suffix}"
+        """Where the artifact's bytes are on this host (a remote store's: in the local copy)."""
+        return self.path_root() / self.key(ref)
 
     def write(self, name: str, writer: Callable[[Path], Any]) -> ArtifactRef:
         """Call ``writer(tmp_path)`` to produce the file, then store it under its hash."""
-        tmp_dir = self.root / "tmp"
+        tmp_dir = self.path_root() / "tmp"
         tmp_dir.mkdir(parents=True, exist_ok=True)
         fd, tmp = tempfile.mkstemp(dir=tmp_dir, suffix="".join(Path(name).suffixes))
         os.close(fd)
@@ -83,12 +100,14 @@ class ArtifactStore:
             with open(tmp_path, "rb+") as f:  # durable before any record names it (flows/caching.py)
                 os.fsync(f.fileno())
             ref = ArtifactRef(sha256=sha256_file(tmp_path), name=name, size=tmp_path.stat().st_size)
-            dest = self.path(ref)
-            dest.parent.mkdir(parents=True, exist_ok=True)
-            os.replace(tmp_path, dest)
+            if self.cache is None:
+                self.backend.upload(self.key(ref), tmp_path)  # renamed into place
+            else:  # one PUT of the whole object (a corrupt one is replaced), and this host keeps its copy
+                self.backend.write(self.key(ref), tmp_path.read_bytes())
+                self.cache.adopt(self.key(ref), tmp_path)
         finally:
             tmp_path.unlink(missing_ok=True)
-        self._remember(dest, ref.sha256)
+        self._remember(self.path(ref), ref.sha256)
         return ref
 
     def save_npz(self, name: str, arrays: dict[str, np.ndarray]) -> ArtifactRef:
@@ -105,14 +124,35 @@ class ArtifactStore:
         return self.write(name, lambda p: p.write_bytes(data))
 
     def is_valid(self, ref: ArtifactRef) -> bool:
-        """Whether the artifact exists and its bytes still match its hash."""
+        """Whether the artifact exists and its bytes still match its hash (a remote one is
+        downloaded into this host's copy to know: once, then it is held)."""
+        if self.cache is not None:
+            try:
+                self.cache.fetch(self.backend, self.key(ref))
+            except NotFound:
+                return False
         path = self.path(ref)
         try:
             st = path.stat()
         except FileNotFoundError:
             return False
-        if st.st_size != ref.size:
-            return False
+        valid = st.st_size == ref.size and self._hash(path, st) == ref.sha256
+        if not valid and self.cache is not None:
+            self.cache.drop(self.key(ref))  # a damaged copy (or object): the next look downloads again
+        return valid
+
+    def open(self, ref: ArtifactRef) -> Path:
+        """The path of a verified artifact; raises :class:`ArtifactError` otherwise."""
+        if not self.is_valid(ref):
+            where = self.path(ref) if self.cache is None else f"{self.backend.url}/{self.key(ref)}"
+            raise ArtifactError(f"artifact {ref} is missing or corrupt at {where}; re-running the flow recomputes it")
+        return self.path(ref)
+
+    def load_json(self, ref: ArtifactRef) -> Any:
+        return json.loads(self.open(ref).read_text())
+
+    @staticmethod
+    def _hash(path: Path, st: os.stat_result) -> str:
         key = (str(path), st.st_size, st.st_mtime_ns)
         with _lock:
             known = _verified.get(key)
@@ -120,19 +160,7 @@ class ArtifactStore:
             known = sha256_file(path)
             with _lock:
                 _verified[key] = known
-        return known == ref.sha256
-
-    def open(self, ref: ArtifactRef) -> Path:
-        """The path of a verified artifact; raises :class:`ArtifactError` otherwise."""
-        if not self.is_valid(ref):
-            raise ArtifactError(
-                f"artifact {ref} is missing or corrupt at {self.path(ref)}; "
-                "re-running the flow recomputes it"
-            )
-        return self.path(ref)
-
-    def load_json(self, ref: ArtifactRef) -> Any:
-        return json.loads(self.open(ref).read_text())
+        return known
 
     def _remember(self, path: Path, sha: str) -> None:
         st = path.stat()

@@ -6,10 +6,12 @@ hash, never by path); its code, the step function and every project module it re
 found by itself (no list to keep up to date), plus an explicit ``version`` for deliberate
 bumps; never the flow-run id, so a new run of the same sweep reuses every finished step.
 
-Results (small values and artifact references) are kept in one place: a record per key
-under ``settings.results_dir()/ace-index`` (the step's outputs and its pickled result),
-written durably (temporary file, fsync, rename) after the artifacts it names. The record is
-the commit point: a kill before it re-executes the step, a kill after it never does. A
+Results (small values and artifact references) are kept in one place: a record per key in
+the store's ``records`` area (``settings.results_dir()/ace-index`` by default, or the shared
+S3 bucket: flows/settings.py), holding the step's outputs, its pickled result and which host,
+CPU and versions computed it, written after the artifacts it names and created only if none
+exists. The record is the commit point: a kill before it re-executes the step, a kill after it
+never does, and of two hosts that computed one key the first to commit wins for both. A
 record that does not load, or whose artifacts are missing or corrupt, is a miss (with a
 warning naming it) and the step recomputes instead of handing out a dangling reference.
 Prefect runs each step as a task (visible in its UI, tagged ``cached`` on a hit) but keeps
@@ -38,10 +40,8 @@ import pickle
 import time
 import typing
 from collections.abc import Callable, Iterable
-from pathlib import Path
 from typing import Any
 
-from ace_tasks.compute import write_atomic
 from flows import settings
 from flows.artifacts import ArtifactRef, ArtifactStore, collect_refs
 from flows.keys import canonical, code_hash, digest
@@ -56,7 +56,8 @@ from flows.ledger import (
     why_new,
 )
 from flows.plan import Plan, PlannedStep, active_plan, direct_memo, is_pending, placeholder
-from flows.tracking import refuse_if_stopping
+from flows.tracking import computed_by, refuse_if_stopping
+from storage import StorageError
 
 log = logging.getLogger(__name__)
 
@@ -131,23 +132,25 @@ class Step:
 
     # --- the result store: one record per key, committed last ----------------------------
 
-    def _record_path(self, base: str) -> Path:
-        return settings.results_dir() / "ace-index" / f"{self.name}-{base}.json"
+    def _record_key(self, base: str) -> str:
+        return f"{self.name}-{base}.json"
 
     def lookup(self, base: str) -> tuple[bool, Any, str]:
         """``(hit, result, reason)``: the committed result of this key when its record loads and
         every artifact it names is intact; otherwise a miss and why (``new input``, ``missing
-        artifact``). A record that does not load is a miss with a warning naming the file."""
-        path = self._record_path(base)
+        artifact``). A record that does not load is a miss with a warning naming it."""
+        records = settings.backend("records")
         try:
-            doc = json.loads(path.read_text())
+            doc = json.loads(records.read(self._record_key(base)))
             result = pickle.loads(base64.b64decode(doc["result"]))
             outputs = [ArtifactRef.model_validate(r) for r in doc["outputs"]]
         except FileNotFoundError:
             return False, None, "new input"
+        except StorageError:
+            raise
         except Exception as err:  # noqa: BLE001 - a damaged record is recomputed, never fatal
-            log.warning("step %s: cache record %s does not load (%s: %s); recomputing", self.name, path,
-                        type(err).__name__, err)
+            log.warning("step %s: cache record %s/%s does not load (%s: %s); recomputing", self.name, records.url,
+                        self._record_key(base), type(err).__name__, err)
             return False, None, "new input (damaged cache record)"
         store = ArtifactStore()
         bad = [r for r in outputs if not store.is_valid(r)]
@@ -157,16 +160,26 @@ class Step:
             return False, None, "missing artifact"
         return True, result, ""
 
-    def _commit(self, base: str, result: Any, seconds: float) -> None:
-        """Make the result the key's committed one: written to a temporary file, fsynced, renamed.
+    def _commit(self, base: str, result: Any, seconds: float) -> Any:
+        """Make the result the key's committed one, once for every host that shares the store, and
+        return the committed result: this one, or the one another process committed first.
 
-        The order that makes a kill at any instant safe: the artifacts are durable before
-        (the store fsyncs them), the record is the commit point, the ledger line comes after
-        (a kill just before it loses one line of counts, never a result)."""
+        The order that makes a kill at any instant safe: the artifacts are durable before (the
+        store fsyncs or PUTs them whole), the record is the commit point (created only if none
+        exists: a hard link, or an S3 put with ``If-None-Match``), the ledger line comes after (a
+        kill just before it loses one line of counts, never a result). A record that exists but
+        is no hit (damaged, or naming a lost artifact) is replaced."""
         doc = {"step": self.name, "key": base, "outputs": [r.model_dump() for r in collect_refs(result)],
                "result": base64.b64encode(pickle.dumps(result)).decode(), "seconds": round(seconds, 3),
-               "at": time.time(), "cell": current_cell()}
-        write_atomic(self._record_path(base), json.dumps(doc).encode())
+               "at": time.time(), "cell": current_cell(), "computed_by": computed_by()}
+        records, data = settings.backend("records"), json.dumps(doc).encode()
+        if records.create(self._record_key(base), data):
+            return result
+        hit, theirs, _ = self.lookup(base)
+        if hit:  # another process (another host) committed first: its result is the key's
+            return theirs
+        records.write(self._record_key(base), data)
+        return result
 
     # --- execution ------------------------------------------------------------------
 
@@ -184,7 +197,7 @@ class Step:
             note_step(err, self.name)
             raise
         seconds = time.time() - started
-        self._commit(base, result, seconds)
+        result = self._commit(base, result, seconds)
         record_execution(self.name, base, seconds)
         return result
 

@@ -21,9 +21,10 @@ the key, so adding a config field, or changing a default or a bound, recomputes 
 whose inputs change. The classes' methods (validators, derived values such as a grid's
 points) stay code.
 
-Everything is hashed as a normalised syntax tree (``ast.dump`` without line numbers, with
-docstrings removed), so a comment, a docstring or a reformatting changes no key, and any
-other edit of a reached module changes the key of exactly the steps that reach it. The hash
+Everything is hashed as a normalised syntax tree (a dump without line numbers, with docstrings
+removed, the same on every Python version: :func:`dump`), so a comment, a docstring or a
+reformatting changes no key, and any other edit of a reached module changes the key of exactly
+the steps that reach it. The hash
 is computed once per process (a running sweep keeps the keys it started with).
 """
 
@@ -96,9 +97,24 @@ def scratch_path(kind: str, **inputs: Any) -> Path:
 
 
 def normalised(node: ast.AST) -> str:
-    """``ast.dump`` of ``node`` without positions and without docstrings."""
+    """A dump of ``node`` without positions and without docstrings, the same on every Python
+    version that parses the code to the same tree (:func:`dump`)."""
     node = _strip_docstrings(ast.parse(ast.unparse(node)))  # a copy: the caller's tree stays as it is
-    return ast.dump(node, include_attributes=False)
+    return dump(node)
+
+
+def dump(node: object) -> str:
+    """``ast.dump`` without positions and without the fields a node leaves empty (None or []).
+
+    ``ast.dump`` itself differs between Python versions for the same source: 3.12 adds an empty
+    ``type_params`` to every function and class, 3.13 stops printing empty fields. Leaving them
+    out makes a code hash one value on 3.11, 3.12 and 3.13 (tests/flows/test_keys.py runs each)."""
+    if isinstance(node, ast.AST):
+        fields = ((name, getattr(node, name, None)) for name in node._fields)
+        return f"{type(node).__name__}({', '.join(f'{k}={dump(v)}' for k, v in fields if v is not None and v != [])})"
+    if isinstance(node, list):
+        return f"[{', '.join(dump(x) for x in node)}]"
+    return repr(node)
 
 
 def _strip_docstrings(tree: ast.AST) -> ast.AST:

@@ -22,6 +22,7 @@ from pathlib import Path
 
 from ace_tasks.compute import write_atomic
 from flows import settings
+from storage import Backend, LocalBackend
 
 _ledger_lock = threading.Lock()
 _local = threading.local()  # .cell, .attempt: the sweep cell this thread runs, and the attempt at it
@@ -78,11 +79,20 @@ def key_lock(name: str) -> Iterator[None]:
 # --- the ledgers -----------------------------------------------------------------------
 
 
+def _log(path: Path) -> tuple[Backend, str]:
+    """Where a ledger lives: the two shared ledgers in the store's ``logs`` area when step state
+    is shared (``ACE_STORAGE_URL``: an object per entry), any other file where it is."""
+    if settings.storage_url() and path in (settings.ledger_path(), settings.calls_ledger_path()):
+        return settings.backend("logs"), path.name
+    return LocalBackend(path.parent), path.name
+
+
 def append(path: Path, entry: dict) -> None:
-    """Append one JSON line (one write of a short line: whole lines even with several processes)."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    with _ledger_lock, open(path, "a") as f:
-        f.write(json.dumps(entry) + "\n")
+    """Append one JSON line (one write of a short line: whole lines even with several processes;
+    in a shared store, one object)."""
+    backend, log = _log(path)
+    with _ledger_lock:
+        backend.append(log, json.dumps(entry).encode())
 
 
 def record_execution(step_name: str, key: str, seconds: float) -> None:
@@ -92,12 +102,9 @@ def record_execution(step_name: str, key: str, seconds: float) -> None:
 
 def read_ledger(path: Path | None = None) -> list[dict]:
     """Every recorded execution (or, given ``settings.calls_ledger_path()``, every call), oldest first."""
-    try:
-        lines = (path or settings.ledger_path()).read_text().splitlines()
-    except FileNotFoundError:
-        return []
+    backend, log = _log(path or settings.ledger_path())
     out = []
-    for line in lines:
+    for line in backend.read_log(log):
         try:
             out.append(json.loads(line))
         except json.JSONDecodeError:  # a line cut short by a kill: counts only, nothing depends on it

@@ -10,15 +10,25 @@ One variable, ``ACE_HOME``, relocates everything the project writes locally:
     $ACE_HOME/prefect/          PREFECT_HOME of the embedded (ephemeral) Prefect API
 
 Default: ``.ace/`` in the repository checkout (``~/.ace-lsr`` for a non-editable install).
+
+``ACE_STORAGE_URL=s3://bucket/prefix`` moves the step state several hosts share (artifacts, step
+records, the two ledgers) to an S3 bucket (storage/); what stays in ``$ACE_HOME`` is the host's
+own: its read-through copy of that bucket (``storage-cache/``, capped by ``ACE_STORAGE_CACHE_GIB``,
+default 20), locks, manifests, checkpoints, the embedded MLflow and Prefect databases.
 ``MLFLOW_TRACKING_URI`` and ``PREFECT_API_URL``, when set, take precedence over the
 embedded defaults; so do ``PREFECT_HOME`` and ``PREFECT_RESULTS_LOCAL_STORAGE_PATH``.
 """
 
 from __future__ import annotations
 
+import functools
+import hashlib
 import os
 import sys
 from pathlib import Path
+
+from storage import Backend, open_backend
+from storage.cache import ReadThroughCache
 
 _REPO = Path(__file__).resolve().parents[1]
 
@@ -48,6 +58,36 @@ def ledger_path() -> Path:
 
 def calls_ledger_path() -> Path:
     return ace_home() / "calls.jsonl"
+
+
+def storage_url() -> str | None:
+    """``ACE_STORAGE_URL`` (``s3://bucket/prefix``), or None: the folders above (the default)."""
+    return os.environ.get("ACE_STORAGE_URL") or None
+
+
+def backend(area: str) -> Backend:
+    """Where one area of step state lives: ``artifacts``, ``records`` (step results) or ``logs``
+    (the ledgers): the folders above, or a prefix of the storage URL of each."""
+    local = {"artifacts": artifacts_dir, "records": lambda: results_dir() / "ace-index", "logs": ace_home}[area]
+    url = storage_url()
+    return _backend(f"{url.rstrip('/')}/{area}" if url else str(local()))
+
+
+@functools.lru_cache(maxsize=32)
+def _backend(url: str) -> Backend:
+    return open_backend(url)
+
+
+def storage_cache() -> ReadThroughCache:
+    """This host's copy of the remote store's artifacts (one per storage URL)."""
+    url = storage_url() or ""
+    cap = float(os.environ.get("ACE_STORAGE_CACHE_GIB", "20"))
+    return _cache(str(ace_home() / "storage-cache" / hashlib.sha256(url.encode()).hexdigest()[:12]), int(cap * 2**30))
+
+
+@functools.lru_cache(maxsize=8)
+def _cache(root: str, cap: int) -> ReadThroughCache:
+    return ReadThroughCache(Path(root), cap)
 
 
 def tracking_uri() -> str:

@@ -274,6 +274,26 @@ def code_version_tags() -> dict[str, str]:
     return {"ace.git_commit": commit, "ace.git_dirty": str(dirty).lower()}
 
 
+@functools.lru_cache(maxsize=1)
+def computed_by() -> dict[str, str]:
+    """Which host, CPU and versions computed a step (kept in its cache record, flows/caching.py):
+    fp32 results differ between CPUs, and a shared store serves every host's results to all."""
+    import platform
+    import sys
+
+    cpu = platform.processor() or platform.machine()
+    with contextlib.suppress(OSError):
+        cpu = next((line.split(":", 1)[1].strip() for line in Path("/proc/cpuinfo").read_text().splitlines()
+                    if line.startswith("model name")), cpu)
+    versions = package_versions()
+    out = {"host": HOST, "cpu": cpu, "python": platform.python_version(), "torch": versions["torch"],
+           "numpy": versions["numpy"], "ace-lsr": versions["ace-lsr"]}
+    if (torch := sys.modules.get("torch")) is not None:  # the instruction set torch's kernels use
+        with contextlib.suppress(Exception):
+            out["torch_cpu_capability"] = str(torch.backends.cpu.get_cpu_capability())
+    return out
+
+
 def package_versions() -> dict[str, str]:
     """Installed versions of the packages the results depend on."""
     from importlib import metadata

@@ -198,8 +198,11 @@ def cmd_info(args: argparse.Namespace) -> int:
     from flows import settings
 
     print(f"ACE_HOME            {settings.ace_home()}")
-    print(f"artifact store      {settings.artifacts_dir()}")
-    print(f"task results        {settings.results_dir()}")
+    if url := settings.storage_url():
+        print(f"step state          {url} (ACE_STORAGE_URL; this host's copy in {settings.storage_cache().root})")
+    else:
+        print(f"artifact store      {settings.artifacts_dir()}")
+        print(f"task results        {settings.results_dir()}")
     print(f"MLflow tracking URI {settings.tracking_uri()}")
     print(f"profiles            {', '.join(available_profiles())}")
     return 0

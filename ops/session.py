@@ -75,7 +75,8 @@ def check_home() -> Path:
 
 
 def check_servers(timeout: float = 4.0) -> None:
-    """A configured MLflow server and Prefect API must answer now (two tries each)."""
+    """A configured MLflow server and Prefect API must answer now (two tries each), and a shared
+    store of step state (``ACE_STORAGE_URL``) must let this process in."""
     checks = []
     uri = settings.tracking_uri()
     if uri.startswith(("http://", "https://")):
@@ -90,6 +91,13 @@ def check_servers(timeout: float = 4.0) -> None:
         if problem is not None:
             raise SessionError(f"the {what} at {url} ({var}) does not answer: {problem}; start it, or unset "
                                f"{var} to use the embedded one")
+    if settings.storage_url():  # the shared store of step state: reachable, with these credentials
+        from storage import StorageError
+
+        try:
+            settings.backend("records").check()
+        except StorageError as err:
+            raise SessionError(f"{err} (ACE_STORAGE_URL; unset it to keep step state in ACE_HOME)") from err
 
 
 # --- 3. one process per embedded home -------------------------------------------------------

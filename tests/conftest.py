@@ -25,6 +25,7 @@ os.environ.setdefault("PREFECT_LOGGING_TO_API_ENABLED", "false")
 os.environ.setdefault("PREFECT_SERVER_ANALYTICS_ENABLED", "false")
 os.environ.setdefault("MLFLOW_DISABLE_TELEMETRY", "true")
 os.environ.pop("MLFLOW_TRACKING_URI", None)
+os.environ.pop("ACE_STORAGE_URL", None)  # step state in each test's own ACE_HOME unless a test shares a bucket
 os.environ.pop("PREFECT_RESULTS_LOCAL_STORAGE_PATH", None)
 import ops  # noqa: E402, F401 - ast.parse one thread at a time, for sweeps run in this process too (ops/threadsafe_ast.py)
 
@@ -95,3 +96,43 @@ def pytest_unconfigure(config) -> None:
     import gc
 
     gc.freeze()
+
+
+@pytest.fixture(scope="session")
+def s3_server(tmp_path_factory):
+    """A real S3 HTTP server (moto's server mode) on a free loopback port, for the session (per
+    xdist worker): ``{"endpoint": url, "log": path}``. Tests make buckets of their own."""
+    port = _free_port()
+    endpoint = f"http://127.0.0.1:{port}"
+    log_path = tmp_path_factory.mktemp("moto") / "moto.log"
+    log = open(log_path, "w")
+    proc = subprocess.Popen([sys.executable, "-m", "moto.server", "-H", "127.0.0.1", "-p", str(port)], stdout=log,
+                            stderr=subprocess.STDOUT)
+    try:
+        from ops.processes import wait_healthy
+
+        wait_healthy(f"{endpoint}/moto-api/", "the test S3 server (moto)", proc, log_path, timeout=60)
+        yield {"endpoint": endpoint, "log": log_path}
+    finally:
+        from ops.processes import stop_process
+
+        stop_process(proc)
+        log.close()
+
+
+@pytest.fixture
+def s3_storage(s3_server, monkeypatch, request) -> str:
+    """A fresh bucket on :func:`s3_server`, made the storage of step state (``ACE_STORAGE_URL``) with
+    the standard AWS variables pointing at it; returns the storage URL."""
+    import re
+
+    import boto3
+
+    for name, value in (("AWS_ENDPOINT_URL", s3_server["endpoint"]), ("AWS_ACCESS_KEY_ID", "testing"),
+                        ("AWS_SECRET_ACCESS_KEY", "testing"), ("AWS_DEFAULT_REGION", "us-east-1")):
+        monkeypatch.setenv(name, value)
+    bucket = re.sub(r"[^a-z0-9-]", "-", request.node.name.lower())[:40].strip("-") + f"-{os.getpid()}"
+    boto3.client("s3", endpoint_url=s3_server["endpoint"]).create_bucket(Bucket=bucket)
+    url = f"s3://{bucket}/ace"
+    monkeypatch.setenv("ACE_STORAGE_URL", url)
+    return url

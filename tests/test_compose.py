@@ -91,3 +91,15 @@ def test_published_ports_are_local_secrets_come_from_env_and_the_image_is_unpriv
     assert "*" not in env["PREFECT_SERVER_CORS_ALLOWED_ORIGINS"]
     dockerfile = (REPO / "Dockerfile").read_text()
     assert re.search(r"^USER ace$", dockerfile, re.M)
+
+
+def test_the_image_copies_every_package_the_project_installs():
+    """Each package pyproject.toml installs (``ace`` needs them all: ops holds the command) is
+    copied into the image; none missing, as ``ops`` once was."""
+    import tomllib
+
+    include = tomllib.loads((REPO / "pyproject.toml").read_text())["tool"]["setuptools"]["packages"]["find"]["include"]
+    packages = {p.removesuffix("*") for p in include}
+    copied = set(re.findall(r"^COPY (\w+) \./\1$", (REPO / "Dockerfile").read_text(), re.M))
+    assert packages <= copied, f"the Dockerfile does not copy {sorted(packages - copied)}"
+    assert all((REPO / p / "__init__.py").exists() for p in packages)

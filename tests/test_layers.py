@@ -7,7 +7,7 @@ from pathlib import Path
 import pytest
 
 REPO = Path(__file__).resolve().parents[1]
-LAYERS = ("configs", "sim", "ace_tasks", "flows", "ops")  # each may import only those before it (and itself)
+LAYERS = ("configs", "sim", "ace_tasks", "storage", "flows", "ops")  # each may import only those before it (and itself)
 
 
 def project_imports(path: Path) -> set[str]:

@@ -12,7 +12,7 @@ import pytest
 from sim.task import TASKS
 
 REPO = Path(__file__).resolve().parents[1]
-PACKAGES = ("configs", "ace_tasks", "flows", "ops")
+PACKAGES = ("configs", "ace_tasks", "storage", "flows", "ops")
 TASK_CLASSES = {"BoxStackingTask", "FoldingTask", "ToyTask", "BoxStackEnv", "FoldingEnv", "ToyEnv"}
 
 

@@ -4,9 +4,11 @@ On a throw-away package: the step module uses a helper of its own, which imports
 which imports another; a second step uses nothing. Edits anywhere in the reached modules
 change the first key, not the second; a comment or docstring changes no key."""
 
+import hashlib
 import importlib
 import sys
 import textwrap
+from pathlib import Path
 
 import pytest
 
@@ -146,7 +148,7 @@ def test_the_mm_steps_reach_no_simulator():
         assert not [m for m in keys.reached_modules(step.fn) if m.split(".")[0] == "sim"], step.name
 
 
-PARTS = ("sim", "ace_tasks", "configs", "flows", "ops")  # the project, as a copy of it needs it
+PARTS = ("sim", "ace_tasks", "storage", "configs", "flows", "ops")  # the project, as a copy of it needs it
 
 
 def _start_plan(proj, env):
@@ -240,3 +242,40 @@ def test_a_config_class_s_fields_are_data_and_its_methods_code(pkg, monkeypatch)
     assert after["configured"] != before["configured"]
     others = [k for k in after if k != "configured"]
     assert [after[k] for k in others] == [before[k] for k in others]
+
+
+OTHER_PYTHONS = [p for p in (Path.home() / ".pyenv" / "versions").glob("3.1[1-3]*/bin/python3.1[1-3]")] \
+    if (Path.home() / ".pyenv" / "versions").is_dir() else []
+
+
+def test_code_hashes_are_the_same_on_every_python_version():
+    """The dump keys hash (flows/keys.py's ``dump`` and ``_strip_docstrings``, run alone) gives one
+    value for the project's modules under each Python 3.11-3.13 on this machine, as this process's
+    ``normalised`` does; ``ast.dump`` itself does not (3.12 and 3.13 each print trees their own way)."""
+    import ast
+    import subprocess
+
+    repo = Path(__file__).resolve().parents[2]
+    source = (repo / "flows" / "keys.py").read_text()
+    tree = ast.parse(source)
+    helpers = "\n\n".join(ast.get_source_segment(source, n) for n in tree.body
+                          if isinstance(n, ast.FunctionDef) and n.name in ("dump", "_strip_docstrings"))
+    files = ["ace_tasks/vae.py", "flows/tasks.py", "configs/schema/run.py", "sim/box/world.py"]
+    probe = ("import ast, hashlib, sys\n" + helpers + "\nfor f in sys.argv[1:]:\n"
+             "    t = _strip_docstrings(ast.parse(ast.unparse(ast.parse(open(f).read()))))\n"
+             "    sha = lambda text: hashlib.sha256(text.encode()).hexdigest()\n"
+             "    print(sha(dump(t)), sha(ast.dump(t)))\n")
+    mine = [hashlib.sha256(keys.normalised(ast.parse((repo / f).read_text())).encode()).hexdigest() for f in files]
+    pythons = sorted({str(p) for p in OTHER_PYTHONS} | {sys.executable})
+    results = {}
+    for py in pythons:
+        out = subprocess.run([py, "-c", probe, *files], cwd=repo, capture_output=True, text=True, timeout=120)
+        assert out.returncode == 0, out.stderr[-2000:]
+        version = subprocess.run([py, "-c", "import sys; print(sys.version_info[:2])"], capture_output=True,
+                                 text=True).stdout.strip()
+        results[version] = [line.split() for line in out.stdout.splitlines()]
+    for version, rows in results.items():
+        assert [ours for ours, _ in rows] == mine, version
+    if len(results) < 2:
+        pytest.skip(f"one Python version here ({list(results)}): the hashes agree with this process's only")
+    assert len({tuple(plain for _, plain in rows) for rows in results.values()}) > 1  # ast.dump alone differs

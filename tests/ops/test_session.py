@@ -45,6 +45,9 @@ def test_bad_input_is_one_line_within_seconds_and_creates_nothing(tmp_path):
         (["run", "smoke"], {"PREFECT_API_URL": "http://127.0.0.1:1/api"}, "Prefect API at http://127.0.0.1:1/api"),
         (["report"], {}, "nothing has run"),
         (["plan", "smoke"], {"MLFLOW_TRACKING_URI": "http://127.0.0.1:1"}, "does not answer"),
+        (["run", "smoke"], {"ACE_STORAGE_URL": "s3://some-bucket/sweeps", "AWS_ENDPOINT_URL": "http://127.0.0.1:1",
+                            "AWS_ACCESS_KEY_ID": "k", "AWS_SECRET_ACCESS_KEY": "s"},
+         "S3 storage s3://some-bucket/sweeps/records (endpoint http://127.0.0.1:1) is unreachable"),
     ]
     for args, extra, expected in cases:
         out, seconds = ace(args, clean_env(home, **extra))

@@ -1,0 +1,103 @@
+"""A host's local copy of a remote store's objects: read through, capped, least recently used out.
+
+:meth:`ReadThroughCache.fetch` returns the local file of an object, downloading it the first
+time (to a temporary name, then renamed: a reader never sees half of one). Each use stamps the
+file's access time; when the cache outgrows its cap, the files used longest ago are deleted
+until it is back under 90 % of it. Objects are immutable (content-addressed), so a copy never
+goes stale; one found damaged is dropped (:meth:`drop`) and fetched again. The cap holds per
+process: processes sharing a cache may overshoot it by what they download at once.
+"""
+
+from __future__ import annotations
+
+import os
+import tempfile
+import threading
+import time
+from pathlib import Path
+
+from storage.backends import Backend
+
+
+class ReadThroughCache:
+    def __init__(self, root: Path, cap_bytes: int):
+        self.root = Path(root)
+        self.cap = cap_bytes
+        self._total: int | None = None  # bytes held, counted once, then kept up to date
+        self._lock = threading.Lock()
+        self.downloads = 0  # objects this process downloaded (benchmarks, tests)
+
+    def path(self, key: str) -> Path:
+        return self.root / key
+
+    def fetch(self, backend: Backend, key: str) -> Path:
+        """The local copy of ``key``: at once when held, else downloaded now."""
+        path = self.path(key)
+        try:
+            st = path.stat()
+            os.utime(path, (time.time(), st.st_mtime))  # used now; the mtime (and what knows it) kept
+            return path
+        except FileNotFoundError:
+            pass
+        path.parent.mkdir(parents=True, exist_ok=True)
+        fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".part")
+        os.close(fd)
+        try:
+            backend.download(key, Path(tmp))
+            os.replace(tmp, path)
+        finally:
+            Path(tmp).unlink(missing_ok=True)
+        self.downloads += 1
+        self._added(path.stat().st_size)
+        return path
+
+    def adopt(self, key: str, src: Path) -> Path:
+        """Keep a file this host just wrote (and uploaded) as the copy of ``key``, without a download."""
+        path = self.path(key)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        os.replace(src, path)
+        self._added(path.stat().st_size)
+        return path
+
+    def drop(self, key: str) -> None:
+        path = self.path(key)
+        try:
+            size = path.stat().st_size
+            path.unlink()
+        except FileNotFoundError:
+            return
+        with self._lock:
+            if self._total is not None:
+                self._total -= size
+
+    def held_bytes(self) -> int:
+        with self._lock:
+            if self._total is None:
+                self._total = sum(st.st_size for _, st in self._files())
+            return self._total
+
+    def _files(self) -> list[tuple[Path, os.stat_result]]:
+        out = []
+        if self.root.is_dir():
+            for p in self.root.rglob("*"):
+                if p.is_file() and not p.name.startswith("."):
+                    try:
+                        out.append((p, p.stat()))
+                    except FileNotFoundError:  # evicted by another process meanwhile
+                        continue
+        return out
+
+    def _added(self, size: int) -> None:
+        if self.held_bytes() + size <= self.cap:
+            with self._lock:
+                self._total = (self._total or 0) + size
+            return
+        with self._lock:
+            files = sorted(self._files(), key=lambda f: f[1].st_atime)  # used longest ago first
+            total = sum(st.st_size for _, st in files)
+            for p, st in files:
+                if total <= 0.9 * self.cap:
+                    break
+                p.unlink(missing_ok=True)
+                total -= st.st_size
+            self._total = total

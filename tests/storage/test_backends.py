@@ -1,0 +1,134 @@
+"""The store's guarantees, the same for a folder and for S3 (moto's real S3 HTTP server)."""
+
+import json
+import threading
+from pathlib import Path
+
+import pytest
+
+from storage import LocalBackend, NotFound, S3Backend, StorageError, open_backend
+from storage.cache import ReadThroughCache
+
+
+@pytest.fixture(params=["local", "s3"])
+def backend(request, tmp_path):
+    if request.param == "local":
+        return LocalBackend(tmp_path / "store")
+    url = request.getfixturevalue("s3_storage")
+    return open_backend(url + "/unit")
+
+
+def test_objects_are_written_whole_replaced_listed_and_deleted(backend):
+    with pytest.raises(NotFound):
+        backend.read("a/b.json")
+    assert backend.size("a/b.json") is None
+    backend.write("a/b.json", b"one")
+    backend.write("a/b.json", b"two!")
+    backend.write("a/c/d.bin", b"\x00" * 10)
+    assert backend.read("a/b.json") == b"two!" and backend.size("a/b.json") == 4
+    assert backend.keys("a") == ["a/b.json", "a/c/d.bin"] and backend.keys("nothing") == []
+    backend.delete("a/b.json")
+    backend.delete("a/b.json")  # gone already: no error
+    assert backend.keys("a") == ["a/c/d.bin"]
+
+
+def test_create_commits_exactly_once_among_racing_writers(backend):
+    won, barrier = [], threading.Barrier(8)
+
+    def racer(i: int) -> None:
+        barrier.wait()
+        if backend.create("records/k.json", f"writer {i}".encode()):
+            won.append(i)
+
+    threads = [threading.Thread(target=racer, args=(i,)) for i in range(8)]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join()
+    assert len(won) == 1 and backend.read("records/k.json") == f"writer {won[0]}".encode()
+    assert not backend.create("records/k.json", b"late")
+    assert [k for k in backend.keys("records")] == ["records/k.json"]  # no temporary files left behind
+
+
+def test_concurrent_appends_to_a_log_keep_every_entry_whole(backend):
+    def writer(w: int) -> None:
+        for i in range(15):
+            backend.append("ledger.jsonl", json.dumps({"w": w, "i": i, "pad": "x" * 200}).encode())
+
+    threads = [threading.Thread(target=writer, args=(w,)) for w in range(4)]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join()
+    entries = [json.loads(line) for line in backend.read_log("ledger.jsonl")]
+    assert sorted((e["w"], e["i"]) for e in entries) == [(w, i) for w in range(4) for i in range(15)]
+    assert backend.read_log("other.jsonl") == []
+
+
+def test_upload_and_download_move_whole_files(backend, tmp_path):
+    src = tmp_path / "weights.pt"
+    src.write_bytes(b"w" * 5000)
+    backend.upload("objects/ab/w.pt", src)
+    assert not src.exists()  # the temporary file became the object
+    backend.download("objects/ab/w.pt", tmp_path / "copy.pt")
+    assert (tmp_path / "copy.pt").read_bytes() == b"w" * 5000
+    with pytest.raises(NotFound):
+        backend.download("objects/none.pt", tmp_path / "none.pt")
+
+
+def test_a_storage_url_names_its_backend(tmp_path):
+    assert isinstance(open_backend(str(tmp_path)), LocalBackend)
+    assert open_backend(f"file://{tmp_path}").root == tmp_path
+    s3 = open_backend("s3://bucket/some/prefix/")
+    assert isinstance(s3, S3Backend) and (s3.bucket, s3.prefix) == ("bucket", "some/prefix")
+    with pytest.raises(StorageError, match="no bucket"):
+        open_backend("s3://")
+    with pytest.raises(StorageError, match="only a folder or s3://"):
+        open_backend("gs://bucket")
+
+
+def test_an_unreachable_or_missing_bucket_is_one_clear_error(s3_server, monkeypatch):
+    from tests.conftest import _free_port
+
+    monkeypatch.setenv("AWS_ACCESS_KEY_ID", "testing")
+    monkeypatch.setenv("AWS_SECRET_ACCESS_KEY", "testing")
+    monkeypatch.setenv("AWS_ENDPOINT_URL", s3_server["endpoint"])
+    with pytest.raises(StorageError, match=r"s3://no-such-bucket-here/x .*no bucket 'no-such-bucket-here'"):
+        open_backend("s3://no-such-bucket-here/x").check()
+    dead = f"http://127.0.0.1:{_free_port()}"
+    monkeypatch.setenv("AWS_ENDPOINT_URL", dead)
+    monkeypatch.setenv("AWS_MAX_ATTEMPTS", "1")
+    with pytest.raises(StorageError, match=f"endpoint {dead}"):
+        open_backend("s3://some-bucket/x").check()
+
+
+def test_the_read_through_cache_downloads_once_and_evicts_the_least_recently_used(tmp_path):
+    store = LocalBackend(tmp_path / "remote")
+    for name in "abcd":
+        store.write(f"objects/{name}", name.encode() * 400)
+    cache = ReadThroughCache(tmp_path / "cache", cap_bytes=1000)
+    first = cache.fetch(store, "objects/a")
+    assert first.read_bytes() == b"a" * 400 and cache.downloads == 1
+    assert cache.fetch(store, "objects/a") == first and cache.downloads == 1  # held: no second download
+    cache.fetch(store, "objects/b")
+    cache.fetch(store, "objects/a")  # a used after b: b is now the least recently used
+    cache.fetch(store, "objects/c")  # 1200 bytes > 1000: evict down to 900
+    held = sorted(p.name for p in (tmp_path / "cache" / "objects").iterdir())
+    assert held == ["a", "c"] and cache.held_bytes() == 800
+    cache.drop("objects/a")
+    assert cache.held_bytes() == 400 and not (tmp_path / "cache" / "objects" / "a").exists()
+    with pytest.raises(NotFound):
+        cache.fetch(store, "objects/none")
+    assert not [p for p in (tmp_path / "cache").rglob("*") if p.name.startswith(".")]  # no partial downloads left
+
+
+def test_a_folder_store_keeps_the_layout_of_ace_home(ace_home, monkeypatch):
+    from flows import settings
+
+    monkeypatch.delenv("ACE_STORAGE_URL", raising=False)
+    assert settings.backend("artifacts").root == ace_home / "artifacts"
+    assert settings.backend("records").root == ace_home / "prefect-results" / "ace-index"
+    assert settings.backend("logs").root == ace_home
+    monkeypatch.setenv("ACE_STORAGE_URL", "s3://shared/sweeps")
+    assert settings.backend("records").url == "s3://shared/sweeps/records"
+    assert Path(settings.storage_cache().root).parent == ace_home / "storage-cache"

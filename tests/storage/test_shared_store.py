@@ -1,0 +1,122 @@
+"""Step state on S3 (moto's real S3 HTTP server): artifacts through a host's read-through copy,
+step records committed once for every host, ledgers as objects, and a second host (a fresh
+ACE_HOME on the same bucket) that finds every step of a run cached."""
+
+import boto3
+import numpy as np
+import pytest
+
+from flows.artifacts import ArtifactError, ArtifactStore
+from flows.caching import step
+
+
+def _bucket_key(url: str, key: str) -> tuple[str, str]:
+    bucket, _, prefix = url.removeprefix("s3://").partition("/")
+    return bucket, f"{prefix}/{key}"
+
+
+def _gets(log_path, key_part: str) -> int:
+    """GET requests for objects whose key contains ``key_part``, in moto's request log."""
+    return sum(1 for line in log_path.read_text().splitlines() if '"GET /' in line and key_part in line)
+
+
+def test_artifacts_are_downloaded_once_per_host_and_a_truncated_object_is_healed(ace_home, s3_storage, s3_server,
+                                                                                tmp_path, monkeypatch):
+    s3 = boto3.client("s3")
+    store = ArtifactStore()
+    ref = store.save_npz("x.npz", {"a": np.arange(1000)})
+    bucket, key = _bucket_key(s3_storage, f"artifacts/{ArtifactStore.key(ref)}")
+    assert s3.head_object(Bucket=bucket, Key=key)["ContentLength"] == ref.size  # the whole object is in the bucket
+    assert store.is_valid(ref) and store.cache.downloads == 0  # the writer kept its copy: nothing to download
+
+    monkeypatch.setenv("ACE_HOME", str(tmp_path / "host-b"))  # another host: a cold local copy
+    other = ArtifactStore()
+    assert other.path(ref).is_relative_to(tmp_path / "host-b" / "storage-cache")
+    before = _gets(s3_server["log"], ref.sha256)
+    assert np.array_equal(np.load(other.open(ref))["a"], np.arange(1000))
+    assert other.is_valid(ref) and other.open(ref)
+    assert other.cache.downloads == 1 and _gets(s3_server["log"], ref.sha256) == before + 1  # one GET, then held
+
+    monkeypatch.setenv("ACE_HOME", str(tmp_path / "host-c"))  # a third host, cold, after the object was cut short
+    body = s3.get_object(Bucket=bucket, Key=key)["Body"].read()
+    s3.put_object(Bucket=bucket, Key=key, Body=body[: len(body) // 2])
+    third = ArtifactStore()
+    assert not third.is_valid(ref)
+    with pytest.raises(ArtifactError, match="missing or corrupt at s3://"):
+        third.open(ref)
+    assert not third.path(ref).exists()  # the damaged copy is not kept
+    healed = third.save_npz("x.npz", {"a": np.arange(1000)})  # what the step that made it does when it reruns
+    assert healed == ref and s3.head_object(Bucket=bucket, Key=key)["ContentLength"] == ref.size
+    monkeypatch.setenv("ACE_HOME", str(tmp_path / "host-d"))
+    assert ArtifactStore().is_valid(ref)
+
+
+_calls: list[int] = []
+
+
+@step(version="1")
+def _shared_step(n: int) -> dict:
+    _calls.append(n)
+    return {"n": n, "ref": ArtifactStore().save_text("t.txt", f"value {n}")}
+
+
+def test_a_step_record_is_committed_once_and_the_first_commit_is_every_host_s_result(ace_home, s3_storage, tmp_path,
+                                                                                    monkeypatch):
+    from flows import settings
+    from flows.ledger import read_ledger
+
+    _calls.clear()
+    first = _shared_step._run(3)
+    base = _shared_step.base_key({"n": 3})
+    record = settings.backend("records").read(f"_shared_step-{base}.json")
+    assert b'"computed_by"' in record and b'"host"' in record and b'"cpu"' in record and b'"torch"' in record
+    # Another host computed the same key at the same time and commits second: it gets the first result.
+    late = {"n": 3, "ref": ArtifactStore().save_text("t.txt", "another host's bytes")}
+    assert _shared_step._commit(base, late, 1.0) == first
+
+    monkeypatch.setenv("ACE_HOME", str(tmp_path / "host-b"))  # a fresh home on the same bucket: a hit
+    assert _shared_step._run(3) == first and _calls == [3]
+    assert [e["step"] for e in read_ledger()] == ["_shared_step"]  # the shared ledger, read from the bucket
+    assert not (tmp_path / "host-b" / "ledger.jsonl").exists()
+
+    # a damaged record in the bucket is a miss, recomputed, and replaced
+    settings.backend("records").write(f"_shared_step-{base}.json", record[:30])
+    assert _shared_step.lookup(base)[0] is False
+    assert _shared_step._run(3) == first and _calls == [3, 3]
+    assert _shared_step.lookup(base)[0] is True
+
+
+def _logs_to_tracking(name: str) -> bool:
+    from flows import execution, tasks
+
+    steps = {s.name: s for module in (tasks, execution) for s in vars(module).values()
+             if hasattr(s, "logs_to_tracking")}
+    return steps[name].logs_to_tracking
+
+
+@pytest.mark.slow
+@pytest.mark.flow
+def test_a_second_host_on_the_same_bucket_executes_no_step_and_logs_equal_metrics(prefect_api, ace_home, s3_storage,
+                                                                                 tmp_path, monkeypatch):
+    from mlflow.tracking import MlflowClient
+
+    from configs.loader import load_config
+    from flows import settings
+    from flows.ace_flow import ace_run
+    from flows.ledger import read_ledger
+
+    cfg = load_config("toy")
+    a = ace_run(cfg)
+    executed = len(read_ledger())
+    assert executed > 0 and a["eval"]["eval/pct_any"] >= 80
+
+    monkeypatch.setenv("ACE_HOME", str(tmp_path / "host-b"))  # its own MLflow store and local copy
+    b = ace_run(cfg)
+    again = [e["step"] for e in read_ledger()[executed:]]
+    # host B computed nothing (every step a hit from the bucket); it only logged to its own MLflow run
+    assert again and all(_logs_to_tracking(name) for name in again), again
+    assert b["mlflow_run_id"] != a["mlflow_run_id"]
+    metrics_a = MlflowClient(f"sqlite:///{ace_home / 'mlflow.db'}").get_run(a["mlflow_run_id"]).data.metrics
+    metrics_b = MlflowClient(settings.tracking_uri()).get_run(b["mlflow_run_id"]).data.metrics
+    keep = lambda m: {k: v for k, v in m.items() if "seconds" not in k}  # noqa: E731
+    assert keep(metrics_a) == keep(metrics_b) and len(keep(metrics_a)) > 10
