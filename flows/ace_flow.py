@@ -118,15 +118,41 @@ def open_run(cfg: ExperimentConfig, parent_run_id: str | None = None, sweep: str
     return run_id
 
 
+class RuntimeMismatch(RuntimeError):
+    """A worker's Python, torch or project code differs from the sweep's client's."""
+
+
+def runtime() -> dict[str, str]:
+    """What must be the same on a sweep's client and the workers running its cells: the Python
+    minor version, torch's version and the project's code (:func:`flows.keys.project_fingerprint`)."""
+    import platform
+
+    from flows.keys import project_fingerprint
+
+    return {"python": ".".join(platform.python_version_tuple()[:2]),
+            "torch": tracking.package_versions()["torch"], "code": project_fingerprint()}
+
+
+def refuse_other_runtime(client: dict[str, str]) -> None:
+    """Raise :class:`RuntimeMismatch`, naming each difference, unless this process runs what ``client`` does."""
+    mine = runtime()
+    diffs = [f"{k} {mine.get(k)} here, {v} on the client" for k, v in sorted(client.items()) if mine.get(k) != v]
+    if diffs:
+        raise RuntimeMismatch(f"worker {tracking.HOST} refuses the cell: {'; '.join(diffs)} (install the client's "
+                              "versions and code here, or run the cell on another worker)")
+
+
 @flow(name="ace-run", flow_run_name="{config.name}-{config.framework}", log_prints=True)
 def ace_run(config: ExperimentConfig, parent_run_id: str | None = None, cell: str | None = None,
-            attempt: str | None = None) -> dict[str, Any]:
+            attempt: str | None = None, client: dict[str, str] | None = None) -> dict[str, Any]:
     """Run one configured experiment and return a summary (MLflow run id, artifacts).
 
     ``parent_run_id``, ``cell`` and ``attempt`` are set by a sweep: the MLflow parent run, the
     cell's label and the sweep run's id (its steps are counted and explained under them, also
-    on a stack worker).
+    on a stack worker). ``client``: the sweep client's :func:`runtime`, which a worker must share.
     """
+    if client is not None:
+        refuse_other_runtime(client)  # before anything is created
     logger = get_run_logger()
     run_id = open_run(config, parent_run_id, cell.split("/")[0] if cell else None)
     # A sweep's cells are listed in its end table; a standalone run says where its run is.

@@ -281,3 +281,20 @@ def code_hash(fn: Callable, project: tuple[str, ...] = PROJECT) -> str:
 def reached_modules(fn: Callable, project: tuple[str, ...] = PROJECT) -> list[str]:
     """The project modules whose code is part of ``fn``'s code hash."""
     return sorted(_reach(fn, project)[1])
+
+
+@functools.lru_cache(maxsize=1)
+def project_fingerprint(project: tuple[str, ...] = PROJECT) -> str:
+    """One hash of all the project code steps can reach (every module of ``project``, hashed as
+    :func:`code_hash` hashes it): equal on two hosts exactly when their copies compute alike."""
+    found = []
+    for package in project:
+        spec = importlib.util.find_spec(package)
+        if spec is None or not spec.submodule_search_locations:
+            continue
+        root = Path(next(iter(spec.submodule_search_locations)))
+        for path in sorted(root.rglob("*.py")):
+            parts = path.relative_to(root.parent).with_suffix("").parts
+            module = ".".join(parts[:-1] if parts[-1] == "__init__" else parts)
+            found.append((module, _module_hash(module)))
+    return hashlib.sha256(json.dumps(found).encode()).hexdigest()[:16]

@@ -1,6 +1,7 @@
 """What ran, for whom, and the locks that make it run once: the ledgers, the cell and attempt a
 thread works for, per-cell manifests (the keys each step had last time, to say why it
-recomputes), and file locks shared by every thread and process on one file system.
+recomputes), and the locks that make one key's step run once at a time: on this host, or on
+every host that shares the lock service.
 
 Every real execution of a step (not a cache hit) appends one line to ``settings.ledger_path()``
 (the step's name, key, duration, cell and attempt), every call one line to
@@ -11,7 +12,6 @@ against the naive count and estimate times from them.
 from __future__ import annotations
 
 import contextlib
-import fcntl
 import hashlib
 import json
 import threading
@@ -22,7 +22,7 @@ from pathlib import Path
 
 from ace_tasks.compute import write_atomic
 from flows import settings
-from storage import Backend, LocalBackend
+from storage import Backend, LocalBackend, locks
 
 _ledger_lock = threading.Lock()
 _local = threading.local()  # .cell, .attempt: the sweep cell this thread runs, and the attempt at it
@@ -65,15 +65,15 @@ def step_counts(cells: set[str], attempt: str) -> dict[str, Counter]:
 
 @contextlib.contextmanager
 def key_lock(name: str) -> Iterator[None]:
-    """An exclusive file lock named ``name``, shared by every thread and process on this file system."""
-    path = settings.results_dir() / "ace-locks" / f"{name}.lock"
-    path.parent.mkdir(parents=True, exist_ok=True)
-    with open(path, "a") as f:
-        fcntl.flock(f, fcntl.LOCK_EX)
-        try:
+    """An exclusive lock named ``name``: among the threads and processes of this host (a file
+    lock), or of every host (a PostgreSQL advisory lock, when ``ACE_LOCK_URL`` names the server:
+    storage/locks.py)."""
+    if url := settings.lock_url():
+        with locks.postgres_lock(url, name):
             yield
-        finally:
-            fcntl.flock(f, fcntl.LOCK_UN)
+        return
+    with locks.file_lock(settings.results_dir() / "ace-locks" / f"{name}.lock"):
+        yield
 
 
 # --- the ledgers -----------------------------------------------------------------------

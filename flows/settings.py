@@ -14,7 +14,8 @@ Default: ``.ace/`` in the repository checkout (``~/.ace-lsr`` for a non-editable
 ``ACE_STORAGE_URL=s3://bucket/prefix`` moves the step state several hosts share (artifacts, step
 records, the two ledgers) to an S3 bucket (storage/); what stays in ``$ACE_HOME`` is the host's
 own: its read-through copy of that bucket (``storage-cache/``, capped by ``ACE_STORAGE_CACHE_GIB``,
-default 20), locks, manifests, checkpoints, the embedded MLflow and Prefect databases.
+default 20), manifests, checkpoints, the embedded MLflow and Prefect databases, and its file
+locks, which ``ACE_LOCK_URL=postgresql://...`` replaces by locks every host shares.
 ``MLFLOW_TRACKING_URI`` and ``PREFECT_API_URL``, when set, take precedence over the
 embedded defaults; so do ``PREFECT_HOME`` and ``PREFECT_RESULTS_LOCAL_STORAGE_PATH``.
 """
@@ -63,6 +64,12 @@ def calls_ledger_path() -> Path:
 def storage_url() -> str | None:
     """``ACE_STORAGE_URL`` (``s3://bucket/prefix``), or None: the folders above (the default)."""
     return os.environ.get("ACE_STORAGE_URL") or None
+
+
+def lock_url() -> str | None:
+    """``ACE_LOCK_URL`` (``postgresql://user@host:port/db``): the locks every host shares, or None:
+    file locks, which hold on this host only (storage/locks.py)."""
+    return os.environ.get("ACE_LOCK_URL") or None
 
 
 def backend(area: str) -> Backend:

@@ -36,7 +36,7 @@ from prefect import flow, get_run_logger
 from configs.loader import expand
 from configs.schema import ExperimentConfig, SweepConfig
 from flows import report, tracking
-from flows.ace_flow import ace_run
+from flows.ace_flow import ace_run, on_this_machine, runtime
 from flows.caching import failure_line
 from flows.ledger import cell_scope, step_counts
 from flows.plan import Plan
@@ -91,7 +91,7 @@ def open_parent(sweep: SweepConfig, cells: list[ExperimentConfig]) -> str:
 def ace_sweep(sweep: SweepConfig) -> dict[str, Any]:
     """Run every cell of a sweep, then its report; fails at the end if any cell failed."""
     logger = get_run_logger()
-    cells = expand(sweep)
+    cells = [on_this_machine(c) for c in expand(sweep)]  # precision resolved once, here: one for every cell
     parent = open_parent(sweep, cells)
     n_workers = cells_at_once(sweep, cells)
     attempt = uuid.uuid4().hex  # this run's steps are counted under it, whoever else works here
@@ -286,11 +286,13 @@ class CellFailed(RuntimeError):
 
 
 def run_on_worker(cfg: ExperimentConfig, parent: str, label: str, attempt: str) -> dict:
-    """Run one cell as a flow run of the ``ace-run/cell`` deployment and wait for it."""
+    """Run one cell as a flow run of the ``ace-run/cell`` deployment and wait for it. The cell's
+    config comes resolved by this client (its precision), and the worker refuses it unless it runs
+    this client's Python, torch and project code (:func:`flows.ace_flow.refuse_other_runtime`)."""
     from prefect.deployments import run_deployment
 
     fr = run_deployment(CELL_DEPLOYMENT, parameters={"config": cfg.model_dump(mode="json"), "parent_run_id": parent,
-                                                     "cell": label, "attempt": attempt},
+                                                     "cell": label, "attempt": attempt, "client": runtime()},
                         flow_run_name=label.replace("/", "-"), timeout=None, as_subflow=True)
     assert not inspect.isawaitable(fr)  # called from sync code: Prefect runs it to completion here
     state = fr.state

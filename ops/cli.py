@@ -203,6 +203,10 @@ def cmd_info(args: argparse.Namespace) -> int:
     else:
         print(f"artifact store      {settings.artifacts_dir()}")
         print(f"task results        {settings.results_dir()}")
+    if url := settings.lock_url():
+        from storage.locks import redacted
+
+        print(f"locks               {redacted(url)} (ACE_LOCK_URL: shared by every host)")
     print(f"MLflow tracking URI {settings.tracking_uri()}")
     print(f"profiles            {', '.join(available_profiles())}")
     return 0

@@ -76,7 +76,8 @@ def check_home() -> Path:
 
 def check_servers(timeout: float = 4.0) -> None:
     """A configured MLflow server and Prefect API must answer now (two tries each), and a shared
-    store of step state (``ACE_STORAGE_URL``) must let this process in."""
+    store of step state (``ACE_STORAGE_URL``) and a shared lock service (``ACE_LOCK_URL``) must let
+    this process in."""
     checks = []
     uri = settings.tracking_uri()
     if uri.startswith(("http://", "https://")):
@@ -98,6 +99,13 @@ def check_servers(timeout: float = 4.0) -> None:
             settings.backend("records").check()
         except StorageError as err:
             raise SessionError(f"{err} (ACE_STORAGE_URL; unset it to keep step state in ACE_HOME)") from err
+    if lock_url := settings.lock_url():  # the lock service every host shares
+        from storage import StorageError, locks
+
+        try:
+            locks.check(lock_url)
+        except StorageError as err:
+            raise SessionError(f"{err}; unset ACE_LOCK_URL for this host's own locks") from err
 
 
 # --- 3. one process per embedded home -------------------------------------------------------

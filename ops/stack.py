@@ -180,6 +180,9 @@ def client_env(state: dict) -> dict[str, str]:
         "ACE_HOME": str(settings.ace_home()),
         "PREFECT_RESULTS_LOCAL_STORAGE_PATH": str(settings.results_dir()),
         "PREFECT_API_AUTH_STRING": secrets_()["prefect_auth"],
+        # one key's step at a time across every process on the stack (storage/locks.py)
+        "ACE_LOCK_URL": f"postgresql://postgres@127.0.0.1:{state['pg']['port']}/postgres",
+        "PGPASSWORD": secrets_()["postgres"],
     }
 
 

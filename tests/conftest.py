@@ -136,3 +136,52 @@ def s3_storage(s3_server, monkeypatch, request) -> str:
     url = f"s3://{bucket}/ace"
     monkeypatch.setenv("ACE_STORAGE_URL", url)
     return url
+
+
+@pytest.fixture(scope="session")
+def postgres_server():
+    """A throwaway PostgreSQL cluster (password authentication, loopback, a free port) for the
+    session (per xdist worker): ``{"url": postgresql://postgres@127.0.0.1:PORT/postgres,
+    "password": ..., "port": ...}``. On CI (``CI=true``) missing server programs fail the test."""
+    import secrets
+    import shutil
+
+    from ops import stack
+
+    try:
+        bindir = stack._pg_bin()
+    except stack.StackError as err:
+        if os.environ.get("CI", "").lower() == "true":
+            pytest.fail(f"CI=true: {err}")
+        pytest.skip(str(err))
+    as_root = os.geteuid() == 0
+    run_as = ["runuser", "-u", "postgres", "--"] if as_root else []
+    folder = Path(tempfile.mkdtemp(prefix="ace-test-pg-"))
+    password, port = secrets.token_urlsafe(16), _free_port()
+    pwfile = folder / "pwfile"
+    pwfile.write_text(password + "\n")
+    if as_root:
+        shutil.chown(folder, "postgres", "postgres")
+        shutil.chown(pwfile, "postgres", "postgres")
+    data, log = folder / "data", folder / "postgres.log"
+    out = subprocess.run([*run_as, str(bindir / "initdb"), "-D", str(data), "-U", "postgres", "--auth=scram-sha-256",
+                          f"--pwfile={pwfile}"], capture_output=True, text=True)
+    assert out.returncode == 0, out.stderr
+    out = subprocess.run([*run_as, str(bindir / "pg_ctl"), "-D", str(data), "-l", str(log), "-o",
+                          f"-p {port} -k {folder} -c listen_addresses=127.0.0.1", "-w", "-t", "60", "start"],
+                         capture_output=True, text=True)
+    assert out.returncode == 0, out.stderr + (log.read_text() if log.exists() else "")
+    try:
+        yield {"url": f"postgresql://postgres@127.0.0.1:{port}/postgres", "password": password, "port": port}
+    finally:
+        subprocess.run([*run_as, str(bindir / "pg_ctl"), "-D", str(data), "-m", "immediate", "-w", "stop"],
+                       capture_output=True)
+        shutil.rmtree(folder, ignore_errors=True)
+
+
+@pytest.fixture
+def lock_service(postgres_server, monkeypatch) -> str:
+    """:func:`postgres_server` made the lock service (``ACE_LOCK_URL``, the password in ``PGPASSWORD``)."""
+    monkeypatch.setenv("ACE_LOCK_URL", postgres_server["url"])
+    monkeypatch.setenv("PGPASSWORD", postgres_server["password"])
+    return postgres_server["url"]

@@ -1,6 +1,7 @@
 """End to end through a real Prefect API server and an embedded MLflow store."""
 
 import json
+import re
 from pathlib import Path
 
 import pytest
@@ -326,3 +327,15 @@ def test_a_run_s_name_says_what_differs_from_its_profile():
     assert differs_from_profile(cfg) == ["roadmap.method=epsilon", "vae.max_epochs=3"]  # not the seed: its cell
     assert mlflow_run_name(cfg) == "eps-lsr__T50__seed2 [roadmap.method=epsilon, vae.max_epochs=3]"
     assert mlflow_run_name(load_config("smoke")) == "eps-lsr__T50__seed0"
+
+
+def test_a_worker_refuses_the_cell_of_a_client_that_runs_other_versions_or_code():
+    from flows.ace_flow import RuntimeMismatch, refuse_other_runtime, runtime
+
+    mine = runtime()
+    assert set(mine) == {"python", "torch", "code"} and len(mine["code"]) == 16
+    refuse_other_runtime(mine)  # the same: the cell runs
+    with pytest.raises(RuntimeMismatch, match=rf"refuses the cell: torch {re.escape(mine['torch'])} here, 9\.9 on"):
+        refuse_other_runtime({**mine, "torch": "9.9"})
+    with pytest.raises(RuntimeMismatch, match=r"code \w+ here, 0{16} on the client; python [\d.]+ here, 3\.99 on"):
+        refuse_other_runtime({**mine, "python": "3.99", "code": "0" * 16})

@@ -279,3 +279,30 @@ def test_code_hashes_are_the_same_on_every_python_version():
     if len(results) < 2:
         pytest.skip(f"one Python version here ({list(results)}): the hashes agree with this process's only")
     assert len({tuple(plain for _, plain in rows) for rows in results.values()}) > 1  # ast.dump alone differs
+
+
+def test_the_project_fingerprint_follows_the_code_not_its_comments(tmp_path):
+    """What a worker compares with its sweep's client (flows.ace_flow.runtime): another copy of the
+    project has the same fingerprint, an edit changes it, a docstring or comment does not."""
+    import shutil
+    import subprocess
+
+    repo = Path(__file__).resolve().parents[2]
+    copies = {}
+    for name in ("same", "edited", "reworded"):
+        copies[name] = tmp_path / name
+        for part in PARTS:
+            shutil.copytree(repo / part, copies[name] / part, ignore=shutil.ignore_patterns("__pycache__"))
+    vae = (repo / "ace_tasks" / "vae.py").read_text()
+    (copies["edited"] / "ace_tasks" / "vae.py").write_text(vae + "\n_EDITED = 1\n")
+    (copies["reworded"] / "ace_tasks" / "vae.py").write_text(vae.replace("def load_vae(path: Path) -> VAE:",
+                                                                          "def load_vae(path: Path) -> VAE:  # hi", 1))
+    probe = "from flows.keys import project_fingerprint; import flows; print(flows.__file__, project_fingerprint())"
+    got = {}
+    for name, copy in copies.items():
+        out = subprocess.run([sys.executable, "-c", probe], cwd=copy, capture_output=True, text=True, timeout=120,
+                             env={**__import__("os").environ, "PYTHONPATH": str(copy)})
+        assert out.returncode == 0, out.stderr[-2000:]
+        where, got[name] = out.stdout.split()
+        assert where == str(copy / "flows" / "__init__.py")  # each copy imports its own code
+    assert got["same"] == keys.project_fingerprint() == got["reworded"] != got["edited"]

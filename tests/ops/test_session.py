@@ -48,6 +48,8 @@ def test_bad_input_is_one_line_within_seconds_and_creates_nothing(tmp_path):
         (["run", "smoke"], {"ACE_STORAGE_URL": "s3://some-bucket/sweeps", "AWS_ENDPOINT_URL": "http://127.0.0.1:1",
                             "AWS_ACCESS_KEY_ID": "k", "AWS_SECRET_ACCESS_KEY": "s"},
          "S3 storage s3://some-bucket/sweeps/records (endpoint http://127.0.0.1:1) is unreachable"),
+        (["run", "smoke"], {"ACE_LOCK_URL": "postgresql://ace@127.0.0.1:1/locks"},
+         "the lock service postgresql://ace@127.0.0.1:1/locks (ACE_LOCK_URL) cannot be used"),
     ]
     for args, extra, expected in cases:
         out, seconds = ace(args, clean_env(home, **extra))

@@ -1,0 +1,123 @@
+"""Locks: a host's file locks and the PostgreSQL advisory locks every host shares (a real server
+the fixtures start); two hosts (two ACE_HOMEs on one bucket) that need one step at once run it once."""
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+import pytest
+
+from storage import StorageError, locks
+
+HOST = Path(__file__).with_name("two_hosts.py")
+
+
+def _overlaps(intervals: list[tuple[float, float]]) -> bool:
+    s = sorted(intervals)
+    return any(b0 < a1 for (_, a1), (b0, _) in zip(s, s[1:]))
+
+
+@pytest.fixture(params=["file", "postgres"])
+def lock(request, tmp_path):
+    if request.param == "file":
+        return lambda name: locks.file_lock(tmp_path / f"{name}.lock")
+    url = request.getfixturevalue("lock_service")
+    return lambda name: locks.postgres_lock(url, name)
+
+
+def test_a_lock_is_held_by_one_thread_at_a_time_and_names_are_independent(lock):
+    held: list[tuple[float, float]] = []
+    other: list[float] = []
+
+    def holder() -> None:
+        with lock("k"):
+            t0 = time.time()
+            time.sleep(0.3)
+            held.append((t0, time.time()))
+
+    threads = [threading.Thread(target=holder) for _ in range(3)]
+    for t in threads:
+        t.start()
+    time.sleep(0.1)
+    with lock("another name"):  # not kept waiting by "k"
+        other.append(time.time())
+    for t in threads:
+        t.join()
+    assert len(held) == 3 and not _overlaps(held)
+    assert other[0] < max(end for _, end in held) - 0.25
+
+
+def _holder(url: str, password: str, name: str) -> subprocess.Popen:
+    code = ("import sys, time; from storage import locks\n"
+            "with locks.postgres_lock(sys.argv[1], sys.argv[2]):\n    print('held', flush=True); time.sleep(600)\n")
+    proc = subprocess.Popen([sys.executable, "-c", code, url, name], env={**os.environ, "PGPASSWORD": password},
+                            cwd=Path(__file__).resolve().parents[2], stdout=subprocess.PIPE, text=True)
+    assert proc.stdout.readline().strip() == "held"
+    return proc
+
+
+def test_a_killed_holder_s_lock_is_taken_over_at_once(lock_service, postgres_server):
+    proc = _holder(lock_service, postgres_server["password"], "cell-x")
+    got: list[float] = []
+    waiter = threading.Thread(target=lambda: locks.postgres_lock(lock_service, "cell-x").__enter__()
+                              or got.append(time.time()))
+    waiter.start()
+    time.sleep(1.0)
+    assert not got  # held by the other process
+    killed = time.time()
+    proc.send_signal(signal.SIGKILL)
+    proc.wait()
+    waiter.join(timeout=30)
+    assert got and got[0] - killed < 5
+
+
+def test_each_lock_connection_asks_the_server_to_drop_a_silent_holder_within_a_minute(lock_service):
+    conn = locks.connect(lock_service)
+    with conn.cursor() as cur:
+        cur.execute("SHOW tcp_keepalives_idle")
+        idle = cur.fetchone()[0]
+        cur.execute("SHOW tcp_keepalives_interval")
+        interval = cur.fetchone()[0]
+        cur.execute("SHOW tcp_keepalives_count")
+        count = int(cur.fetchone()[0])
+        cur.execute("SHOW tcp_user_timeout")
+        user_timeout = cur.fetchone()[0]
+    conn.close()
+    # SHOW gives the keepalives in seconds and tcp_user_timeout in milliseconds, without units
+    assert int(idle) + count * int(interval) <= 30 and int(user_timeout) <= 30_000 and int(idle) > 0
+
+
+def test_the_lock_service_unreachable_or_refusing_is_one_clear_error(postgres_server, monkeypatch):
+    from tests.conftest import _free_port
+
+    with pytest.raises(StorageError, match=r"the lock service postgresql://u@127.0.0.1:\d+/db \(ACE_LOCK_URL\)"):
+        locks.check(f"postgresql://u@127.0.0.1:{_free_port()}/db")
+    monkeypatch.setenv("PGPASSWORD", "not-the-password")
+    url = postgres_server["url"].replace("postgres@", "postgres:wrong-secret@")
+    with pytest.raises(StorageError, match="password authentication failed") as err:
+        locks.check(url)
+    assert "wrong-secret" not in str(err.value) and ":***@" in str(err.value)
+
+
+@pytest.mark.slow
+@pytest.mark.flow
+def test_two_hosts_that_need_one_step_at_once_run_it_once(prefect_api, s3_storage, lock_service, tmp_path):
+    """Two processes, each with an ACE_HOME of its own (so their file locks never meet), share the
+    bucket and the lock service and call one slow step together: one computes it, the other waits
+    for the lock and finds it cached; the shared ledger shows a single execution."""
+    from flows.ledger import read_ledger
+
+    env = {**os.environ, "PREFECT_API_URL": prefect_api}
+    procs = [subprocess.Popen([sys.executable, "-m", "tests.storage.two_hosts", "7"], cwd=HOST.parents[2],
+                              env={**env, "ACE_HOME": str(tmp_path / host)}, stdout=subprocess.PIPE,
+                              stderr=subprocess.PIPE, text=True) for host in ("a", "b")]
+    outs = [p.communicate(timeout=300) for p in procs]
+    assert all(p.returncode == 0 for p in procs), [err[-2000:] for _, err in outs]
+    results = [json.loads(out.strip().splitlines()[-1]) for out, _ in outs]
+    assert results[0] == results[1]  # one result, the committed one, on both hosts
+    assert [e["step"] for e in read_ledger()] == ["slow_shared_step"]
