@@ -29,6 +29,5 @@ USER ace
 
 ENV ACE_HOME=/data/ace \
     PREFECT_RESULTS_LOCAL_STORAGE_PATH=/data/ace/prefect-results \
-    ACE_PROJECT_DIR=/app \
     MLFLOW_DISABLE_TELEMETRY=true \
     DO_NOT_TRACK=1

@@ -19,7 +19,9 @@ x-project-env: &project-env
   PREFECT_API_AUTH_STRING: ${PREFECT_AUTH_STRING:?set PREFECT_AUTH_STRING in .env (see .env.example)}
   ACE_HOME: /data/ace
   PREFECT_RESULTS_LOCAL_STORAGE_PATH: /data/ace/prefect-results
-  ACE_PROJECT_DIR: /app
+  ACE_LOCK_URL: postgresql://ace@postgres:5432/ace   # one key's step at a time on every worker (storage/locks.py)
+  PGPASSWORD: ${POSTGRES_PASSWORD:?set POSTGRES_PASSWORD in .env (see .env.example)}
+  PREFECT_FLOWS_HEARTBEAT_FREQUENCY: "30"   # flow runs beat; a dead worker's run is crashed (ops/automations.py)
   PREFECT_SERVER_ANALYTICS_ENABLED: "false"
   MLFLOW_DISABLE_TELEMETRY: "true"
   DO_NOT_TRACK: "1"
@@ -85,7 +87,7 @@ services:
     build: .
     command: >-
       sh -c "prefect work-pool create ace-local --type process --overwrite
-      && prefect --no-prompt deploy --all"
+      && prefect --no-prompt deploy --all && python -m ops.automations"
     environment: *project-env
     depends_on:
       prefect-server: {condition: service_healthy}

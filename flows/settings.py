@@ -108,6 +108,20 @@ def mlflow_artifacts_dir() -> Path:
     return ace_home() / "mlartifacts"
 
 
+def locations() -> list[tuple[str, str]]:
+    """(what, where) for each place this process keeps state or reaches a service (``ace info``)."""
+    from storage.locks import redacted
+
+    out = [("ACE_HOME", str(ace_home()))]
+    if url := storage_url():
+        out.append(("step state", f"{url} (ACE_STORAGE_URL; this host's copy in {storage_cache().root})"))
+    else:
+        out += [("artifact store", str(artifacts_dir())), ("task results", str(results_dir()))]
+    if url := lock_url():
+        out.append(("locks", f"{redacted(url)} (ACE_LOCK_URL: shared by every host)"))
+    return [*out, ("MLflow tracking URI", tracking_uri())]
+
+
 def configure_environment() -> None:
     """Set Prefect and MLflow defaults before either is imported; never overrides the user.
     Creates nothing (``ops/session.py`` creates what a command needs, after validating it)."""

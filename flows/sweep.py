@@ -181,7 +181,7 @@ class SweepAttempt:
         tracking.refuse_if_stopping(f"cell {label}")  # a freed thread must not start the next one
         self.progress.started(label)
         if self.sweep.dispatch == "deployment":  # a flow run on the work pool (ace stack): any worker may take it
-            return run_on_worker(cfg, self.parent, label, self.attempt)
+            return run_on_worker(cfg, self.parent, label, self.attempt, self.logger)
         with cell_scope(label, self.attempt):
             return ace_run.with_options(flow_run_name=label.replace("/", "-"))(
                 cfg, parent_run_id=self.parent, cell=label, attempt=self.attempt)
@@ -285,21 +285,66 @@ class CellFailed(RuntimeError):
     """A cell's flow run on a worker did not complete."""
 
 
-def run_on_worker(cfg: ExperimentConfig, parent: str, label: str, attempt: str) -> dict:
+CELL_RESUBMISSIONS = 2  # a cell whose flow run crashed (its worker died) is submitted again, twice at most
+PENDING_LIMIT_S = 180  # a flow run a worker took but never started (it died first) is crashed after this
+
+
+def wait_for_flow_run(flow_run_id: Any, poll_s: float = 2.0) -> Any:
+    """The flow run once it is final. One left Pending (a worker took it, then died before its
+    process started, so no heartbeat ever came for ops/automations.py to miss) for
+    :data:`PENDING_LIMIT_S` is set Crashed here; one Running without heartbeats is crashed by the
+    stack's automation. A Scheduled one waits for a free worker as long as it takes."""
+    from prefect.client.orchestration import get_client
+    from prefect.states import Crashed
+
+    with get_client(sync_client=True) as client:
+        while True:
+            fr = client.read_flow_run(flow_run_id)
+            state = fr.state
+            if state is not None and state.is_final():
+                return fr
+            if state is not None and state.is_pending() and time.time() - state.timestamp.timestamp() > PENDING_LIMIT_S:
+                client.set_flow_run_state(flow_run_id, Crashed(message=f"Pending for {PENDING_LIMIT_S} s: its worker "
+                                                                       "never started it"), force=True)
+            time.sleep(poll_s)
+
+
+def run_on_worker(cfg: ExperimentConfig, parent: str, label: str, attempt: str, logger: Any = log) -> dict:
     """Run one cell as a flow run of the ``ace-run/cell`` deployment and wait for it. The cell's
     config comes resolved by this client (its precision), and the worker refuses it unless it runs
-    this client's Python, torch and project code (:func:`flows.ace_flow.refuse_other_runtime`)."""
+    this client's Python, torch and project code (:func:`flows.ace_flow.refuse_other_runtime`).
+
+    Each submission has an idempotency key (the sweep's MLflow parent run, the cell, the code and
+    a submission number), so a resumed sweep finds the flow run it submitted before instead of
+    creating a second: it waits for one still running, and takes one that completed. A flow run
+    that crashed (its worker died: ops/automations.py marks it) is submitted again under the next
+    number, up to :data:`CELL_RESUBMISSIONS` times for this attempt; one that failed in an earlier
+    attempt is submitted again once; one that failed in this attempt fails the cell."""
     from prefect.deployments import run_deployment
 
-    fr = run_deployment(CELL_DEPLOYMENT, parameters={"config": cfg.model_dump(mode="json"), "parent_run_id": parent,
-                                                     "cell": label, "attempt": attempt, "client": runtime()},
-                        flow_run_name=label.replace("/", "-"), timeout=None, as_subflow=True)
-    assert not inspect.isawaitable(fr)  # called from sync code: Prefect runs it to completion here
-    state = fr.state
-    if state is None or not state.is_completed():
+    base = tracking.run_key("cell-submission", {"parent": parent, "cell": label, "code": runtime()["code"]})
+    crashed = 0
+    for number in range(2 * CELL_RESUBMISSIONS + 8):  # earlier attempts' runs are skipped, not counted
+        fr = run_deployment(CELL_DEPLOYMENT, parameters={"config": cfg.model_dump(mode="json"), "parent_run_id": parent,
+                                                         "cell": label, "attempt": attempt, "client": runtime()},
+                            flow_run_name=label.replace("/", "-"), timeout=0, as_subflow=True,
+                            idempotency_key=f"{base}-{number}")
+        assert not inspect.isawaitable(fr)  # called from sync code: Prefect returns the flow run here
+        fr = wait_for_flow_run(fr.id)
+        state = fr.state
+        if state is not None and state.is_completed():
+            return {"flow_run_id": str(fr.id), "submissions": number + 1}
+        ours = (fr.parameters or {}).get("attempt") == attempt
         ended = f"{state.type.value}: {state.message}" if state is not None else "without a state"
+        if state is not None and state.is_crashed():
+            crashed += ours
+            if crashed <= CELL_RESUBMISSIONS:
+                logger.warning("cell %s: flow run %s crashed (%s); submitting it again", label, fr.name, state.message)
+                continue
+        elif not ours:  # an earlier attempt's failure: this attempt tries once more
+            continue
         raise CellFailed(f"flow run {fr.name} ended {ended}")
-    return {"flow_run_id": str(fr.id)}
+    raise CellFailed(f"cell {label}: no submission number left ({number + 1} flow runs)")
 
 
 def _attempt(run_id: str) -> int:

@@ -3,8 +3,6 @@
 
 import os
 
-from ops import threadsafe_ast
-
 # A Prefect API that answers "busy" (HTTP 503: its SQLite database locked or its connection pool
 # taken, as under a sweep's load on 2 cores) is waited for about 4 minutes (backoff 2, 4, ... 128 s)
 # before a call, and with it a cell, fails; Prefect's own 5 tries give up after about 1 minute.
@@ -14,4 +12,4 @@ PREFECT_CLIENT_DEFAULTS = {"PREFECT_CLIENT_MAX_RETRIES": "7"}
 for _name, _value in PREFECT_CLIENT_DEFAULTS.items():
     os.environ.setdefault(_name, _value)
 
-threadsafe_ast.install()  # the cells of a sweep are threads (see the module)
+import flows  # noqa: E402, F401 - Prefect's defaults above first; flows guards ast.parse (flows/threadsafe_ast.py)

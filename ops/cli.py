@@ -153,7 +153,7 @@ def cmd_stack(args: argparse.Namespace) -> int:
     from ops import stack
 
     if args.action == "up":
-        state = stack.up(args.workers)
+        state = stack.up(args.workers, bind=args.bind, host=args.host)
         print(f"stack up in {state.get('startup_seconds', 0)} s; logs in {stack.stack_dir() / 'logs'}",
               file=sys.stderr)
         print("\n".join(f"export {k}={v}" for k, v in stack.client_env(state).items()))
@@ -197,18 +197,8 @@ def cmd_info(args: argparse.Namespace) -> int:
     from configs.loader import available_profiles
     from flows import settings
 
-    print(f"ACE_HOME            {settings.ace_home()}")
-    if url := settings.storage_url():
-        print(f"step state          {url} (ACE_STORAGE_URL; this host's copy in {settings.storage_cache().root})")
-    else:
-        print(f"artifact store      {settings.artifacts_dir()}")
-        print(f"task results        {settings.results_dir()}")
-    if url := settings.lock_url():
-        from storage.locks import redacted
-
-        print(f"locks               {redacted(url)} (ACE_LOCK_URL: shared by every host)")
-    print(f"MLflow tracking URI {settings.tracking_uri()}")
-    print(f"profiles            {', '.join(available_profiles())}")
+    for what, where in [*settings.locations(), ("profiles", ", ".join(available_profiles()))]:
+        print(f"{what:<19} {where}")
     return 0
 
 
@@ -320,6 +310,10 @@ def build_parser() -> argparse.ArgumentParser:
     st = sub.add_parser("stack", help="the scale-out stack natively: PostgreSQL, Prefect, MLflow, workers")
     st.add_argument("action", choices=["up", "down", "status", "env"])
     st.add_argument("--workers", type=int, default=2, help="process workers to start (up)")
+    st.add_argument("--bind", default="127.0.0.1", help="address the services listen on (up; default loopback: "
+                    "this machine only; 0.0.0.0 or an interface's address for workers on other hosts)")
+    st.add_argument("--host", default=None, help="the name other hosts reach this one by (up; used in `ace stack "
+                    "env` and allowed by MLflow and Prefect; default: the bind address)")
     st.set_defaults(func=cmd_stack)
 
     ui = sub.add_parser("ui", help="open the MLflow UI on this ACE_HOME's runs (127.0.0.1)")

@@ -22,7 +22,6 @@ from __future__ import annotations
 import functools
 import glob
 import hashlib
-import inspect
 import json
 import os
 import shutil
@@ -36,6 +35,7 @@ from pathlib import Path
 
 from flows import settings
 from ops import PREFECT_CLIENT_DEFAULTS
+from ops.automations import HEARTBEAT_S, ensure_zombie_automation
 from ops.processes import wait_healthy
 
 REPO = Path(__file__).resolve().parent.parent
@@ -120,7 +120,7 @@ def _pg(cmd: list[str], **kw) -> subprocess.CompletedProcess:
     return subprocess.run(cmd, capture_output=True, text=True, env=env, **kw)
 
 
-def _start_postgres(port: int) -> dict:
+def _start_postgres(port: int, bind: str = "127.0.0.1") -> dict:
     bindir, pgdir = _pg_bin(), _pg_dir()
     data, sock, log = pgdir / "data", pgdir / "sock", pgdir / "postgres.log"
     if not (data / "PG_VERSION").exists():
@@ -142,7 +142,13 @@ def _start_postgres(port: int) -> dict:
             pwfile.unlink(missing_ok=True)
         if out.returncode:
             raise StackError(f"initdb failed: {out.stderr.strip()}")
-    opts = f"-p {port} -k {sock} -c listen_addresses=127.0.0.1"
+    listen = "127.0.0.1" if bind == "127.0.0.1" else ("*" if bind == "0.0.0.0" else f"127.0.0.1,{bind}")
+    if listen != "127.0.0.1":  # other hosts: password (SCRAM) authentication, as for local connections
+        hba = data / "pg_hba.conf"
+        remote = "host all all 0.0.0.0/0 scram-sha-256\nhost all all ::/0 scram-sha-256\n"
+        if remote not in hba.read_text():
+            hba.write_text(hba.read_text() + remote)
+    opts = f"-p {port} -k {sock} -c listen_addresses={listen}"
     out = _pg([str(bindir / "pg_ctl"), "-D", str(data), "-l", str(log), "-o", opts, "-w", "-t", "60", "start"])
     if out.returncode:
         raise StackError(f"PostgreSQL did not start: {out.stderr.strip() or out.stdout.strip()}; see {log}")
@@ -173,15 +179,17 @@ def _spawn(name: str, cmd: list[str], env: dict) -> tuple[subprocess.Popen, Path
 
 
 def client_env(state: dict) -> dict[str, str]:
-    """The settings that point this project's code at the stack (what ``ace stack env`` prints)."""
+    """The settings that point this project's code at the stack (what ``ace stack env`` prints),
+    by the host name others reach it at."""
+    host = state.get("host", LOOPBACK)
     return {
-        "PREFECT_API_URL": f"http://127.0.0.1:{state['prefect']['port']}/api",
-        "MLFLOW_TRACKING_URI": f"http://127.0.0.1:{state['mlflow']['port']}",
+        "PREFECT_API_URL": f"http://{host}:{state['prefect']['port']}/api",
+        "MLFLOW_TRACKING_URI": f"http://{host}:{state['mlflow']['port']}",
         "ACE_HOME": str(settings.ace_home()),
         "PREFECT_RESULTS_LOCAL_STORAGE_PATH": str(settings.results_dir()),
         "PREFECT_API_AUTH_STRING": secrets_()["prefect_auth"],
         # one key's step at a time across every process on the stack (storage/locks.py)
-        "ACE_LOCK_URL": f"postgresql://postgres@127.0.0.1:{state['pg']['port']}/postgres",
+        "ACE_LOCK_URL": f"postgresql://postgres@{host}:{state['pg']['port']}/postgres",
         "PGPASSWORD": secrets_()["postgres"],
     }
 
@@ -194,10 +202,24 @@ def _base_env() -> dict[str, str]:
     return env
 
 
-def up(n_workers: int = 2) -> dict:
+LOOPBACK = "127.0.0.1"
+
+
+def _probe_host(bind: str) -> str:
+    """The address this machine reaches services bound to ``bind`` at."""
+    return LOOPBACK if bind in (LOOPBACK, "0.0.0.0") else bind
+
+
+def up(n_workers: int = 2, bind: str = LOOPBACK, host: str | None = None) -> dict:
     """Start every service (or report the running stack); returns the state. On a stack whose
     servers run but a worker died, only that worker is started again (same name); what is left of a
-    stack whose servers died is stopped before a fresh one starts."""
+    stack whose servers died is stopped before a fresh one starts.
+
+    ``bind``: the address the services listen on (loopback, the default, reaches this machine
+    only; ``0.0.0.0`` or an interface's address opens them to other hosts, each still behind its
+    password). ``host``: the name other hosts reach this one by (default: ``bind``'s probe
+    address), which the environment the stack prints uses and MLflow's allowed hosts and
+    Prefect's allowed browser origins include."""
     if (running := read_state()) is not None:
         if all(_alive(p) for p in _pids(running)):
             return running
@@ -206,10 +228,11 @@ def up(n_workers: int = 2) -> dict:
         down()
     stack_dir().mkdir(parents=True, exist_ok=True)
     started = time.time()
-    state: dict = {"workers": []}
+    probe = _probe_host(bind)
+    state: dict = {"workers": [], "bind": bind, "host": host or probe}
     try:
-        state["pg"] = _start_postgres(_free_port())
-        pg_url = f"postgres:{secrets_()['postgres']}@127.0.0.1:{state['pg']['port']}"
+        state["pg"] = _start_postgres(_free_port(), bind)
+        pg_url = f"postgres:{secrets_()['postgres']}@{probe}:{state['pg']['port']}"
         _write_state(state)
 
         port = _free_port()
@@ -217,24 +240,26 @@ def up(n_workers: int = 2) -> dict:
                "PREFECT_SERVER_DATABASE_CONNECTION_URL": f"postgresql+asyncpg://{pg_url}/prefect",
                # basic auth on the API, and browsers may call it only from its own UI's origin
                "PREFECT_SERVER_API_AUTH_STRING": secrets_()["prefect_auth"],
-               "PREFECT_SERVER_CORS_ALLOWED_ORIGINS": f"http://127.0.0.1:{port}"}
+               "PREFECT_SERVER_CORS_ALLOWED_ORIGINS": ",".join(sorted({f"http://{h}:{port}" for h in
+                                                                       (LOOPBACK, state["host"])}))}
         proc, log = _spawn("prefect-server", [sys.executable, "-m", "prefect", "server", "start", "--host",
-                                              "127.0.0.1", "--port", str(port)], env)
+                                              bind, "--port", str(port)], env)
         state["prefect"] = {"port": port, "pid": proc.pid}
         _write_state(state)
-        wait_healthy(f"http://127.0.0.1:{port}/api/health", "the Prefect server", proc, log, 180, error=StackError)
+        wait_healthy(f"http://{probe}:{port}/api/health", "the Prefect server", proc, log, 180, error=StackError)
 
         port = _free_port()
         artifacts = stack_dir() / "mlartifacts"
         artifacts.mkdir(parents=True, exist_ok=True)
         env = {**_base_env(), "MLFLOW_SERVER_ENABLE_JOB_EXECUTION": "false",
                "MLFLOW_BACKEND_STORE_URI": f"postgresql+psycopg2://{pg_url}/mlflow"}  # not on the command line
-        proc, log = _spawn("mlflow", [sys.executable, "-m", "mlflow", "server", "--host", "127.0.0.1", "--port",
-                                      str(port), "--workers", "1", "--serve-artifacts",
+        allowed = ",".join(sorted({f"{h}:{port}" for h in (LOOPBACK, "localhost", probe, state["host"])}))
+        proc, log = _spawn("mlflow", [sys.executable, "-m", "mlflow", "server", "--host", bind, "--port",
+                                      str(port), "--workers", "1", "--serve-artifacts", "--allowed-hosts", allowed,
                                       "--artifacts-destination", str(artifacts)], env)
         state["mlflow"] = {"port": port, "pid": proc.pid}
         _write_state(state)
-        wait_healthy(f"http://127.0.0.1:{port}/health", "the MLflow server", proc, log, 180, error=StackError)
+        wait_healthy(f"http://{probe}:{port}/health", "the MLflow server", proc, log, 180, error=StackError)
 
         deploy = subprocess.run([sys.executable, "-m", "ops.stack", "_deploy"], env=_worker_env(state), cwd=REPO,
                                 capture_output=True, text=True, timeout=300)
@@ -250,8 +275,8 @@ def up(n_workers: int = 2) -> dict:
         raise
 
 
-def _worker_env(state: dict) -> dict[str, str]:
-    return {**_base_env(), **client_env(state), "ACE_PROJECT_DIR": str(REPO)}
+def _worker_env(state: dict) -> dict[str, str]:  # flow runs with heartbeats (ops/automations.py)
+    return {**_base_env(), **client_env(state), "PREFECT_FLOWS_HEARTBEAT_FREQUENCY": str(HEARTBEAT_S)}
 
 
 def _start_worker(name: str, state: dict, n_workers: int) -> dict:
@@ -273,24 +298,23 @@ def _revive_workers(state: dict) -> dict:
 
 
 def _deploy() -> None:
-    """Create the work pool and apply the deployments (run by ``up`` against the stack's API)."""
+    """Create the work pool and apply ``prefect.yaml``'s deployments, the file compose's deploy job
+    applies (run by ``up`` against the stack's API): cells and sweeps run the installed package's
+    code (module entrypoints), not code shipped from a path of this machine."""
     from prefect.client.orchestration import get_client
     from prefect.client.schemas.actions import WorkPoolCreate
     from prefect.exceptions import ObjectAlreadyExists
-
-    from flows.ace_flow import ace_run
-    from flows.sweep import ace_sweep_from_config
 
     with get_client(sync_client=True) as client:
         try:
             client.create_work_pool(WorkPoolCreate(name=POOL, type="process"))
         except ObjectAlreadyExists:
             pass
-    for fl, name, entry in ((ace_run, "cell", "flows/ace_flow.py:ace_run"),
-                            (ace_sweep_from_config, "sweep", "flows/sweep.py:ace_sweep_from_config")):
-        source = fl.from_source(source=str(REPO), entrypoint=entry)
-        assert not inspect.isawaitable(source)  # sync code: Prefect returns the flow itself
-        source.deploy(name=name, work_pool_name=POOL, build=False, push=False, print_next_steps=False)
+    out = subprocess.run([sys.executable, "-m", "prefect", "--no-prompt", "deploy", "--all"], cwd=REPO,
+                         capture_output=True, text=True, timeout=300)
+    if out.returncode:
+        raise StackError(f"prefect deploy --all failed:\n{(out.stdout + out.stderr)[-3000:]}")
+    ensure_zombie_automation()
 
 
 def _write_state(state: dict) -> None:

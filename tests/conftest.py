@@ -27,7 +27,7 @@ os.environ.setdefault("MLFLOW_DISABLE_TELEMETRY", "true")
 os.environ.pop("MLFLOW_TRACKING_URI", None)
 os.environ.pop("ACE_STORAGE_URL", None)  # step state in each test's own ACE_HOME unless a test shares a bucket
 os.environ.pop("PREFECT_RESULTS_LOCAL_STORAGE_PATH", None)
-import ops  # noqa: E402, F401 - ast.parse one thread at a time, for sweeps run in this process too (ops/threadsafe_ast.py)
+import ops  # noqa: E402, F401 - ast.parse one thread at a time, for sweeps run in this process too (flows/threadsafe_ast.py)
 
 if workers := int(os.environ.get("PYTEST_XDIST_WORKER_COUNT", "0")):  # before torch starts its thread pool
     # xdist workers share the cores: each (and the processes it starts) gets its share of torch's

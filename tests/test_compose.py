@@ -66,10 +66,14 @@ def test_databases_exist_and_the_workers_get_the_documented_settings():
     for var in ("ACE_HOME", "MLFLOW_TRACKING_URI", "PREFECT_API_URL", "PREFECT_RESULTS_LOCAL_STORAGE_PATH"):
         assert var in settings_src
     assert services["deploy"]["environment"] == env
+    pg = services["postgres"]["environment"]
+    assert env["ACE_LOCK_URL"] == f"postgresql://{pg['POSTGRES_USER']}@postgres:5432/{pg['POSTGRES_DB']}"
+    assert env["PGPASSWORD"].startswith("${POSTGRES_PASSWORD:?")  # .env's secret, required
+    assert "python -m ops.automations" in services["deploy"]["command"]  # the zombie-run automation ships
     # the same settings the native stack gives its clients and workers (ops/stack.py)
     from ops.stack import client_env
 
-    native = client_env({"prefect": {"port": 4200}, "mlflow": {"port": 5000}})
+    native = client_env({"prefect": {"port": 4200}, "mlflow": {"port": 5000}, "pg": {"port": 5432}})
     assert set(native) <= set(env)
     assert "ACE_DISPATCH" not in env and "ACE_DISPATCH" not in native  # dispatch is a sweep option now
     assert env["PREFECT_API_URL"].split(":")[-1] == native["PREFECT_API_URL"].split(":")[-1]  # port/api

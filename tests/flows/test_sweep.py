@@ -237,24 +237,33 @@ def test_scheduled_sweep_runs_through_a_deployment(prefect_api, ace_home, tmp_pa
 
 
 def test_prefect_yaml_deployments_name_real_flows_and_sweeps():
+    """prefect.yaml declares the cell deployment a sweep dispatches to (flows.sweep.CELL_DEPLOYMENT)
+    and the scheduled sweeps, each by a module entrypoint (the worker's installed code, no path of
+    the deploying machine) and without a pull step that points at one."""
     import importlib
 
     import yaml
 
+    from flows.sweep import CELL_DEPLOYMENT
+
     doc = yaml.safe_load((REPO / "prefect.yaml").read_text())
     assert doc["prefect-version"] == __import__("prefect").__version__
+    assert not doc.get("pull")
     names = set()
     for d in doc["deployments"]:
-        path, _, attr = d["entrypoint"].partition(":")
-        module = importlib.import_module(path.removesuffix(".py").replace("/", "."))
-        fl = getattr(module, attr)
+        module_name, _, attr = d["entrypoint"].partition(":")
+        assert "/" not in module_name and not module_name.endswith(".py"), d["entrypoint"]
+        fl = getattr(importlib.import_module(module_name), attr)
+        assert d["work_pool"]["name"] == "ace-local" and not d.get("pull")
+        names.add(f"{fl.name}/{d['name']}")
+        if fl.name == "ace-run":
+            continue
         assert fl.name == "ace-sweep-config"
         sweep, cells = load_sweep(d["parameters"]["config"])  # every deployment's sweep loads
-        assert cells and d["work_pool"]["name"] == "ace-local"
+        assert cells
         for s in d.get("schedules", []):
             assert len(s["cron"].split()) == 5 and s["timezone"]
-        names.add(d["name"])
-    assert {"table1-nightly", "ratio-sweep-weekly"} <= names
+    assert {CELL_DEPLOYMENT, "ace-sweep-config/table1-nightly", "ace-sweep-config/ratio-sweep-weekly"} <= names
 
 
 def test_the_live_status_names_each_running_cell_s_step_and_an_eta(ace_home):

@@ -5,6 +5,7 @@ import json
 import os
 import shutil
 import signal
+import socket
 import subprocess
 import sys
 import time
@@ -59,7 +60,15 @@ def stack(postgres_programs, tmp_path_factory):
         signal.signal(signal.SIGINT, signal.default_int_handler)
     state: dict = {}
     try:
-        state = stack_mod.up(n_workers=2)
+        # Listening beyond loopback, reached by this host's name (as a worker on another host would,
+        # with the name in MLflow's allowed hosts); loopback when the name does not resolve here.
+        name = socket.gethostname()
+        try:
+            socket.getaddrinfo(name, None)
+        except socket.gaierror:
+            name = "localhost"
+        state = stack_mod.up(n_workers=2, bind="0.0.0.0", host=name)
+        assert stack_mod.client_env(state)["MLFLOW_TRACKING_URI"] == f"http://{name}:{state['mlflow']['port']}"
         yield {"home": home, "state": state, "env": {**os.environ, **stack_mod.client_env(state)}}
     finally:
         state = stack_mod.read_state() or state  # a test may have restarted a worker
@@ -190,6 +199,24 @@ def test_a_sweep_on_the_workers_survives_a_killed_worker_and_matches_the_embedde
     assert all(1 <= n <= 2 for n in submitted.values())
     workers = {w for _, w, _ in events}
     assert workers <= {"ace-worker-1", "ace-worker-2"} and workers
+
+    # The killed worker's cell: its flow run was crashed (no heartbeats: the stack's automation; or
+    # never started), and submitted once more; every other cell has its one flow run, found again by
+    # its idempotency key when the sweep was run again, not duplicated.
+    resp = httpx.post(f"{env['PREFECT_API_URL']}/flow_runs/filter", auth=_auth(env), json={"limit": 200})
+    resp.raise_for_status()
+    cell_deployment = httpx.get(f"{env['PREFECT_API_URL']}/deployments/name/ace-run/cell", auth=_auth(env)).json()
+    runs: dict[str, list[dict]] = {}
+    for r in resp.json():  # the cell deployment's runs, by the cell they ran (a flow run renames itself)
+        if r["deployment_id"] == cell_deployment["id"] and r["parameters"]["cell"].startswith("stacked/"):
+            runs.setdefault(r["parameters"]["cell"], []).append(r)
+    assert set(runs) == {f"stacked/{fw}__T50__seed{s}" for fw in ("eps-lsr", "c-lsr") for s in seeds}
+    for name, of_cell in runs.items():
+        states = sorted(r["state"]["type"] for r in of_cell)
+        assert states in (["COMPLETED"], ["COMPLETED", "CRASHED"]), (name, states)
+    crashed = [r for of_cell in runs.values() for r in of_cell if r["state"]["type"] == "CRASHED"]
+    assert len(crashed) == 1 and ("no heartbeat" in crashed[0]["state"]["message"]
+                                  or "never started" in crashed[0]["state"]["message"]), crashed
 
     # MLflow server (on PostgreSQL): a child of the one parent per cell, each finished and logged once.
     c = mlflow_client(env)

@@ -3,7 +3,7 @@ import threading
 
 import numpy as np
 
-from ops import threadsafe_ast
+from flows import threadsafe_ast
 
 
 def test_ast_parse_runs_one_thread_at_a_time_and_numpy_goes_through_it(tmp_path):
