@@ -92,7 +92,8 @@ class ArtifactStore:
         """Call ``writer(tmp_path)`` to produce the file, then store it under its hash."""
         tmp_dir = self.path_root() / "tmp"
         tmp_dir.mkdir(parents=True, exist_ok=True)
-        fd, tmp = tempfile.mkstemp(dir=tmp_dir, suffix="".join(Path(name).suffixes))
+        # a dot name: a remote store's copy never counts (or evicts) a file still being written
+        fd, tmp = tempfile.mkstemp(dir=tmp_dir, prefix=".", suffix="".join(Path(name).suffixes))
         os.close(fd)
         tmp_path = Path(tmp)
         try:
@@ -124,26 +125,33 @@ class ArtifactStore:
         return self.write(name, lambda p: p.write_bytes(data))
 
     def is_valid(self, ref: ArtifactRef) -> bool:
-        """Whether the artifact exists and its bytes still match its hash (a remote one is
-        downloaded into this host's copy to know: once, then it is held)."""
-        if self.cache is not None:
-            try:
-                self.cache.fetch(self.backend, self.key(ref))
-            except NotFound:
-                return False
+        """Whether the artifact exists and its bytes still match its hash. A remote one this host
+        holds no copy of is checked by its size (one HEAD, no download: a cached step's outputs
+        are often never read here); its bytes are checked when :meth:`open` downloads them."""
         path = self.path(ref)
         try:
             st = path.stat()
         except FileNotFoundError:
-            return False
+            if self.cache is None:
+                return False
+            return self.backend.size(self.key(ref)) == ref.size
         valid = st.st_size == ref.size and self._hash(path, st) == ref.sha256
         if not valid and self.cache is not None:
-            self.cache.drop(self.key(ref))  # a damaged copy (or object): the next look downloads again
+            self.cache.drop(self.key(ref))  # a damaged copy: the next look asks the store again
         return valid
 
     def open(self, ref: ArtifactRef) -> Path:
-        """The path of a verified artifact; raises :class:`ArtifactError` otherwise."""
-        if not self.is_valid(ref):
+        """The path of a verified artifact (a remote one downloaded once into this host's copy);
+        raises :class:`ArtifactError` otherwise. A remote object whose bytes do not match its hash
+        is deleted from the store, so the step that made it recomputes it when the flow reruns."""
+        if self.cache is not None:
+            try:
+                self.cache.fetch(self.backend, self.key(ref))
+            except NotFound:
+                pass
+            if self.path(ref).exists() and not self.is_valid(ref):
+                self.backend.delete(self.key(ref))  # content-addressed: a damaged object is never right
+        if not self.is_valid(ref) or not self.path(ref).exists():
             where = self.path(ref) if self.cache is None else f"{self.backend.url}/{self.key(ref)}"
             raise ArtifactError(f"artifact {ref} is missing or corrupt at {where}; re-running the flow recomputes it")
         return self.path(ref)

@@ -168,17 +168,20 @@ class Step:
         store fsyncs or PUTs them whole), the record is the commit point (created only if none
         exists: a hard link, or an S3 put with ``If-None-Match``), the ledger line comes after (a
         kill just before it loses one line of counts, never a result). A record that exists but
-        is no hit (damaged, or naming a lost artifact) is replaced."""
+        is no hit (damaged, or naming a lost artifact) is deleted and the create tried again, so
+        a good record another host commits meanwhile is taken, not overwritten."""
         doc = {"step": self.name, "key": base, "outputs": [r.model_dump() for r in collect_refs(result)],
                "result": base64.b64encode(pickle.dumps(result)).decode(), "seconds": round(seconds, 3),
                "at": time.time(), "cell": current_cell(), "computed_by": computed_by()}
-        records, data = settings.backend("records"), json.dumps(doc).encode()
-        if records.create(self._record_key(base), data):
-            return result
-        hit, theirs, _ = self.lookup(base)
-        if hit:  # another process (another host) committed first: its result is the key's
-            return theirs
-        records.write(self._record_key(base), data)
+        records, key, data = settings.backend("records"), self._record_key(base), json.dumps(doc).encode()
+        for _ in range(3):
+            if records.create(key, data):
+                return result
+            hit, theirs, _ = self.lookup(base)
+            if hit:  # another process (another host) committed first: its result is the key's
+                return theirs
+            records.delete(key)  # damaged, or naming a lost artifact: out of the way, then create again
+        records.write(key, data)  # still no good record after three tries: this one
         return result
 
     # --- execution ------------------------------------------------------------------

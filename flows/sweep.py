@@ -304,8 +304,9 @@ def wait_for_flow_run(flow_run_id: Any, poll_s: float = 2.0) -> Any:
             if state is not None and state.is_final():
                 return fr
             if state is not None and state.is_pending() and time.time() - state.timestamp.timestamp() > PENDING_LIMIT_S:
+                # not forced: Prefect's rules refuse it if the run started meanwhile
                 client.set_flow_run_state(flow_run_id, Crashed(message=f"Pending for {PENDING_LIMIT_S} s: its worker "
-                                                                       "never started it"), force=True)
+                                                                       "never started it"))
             time.sleep(poll_s)
 
 
@@ -316,35 +317,34 @@ def run_on_worker(cfg: ExperimentConfig, parent: str, label: str, attempt: str, 
 
     Each submission has an idempotency key (the sweep's MLflow parent run, the cell, the code and
     a submission number), so a resumed sweep finds the flow run it submitted before instead of
-    creating a second: it waits for one still running, and takes one that completed. A flow run
-    that crashed (its worker died: ops/automations.py marks it) is submitted again under the next
-    number, up to :data:`CELL_RESUBMISSIONS` times for this attempt; one that failed in an earlier
-    attempt is submitted again once; one that failed in this attempt fails the cell."""
+    creating a second while that one still runs, and waits for it. One that ended in an earlier
+    attempt is passed over (the cell runs anew: its steps are cached if their results are still
+    there). A flow run of this attempt that crashed (its worker died: ops/automations.py marks
+    it) is submitted again, up to :data:`CELL_RESUBMISSIONS` times; one that failed fails the cell."""
     from prefect.deployments import run_deployment
 
     base = tracking.run_key("cell-submission", {"parent": parent, "cell": label, "code": runtime()["code"]})
     crashed = 0
-    for number in range(2 * CELL_RESUBMISSIONS + 8):  # earlier attempts' runs are skipped, not counted
+    for number in range(1000):  # the numbers earlier attempts used are passed over
         fr = run_deployment(CELL_DEPLOYMENT, parameters={"config": cfg.model_dump(mode="json"), "parent_run_id": parent,
                                                          "cell": label, "attempt": attempt, "client": runtime()},
                             flow_run_name=label.replace("/", "-"), timeout=0, as_subflow=True,
                             idempotency_key=f"{base}-{number}")
         assert not inspect.isawaitable(fr)  # called from sync code: Prefect returns the flow run here
-        fr = wait_for_flow_run(fr.id)
+        ours = (fr.parameters or {}).get("attempt") == attempt
+        if not ours and fr.state is not None and fr.state.is_final():
+            continue  # an earlier attempt's run that ended (even completed: what it made may be gone): a new one
+        fr = wait_for_flow_run(fr.id)  # ours, or an earlier attempt's still running: wait for it
         state = fr.state
         if state is not None and state.is_completed():
             return {"flow_run_id": str(fr.id), "submissions": number + 1}
-        ours = (fr.parameters or {}).get("attempt") == attempt
         ended = f"{state.type.value}: {state.message}" if state is not None else "without a state"
-        if state is not None and state.is_crashed():
-            crashed += ours
-            if crashed <= CELL_RESUBMISSIONS:
-                logger.warning("cell %s: flow run %s crashed (%s); submitting it again", label, fr.name, state.message)
-                continue
-        elif not ours:  # an earlier attempt's failure: this attempt tries once more
+        if state is not None and state.is_crashed() and crashed < CELL_RESUBMISSIONS:
+            crashed += 1
+            logger.warning("cell %s: flow run %s crashed (%s); submitting it again", label, fr.name, state.message)
             continue
         raise CellFailed(f"flow run {fr.name} ended {ended}")
-    raise CellFailed(f"cell {label}: no submission number left ({number + 1} flow runs)")
+    raise CellFailed(f"cell {label}: no submission number left")
 
 
 def _attempt(run_id: str) -> int:

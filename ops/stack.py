@@ -203,6 +203,7 @@ def _base_env() -> dict[str, str]:
 
 
 LOOPBACK = "127.0.0.1"
+DEPLOYMENTS = ("--name", "cell", "--name", "smoke")  # of prefect.yaml: no nightly schedules on a test stack
 
 
 def _probe_host(bind: str) -> str:
@@ -216,8 +217,9 @@ def up(n_workers: int = 2, bind: str = LOOPBACK, host: str | None = None) -> dic
     stack whose servers died is stopped before a fresh one starts.
 
     ``bind``: the address the services listen on (loopback, the default, reaches this machine
-    only; ``0.0.0.0`` or an interface's address opens them to other hosts, each still behind its
-    password). ``host``: the name other hosts reach this one by (default: ``bind``'s probe
+    only; ``0.0.0.0`` or an interface's address opens them to other hosts: PostgreSQL and the
+    Prefect API behind their passwords, the MLflow server open to whoever reaches its port, as
+    docs/stack.md says). ``host``: the name other hosts reach this one by (default: ``bind``'s probe
     address), which the environment the stack prints uses and MLflow's allowed hosts and
     Prefect's allowed browser origins include."""
     if (running := read_state()) is not None:
@@ -298,9 +300,8 @@ def _revive_workers(state: dict) -> dict:
 
 
 def _deploy() -> None:
-    """Create the work pool and apply ``prefect.yaml``'s deployments, the file compose's deploy job
-    applies (run by ``up`` against the stack's API): cells and sweeps run the installed package's
-    code (module entrypoints), not code shipped from a path of this machine."""
+    """Create the work pool and apply :data:`DEPLOYMENTS` of ``prefect.yaml``, the file compose's
+    deploy job applies (run by ``up``): cells run the installed package's code, not a path's."""
     from prefect.client.orchestration import get_client
     from prefect.client.schemas.actions import WorkPoolCreate
     from prefect.exceptions import ObjectAlreadyExists
@@ -310,10 +311,10 @@ def _deploy() -> None:
             client.create_work_pool(WorkPoolCreate(name=POOL, type="process"))
         except ObjectAlreadyExists:
             pass
-    out = subprocess.run([sys.executable, "-m", "prefect", "--no-prompt", "deploy", "--all"], cwd=REPO,
+    out = subprocess.run([sys.executable, "-m", "prefect", "--no-prompt", "deploy", *DEPLOYMENTS], cwd=REPO,
                          capture_output=True, text=True, timeout=300)
     if out.returncode:
-        raise StackError(f"prefect deploy --all failed:\n{(out.stdout + out.stderr)[-3000:]}")
+        raise StackError(f"prefect deploy failed:\n{(out.stdout + out.stderr)[-3000:]}")
     ensure_zombie_automation()
 
 

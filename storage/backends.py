@@ -64,6 +64,18 @@ def _fsync_write(path: Path, data: bytes) -> None:
         f.write(data)
         f.flush()
         os.fsync(f.fileno())
+    umask = os.umask(0)
+    os.umask(umask)
+    os.chmod(path, 0o666 & ~umask)  # as an ordinary file (mkstemp made it 0600): others sharing the home read it
+
+
+def _fsync_folder(path: Path) -> None:
+    """Make a rename or link in ``path`` durable."""
+    fd = os.open(path, os.O_RDONLY)
+    try:
+        os.fsync(fd)
+    finally:
+        os.close(fd)
 
 
 class LocalBackend:
@@ -96,6 +108,7 @@ class LocalBackend:
         try:
             _fsync_write(tmp, data)
             os.replace(tmp, path)
+            _fsync_folder(path.parent)
         finally:
             tmp.unlink(missing_ok=True)
 
@@ -108,6 +121,7 @@ class LocalBackend:
                 os.link(tmp, path)  # atomic, and fails if the name exists: the one commit
             except FileExistsError:
                 return False
+            _fsync_folder(path.parent)
             return True
         finally:
             tmp.unlink(missing_ok=True)
@@ -163,6 +177,18 @@ class LocalBackend:
             self.root.mkdir(parents=True, exist_ok=True)
         except OSError as err:
             raise StorageError(f"storage folder {self.root} cannot be created: {err}") from err
+
+
+def _error_code(err: BaseException) -> str:
+    """The S3 error code (``PreconditionFailed``, ``409``, ...) behind an s3fs or botocore error, if any."""
+    seen: BaseException | None = err
+    while seen is not None:
+        response = getattr(seen, "response", None)
+        if isinstance(response, dict):
+            error = response.get("Error", {})
+            return str(error.get("Code") or response.get("ResponseMetadata", {}).get("HTTPStatusCode", ""))
+        seen = seen.__cause__ or seen.__context__
+    return ""
 
 
 class S3Backend:
@@ -228,11 +254,22 @@ class S3Backend:
         self._call(key, self.fs.pipe_file, self._path(key), data)  # one PUT: the whole object or none
 
     def create(self, key: str, data: bytes) -> bool:
-        try:
-            self._call(key, self.fs.pipe_file, self._path(key), data, mode="create")  # If-None-Match: *
-        except FileExistsError:
-            return False
-        return True
+        """A put with ``If-None-Match: *``: 412 (the key exists) is False; 409 (AWS: another
+        conditional write of the key is in flight) is tried again until one of them is decided."""
+        for attempt in range(8):
+            try:
+                self._call(key, self.fs.pipe_file, self._path(key), data, mode="create")
+                return True
+            except FileExistsError:
+                return False
+            except StorageError as err:
+                code = _error_code(err)
+                if code in ("PreconditionFailed", "412"):
+                    return False
+                if code not in ("ConditionalRequestConflict", "409") or attempt == 7:
+                    raise
+                time.sleep(0.1 * 2**attempt)
+        return False  # not reached
 
     def upload(self, key: str, src: Path) -> None:
         try:

@@ -35,7 +35,7 @@ class ReadThroughCache:
         path = self.path(key)
         try:
             st = path.stat()
-            os.utime(path, (time.time(), st.st_mtime))  # used now; the mtime (and what knows it) kept
+            os.utime(path, ns=(time.time_ns(), st.st_mtime_ns))  # used now; the mtime (and what knows it) kept
             return path
         except FileNotFoundError:
             pass
@@ -48,7 +48,7 @@ class ReadThroughCache:
         finally:
             Path(tmp).unlink(missing_ok=True)
         self.downloads += 1
-        self._added(path.stat().st_size)
+        self._added(path)
         return path
 
     def adopt(self, key: str, src: Path) -> Path:
@@ -56,7 +56,7 @@ class ReadThroughCache:
         path = self.path(key)
         path.parent.mkdir(parents=True, exist_ok=True)
         os.replace(src, path)
-        self._added(path.stat().st_size)
+        self._added(path)
         return path
 
     def drop(self, key: str) -> None:
@@ -87,17 +87,24 @@ class ReadThroughCache:
                         continue
         return out
 
-    def _added(self, size: int) -> None:
-        if self.held_bytes() + size <= self.cap:
-            with self._lock:
-                self._total = (self._total or 0) + size
-            return
+    def _added(self, path: Path) -> None:
+        """Count a file just placed in the cache and evict down to 90 % of the cap if it is over,
+        never the file just added (an object larger than the cap stays until the next one)."""
+        size = path.stat().st_size
         with self._lock:
-            files = sorted(self._files(), key=lambda f: f[1].st_atime)  # used longest ago first
+            if self._total is None:
+                self._total = sum(st.st_size for _, st in self._files())  # the new file included
+            else:
+                self._total += size
+            if self._total <= self.cap:
+                return
+            files = sorted(self._files(), key=lambda f: f[1].st_atime_ns)  # used longest ago first
             total = sum(st.st_size for _, st in files)
             for p, st in files:
                 if total <= 0.9 * self.cap:
                     break
+                if p == path:
+                    continue
                 p.unlink(missing_ok=True)
                 total -= st.st_size
             self._total = total

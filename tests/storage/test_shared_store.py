@@ -50,6 +50,17 @@ def test_artifacts_are_downloaded_once_per_host_and_a_truncated_object_is_healed
     monkeypatch.setenv("ACE_HOME", str(tmp_path / "host-d"))
     assert ArtifactStore().is_valid(ref)
 
+    # bytes changed in place (same size): a cold host finds out when it downloads them, and the
+    # damaged object leaves the bucket, so the step that made it recomputes it
+    s3.put_object(Bucket=bucket, Key=key, Body=bytes(b ^ 0xFF for b in body))
+    monkeypatch.setenv("ACE_HOME", str(tmp_path / "host-e"))
+    fifth = ArtifactStore()
+    assert fifth.is_valid(ref)  # by its size alone (a HEAD): nothing downloaded yet
+    with pytest.raises(ArtifactError, match="missing or corrupt"):
+        fifth.open(ref)
+    assert not fifth.is_valid(ref) and fifth.backend.size(ArtifactStore.key(ref)) is None
+    assert fifth.save_npz("x.npz", {"a": np.arange(1000)}) == ref and fifth.open(ref)
+
 
 _calls: list[int] = []
 
