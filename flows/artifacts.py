@@ -10,6 +10,7 @@ never leaves a half-written object; one found damaged is recomputed and rewritte
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import json
 import os
@@ -98,11 +99,9 @@ class ArtifactStore:
         tmp_path = Path(tmp)
         try:
             writer(tmp_path)
-            with open(tmp_path, "rb+") as f:  # durable before any record names it (flows/caching.py)
-                os.fsync(f.fileno())
             ref = ArtifactRef(sha256=sha256_file(tmp_path), name=name, size=tmp_path.stat().st_size)
-            if self.cache is None:
-                self.backend.upload(self.key(ref), tmp_path)  # renamed into place
+            if self.cache is None:  # fsynced and renamed into place: durable before any record names it
+                self.backend.upload(self.key(ref), tmp_path)
             else:  # one PUT of the whole object (a corrupt one is replaced), and this host keeps its copy
                 self.backend.write(self.key(ref), tmp_path.read_bytes())
                 self.cache.adopt(self.key(ref), tmp_path)
@@ -128,33 +127,38 @@ class ArtifactStore:
         """Whether the artifact exists and its bytes still match its hash. A remote one this host
         holds no copy of is checked by its size (one HEAD, no download: a cached step's outputs
         are often never read here); its bytes are checked when :meth:`open` downloads them."""
-        path = self.path(ref)
-        try:
-            st = path.stat()
-        except FileNotFoundError:
-            if self.cache is None:
-                return False
+        held = self._held(ref)
+        if held is None and self.cache is not None and not self.path(ref).exists():
             return self.backend.size(self.key(ref)) == ref.size
-        valid = st.st_size == ref.size and self._hash(path, st) == ref.sha256
-        if not valid and self.cache is not None:
-            self.cache.drop(self.key(ref))  # a damaged copy: the next look asks the store again
-        return valid
+        return held is not None
 
     def open(self, ref: ArtifactRef) -> Path:
         """The path of a verified artifact (a remote one downloaded once into this host's copy);
         raises :class:`ArtifactError` otherwise. A remote object whose bytes do not match its hash
         is deleted from the store, so the step that made it recomputes it when the flow reruns."""
         if self.cache is not None:
-            try:
+            with contextlib.suppress(NotFound):
                 self.cache.fetch(self.backend, self.key(ref))
-            except NotFound:
-                pass
-            if self.path(ref).exists() and not self.is_valid(ref):
-                self.backend.delete(self.key(ref))  # content-addressed: a damaged object is never right
-        if not self.is_valid(ref) or not self.path(ref).exists():
-            where = self.path(ref) if self.cache is None else f"{self.backend.url}/{self.key(ref)}"
-            raise ArtifactError(f"artifact {ref} is missing or corrupt at {where}; re-running the flow recomputes it")
-        return self.path(ref)
+        if (path := self._held(ref)) is not None:
+            return path
+        if self.cache is not None:
+            self.backend.delete(self.key(ref))  # content-addressed: a damaged object is never right
+        where = self.path(ref) if self.cache is None else f"{self.backend.url}/{self.key(ref)}"
+        raise ArtifactError(f"artifact {ref} is missing or corrupt at {where}; re-running the flow recomputes it")
+
+    def _held(self, ref: ArtifactRef) -> Path | None:
+        """This host's file of the artifact when it is there and its bytes match (a damaged copy
+        of a remote object is dropped from the local copy)."""
+        path = self.path(ref)
+        try:
+            st = path.stat()
+        except FileNotFoundError:
+            return None
+        if st.st_size == ref.size and self._hash(path, st) == ref.sha256:
+            return path
+        if self.cache is not None:
+            self.cache.drop(self.key(ref))
+        return None
 
     def load_json(self, ref: ArtifactRef) -> Any:
         return json.loads(self.open(ref).read_text())

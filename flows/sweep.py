@@ -323,11 +323,12 @@ def run_on_worker(cfg: ExperimentConfig, parent: str, label: str, attempt: str, 
     it) is submitted again, up to :data:`CELL_RESUBMISSIONS` times; one that failed fails the cell."""
     from prefect.deployments import run_deployment
 
-    base = tracking.run_key("cell-submission", {"parent": parent, "cell": label, "code": runtime()["code"]})
+    client = runtime()
+    base = tracking.run_key("cell-submission", {"parent": parent, "cell": label, "code": client["code"]})
     crashed = 0
     for number in range(1000):  # the numbers earlier attempts used are passed over
         fr = run_deployment(CELL_DEPLOYMENT, parameters={"config": cfg.model_dump(mode="json"), "parent_run_id": parent,
-                                                         "cell": label, "attempt": attempt, "client": runtime()},
+                                                         "cell": label, "attempt": attempt, "client": client},
                             flow_run_name=label.replace("/", "-"), timeout=0, as_subflow=True,
                             idempotency_key=f"{base}-{number}")
         assert not inspect.isawaitable(fr)  # called from sync code: Prefect returns the flow run here

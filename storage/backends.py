@@ -17,7 +17,6 @@ from __future__ import annotations
 import contextlib
 import os
 import socket
-import tempfile
 import time
 import uuid
 from pathlib import Path
@@ -64,9 +63,6 @@ def _fsync_write(path: Path, data: bytes) -> None:
         f.write(data)
         f.flush()
         os.fsync(f.fileno())
-    umask = os.umask(0)
-    os.umask(umask)
-    os.chmod(path, 0o666 & ~umask)  # as an ordinary file (mkstemp made it 0600): others sharing the home read it
 
 
 def _fsync_folder(path: Path) -> None:
@@ -91,10 +87,12 @@ class LocalBackend:
         return self.root / key
 
     def _tmp(self, path: Path) -> Path:
+        """A new, empty temporary file beside ``path``: an ordinary file (the umask's mode, not
+        mkstemp's 0600), so others sharing the folder read what it becomes."""
         path.parent.mkdir(parents=True, exist_ok=True)
-        fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-        os.close(fd)
-        return Path(tmp)
+        tmp = path.with_name(f".{path.name}.{uuid.uuid4().hex}.tmp")
+        os.close(os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o666))
+        return tmp
 
     def read(self, key: str) -> bytes:
         try:

@@ -104,6 +104,9 @@ def test_the_image_copies_every_package_the_project_installs():
 
     include = tomllib.loads((REPO / "pyproject.toml").read_text())["tool"]["setuptools"]["packages"]["find"]["include"]
     packages = {p.removesuffix("*") for p in include}
-    copied = set(re.findall(r"^COPY (\w+) \./\1$", (REPO / "Dockerfile").read_text(), re.M))
+    from tests.test_image import dockerfile_copies
+
+    copied = set(dockerfile_copies())
     assert packages <= copied, f"the Dockerfile does not copy {sorted(packages - copied)}"
+    assert {"pyproject.toml", "README.md", "prefect.yaml"} <= copied  # the install and the deployments
     assert all((REPO / p / "__init__.py").exists() for p in packages)

@@ -22,12 +22,6 @@ def dockerfile_copies() -> list[str]:
     return found
 
 
-def test_the_dockerfile_copies_what_the_package_and_its_deployments_need():
-    copies = set(dockerfile_copies())
-    assert {"pyproject.toml", "README.md", "prefect.yaml"} <= copies
-    assert {"sim", "ace_tasks", "storage", "configs", "flows", "ops"} <= copies
-
-
 @pytest.mark.slow
 def test_the_image_s_files_installed_in_a_clean_environment_run_ace(tmp_path):
     app = tmp_path / "app"
