@@ -16,6 +16,7 @@ the epoch's sampled training distances, as in V2).
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -146,6 +147,7 @@ def train_vae(
     seed: int,
     *,
     checkpoint: Path | None = None,
+    on_checkpoint: Callable[[Path], None] | None = None,
     init: WarmStart | None = None,
     precision: str = "fp32",
     progress: Progress = False,
@@ -160,6 +162,8 @@ def train_vae(
             and the batch order (a second one); the split has its own ``cfg.split_seed``.
         checkpoint: if given, the state is saved there after every epoch and training
             resumes from it (same config and seed) after an interruption.
+        on_checkpoint: called with ``checkpoint`` after each save (e.g. to copy it to a store
+            other hosts resume from).
         init: continue a trained model instead of starting from random weights: its
             weights, d_m and schedule position; epochs then run from ``init.epoch`` up to
             ``cfg.max_epochs`` (``min_epochs`` counts from epoch 0 as well). The optimiser
@@ -186,6 +190,8 @@ def train_vae(
         stop_reason = run.end_epoch(epoch, record, cfg)
         if checkpoint is not None:
             save_atomic(run.checkpoint_state(), checkpoint)
+            if on_checkpoint is not None:
+                on_checkpoint(checkpoint)
         if stop_reason != "max_epochs":
             break
     finish_bar(bar)  # at 100 % after an early stop too

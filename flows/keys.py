@@ -43,7 +43,6 @@ from typing import Any
 
 from pydantic import BaseModel
 
-from flows import settings
 from flows.artifacts import ArtifactRef
 
 PROJECT = ("sim", "ace_tasks", "configs", "flows")
@@ -84,13 +83,6 @@ def canonical(value: Any, where: str = "argument") -> Any:
 def digest(doc: Any, n: int = 40) -> str:
     """The first ``n`` hex digits of the sha256 of a JSON-able document."""
     return hashlib.sha256(json.dumps(doc, sort_keys=True).encode()).hexdigest()[:n]
-
-
-def scratch_path(kind: str, **inputs: Any) -> Path:
-    """A deterministic working file for a step (e.g. a training checkpoint), keyed by its inputs."""
-    path = settings.ace_home() / "scratch" / f"{kind}-{digest(canonical(inputs, kind), 32)}"
-    path.parent.mkdir(parents=True, exist_ok=True)
-    return path
 
 
 # --- code ----------------------------------------------------------------------------------

@@ -20,7 +20,6 @@ from collections import Counter
 from collections.abc import Iterator
 from pathlib import Path
 
-from ace_tasks.compute import write_atomic
 from flows import settings
 from storage import Backend, LocalBackend, locks
 
@@ -125,26 +124,27 @@ def median_seconds() -> dict[str, float]:
 _manifest_lock = threading.Lock()
 
 
-def _manifest_path(cell: str) -> Path:
-    h = hashlib.sha256(cell.encode()).hexdigest()[:24]
-    return settings.ace_home() / "manifests" / f"{h}.json"
+def _manifest_key(cell: str) -> str:
+    return f"manifests/{hashlib.sha256(cell.encode()).hexdigest()[:24]}.json"
 
 
 def _manifest_read(cell: str) -> dict:
     try:
-        return json.loads(_manifest_path(cell).read_text())
-    except (FileNotFoundError, json.JSONDecodeError):
+        return json.loads(settings.backend("state").read(_manifest_key(cell)))
+    except (FileNotFoundError, json.JSONDecodeError):  # (a missing object is a FileNotFoundError)
         return {"cell": cell, "steps": {}}
 
 
 def manifest_update(cell: str, step_name: str, entry: dict) -> None:
+    """Add a step's key to its cell's manifest (in the state store: a cell resumed on another
+    host still says why a step recomputes). One cell runs in one place at a time."""
     with _manifest_lock:
         doc = _manifest_read(cell)
         entries = doc["steps"].setdefault(step_name, [])
         if entry not in entries:
             entries.append(entry)
             del entries[:-8]  # a step may run several times per cell (train_mm twice in ace-lsr)
-        write_atomic(_manifest_path(cell), json.dumps(doc).encode())
+            settings.backend("state").write(_manifest_key(cell), json.dumps(doc).encode())
 
 
 def why_new(cell: str | None, step_name: str, key: str, code: str, inputs: str) -> str:

@@ -246,7 +246,8 @@ def comparison_markdown(comp: pd.DataFrame) -> str:
 def write_sweep_report(sweep, parent_run_id: str) -> dict[str, str]:
     """The sweep's report from its child runs: Markdown, CSV and the ratio figure, logged to the parent.
 
-    Returns the paths written (under ``ACE_HOME/reports/<sweep name>/``).
+    Returns the paths written (under ``ACE_HOME/reports/<sweep name>/``; on a shared store,
+    copied to its ``state/reports/<sweep name>/`` too).
     """
     from ace_tasks import plots
     from flows import settings
@@ -273,6 +274,9 @@ def write_sweep_report(sweep, parent_run_id: str) -> dict[str, str]:
         paths["figure"] = out / "ratio_figure.png"
         paths["figure"].write_bytes(plots.ratio_figure_png(ratio_series(comp), paper["ratio_figure"],
                                                            paper.get("ratio_figure_read_off", {})))
+    state = settings.backend("state")
     for p in paths.values():
         tracking.log_artifact_as(parent_run_id, p, p.name, "report")
+        if not state.is_local:  # beside the step state every host shares (on a folder store it is there)
+            state.write(f"reports/{sweep.name}/{p.name}", p.read_bytes())
     return {k: str(v) for k, v in paths.items()}

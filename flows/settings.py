@@ -73,9 +73,11 @@ def lock_url() -> str | None:
 
 
 def backend(area: str) -> Backend:
-    """Where one area of step state lives: ``artifacts``, ``records`` (step results) or ``logs``
-    (the ledgers): the folders above, or a prefix of the storage URL of each."""
-    local = {"artifacts": artifacts_dir, "records": lambda: results_dir() / "ace-index", "logs": ace_home}[area]
+    """Where one area of step state lives: ``artifacts``, ``records`` (step results), ``logs``
+    (the ledgers) or ``state`` (manifests, checkpoints, reports): the folders above, or a prefix
+    of the storage URL of each."""
+    local = {"artifacts": artifacts_dir, "records": lambda: results_dir() / "ace-index", "logs": ace_home,
+             "state": ace_home}[area]
     url = storage_url()
     return _backend(f"{url.rstrip('/')}/{area}" if url else str(local()))
 

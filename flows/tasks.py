@@ -11,7 +11,6 @@ import contextvars
 import math
 import sys
 import time
-from pathlib import Path
 from typing import Literal
 
 import numpy as np
@@ -39,7 +38,7 @@ from configs.schema import (
 from flows import tracking
 from flows.artifacts import ArtifactRef, ArtifactStore
 from flows.caching import step
-from flows.keys import scratch_path
+from flows.checkpoints import Checkpoint
 from flows.ledger import current_cell
 from flows.refs import (
     AugmentRefs,
@@ -112,12 +111,13 @@ def train_mm(train: TrainingSet, image_size: int, vae_cfg: VAEConfig, seed: int,
     """Train the VAE on a training set; resumes from its checkpoint after an interruption."""
     store = ArtifactStore()
     pairs = train.load(store)
-    checkpoint = scratch_path("train_mm", train=train, image_size=image_size, vae=vae_cfg, seed=seed,
+    checkpoint = Checkpoint("train_mm", train=train, image_size=image_size, vae=vae_cfg, seed=seed,
                               compute=compute)
     started = time.time()
     with torch_threads(compute.threads):
-        result = vae_training.train_vae(_pair_tensors(pairs), image_size, vae_cfg, seed, checkpoint=checkpoint,
-                                        precision=_precision(compute), progress=_progress(progress))
+        result = vae_training.train_vae(_pair_tensors(pairs), image_size, vae_cfg, seed, checkpoint=checkpoint.path,
+                                        on_checkpoint=checkpoint.saved, precision=_precision(compute),
+                                        progress=_progress(progress))
     return _save_mm(store, result, image_size, vae_cfg, checkpoint, started)
 
 
@@ -131,12 +131,13 @@ def update_mm(train: TrainingSet, image_size: int, vae_cfg: VAEConfig, mm: MMRef
     init = vae_training.WarmStart(vae.load_vae(store.open(mm.weights)).state_dict(), epoch=mm.end_epoch, dm=mm.dm)
     end = mm.end_epoch + update.mm_epochs
     cfg = vae_cfg.model_copy(update={"min_epochs": end, "max_epochs": end})  # exactly mm_epochs more
-    checkpoint = scratch_path("update_mm", train=train, image_size=image_size, vae=vae_cfg, mm=mm,
+    checkpoint = Checkpoint("update_mm", train=train, image_size=image_size, vae=vae_cfg, mm=mm,
                               update=update, seed=seed, compute=compute)
     started = time.time()
     with torch_threads(compute.threads):
-        result = vae_training.train_vae(_pair_tensors(pairs), image_size, cfg, seed, checkpoint=checkpoint,
-                                        init=init, precision=_precision(compute), progress=_progress(progress))
+        result = vae_training.train_vae(_pair_tensors(pairs), image_size, cfg, seed, checkpoint=checkpoint.path,
+                                        on_checkpoint=checkpoint.saved, init=init, precision=_precision(compute),
+                                        progress=_progress(progress))
     return _save_mm(store, result, image_size, vae_cfg, checkpoint, started)
 
 
@@ -163,10 +164,10 @@ def _precision(compute: ComputeConfig) -> str:
 
 
 def _save_mm(store: ArtifactStore, result: vae_training.TrainResult, image_size: int, vae_cfg: VAEConfig,
-             checkpoint: Path, started: float) -> MMRefs:
+             checkpoint: Checkpoint, started: float) -> MMRefs:
     weights = store.write("mm.pt", lambda p: vae.save_vae(result.model, p, image_size, vae_cfg))
     history = store.save_json("mm_history.json", result.history)
-    checkpoint.unlink(missing_ok=True)
+    checkpoint.discard()
     return MMRefs(weights=weights, history=history, epochs=len(result.history), stop_reason=result.stop_reason,
                   seconds=round(time.time() - started, 2), end_epoch=result.end_epoch, dm=result.dm)
 

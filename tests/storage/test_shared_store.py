@@ -131,3 +131,44 @@ def test_a_second_host_on_the_same_bucket_executes_no_step_and_logs_equal_metric
     metrics_b = MlflowClient(settings.tracking_uri()).get_run(b["mlflow_run_id"]).data.metrics
     keep = lambda m: {k: v for k, v in m.items() if "seconds" not in k}  # noqa: E731
     assert keep(metrics_a) == keep(metrics_b) and len(keep(metrics_a)) > 10
+
+
+def test_an_mm_interrupted_on_one_host_resumes_on_another_from_the_bucket(ace_home, s3_storage, tmp_path,
+                                                                         monkeypatch):
+    """Host A trains 2 of 4 epochs (its checkpoint sent to the bucket after each); host B, with a
+    home of its own, fetches it and finishes: the numbers of an uninterrupted training. The
+    checkpoint is discarded from the bucket once the result is committed."""
+    import torch
+
+    from ace_tasks import vae_training
+    from flows.checkpoints import Checkpoint
+    from tests.ace_tasks.test_vae import TINY, tiny_pairs
+
+    data = vae_training.PairTensors.from_arrays(*tiny_pairs(n=16))
+    cfg = TINY.model_copy(update={"max_epochs": 4, "min_epochs": 4})
+    whole = vae_training.train_vae(data, 16, cfg, seed=3)
+
+    on_a = Checkpoint("train_mm", seed=3, cfg=cfg)
+    two = cfg.model_copy(update={"max_epochs": 2, "min_epochs": 2})
+    vae_training.train_vae(data, 16, two, seed=3, checkpoint=on_a.path, on_checkpoint=on_a.saved)
+    monkeypatch.setenv("ACE_HOME", str(tmp_path / "host-b"))
+    on_b = Checkpoint("train_mm", seed=3, cfg=cfg)
+    assert on_b.path != on_a.path and on_b.path.read_bytes() == on_a.path.read_bytes()
+    resumed = vae_training.train_vae(data, 16, cfg, seed=3, checkpoint=on_b.path, on_checkpoint=on_b.saved)
+    assert resumed.history == whole.history
+    sw, sr = whole.model.state_dict(), resumed.model.state_dict()
+    assert all(torch.equal(sw[k], sr[k]) for k in sw)
+
+    on_b.discard()
+    monkeypatch.setenv("ACE_HOME", str(tmp_path / "host-c"))
+    assert not Checkpoint("train_mm", seed=3, cfg=cfg).path.exists()  # nothing left to resume from
+
+
+def test_a_cell_s_manifest_lives_in_the_bucket(ace_home, s3_storage, tmp_path, monkeypatch):
+    from flows import ledger, settings
+
+    ledger.manifest_update("cell-1", "train_mm", {"key": "k1", "code": "c1", "inputs": "i1"})
+    monkeypatch.setenv("ACE_HOME", str(tmp_path / "host-b"))  # another host says why a step recomputes
+    assert ledger.why_new("cell-1", "train_mm", "k2", "c2", "i1") == "changed code"
+    assert ledger.why_new("cell-1", "train_mm", "k1", "c1", "i1").startswith("did not finish")
+    assert settings.backend("state").keys("manifests") and not (tmp_path / "host-b" / "manifests").exists()
