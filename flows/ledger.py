@@ -4,7 +4,7 @@ recomputes), and the locks that make one key's step run once at a time: on this 
 every host that shares the lock service.
 
 Every real execution of a step (not a cache hit) appends one line to ``settings.ledger_path()``
-(the step's name, key, duration, cell and attempt), every call one line to
+(the step's name, key, duration, cell, attempt and host), every call one line to
 ``settings.calls_ledger_path()``. Tests use them to prove what ran; sweeps count executed steps
 against the naive count and estimate times from them.
 """
@@ -14,6 +14,7 @@ from __future__ import annotations
 import contextlib
 import hashlib
 import json
+import socket
 import threading
 import time
 from collections import Counter
@@ -96,7 +97,8 @@ def append(path: Path, entry: dict) -> None:
 
 def record_execution(step_name: str, key: str, seconds: float) -> None:
     append(settings.ledger_path(), {"step": step_name, "key": key, "seconds": round(seconds, 3),
-                                     "at": time.time(), "cell": current_cell(), "attempt": current_attempt()})
+                                     "at": time.time(), "cell": current_cell(), "attempt": current_attempt(),
+                                     "host": socket.gethostname()})
 
 
 def read_ledger(path: Path | None = None) -> list[dict]:

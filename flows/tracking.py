@@ -287,7 +287,8 @@ def computed_by() -> dict[str, str]:
                     if line.startswith("model name")), cpu)
     versions = package_versions()
     out = {"host": HOST, "cpu": cpu, "python": platform.python_version(), "torch": versions["torch"],
-           "numpy": versions["numpy"], "ace-lsr": versions["ace-lsr"]}
+           "numpy": versions["numpy"], "ace-lsr": versions["ace-lsr"],
+           "source": str(Path(__file__).resolve().parents[1])}  # the checkout (or install) the code came from
     if (torch := sys.modules.get("torch")) is not None:  # the instruction set torch's kernels use
         with contextlib.suppress(Exception):
             out["torch_cpu_capability"] = str(torch.backends.cpu.get_cpu_capability())

@@ -171,6 +171,37 @@ def cmd_stack(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_storage(args: argparse.Namespace) -> int:
+    """``ace storage check``: reach the store of step state with these credentials;
+    ``init``: also make its bucket when missing, waiting up to ``--wait`` s for the store to
+    answer (compose's ``bucket`` job runs it as the object store starts)."""
+    import time
+
+    from flows import settings
+    from ops.session import SessionError
+    from storage import StorageError
+
+    url = settings.storage_url()
+    if url is None:
+        print(f"step state is in the folders of ACE_HOME={settings.ace_home()} (ACE_STORAGE_URL is unset)")
+        return 0
+    backend = settings.backend("records")
+    deadline = time.time() + (args.wait if args.action == "init" else 0)
+    while True:
+        try:
+            if args.action == "init" and hasattr(backend, "create_bucket"):
+                made = backend.create_bucket()
+                print(f"{'made' if made else 'found'} the bucket of {url}")
+            else:
+                backend.check()
+                print(f"{url}: reachable with these credentials")
+            return 0
+        except StorageError as err:
+            if "unreachable" not in str(err) or time.time() >= deadline:
+                raise SessionError(f"{err} (ACE_STORAGE_URL)") from err
+            time.sleep(2)
+
+
 def cmd_dataset(args: argparse.Namespace) -> int:
     cfg = _load(args)
     from ace_tasks import datasets, generation, plots
@@ -323,6 +354,12 @@ def build_parser() -> argparse.ArgumentParser:
                          "meanwhile use it")
     ui.add_argument("--prefect-port", type=int, default=4200, help="port of the Prefect server (default 4200)")
     ui.set_defaults(func=cmd_ui)
+
+    sto = sub.add_parser("storage", help="the store of step state (ACE_STORAGE_URL): check it, or make its bucket")
+    sto.add_argument("action", choices=["check", "init"])
+    sto.add_argument("--wait", type=float, default=60,
+                     help="init: seconds to wait for the store to answer (default 60)")
+    sto.set_defaults(func=cmd_storage)
 
     info = sub.add_parser("info", help="show where local state lives and the available profiles")
     info.set_defaults(func=cmd_info)

@@ -16,13 +16,24 @@ class NotHealthy(RuntimeError):
     """A server did not answer on its health URL in time, or exited; the message names its log."""
 
 
-def health_problem(url: str, timeout: float = 3.0) -> str | None:
-    """One probe: None when ``url`` answers with HTTP 200 within ``timeout`` s, else what went wrong."""
+def health_problem(url: str, timeout: float = 3.0, auth: str | None = None) -> str | None:
+    """One probe: None when ``url`` answers with HTTP 200 within ``timeout`` s, else what went
+    wrong. ``auth``: ``user:password`` sent as HTTP basic auth; a 401 or 403 then says that the
+    credentials were refused."""
+    import base64
+    import urllib.error
     import urllib.request  # here: `ace info` and the like probe nothing
 
+    request = urllib.request.Request(url)
+    if auth is not None:
+        request.add_header("Authorization", "Basic " + base64.b64encode(auth.encode()).decode())
     try:
-        with urllib.request.urlopen(url, timeout=timeout) as r:
+        with urllib.request.urlopen(request, timeout=timeout) as r:
             return None if r.status == 200 else f"HTTP {r.status}"
+    except urllib.error.HTTPError as err:
+        if err.code in (401, 403):
+            return f"it refused the credentials (HTTP {err.code})"
+        return f"HTTP {err.code}"
     except OSError as err:
         return str(getattr(err, "reason", None) or err)
 

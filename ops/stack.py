@@ -95,21 +95,32 @@ def _pg_dir() -> Path:
     return Path(tempfile.gettempdir()) / f"ace-stack-pg-{key}"
 
 
+SECRETS = ("postgres", "prefect_auth", "mlflow_admin", "mlflow_flask_key")
+
+
 def secrets_() -> dict[str, str]:
-    """The stack's generated secrets (PostgreSQL password, Prefect API user:password), made once
-    and kept in ``$ACE_HOME/stack/secrets.json`` with mode 0600 (readable by this user only)."""
-    path = stack_dir() / "secrets.json"
-    try:
-        return json.loads(path.read_text())
-    except FileNotFoundError:
-        pass
+    """The stack's generated secrets (PostgreSQL password, Prefect API ``user:password``, MLflow
+    admin password and its session-signing key), made once and kept in
+    ``$ACE_HOME/stack/secrets.json`` with mode 0600 (readable by this user only). A file from
+    an older stack gets the secrets it lacks."""
     import secrets
 
-    doc = {"postgres": secrets.token_urlsafe(24), "prefect_auth": f"ace:{secrets.token_urlsafe(24)}"}
+    path = stack_dir() / "secrets.json"
+    try:
+        doc = json.loads(path.read_text())
+    except FileNotFoundError:
+        doc = {}
+    if all(k in doc for k in SECRETS):
+        return doc
+    made = {"postgres": secrets.token_urlsafe(24), "prefect_auth": f"ace:{secrets.token_urlsafe(24)}",
+            "mlflow_admin": secrets.token_urlsafe(24), "mlflow_flask_key": secrets.token_urlsafe(32)}
+    doc = {**made, **doc}
     path.parent.mkdir(parents=True, exist_ok=True)
-    fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o600)
+    tmp = path.with_name(f".secrets.{os.getpid()}")
+    fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o600)
     with os.fdopen(fd, "w") as f:
         json.dump(doc, f)
+    os.replace(tmp, path)
     return doc
 
 
@@ -178,19 +189,26 @@ def _spawn(name: str, cmd: list[str], env: dict) -> tuple[subprocess.Popen, Path
     return proc, log
 
 
-def client_env(state: dict) -> dict[str, str]:
+def client_env(state: dict, host: str | None = None) -> dict[str, str]:
     """The settings that point this project's code at the stack (what ``ace stack env`` prints),
-    by the host name others reach it at."""
-    host = state.get("host", LOOPBACK)
+    by the host name others reach it at (or ``host``: the stack's own processes use the address
+    this machine reaches it at, which a name meant for other hosts need not be here)."""
+    host = host or state.get("host", LOOPBACK)
     return {
         "PREFECT_API_URL": f"http://{host}:{state['prefect']['port']}/api",
         "MLFLOW_TRACKING_URI": f"http://{host}:{state['mlflow']['port']}",
         "ACE_HOME": str(settings.ace_home()),
         "PREFECT_RESULTS_LOCAL_STORAGE_PATH": str(settings.results_dir()),
         "PREFECT_API_AUTH_STRING": secrets_()["prefect_auth"],
+        "MLFLOW_TRACKING_USERNAME": MLFLOW_ADMIN,
+        "MLFLOW_TRACKING_PASSWORD": secrets_()["mlflow_admin"],
         # one key's step at a time across every process on the stack (storage/locks.py)
         "ACE_LOCK_URL": f"postgresql://postgres@{host}:{state['pg']['port']}/postgres",
         "PGPASSWORD": secrets_()["postgres"],
+        # the step state every host shares, when it is a bucket (its credentials: each host's own
+        # AWS variables or profile, not printed here)
+        **({"ACE_STORAGE_URL": url} if (url := settings.storage_url()) else {}),
+        **({"AWS_ENDPOINT_URL": e} if (e := os.environ.get("AWS_ENDPOINT_URL")) else {}),
     }
 
 
@@ -203,6 +221,7 @@ def _base_env() -> dict[str, str]:
 
 
 LOOPBACK = "127.0.0.1"
+MLFLOW_ADMIN = "ace"
 DEPLOYMENTS = ("--name", "cell", "--name", "smoke")  # of prefect.yaml: no nightly schedules on a test stack
 
 
@@ -251,15 +270,13 @@ def up(n_workers: int = 2, bind: str = LOOPBACK, host: str | None = None) -> dic
         wait_healthy(f"http://{probe}:{port}/api/health", "the Prefect server", proc, log, 180, error=StackError)
 
         port = _free_port()
-        artifacts = stack_dir() / "mlartifacts"
-        artifacts.mkdir(parents=True, exist_ok=True)
-        env = {**_base_env(), "MLFLOW_SERVER_ENABLE_JOB_EXECUTION": "false",
-               "MLFLOW_BACKEND_STORE_URI": f"postgresql+psycopg2://{pg_url}/mlflow"}  # not on the command line
+        env = {**_base_env(), **_mlflow_server_env(pg_url)}  # secrets in its environment, not its command line
         allowed = ",".join(sorted({f"{h}:{port}" for h in (LOOPBACK, "localhost", probe, state["host"])}))
-        proc, log = _spawn("mlflow", [sys.executable, "-m", "mlflow", "server", "--host", bind, "--port",
-                                      str(port), "--workers", "1", "--serve-artifacts", "--allowed-hosts", allowed,
-                                      "--artifacts-destination", str(artifacts)], env)
-        state["mlflow"] = {"port": port, "pid": proc.pid}
+        proc, log = _spawn("mlflow", [sys.executable, "-m", "mlflow", "server", "--app-name", "basic-auth",
+                                      "--host", bind, "--port", str(port), "--workers", "1", "--serve-artifacts",
+                                      "--allowed-hosts", allowed, "--artifacts-destination",
+                                      _mlflow_artifacts()], env)
+        state["mlflow"] = {"port": port, "pid": proc.pid, "artifacts": _mlflow_artifacts()}
         _write_state(state)
         wait_healthy(f"http://{probe}:{port}/health", "the MLflow server", proc, log, 180, error=StackError)
 
@@ -277,8 +294,36 @@ def up(n_workers: int = 2, bind: str = LOOPBACK, host: str | None = None) -> dic
         raise
 
 
-def _worker_env(state: dict) -> dict[str, str]:  # flow runs with heartbeats (ops/automations.py)
-    return {**_base_env(), **client_env(state), "PREFECT_FLOWS_HEARTBEAT_FREQUENCY": str(HEARTBEAT_S)}
+def _mlflow_artifacts() -> str:
+    """Where the MLflow server keeps the artifacts it serves: beside the step state in the bucket
+    when that is one (every host's runs then log to it through the server), else a folder."""
+    if (url := settings.storage_url()) and url.startswith("s3://"):
+        return f"{url.rstrip('/')}/mlflow-artifacts"
+    path = stack_dir() / "mlartifacts"
+    path.mkdir(parents=True, exist_ok=True)
+    return str(path)
+
+
+def _mlflow_server_env(pg_url: str) -> dict[str, str]:
+    """The MLflow server's settings: its database, basic authentication (an admin user made on
+    first start, every other user without permissions), and the bucket's endpoint."""
+    ini = stack_dir() / "mlflow-auth.ini"
+    ini.write_text("[mlflow]\ndefault_permission = NO_PERMISSIONS\n"
+                   f"database_uri = sqlite:///{stack_dir() / 'mlflow-auth.db'}\nadmin_username = {MLFLOW_ADMIN}\n"
+                   "authorization_function = mlflow.server.auth:authenticate_request_basic_auth\n")
+    env = {"MLFLOW_SERVER_ENABLE_JOB_EXECUTION": "false", "MLFLOW_BACKEND_STORE_URI": f"postgresql+psycopg2://{pg_url}/mlflow",
+           "MLFLOW_AUTH_CONFIG_PATH": str(ini), "MLFLOW_AUTH_ADMIN_PASSWORD": secrets_()["mlflow_admin"],
+           "MLFLOW_FLASK_SERVER_SECRET_KEY": secrets_()["mlflow_flask_key"]}
+    if endpoint := os.environ.get("AWS_ENDPOINT_URL_S3") or os.environ.get("AWS_ENDPOINT_URL"):
+        env["MLFLOW_S3_ENDPOINT_URL"] = endpoint
+    return env
+
+
+def _worker_env(state: dict) -> dict[str, str]:
+    """The environment of the stack's own processes (its deploy job and workers, on this
+    machine): flow runs with heartbeats (ops/automations.py)."""
+    return {**_base_env(), **client_env(state, _probe_host(state.get("bind", LOOPBACK))),
+            "PREFECT_FLOWS_HEARTBEAT_FREQUENCY": str(HEARTBEAT_S)}
 
 
 def _start_worker(name: str, state: dict, n_workers: int) -> dict:

@@ -310,6 +310,24 @@ class S3Backend:
     def local_path(self, key: str) -> None:
         return None
 
+    def create_bucket(self) -> bool:
+        """Make the bucket unless it exists (True: made now). The store unreachable or the
+        credentials refused: a :class:`StorageError`."""
+        try:
+            self.check()
+            return False
+        except StorageError as err:
+            if not isinstance(err.__cause__, NotFound) and "no bucket" not in str(err):
+                raise
+        try:
+            self._call(self.bucket, self.fs.call_s3, "create_bucket", Bucket=self.bucket)
+        except Exception as err:  # noqa: BLE001 - made meanwhile by another host
+            code = getattr(err, "response", {}).get("Error", {}).get("Code", "")
+            if code not in ("BucketAlreadyOwnedByYou", "BucketAlreadyExists"):
+                raise StorageError(f"S3 storage {self._where()}: could not create bucket {self.bucket!r}: "
+                                   f"{code or type(err).__name__}: {err}") from err
+        return True
+
     def check(self) -> None:
         """Reach the bucket with these credentials (a HEAD of it) before any work starts."""
         try:

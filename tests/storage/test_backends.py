@@ -1,6 +1,7 @@
 """The store's guarantees, the same for a folder and for S3 (moto's real S3 HTTP server)."""
 
 import json
+import os
 import threading
 from pathlib import Path
 
@@ -101,6 +102,26 @@ def test_an_unreachable_or_missing_bucket_is_one_clear_error(s3_server, monkeypa
     with pytest.raises(StorageError, match=f"endpoint {dead}"):
         open_backend("s3://some-bucket/x").check()
 
+
+
+def test_ace_storage_init_makes_the_bucket_once_and_check_reaches_it(s3_server, ace_home, monkeypatch, capsys):
+    """What compose's bucket job runs as the object store starts."""
+    from ops.cli import main
+    from tests.conftest import _free_port
+
+    for name, value in (("AWS_ACCESS_KEY_ID", "testing"), ("AWS_SECRET_ACCESS_KEY", "testing"),
+                        ("AWS_ENDPOINT_URL", s3_server["endpoint"]), ("AWS_DEFAULT_REGION", "us-east-1")):
+        monkeypatch.setenv(name, value)
+    monkeypatch.setenv("ACE_STORAGE_URL", f"s3://made-by-init-{os.getpid()}/steps")
+    assert main(["storage", "init"]) == 0 and "made the bucket" in capsys.readouterr().out
+    assert main(["storage", "init"]) == 0 and "found the bucket" in capsys.readouterr().out
+    assert main(["storage", "check"]) == 0 and "reachable" in capsys.readouterr().out
+    monkeypatch.setenv("AWS_ENDPOINT_URL", f"http://127.0.0.1:{_free_port()}")
+    monkeypatch.setenv("AWS_MAX_ATTEMPTS", "1")
+    monkeypatch.setenv("ACE_STORAGE_URL", f"s3://on-a-dead-endpoint-{os.getpid()}/steps")
+    assert main(["storage", "init", "--wait", "0"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith("error: S3 storage") and "unreachable" in err[0]
 
 def test_the_read_through_cache_downloads_once_and_evicts_the_least_recently_used(tmp_path):
     store = LocalBackend(tmp_path / "remote")

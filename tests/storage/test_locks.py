@@ -1,7 +1,6 @@
 """Locks: a host's file locks and the PostgreSQL advisory locks every host shares (a real server
-the fixtures start); two hosts (two ACE_HOMEs on one bucket) that need one step at once run it once."""
+the fixtures start). Hosts of their own that need one step at once run it once: tests/multihost/."""
 
-import json
 import os
 import signal
 import subprocess
@@ -13,8 +12,6 @@ from pathlib import Path
 import pytest
 
 from storage import StorageError, locks
-
-HOST = Path(__file__).with_name("two_hosts.py")
 
 
 def _overlaps(intervals: list[tuple[float, float]]) -> bool:
@@ -102,22 +99,3 @@ def test_the_lock_service_unreachable_or_refusing_is_one_clear_error(postgres_se
     with pytest.raises(StorageError, match="password authentication failed") as err:
         locks.check(url)
     assert "wrong-secret" not in str(err.value) and ":***@" in str(err.value)
-
-
-@pytest.mark.slow
-@pytest.mark.flow
-def test_two_hosts_that_need_one_step_at_once_run_it_once(prefect_api, s3_storage, lock_service, tmp_path):
-    """Two processes, each with an ACE_HOME of its own (so their file locks never meet), share the
-    bucket and the lock service and call one slow step together: one computes it, the other waits
-    for the lock and finds it cached; the shared ledger shows a single execution."""
-    from flows.ledger import read_ledger
-
-    env = {**os.environ, "PREFECT_API_URL": prefect_api}
-    procs = [subprocess.Popen([sys.executable, "-m", "tests.storage.two_hosts", "7"], cwd=HOST.parents[2],
-                              env={**env, "ACE_HOME": str(tmp_path / host)}, stdout=subprocess.PIPE,
-                              stderr=subprocess.PIPE, text=True) for host in ("a", "b")]
-    outs = [p.communicate(timeout=300) for p in procs]
-    assert all(p.returncode == 0 for p in procs), [err[-2000:] for _, err in outs]
-    results = [json.loads(out.strip().splitlines()[-1]) for out, _ in outs]
-    assert results[0] == results[1]  # one result, the committed one, on both hosts
-    assert [e["step"] for e in read_ledger()] == ["slow_shared_step"]

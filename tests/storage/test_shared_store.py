@@ -1,6 +1,6 @@
 """Step state on S3 (moto's real S3 HTTP server): artifacts through a host's read-through copy,
-step records committed once for every host, ledgers as objects, and a second host (a fresh
-ACE_HOME on the same bucket) that finds every step of a run cached."""
+step records committed once for every host, ledgers, manifests and MM checkpoints as objects
+(an MM interrupted in one home resumes in another). Whole runs across hosts: tests/multihost/."""
 
 import boto3
 import numpy as np
@@ -95,42 +95,6 @@ def test_a_step_record_is_committed_once_and_the_first_commit_is_every_host_s_re
     assert _shared_step.lookup(base)[0] is False
     assert _shared_step._run(3) == first and _calls == [3, 3]
     assert _shared_step.lookup(base)[0] is True
-
-
-def _logs_to_tracking(name: str) -> bool:
-    from flows import execution, tasks
-
-    steps = {s.name: s for module in (tasks, execution) for s in vars(module).values()
-             if hasattr(s, "logs_to_tracking")}
-    return steps[name].logs_to_tracking
-
-
-@pytest.mark.slow
-@pytest.mark.flow
-def test_a_second_host_on_the_same_bucket_executes_no_step_and_logs_equal_metrics(prefect_api, ace_home, s3_storage,
-                                                                                 tmp_path, monkeypatch):
-    from mlflow.tracking import MlflowClient
-
-    from configs.loader import load_config
-    from flows import settings
-    from flows.ace_flow import ace_run
-    from flows.ledger import read_ledger
-
-    cfg = load_config("toy")
-    a = ace_run(cfg)
-    executed = len(read_ledger())
-    assert executed > 0 and a["eval"]["eval/pct_any"] >= 80
-
-    monkeypatch.setenv("ACE_HOME", str(tmp_path / "host-b"))  # its own MLflow store and local copy
-    b = ace_run(cfg)
-    again = [e["step"] for e in read_ledger()[executed:]]
-    # host B computed nothing (every step a hit from the bucket); it only logged to its own MLflow run
-    assert again and all(_logs_to_tracking(name) for name in again), again
-    assert b["mlflow_run_id"] != a["mlflow_run_id"]
-    metrics_a = MlflowClient(f"sqlite:///{ace_home / 'mlflow.db'}").get_run(a["mlflow_run_id"]).data.metrics
-    metrics_b = MlflowClient(settings.tracking_uri()).get_run(b["mlflow_run_id"]).data.metrics
-    keep = lambda m: {k: v for k, v in m.items() if "seconds" not in k}  # noqa: E731
-    assert keep(metrics_a) == keep(metrics_b) and len(keep(metrics_a)) > 10
 
 
 def test_an_mm_interrupted_on_one_host_resumes_on_another_from_the_bucket(ace_home, s3_storage, tmp_path,

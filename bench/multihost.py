@@ -1,0 +1,168 @@
+"""Several hosts, measured side by side in one run (docs/performance.md, "Several hosts").
+
+Hosts A, B and C are network namespaces with their own address, name, ACE_HOME and checkout
+copy, sharing the services (tests/multihost/cluster.py: moto's S3 server with credentials,
+PostgreSQL, the Prefect and MLflow servers). It measures:
+
+1. a small cold sweep (toy profile, eps-LSR, two seeds) through the work pool on 1 worker
+   (B's worker paused) and another of the same size (two other seeds: cold too) on 2 workers;
+2. the second sweep again on host C, warm, from a fresh ACE_HOME into a fresh MLflow
+   experiment: steps executed (0 expected) and its time against the cold run's;
+3. S3 requests and bytes per computed step (the 1-worker run, host A's requests) and per
+   cached step call (the warm run, host C's), from the S3 server's request log;
+4. one cold ``ace run toy`` on host C with step state in the bucket against one in ACE_HOME.
+
+    python bench/multihost.py            # as root; about 6 minutes on 2 cores
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import re
+import signal
+import sys
+import tempfile
+import time
+from collections import Counter
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from tests.multihost.cluster import cluster  # noqa: E402
+
+LINE = re.compile(r'^(\S+) .*"(GET|PUT|HEAD|POST|DELETE) /([^ ?]*)(\?\S*)? HTTP')
+
+
+def sweep_file(folder: Path, name: str, seeds: list[int]) -> Path:
+    path = folder / f"{name}.yaml"
+    path.write_text(f"sweep:\n  name: {name}\n  profile: toy\n  frameworks: [eps-lsr]\n  ratios: [0.5]\n"
+                    f"  seeds: {seeds}\n")
+    return path
+
+
+def requests(log: Path, address: str, start: int) -> list[tuple[str, str]]:
+    """(method, bucket/key) of the requests ``address`` sent, from line ``start`` of the log on."""
+    out = []
+    for line in log.read_text().splitlines()[start:]:
+        m = LINE.match(line)
+        if m and m.group(1) == address:
+            out.append((m.group(2), m.group(3)))
+    return out
+
+
+def log_length(log: Path) -> int:
+    return len(log.read_text().splitlines())
+
+
+def object_sizes(s3: dict) -> dict[str, int]:
+    import boto3
+
+    client = boto3.client("s3", endpoint_url=s3["endpoint"], region_name="us-east-1",
+                          aws_access_key_id=s3["AWS_ACCESS_KEY_ID"], aws_secret_access_key=s3["AWS_SECRET_ACCESS_KEY"])
+    sizes = {}
+    for page in client.get_paginator("list_objects_v2").paginate(Bucket=s3["bucket"]):
+        for obj in page.get("Contents", []):
+            sizes[f"{s3['bucket']}/{obj['Key']}"] = obj["Size"]
+    return sizes
+
+
+def traffic(reqs: list[tuple[str, str]], sizes: dict[str, int]) -> dict[str, float]:
+    """Requests by method, and the bytes of the objects read (GET) and written (PUT)."""
+    by = Counter(method for method, _ in reqs)
+    return {"requests": len(reqs), **{m: by[m] for m in ("GET", "PUT", "HEAD")},
+            "bytes_get": sum(sizes.get(key, 0) for method, key in reqs if method == "GET"),
+            "bytes_put": sum(sizes.get(key, 0) for method, key in reqs if method == "PUT")}
+
+
+def ledgers() -> tuple[list[dict], list[dict]]:
+    from flows import settings
+    from flows.ledger import read_ledger
+
+    return read_ledger(), read_ledger(settings.calls_ledger_path())
+
+
+def timed(what: str, fn):
+    t0 = time.perf_counter()
+    out = fn()
+    seconds = time.perf_counter() - t0
+    if out.returncode:
+        raise SystemExit(f"{what} failed:\n{out.stderr[-3000:]}")
+    print(f"  {what}: {seconds:.1f} s", file=sys.stderr)
+    return seconds
+
+
+def main() -> None:
+    root = Path(tempfile.mkdtemp(prefix="ace-bench-multihost-"))
+    rows: list[tuple[str, str]] = []
+    with cluster(root, ["host-a", "host-b", "host-c"], workers_on=["host-a", "host-b"]) as c:
+        a, c_host = c["hosts"]["host-a"], c["hosts"]["host-c"]
+        log = Path(c["s3"]["log"])
+
+        # 1. one worker (B's paused), then two, each on a cold sweep of two cells
+        one, two = sweep_file(root, "one_worker", [10, 11]), sweep_file(root, "two_workers", [12, 13])
+        os.kill(c["workers"]["host-b"].pid, signal.SIGSTOP)
+        mark, (executed0, _) = log_length(log), ledgers()
+        t_one = timed("cold sweep, 1 worker", lambda: a.ace("run", str(one), "--dispatch", "deployment", "--json",
+                                                            timeout=900))
+        computed = ledgers()[0][len(executed0):]
+        cold_reqs = requests(log, a.address, mark)
+        os.kill(c["workers"]["host-b"].pid, signal.SIGCONT)
+        t_two = timed("cold sweep, 2 workers", lambda: a.ace("run", str(two), "--dispatch", "deployment", "--json",
+                                                             timeout=900))
+
+        # 2. the same sweep warm on host C (fresh home, fresh experiment)
+        mark, (executed0, calls0) = log_length(log), ledgers()
+        t_warm = timed("warm sweep on host C", lambda: c_host.ace("run", str(two), "--set", "mlflow.experiment=warm",
+                                                                  "--json", ACE_HOME=str(root / "warm-home")))
+        executed, calls = ledgers()
+        warm_exec = [e for e in executed[len(executed0):] if e.get("host") == "host-c"]
+        from flows import execution, tasks
+
+        logging_steps = {s.name for m in (tasks, execution) for s in vars(m).values()
+                         if getattr(s, "logs_to_tracking", False)}
+        warm_compute = [e["step"] for e in warm_exec if e["step"] not in logging_steps]
+        warm_calls = len(calls) - len(calls0)
+        warm_reqs = requests(log, c_host.address, mark)
+
+        # 3. S3 traffic per step
+        sizes = object_sizes(c["s3"])
+        per_computed = traffic(cold_reqs, sizes)
+        per_cached = traffic(warm_reqs, sizes)
+
+        # 4. one cold run on S3 against one in ACE_HOME (host C; fresh homes; a seed nothing ran)
+        t_s3 = timed("cold `ace run toy` on S3", lambda: c_host.ace("run", "toy", "--set", "seed=20", "--json",
+                                                                   ACE_HOME=str(root / "s3-home")))
+        t_local = timed("cold `ace run toy` in ACE_HOME", lambda: c_host.ace(
+            "run", "toy", "--set", "seed=20", "--set", "mlflow.experiment=local-store", "--json",
+            ACE_HOME=str(root / "local-home"), ACE_STORAGE_URL="", ACE_LOCK_URL=""))
+
+    n = max(1, len(computed))
+    rows += [
+        ("cold sweep, 2 cells, 1 worker (wall-clock)", f"{t_one:.1f} s"),
+        ("cold sweep, 2 cells, 2 workers (wall-clock)", f"{t_two:.1f} s ({t_two / t_one:.2f} of 1 worker)"),
+        ("the 2-worker sweep warm on host C (wall-clock, services already up)",
+         f"{t_warm:.1f} s = {100 * t_warm / t_two:.0f} % of its cold run; {len(warm_compute)} steps computed "
+         f"({len(warm_exec) - len(warm_compute)} logging steps logged into the new experiment)"),
+        ("S3 per computed step (1-worker run)",
+         f"{per_computed['requests'] / n:.1f} requests ({per_computed['GET'] / n:.1f} GET, "
+         f"{per_computed['PUT'] / n:.1f} PUT, {per_computed['HEAD'] / n:.1f} HEAD), "
+         f"{per_computed['bytes_get'] / n / 1024:.0f} KiB read, {per_computed['bytes_put'] / n / 1024:.0f} KiB written"
+         f" ({n} steps)"),
+        ("S3 per cached step call (warm run)",
+         f"{per_cached['requests'] / max(1, warm_calls):.1f} requests ({per_cached['GET'] / max(1, warm_calls):.1f} "
+         f"GET, {per_cached['HEAD'] / max(1, warm_calls):.1f} HEAD), "
+         f"{per_cached['bytes_get'] / max(1, warm_calls) / 1024:.0f} KiB read ({warm_calls} calls)"),
+        ("cold `ace run toy`, step state on S3", f"{t_s3:.1f} s"),
+        ("cold `ace run toy`, step state in ACE_HOME", f"{t_local:.1f} s (S3 / local = {t_s3 / t_local:.2f})"),
+    ]
+    print("| measurement | value |\n|---|---|")
+    for what, value in rows:
+        print(f"| {what} | {value} |")
+    print(json.dumps({"t_one": t_one, "t_two": t_two, "t_warm": t_warm, "warm_compute": warm_compute,
+                      "per_computed": per_computed, "per_cached": per_cached, "computed_steps": n,
+                      "warm_calls": warm_calls, "t_s3": t_s3, "t_local": t_local}))
+
+
+if __name__ == "__main__":
+    main()
