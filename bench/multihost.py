@@ -6,10 +6,11 @@ PostgreSQL, the Prefect and MLflow servers). It measures:
 
 1. a small cold sweep (toy profile, eps-LSR, two seeds) through the work pool on 1 worker
    (B's worker paused) and another of the same size (two other seeds: cold too) on 2 workers;
-2. the second sweep again on host C, warm, from a fresh ACE_HOME into a fresh MLflow
-   experiment: steps executed (0 expected) and its time against the cold run's;
+2. the second sweep again on host C, warm, from a fresh ACE_HOME: into its own MLflow
+   experiment (steps executed: 0 expected) and into a fresh one (only the logging steps run),
+   each time against the cold run's;
 3. S3 requests and bytes per computed step (the 1-worker run, host A's requests) and per
-   cached step call (the warm run, host C's), from the S3 server's request log;
+   cached step call (the first warm run, host C's), from the S3 server's request log;
 4. one cold ``ace run toy`` on host C with step state in the bucket against one in ACE_HOME.
 
     python bench/multihost.py            # as root; about 6 minutes on 2 cores
@@ -111,19 +112,25 @@ def main() -> None:
         t_two = timed("cold sweep, 2 workers", lambda: a.ace("run", str(two), "--dispatch", "deployment", "--json",
                                                              timeout=900))
 
-        # 2. the same sweep warm on host C (fresh home, fresh experiment)
-        mark, (executed0, calls0) = log_length(log), ledgers()
-        t_warm = timed("warm sweep on host C", lambda: c_host.ace("run", str(two), "--set", "mlflow.experiment=warm",
-                                                                  "--json", ACE_HOME=str(root / "warm-home")))
-        executed, calls = ledgers()
-        warm_exec = [e for e in executed[len(executed0):] if e.get("host") == "host-c"]
+        # 2. the same sweep warm on host C, from a fresh home: into the sweep's own experiment
+        # (its runs are found and finished: nothing at all to do), then into a fresh one (the
+        # logging steps log again there)
         from flows import execution, tasks
 
         logging_steps = {s.name for m in (tasks, execution) for s in vars(m).values()
                          if getattr(s, "logs_to_tracking", False)}
-        warm_compute = [e["step"] for e in warm_exec if e["step"] not in logging_steps]
+        mark, (executed0, calls0) = log_length(log), ledgers()
+        t_warm = timed("warm sweep on host C", lambda: c_host.ace("run", str(two), "--json",
+                                                                  ACE_HOME=str(root / "warm-home")))
+        executed, calls = ledgers()
+        warm_exec = [e["step"] for e in executed[len(executed0):] if e.get("host") == "host-c"]
         warm_calls = len(calls) - len(calls0)
         warm_reqs = requests(log, c_host.address, mark)
+        executed0 = executed
+        t_fresh = timed("warm sweep on host C, fresh experiment", lambda: c_host.ace(
+            "run", str(two), "--set", "mlflow.experiment=warm", "--json", ACE_HOME=str(root / "warm-home-2")))
+        fresh_exec = [e["step"] for e in ledgers()[0][len(executed0):] if e.get("host") == "host-c"]
+        fresh_compute = [s for s in fresh_exec if s not in logging_steps]
 
         # 3. S3 traffic per step
         sizes = object_sizes(c["s3"])
@@ -141,9 +148,11 @@ def main() -> None:
     rows += [
         ("cold sweep, 2 cells, 1 worker (wall-clock)", f"{t_one:.1f} s"),
         ("cold sweep, 2 cells, 2 workers (wall-clock)", f"{t_two:.1f} s ({t_two / t_one:.2f} of 1 worker)"),
-        ("the 2-worker sweep warm on host C (wall-clock, services already up)",
-         f"{t_warm:.1f} s = {100 * t_warm / t_two:.0f} % of its cold run; {len(warm_compute)} steps computed "
-         f"({len(warm_exec) - len(warm_compute)} logging steps logged into the new experiment)"),
+        ("the 2-worker sweep warm on host C, fresh home (wall-clock, services already up)",
+         f"{t_warm:.1f} s = {100 * t_warm / t_two:.0f} % of its cold run; {len(warm_exec)} steps executed"),
+        ("the same into a fresh MLflow experiment",
+         f"{t_fresh:.1f} s = {100 * t_fresh / t_two:.0f} % of the cold run; {len(fresh_compute)} steps computed, "
+         f"{len(fresh_exec) - len(fresh_compute)} logging steps logged into the new experiment"),
         ("S3 per computed step (1-worker run)",
          f"{per_computed['requests'] / n:.1f} requests ({per_computed['GET'] / n:.1f} GET, "
          f"{per_computed['PUT'] / n:.1f} PUT, {per_computed['HEAD'] / n:.1f} HEAD), "
@@ -159,7 +168,8 @@ def main() -> None:
     print("| measurement | value |\n|---|---|")
     for what, value in rows:
         print(f"| {what} | {value} |")
-    print(json.dumps({"t_one": t_one, "t_two": t_two, "t_warm": t_warm, "warm_compute": warm_compute,
+    print(json.dumps({"t_one": t_one, "t_two": t_two, "t_warm": t_warm, "warm_executed": warm_exec,
+                      "t_fresh": t_fresh, "fresh_computed": fresh_compute,
                       "per_computed": per_computed, "per_cached": per_cached, "computed_steps": n,
                       "warm_calls": warm_calls, "t_s3": t_s3, "t_local": t_local}))
 

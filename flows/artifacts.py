@@ -60,6 +60,9 @@ def sha256_file(path: Path) -> str:
 
 # (path, size, mtime_ns) -> sha256 for files this process has already hashed.
 _verified: dict[tuple[str, int, int], str] = {}
+# (store URL, key, size) of remote objects this process found whole by their size (a HEAD); an
+# object is content-addressed, so only its deletion (a damaged one, :meth:`ArtifactStore.open`) ends that.
+_present: set[tuple[str, str, int]] = set()
 _lock = threading.Lock()
 
 
@@ -129,7 +132,15 @@ class ArtifactStore:
         are often never read here); its bytes are checked when :meth:`open` downloads them."""
         held = self._held(ref)
         if held is None and self.cache is not None and not self.path(ref).exists():
-            return self.backend.size(self.key(ref)) == ref.size
+            seen = (self.backend.url, self.key(ref), ref.size)
+            with _lock:
+                if seen in _present:  # a plan and the run check a step's outputs each: one HEAD
+                    return True
+            ok = self.backend.size(self.key(ref)) == ref.size
+            if ok:
+                with _lock:
+                    _present.add(seen)
+            return ok
         return held is not None
 
     def open(self, ref: ArtifactRef) -> Path:
@@ -143,6 +154,8 @@ class ArtifactStore:
             return path
         if self.cache is not None:
             self.backend.delete(self.key(ref))  # content-addressed: a damaged object is never right
+            with _lock:
+                _present.discard((self.backend.url, self.key(ref), ref.size))
         where = self.path(ref) if self.cache is None else f"{self.backend.url}/{self.key(ref)}"
         raise ArtifactError(f"artifact {ref} is missing or corrupt at {where}; re-running the flow recomputes it")
 

@@ -79,12 +79,17 @@ def backend(area: str) -> Backend:
     local = {"artifacts": artifacts_dir, "records": lambda: results_dir() / "ace-index", "logs": ace_home,
              "state": ace_home}[area]
     url = storage_url()
-    return _backend(f"{url.rstrip('/')}/{area}" if url else str(local()))
+    if not url:
+        return _backend(str(local()), None)
+    where = f"{url.rstrip('/')}/{area}"
+    # a remote store's log entries, once read, are kept in this host's copy (they never change)
+    log_cache = ace_home() / "storage-cache" / f"logs-{hashlib.sha256(where.encode()).hexdigest()[:12]}"
+    return _backend(where, str(log_cache))
 
 
 @functools.lru_cache(maxsize=32)
-def _backend(url: str) -> Backend:
-    return open_backend(url)
+def _backend(url: str, log_cache: str | None) -> Backend:
+    return open_backend(url, Path(log_cache) if log_cache else None)
 
 
 def storage_cache() -> ReadThroughCache:

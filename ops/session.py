@@ -75,10 +75,11 @@ def check_home() -> Path:
 
 
 def check_servers(timeout: float = 4.0) -> None:
-    """A configured MLflow server and Prefect API must answer now (two tries each), and a shared
-    store of step state (``ACE_STORAGE_URL``) and a shared lock service (``ACE_LOCK_URL``) must let
-    this process in."""
-    checks = []  # (what, the variable naming it, its URL, its health URL, an URL that needs the credentials)
+    """A configured MLflow server and Prefect API must answer now (two tries each) and accept
+    this process's credentials, and a shared store of step state (``ACE_STORAGE_URL``) and a
+    shared lock service (``ACE_LOCK_URL``) must let this process in."""
+    # (what, the variable naming it, its URL, its health URL, a URL that needs the credentials, them, their variable)
+    checks: list[tuple[str, str, str, str, str | None, str | None, str]] = []
     uri = settings.tracking_uri()
     if uri.startswith(("http://", "https://")):
         user, password = os.environ.get("MLFLOW_TRACKING_USERNAME"), os.environ.get("MLFLOW_TRACKING_PASSWORD", "")
@@ -86,9 +87,10 @@ def check_servers(timeout: float = 4.0) -> None:
                        uri.rstrip("/") + "/api/2.0/mlflow/experiments/search?max_results=1",
                        f"{user}:{password}" if user else None, "MLFLOW_TRACKING_USERNAME/PASSWORD"))
     if api := os.environ.get("PREFECT_API_URL"):
-        checks.append(("Prefect API", "PREFECT_API_URL", api, api.rstrip("/") + "/health",
-                       api.rstrip("/") + "/admin/version", os.environ.get("PREFECT_API_AUTH_STRING"),
-                       "PREFECT_API_AUTH_STRING"))
+        # a self-hosted server's basic auth is checked here; Prefect Cloud's API keys by Prefect itself
+        guarded = None if os.environ.get("PREFECT_API_KEY") else api.rstrip("/") + "/admin/version"
+        checks.append(("Prefect API", "PREFECT_API_URL", api, api.rstrip("/") + "/health", guarded,
+                       os.environ.get("PREFECT_API_AUTH_STRING"), "PREFECT_API_AUTH_STRING"))
     for what, var, url, health, guarded, auth, auth_var in checks:
         problem = health_problem(health, timeout)
         if problem is not None:
@@ -97,7 +99,7 @@ def check_servers(timeout: float = 4.0) -> None:
         if problem is not None:
             raise SessionError(f"the {what} at {url} ({var}) does not answer: {problem}; start it, or unset "
                                f"{var} to use the embedded one")
-        if (problem := health_problem(guarded, timeout, auth)) is not None:
+        if guarded is not None and (problem := health_problem(guarded, timeout, auth)) is not None:
             raise SessionError(f"the {what} at {url} ({var}) answers, but {problem}; set {auth_var} to "
                                "the credentials it expects (`ace stack env` prints them for the native stack)")
     if settings.storage_url():  # the shared store of step state: reachable, with these credentials

@@ -5,15 +5,16 @@ The same services as ``docker-compose.yml``, started natively on one machine:
 - a private PostgreSQL cluster (Debian's PostgreSQL programs; as ``postgres`` when we are
   root, since the server refuses to run as root) with databases ``prefect`` and ``mlflow``;
 - the Prefect server on it;
-- the MLflow tracking server on it, serving the artifacts itself;
+- the MLflow tracking server on it, with basic authentication, serving the artifacts itself
+  (from the bucket of ``ACE_STORAGE_URL`` when that is one);
 - a process work pool ``ace-local``, the ``ace-run/cell`` deployment (one sweep cell per
   flow run) and the sweep deployments, and N process workers (one flow run at a time
   each, torch threads split between them).
 
 Clients switch to the stack through the environment only (``ace stack env`` prints it):
-``PREFECT_API_URL``, ``MLFLOW_TRACKING_URI``, ``ACE_HOME`` (the shared artifact store and
-task results). A sweep sends its cells to the work pool with ``ace run <sweep> --dispatch deployment``
-(or ``dispatch: deployment`` in the sweep file).
+``PREFECT_API_URL``, ``MLFLOW_TRACKING_URI`` and the credentials of both, ``ACE_LOCK_URL``
+and ``ACE_STORAGE_URL`` (docs/stack.md). A sweep sends its cells to the work pool with
+``ace run <sweep> --dispatch deployment`` (or ``dispatch: deployment`` in the sweep file).
 State and logs live in ``$ACE_HOME/stack/``.
 """
 
@@ -207,8 +208,7 @@ def client_env(state: dict, host: str | None = None) -> dict[str, str]:
         "PGPASSWORD": secrets_()["postgres"],
         # the step state every host shares, when it is a bucket (its credentials: each host's own
         # AWS variables or profile, not printed here)
-        **({"ACE_STORAGE_URL": url} if (url := settings.storage_url()) else {}),
-        **({"AWS_ENDPOINT_URL": e} if (e := os.environ.get("AWS_ENDPOINT_URL")) else {}),
+        **{k: v for k, v in state.get("storage", {}).items() if v},
     }
 
 
@@ -250,7 +250,9 @@ def up(n_workers: int = 2, bind: str = LOOPBACK, host: str | None = None) -> dic
     stack_dir().mkdir(parents=True, exist_ok=True)
     started = time.time()
     probe = _probe_host(bind)
-    state: dict = {"workers": [], "bind": bind, "host": host or probe}
+    state: dict = {"workers": [], "bind": bind, "host": host or probe,
+                   "storage": {"ACE_STORAGE_URL": settings.storage_url(), "AWS_ENDPOINT_URL":
+                               os.environ.get("AWS_ENDPOINT_URL_S3") or os.environ.get("AWS_ENDPOINT_URL")}}
     try:
         state["pg"] = _start_postgres(_free_port(), bind)
         pg_url = f"postgres:{secrets_()['postgres']}@{probe}:{state['pg']['port']}"
@@ -311,8 +313,10 @@ def _mlflow_server_env(pg_url: str) -> dict[str, str]:
     ini.write_text("[mlflow]\ndefault_permission = NO_PERMISSIONS\n"
                    f"database_uri = sqlite:///{stack_dir() / 'mlflow-auth.db'}\nadmin_username = {MLFLOW_ADMIN}\n"
                    "authorization_function = mlflow.server.auth:authenticate_request_basic_auth\n")
-    env = {"MLFLOW_SERVER_ENABLE_JOB_EXECUTION": "false", "MLFLOW_BACKEND_STORE_URI": f"postgresql+psycopg2://{pg_url}/mlflow",
-           "MLFLOW_AUTH_CONFIG_PATH": str(ini), "MLFLOW_AUTH_ADMIN_PASSWORD": secrets_()["mlflow_admin"],
+    env = {"MLFLOW_SERVER_ENABLE_JOB_EXECUTION": "false",
+           "MLFLOW_BACKEND_STORE_URI": f"postgresql+psycopg2://{pg_url}/mlflow",
+           "MLFLOW_AUTH_CONFIG_PATH": str(ini),
+           "MLFLOW_AUTH_ADMIN_PASSWORD": secrets_()["mlflow_admin"],
            "MLFLOW_FLASK_SERVER_SECRET_KEY": secrets_()["mlflow_flask_key"]}
     if endpoint := os.environ.get("AWS_ENDPOINT_URL_S3") or os.environ.get("AWS_ENDPOINT_URL"):
         env["MLFLOW_S3_ENDPOINT_URL"] = endpoint

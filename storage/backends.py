@@ -49,10 +49,12 @@ class Backend(Protocol):
     def check(self) -> None: ...
 
 
-def open_backend(url: str) -> Backend:
-    """The backend a storage URL names: ``s3://bucket[/prefix]``, else a folder (a path or ``file://``)."""
+def open_backend(url: str, log_cache: Path | None = None) -> Backend:
+    """The backend a storage URL names: ``s3://bucket[/prefix]``, else a folder (a path or
+    ``file://``). ``log_cache``: a folder where a remote store keeps the log entries it has read
+    (they never change), so each is fetched once."""
     if url.startswith("s3://"):
-        return S3Backend(url)
+        return S3Backend(url, log_cache)
     if "://" in url and not url.startswith("file://"):
         raise StorageError(f"storage URL {url!r}: only a folder or s3://bucket/prefix is supported")
     return LocalBackend(Path(url.removeprefix("file://")))
@@ -196,7 +198,7 @@ class S3Backend:
 
     is_local = False
 
-    def __init__(self, url: str):
+    def __init__(self, url: str, log_cache: Path | None = None):
         rest = url.removeprefix("s3://").strip("/")
         if not rest:
             raise StorageError(f"storage URL {url!r} names no bucket (s3://bucket/prefix)")
@@ -206,6 +208,7 @@ class S3Backend:
         self.endpoint = os.environ.get("AWS_ENDPOINT_URL_S3") or os.environ.get("AWS_ENDPOINT_URL")
         self._fs = None
         self._pid = None
+        self.log_cache = log_cache
 
     @property
     def fs(self):
@@ -301,11 +304,28 @@ class S3Backend:
         self.create(f"{log}.d/{name}", entry.rstrip(b"\n"))
 
     def read_log(self, log: str) -> list[bytes]:
+        """Every entry, oldest first: one listing, then a GET for each entry not read before (an
+        entry is written once and never changes, so :attr:`log_cache` keeps what was read)."""
         keys = self.keys(f"{log}.d")
         if not keys:
             return []
-        got = self._call(log, self.fs.cat, [self._path(k) for k in keys])  # concurrent GETs
-        return [got[self._path(k)] for k in keys]  # oldest first: the names start with the time
+        held: dict[str, bytes] = {}
+        if self.log_cache is not None:
+            for k in keys:
+                with contextlib.suppress(FileNotFoundError):
+                    held[k] = (self.log_cache / k).read_bytes()
+        missing = [k for k in keys if k not in held]
+        if missing:
+            got = self._call(log, self.fs.cat, [self._path(k) for k in missing])  # concurrent GETs
+            for k in missing:
+                held[k] = got[self._path(k)]
+                if self.log_cache is not None:
+                    path = self.log_cache / k
+                    path.parent.mkdir(parents=True, exist_ok=True)
+                    tmp = path.with_name(f".{path.name}.{os.getpid()}")
+                    tmp.write_bytes(held[k])
+                    os.replace(tmp, path)
+        return [held[k] for k in keys]  # oldest first: the names start with the time
 
     def local_path(self, key: str) -> None:
         return None

@@ -256,3 +256,48 @@ def test_the_console_leaves_out_prefect_engine_chatter_but_not_warnings_or_our_l
         assert not handler.filters
     finally:
         root.removeHandler(handler)
+
+
+def test_a_server_that_answers_but_refuses_the_credentials_is_one_clear_error(monkeypatch):
+    """Health endpoints answer anyone; a URL behind the server's authentication tells whether
+    this process's credentials are the ones it expects (basic auth, as the stacks set up)."""
+    import base64
+    import threading
+    from http.server import BaseHTTPRequestHandler, ThreadingHTTPServer
+
+    good = "Basic " + base64.b64encode(b"ace:right").decode()
+
+    class Guarded(BaseHTTPRequestHandler):
+        def do_GET(self):  # noqa: N802 - http.server's name
+            ok = self.path.endswith("/health") or self.headers.get("Authorization") == good
+            self.send_response(200 if ok else 401)
+            self.end_headers()
+
+        def log_message(self, *args):
+            pass
+
+    server = ThreadingHTTPServer(("127.0.0.1", 0), Guarded)
+    threading.Thread(target=server.serve_forever, daemon=True).start()
+    url = f"http://127.0.0.1:{server.server_address[1]}"
+    try:
+        for var in ("PREFECT_API_URL", "PREFECT_API_KEY", "ACE_STORAGE_URL", "ACE_LOCK_URL"):
+            monkeypatch.delenv(var, raising=False)
+        monkeypatch.setenv("MLFLOW_TRACKING_URI", url)
+        monkeypatch.setenv("MLFLOW_TRACKING_USERNAME", "ace")
+        monkeypatch.setenv("MLFLOW_TRACKING_PASSWORD", "wrong")
+        with pytest.raises(session.SessionError, match=r"MLflow server .* refused the credentials \(HTTP 401\); set "
+                                                       r"MLFLOW_TRACKING_USERNAME/PASSWORD") as err:
+            session.check_servers()
+        assert "wrong" not in str(err.value)
+        monkeypatch.setenv("MLFLOW_TRACKING_PASSWORD", "right")
+        session.check_servers()
+        monkeypatch.delenv("MLFLOW_TRACKING_URI")
+        monkeypatch.setenv("PREFECT_API_URL", f"{url}/api")
+        monkeypatch.setenv("PREFECT_API_AUTH_STRING", "ace:wrong")
+        refused = "Prefect API .* refused the credentials .*PREFECT_API_AUTH_STRING"
+        with pytest.raises(session.SessionError, match=refused):
+            session.check_servers()
+        monkeypatch.setenv("PREFECT_API_AUTH_STRING", "ace:right")
+        session.check_servers()
+    finally:
+        server.shutdown()

@@ -66,6 +66,24 @@ def test_concurrent_appends_to_a_log_keep_every_entry_whole(backend):
     assert backend.read_log("other.jsonl") == []
 
 
+
+def test_a_remote_log_s_entries_are_fetched_once_per_host(s3_storage, s3_server, tmp_path):
+    """Entries never change, so a host keeps what it read: a second read lists the log and GETs
+    only the entries added since."""
+    from tests.storage.test_shared_store import _gets
+
+    writer = open_backend(s3_storage + "/logs")
+    reader = open_backend(s3_storage + "/logs", log_cache=tmp_path / "log-cache")
+    for i in range(5):
+        writer.append("calls.jsonl", json.dumps({"i": i}).encode())
+    before = _gets(s3_server["log"], "calls.jsonl.d/")
+    assert [json.loads(e)["i"] for e in reader.read_log("calls.jsonl")] == list(range(5))
+    first = _gets(s3_server["log"], "calls.jsonl.d/")
+    writer.append("calls.jsonl", json.dumps({"i": 5}).encode())
+    assert [json.loads(e)["i"] for e in reader.read_log("calls.jsonl")] == list(range(6))
+    # the first read: one listing and five GETs; the second: one listing and one GET
+    assert _gets(s3_server["log"], "calls.jsonl.d/") - first == 2 and first - before == 6
+
 def test_upload_and_download_move_whole_files(backend, tmp_path):
     src = tmp_path / "weights.pt"
     src.write_bytes(b"w" * 5000)
