@@ -109,8 +109,10 @@ def main() -> None:
         computed = ledgers()[0][len(executed0):]
         cold_reqs = requests(log, a.address, mark)
         os.kill(c["workers"]["host-b"].pid, signal.SIGCONT)
+        calls0 = ledgers()[1]
         t_two = timed("cold sweep, 2 workers", lambda: a.ace("run", str(two), "--dispatch", "deployment", "--json",
                                                              timeout=900))
+        two_calls = len(ledgers()[1]) - len(calls0)  # the step calls of that sweep: what a warm run looks up
 
         # 2. the same sweep warm on host C, from a fresh home: into the sweep's own experiment
         # (its runs are found and finished: nothing at all to do), then into a fresh one (the
@@ -119,12 +121,12 @@ def main() -> None:
 
         logging_steps = {s.name for m in (tasks, execution) for s in vars(m).values()
                          if getattr(s, "logs_to_tracking", False)}
-        mark, (executed0, calls0) = log_length(log), ledgers()
+        mark, (executed0, _) = log_length(log), ledgers()
         t_warm = timed("warm sweep on host C", lambda: c_host.ace("run", str(two), "--json",
                                                                   ACE_HOME=str(root / "warm-home")))
-        executed, calls = ledgers()
+        executed = ledgers()[0]
         warm_exec = [e["step"] for e in executed[len(executed0):] if e.get("host") == "host-c"]
-        warm_calls = len(calls) - len(calls0)
+        warm_calls = two_calls  # an up-to-date cell starts no flow run: the plan looks each call up
         warm_reqs = requests(log, c_host.address, mark)
         executed0 = executed
         t_fresh = timed("warm sweep on host C, fresh experiment", lambda: c_host.ace(
@@ -158,7 +160,7 @@ def main() -> None:
          f"{per_computed['PUT'] / n:.1f} PUT, {per_computed['HEAD'] / n:.1f} HEAD), "
          f"{per_computed['bytes_get'] / n / 1024:.0f} KiB read, {per_computed['bytes_put'] / n / 1024:.0f} KiB written"
          f" ({n} steps)"),
-        ("S3 per cached step call (warm run)",
+        ("S3 per cached step call (warm run, its plan's look-ups)",
          f"{per_cached['requests'] / max(1, warm_calls):.1f} requests ({per_cached['GET'] / max(1, warm_calls):.1f} "
          f"GET, {per_cached['HEAD'] / max(1, warm_calls):.1f} HEAD), "
          f"{per_cached['bytes_get'] / max(1, warm_calls) / 1024:.0f} KiB read ({warm_calls} calls)"),
