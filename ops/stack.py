@@ -2,8 +2,8 @@
 
 The same services as ``docker-compose.yml``, started natively on one machine:
 
-- a private PostgreSQL cluster (Debian's PostgreSQL programs; as ``postgres`` when we are
-  root, since the server refuses to run as root) with databases ``prefect`` and ``mlflow``;
+- a private PostgreSQL cluster (ops/postgres.py) with databases ``prefect`` and ``mlflow``,
+  whose ``postgres`` database holds the locks every host shares;
 - the Prefect server on it;
 - the MLflow tracking server on it, with basic authentication, serving the artifacts itself
   (from the bucket of ``ACE_STORAGE_URL`` when that is one);
@@ -21,21 +21,17 @@ State and logs live in ``$ACE_HOME/stack/``.
 from __future__ import annotations
 
 import functools
-import glob
-import hashlib
 import json
 import os
-import shutil
 import signal
 import socket
 import subprocess
 import sys
-import tempfile
 import time
 from pathlib import Path
 
 from flows import settings
-from ops import PREFECT_CLIENT_DEFAULTS
+from ops import PREFECT_CLIENT_DEFAULTS, postgres
 from ops.automations import HEARTBEAT_S, ensure_zombie_automation
 from ops.processes import wait_healthy
 
@@ -72,30 +68,6 @@ def _free_port() -> int:
 _wait_http = functools.partial(wait_healthy, error=StackError)
 
 
-# --- PostgreSQL ------------------------------------------------------------------------
-
-
-def _pg_bin() -> Path:
-    found = sorted(glob.glob("/usr/lib/postgresql/*/bin/initdb"))
-    if not found and (initdb := shutil.which("initdb")):
-        return Path(initdb).parent
-    if not found:
-        raise StackError("PostgreSQL server programs not found (Debian: apt-get install postgresql)")
-    return Path(found[-1]).parent
-
-
-def _as_root() -> bool:
-    return os.geteuid() == 0
-
-
-def _pg_dir() -> Path:
-    """The cluster's folder. As root, one the ``postgres`` user can reach (not under /root or a 0700 tmp)."""
-    if not _as_root():
-        return stack_dir() / "pg"
-    key = hashlib.sha256(str(stack_dir().resolve()).encode()).hexdigest()[:12]
-    return Path(tempfile.gettempdir()) / f"ace-stack-pg-{key}"
-
-
 SECRETS = ("postgres", "prefect_auth", "mlflow_admin", "mlflow_flask_key")
 
 
@@ -123,59 +95,6 @@ def secrets_() -> dict[str, str]:
         json.dump(doc, f)
     os.replace(tmp, path)
     return doc
-
-
-def _pg(cmd: list[str], **kw) -> subprocess.CompletedProcess:
-    if _as_root():
-        cmd = ["runuser", "-u", "postgres", "--", *cmd]
-    env = {**os.environ, "PGPASSWORD": secrets_()["postgres"]}  # never on a command line
-    return subprocess.run(cmd, capture_output=True, text=True, env=env, **kw)
-
-
-def _start_postgres(port: int, bind: str = "127.0.0.1") -> dict:
-    bindir, pgdir = _pg_bin(), _pg_dir()
-    data, sock, log = pgdir / "data", pgdir / "sock", pgdir / "postgres.log"
-    if not (data / "PG_VERSION").exists():
-        pgdir.mkdir(parents=True, exist_ok=True)
-        sock.mkdir(exist_ok=True)
-        if _as_root():
-            shutil.chown(pgdir, "postgres", "postgres")
-            shutil.chown(sock, "postgres", "postgres")
-        pwfile = pgdir / "pwfile"  # read by initdb, then removed
-        fd = os.open(pwfile, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o600)
-        with os.fdopen(fd, "w") as f:
-            f.write(secrets_()["postgres"] + "\n")
-        if _as_root():
-            shutil.chown(pwfile, "postgres", "postgres")
-        try:  # password (SCRAM) authentication for every connection, local ones too
-            out = _pg([str(bindir / "initdb"), "-D", str(data), "-U", "postgres", "--auth=scram-sha-256",
-                       f"--pwfile={pwfile}", "-E", "UTF8"])
-        finally:
-            pwfile.unlink(missing_ok=True)
-        if out.returncode:
-            raise StackError(f"initdb failed: {out.stderr.strip()}")
-    listen = "127.0.0.1" if bind == "127.0.0.1" else ("*" if bind == "0.0.0.0" else f"127.0.0.1,{bind}")
-    if listen != "127.0.0.1":  # other hosts: password (SCRAM) authentication, as for local connections
-        hba = data / "pg_hba.conf"
-        remote = "host all all 0.0.0.0/0 scram-sha-256\nhost all all ::/0 scram-sha-256\n"
-        if remote not in hba.read_text():
-            hba.write_text(hba.read_text() + remote)
-    opts = f"-p {port} -k {sock} -c listen_addresses={listen}"
-    out = _pg([str(bindir / "pg_ctl"), "-D", str(data), "-l", str(log), "-o", opts, "-w", "-t", "60", "start"])
-    if out.returncode:
-        raise StackError(f"PostgreSQL did not start: {out.stderr.strip() or out.stdout.strip()}; see {log}")
-    for db in ("prefect", "mlflow"):
-        exists = _pg([str(bindir / "psql"), "-h", "127.0.0.1", "-p", str(port), "-U", "postgres", "-tAc",
-                      f"SELECT 1 FROM pg_database WHERE datname = '{db}'"])
-        if exists.stdout.strip() != "1":
-            made = _pg([str(bindir / "createdb"), "-h", "127.0.0.1", "-p", str(port), "-U", "postgres", db])
-            if made.returncode:
-                raise StackError(f"createdb {db} failed: {made.stderr.strip()}")
-    return {"port": port, "dir": str(pgdir), "bin": str(bindir)}
-
-
-def _stop_postgres(pg: dict) -> None:
-    _pg([str(Path(pg["bin"]) / "pg_ctl"), "-D", str(Path(pg["dir"]) / "data"), "-m", "fast", "-w", "stop"])
 
 
 # --- the services ----------------------------------------------------------------------
@@ -254,7 +173,10 @@ def up(n_workers: int = 2, bind: str = LOOPBACK, host: str | None = None) -> dic
                    "storage": {"ACE_STORAGE_URL": settings.storage_url(), "AWS_ENDPOINT_URL":
                                os.environ.get("AWS_ENDPOINT_URL_S3") or os.environ.get("AWS_ENDPOINT_URL")}}
     try:
-        state["pg"] = _start_postgres(_free_port(), bind)
+        try:
+            state["pg"] = postgres.start(postgres.cluster_dir(stack_dir()), _free_port(), secrets_()["postgres"], bind)
+        except postgres.PostgresError as err:
+            raise StackError(str(err)) from err
         pg_url = f"postgres:{secrets_()['postgres']}@{probe}:{state['pg']['port']}"
         _write_state(state)
 
@@ -429,7 +351,7 @@ def down() -> None:
         if state.get(svc):
             _kill(state[svc]["pid"])
     if state.get("pg"):
-        _stop_postgres(state["pg"])
+        postgres.stop(state["pg"], secrets_()["postgres"])
     _state_path().unlink(missing_ok=True)
 
 

@@ -146,11 +146,11 @@ def postgres_server():
     import secrets
     import shutil
 
-    from ops import stack
+    from ops import postgres
 
     try:
-        bindir = stack._pg_bin()
-    except stack.StackError as err:
+        bindir = postgres.pg_bin()
+    except postgres.PostgresError as err:
         if os.environ.get("CI", "").lower() == "true":
             pytest.fail(f"CI=true: {err}")
         pytest.skip(str(err))

@@ -31,6 +31,7 @@ def test_the_image_s_files_installed_in_a_clean_environment_run_ace(tmp_path):
         if path.is_dir():
             shutil.copytree(path, app / src, ignore=shutil.ignore_patterns("__pycache__"))
         else:
+            (app / src).parent.mkdir(parents=True, exist_ok=True)
             shutil.copy2(path, app / src)
     venv = tmp_path / "venv"
     subprocess.run([sys.executable, "-m", "venv", str(venv)], check=True)  # no site-packages of ours

@@ -78,31 +78,10 @@ def stack(postgres_programs, tmp_path_factory):
 
 
 @needs_postgres
-def test_a_dead_worker_is_started_again_by_up_and_the_servers_are_left_alone(stack):
-    """``ace stack up`` on a stack whose worker died starts that one again under its name. (A
-    sweep through the workers, a worker lost mid-cell and the cell finished by another: the
-    multihost tests, tests/multihost/, on this same stack code with workers on other hosts.)"""
-    from ops import stack as stack_mod
-
-    before = stack_mod.read_state()
-    victim = before["workers"][0]["name"]
-    stack_mod.stop_worker(victim, hard=True)
-    wait_until = time.time() + 30
-    while time.time() < wait_until and stack_mod._alive(before["workers"][0]["pid"]):
-        time.sleep(0.2)
-    revived = stack_mod.up(n_workers=2)
-    old = {w["name"]: w["pid"] for w in before["workers"]}
-    new = {w["name"]: w["pid"] for w in revived["workers"]}
-    assert set(new) == set(old) and new[victim] != old[victim]
-    assert all(new[n] == old[n] for n in old if n != victim)
-    assert all(stack_mod._alive(pid) for pid in new.values())
-    assert (revived["prefect"]["pid"], revived["mlflow"]["pid"]) == (before["prefect"]["pid"], before["mlflow"]["pid"])
-
-
-@needs_postgres
-def test_the_stack_is_locked_down(stack):
+def test_the_stack_is_locked_down_and_revives_a_dead_worker(stack):
     """PostgreSQL wants its password, the Prefect API and the MLflow server their credentials,
-    browsers only Prefect's own origin; no secret is on a server's command line."""
+    browsers only Prefect's own origin; no secret is on a server's command line. Then a worker
+    dies and ``up`` starts it again. (One test: on two xdist workers, two would start two stacks.)"""
     from ops import stack as stack_mod
 
     env, state = stack["env"], stack["state"]
@@ -129,3 +108,25 @@ def test_the_stack_is_locked_down(stack):
     for svc in ("mlflow", "prefect"):  # not on a command line
         cmdline = " ".join(Path(f"/proc/{state[svc]['pid']}/cmdline").read_text().split("\0"))
         assert not any(secret in cmdline for secret in stack_mod.secrets_().values())
+    _a_dead_worker_is_started_again_by_up_and_the_servers_are_left_alone()
+
+
+def _a_dead_worker_is_started_again_by_up_and_the_servers_are_left_alone() -> None:
+    """``ace stack up`` on a stack whose worker died starts that one again under its name. (A
+    sweep through the workers, a worker lost mid-cell and the cell finished by another: the
+    multihost tests, tests/multihost/, on this same stack code with workers on other hosts.)"""
+    from ops import stack as stack_mod
+
+    before = stack_mod.read_state()
+    victim = before["workers"][0]["name"]
+    stack_mod.stop_worker(victim, hard=True)
+    wait_until = time.time() + 30
+    while time.time() < wait_until and stack_mod._alive(before["workers"][0]["pid"]):
+        time.sleep(0.2)
+    revived = stack_mod.up(n_workers=2)
+    old = {w["name"]: w["pid"] for w in before["workers"]}
+    new = {w["name"]: w["pid"] for w in revived["workers"]}
+    assert set(new) == set(old) and new[victim] != old[victim]
+    assert all(new[n] == old[n] for n in old if n != victim)
+    assert all(stack_mod._alive(pid) for pid in new.values())
+    assert (revived["prefect"]["pid"], revived["mlflow"]["pid"]) == (before["prefect"]["pid"], before["mlflow"]["pid"])
