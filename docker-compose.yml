@@ -12,9 +12,10 @@
 #   UIs: Prefect http://localhost:4200, MLflow http://localhost:5000 (this machine only)
 #   docker compose --profile gpu up -d worker-gpu  # a worker on an NVIDIA GPU (image ace-lsr:gpu)
 #
-# Workers on other hosts: docs/stack.md, "Several hosts" (the same image and .env, the
-# services' host name instead of the compose service names). Ports are published on 127.0.0.1
-# only; docs/stack.md says what is exposed and how to open it deliberately.
+# Workers on other hosts need the services published beyond 127.0.0.1 (an override file),
+# the services' host name in MLflow's --allowed-hosts, and that name instead of the service
+# names in their settings: docs/stack.md, "Several hosts". As shipped, ports are published on
+# 127.0.0.1 only; docs/stack.md says what is exposed and how to open it deliberately.
 
 x-project-env: &project-env
   PREFECT_API_URL: http://prefect-server:4200/api
@@ -60,7 +61,11 @@ services:
     restart: unless-stopped
 
   objectstore:
-    image: chrislusf/seaweedfs:3.80
+    # SeaweedFS honours If-None-Match (a step record's create-once put) in releases after 3.96
+    # (seaweedfs#7154) for puts one after another; concurrent ones were not refused in 4.16 (seaweedfs#8800). Here one key's
+    # step runs on one worker at a time anyway (ACE_LOCK_URL), and `ace run` refuses a store that
+    # ignores the header when no shared locks are set.
+    image: chrislusf/seaweedfs:4.16
     # The S3 identity is written from the environment at start (no secret in a file or in the
     # command line: the shell expands the variables inside the container).
     entrypoint: ["/bin/sh", "-c"]
@@ -113,7 +118,7 @@ services:
     image: ace-lsr:dev
     build: .
     command: >-
-      mlflow server --app-name basic-auth --host 0.0.0.0 --port 5000 --workers 2
+      mlflow server --app-name basic-auth --host 0.0.0.0 --port 5000 --workers 1
       --serve-artifacts --artifacts-destination s3://ace/mlflow-artifacts
       --allowed-hosts "mlflow:5000,localhost:5000,127.0.0.1:5000"
     environment:

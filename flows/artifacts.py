@@ -16,6 +16,7 @@ import json
 import os
 import tempfile
 import threading
+import time
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
@@ -60,9 +61,11 @@ def sha256_file(path: Path) -> str:
 
 # (path, size, mtime_ns) -> sha256 for files this process has already hashed.
 _verified: dict[tuple[str, int, int], str] = {}
-# (store URL, key, size) of remote objects this process found whole by their size (a HEAD); an
-# object is content-addressed, so only its deletion (a damaged one, :meth:`ArtifactStore.open`) ends that.
-_present: set[tuple[str, str, int]] = set()
+# (store URL, key, size) -> when this process found a remote object whole by its size (a HEAD).
+# Trusted for PRESENT_TTL_S (a plan and the run that follows it check the same outputs), not
+# longer: another host may delete a damaged object meanwhile.
+_present: dict[tuple[str, str, int], float] = {}
+PRESENT_TTL_S = 60.0
 _lock = threading.Lock()
 
 
@@ -134,12 +137,13 @@ class ArtifactStore:
         if held is None and self.cache is not None and not self.path(ref).exists():
             seen = (self.backend.url, self.key(ref), ref.size)
             with _lock:
-                if seen in _present:  # a plan and the run check a step's outputs each: one HEAD
-                    return True
+                seen_at = _present.get(seen)
+                if seen_at is not None and time.monotonic() - seen_at < PRESENT_TTL_S:
+                    return True  # a plan and the run check a step's outputs each: one HEAD
             ok = self.backend.size(self.key(ref)) == ref.size
             if ok:
                 with _lock:
-                    _present.add(seen)
+                    _present[seen] = time.monotonic()
             return ok
         return held is not None
 
@@ -155,7 +159,7 @@ class ArtifactStore:
         if self.cache is not None:
             self.backend.delete(self.key(ref))  # content-addressed: a damaged object is never right
             with _lock:
-                _present.discard((self.backend.url, self.key(ref), ref.size))
+                _present.pop((self.backend.url, self.key(ref), ref.size), None)
         where = self.path(ref) if self.cache is None else f"{self.backend.url}/{self.key(ref)}"
         raise ArtifactError(f"artifact {ref} is missing or corrupt at {where}; re-running the flow recomputes it")
 

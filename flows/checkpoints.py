@@ -5,8 +5,8 @@ A checkpoint is named by its step and inputs (``scratch/<kind>-<digest>``, like 
 On the default folder store the working file *is* the stored object (``$ACE_HOME/scratch/``),
 as before. On a shared store (``ACE_STORAGE_URL``) the working file is this host's copy: it is
 fetched from the store when the step starts (a copy there is the latest: only the holder of
-the step's lock writes it), sent back after every save, and removed from both when the step
-has committed its result.
+the step's lock writes it), sent back after every save, and removed from both once the step
+has saved its result (its artifacts; the record is committed just after).
 """
 
 from __future__ import annotations
@@ -37,9 +37,11 @@ class Checkpoint:
         try:
             self._backend.download(self.key, part)
         except NotFound:
-            part.unlink(missing_ok=True)
             return
-        os.replace(part, self.path)  # a reader never sees half a file
+        else:
+            os.replace(part, self.path)  # a reader never sees half a file
+        finally:
+            part.unlink(missing_ok=True)
 
     def saved(self, path: Path) -> None:
         """Called after each save of the working file: on a shared store, send it there."""

@@ -18,15 +18,16 @@ class NotHealthy(RuntimeError):
 
 def health_problem(url: str, timeout: float = 3.0, auth: str | None = None) -> str | None:
     """One probe: None when ``url`` answers with HTTP 200 within ``timeout`` s, else what went
-    wrong. ``auth``: ``user:password`` sent as HTTP basic auth; a 401 or 403 then says that the
-    credentials were refused."""
+    wrong. ``auth``: ``user:password`` sent as HTTP basic auth, or ``Bearer <token>`` as it is;
+    a 401 or 403 then says that the credentials were refused."""
     import base64
     import urllib.error
     import urllib.request  # here: `ace info` and the like probe nothing
 
     request = urllib.request.Request(url)
     if auth is not None:
-        request.add_header("Authorization", "Basic " + base64.b64encode(auth.encode()).decode())
+        header = auth if auth.startswith("Bearer ") else "Basic " + base64.b64encode(auth.encode()).decode()
+        request.add_header("Authorization", header)
     try:
         with urllib.request.urlopen(request, timeout=timeout) as r:
             return None if r.status == 200 else f"HTTP {r.status}"

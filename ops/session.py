@@ -83,9 +83,11 @@ def check_servers(timeout: float = 4.0) -> None:
     uri = settings.tracking_uri()
     if uri.startswith(("http://", "https://")):
         user, password = os.environ.get("MLFLOW_TRACKING_USERNAME"), os.environ.get("MLFLOW_TRACKING_PASSWORD", "")
+        token = os.environ.get("MLFLOW_TRACKING_TOKEN")
+        auth = f"Bearer {token}" if token else (f"{user}:{password}" if user else None)
         checks.append(("MLflow server", "MLFLOW_TRACKING_URI", uri, uri.rstrip("/") + "/health",
-                       uri.rstrip("/") + "/api/2.0/mlflow/experiments/search?max_results=1",
-                       f"{user}:{password}" if user else None, "MLFLOW_TRACKING_USERNAME/PASSWORD"))
+                       uri.rstrip("/") + "/api/2.0/mlflow/experiments/search?max_results=1", auth,
+                       "MLFLOW_TRACKING_TOKEN" if token else "MLFLOW_TRACKING_USERNAME/PASSWORD"))
     if api := os.environ.get("PREFECT_API_URL"):
         # a self-hosted server's basic auth is checked here; Prefect Cloud's API keys by Prefect itself
         guarded = None if os.environ.get("PREFECT_API_KEY") else api.rstrip("/") + "/admin/version"
@@ -105,10 +107,16 @@ def check_servers(timeout: float = 4.0) -> None:
     if settings.storage_url():  # the shared store of step state: reachable, with these credentials
         from storage import StorageError
 
+        records = settings.backend("records")
         try:
-            settings.backend("records").check()
+            records.check()
+            conditional = records.is_local or records.honours_conditional_create()  # type: ignore[attr-defined]
         except StorageError as err:
             raise SessionError(f"{err} (ACE_STORAGE_URL; unset it to keep step state in ACE_HOME)") from err
+        if not conditional and not settings.lock_url():
+            raise SessionError(f"the S3 storage {records.url} ignores conditional puts (If-None-Match), so two hosts "
+                               "could both commit one step; set ACE_LOCK_URL (the shared locks run one key's step on "
+                               "one host at a time), or use a store that honours them (docs/stack.md)")
     if lock_url := settings.lock_url():  # the lock service every host shares
         from storage import StorageError, locks
 

@@ -156,7 +156,7 @@ def up(n_workers: int = 2, bind: str = LOOPBACK, host: str | None = None) -> dic
 
     ``bind``: the address the services listen on (loopback, the default, reaches this machine
     only; ``0.0.0.0`` or an interface's address opens them to other hosts: PostgreSQL and the
-    Prefect API behind their passwords, the MLflow server open to whoever reaches its port, as
+    Prefect API and the MLflow server behind their passwords, as
     docs/stack.md says). ``host``: the name other hosts reach this one by (default: ``bind``'s probe
     address), which the environment the stack prints uses and MLflow's allowed hosts and
     Prefect's allowed browser origins include."""

@@ -320,12 +320,20 @@ class S3Backend:
             for k in missing:
                 held[k] = got[self._path(k)]
                 if self.log_cache is not None:
-                    path = self.log_cache / k
-                    path.parent.mkdir(parents=True, exist_ok=True)
-                    tmp = path.with_name(f".{path.name}.{os.getpid()}")
-                    tmp.write_bytes(held[k])
-                    os.replace(tmp, path)
+                    self._keep(k, held[k])
         return [held[k] for k in keys]  # oldest first: the names start with the time
+
+    def _keep(self, key: str, entry: bytes) -> None:
+        """Keep a log entry read (best effort: a copy that cannot be written is read again later)."""
+        assert self.log_cache is not None
+        path = self.log_cache / key
+        tmp = path.with_name(f".{path.name}.{uuid.uuid4().hex}")  # own name per thread and process
+        try:
+            path.parent.mkdir(parents=True, exist_ok=True)
+            tmp.write_bytes(entry)
+            os.replace(tmp, path)
+        except OSError:
+            tmp.unlink(missing_ok=True)
 
     def local_path(self, key: str) -> None:
         return None
@@ -341,12 +349,23 @@ class S3Backend:
                 raise
         try:
             self._call(self.bucket, self.fs.call_s3, "create_bucket", Bucket=self.bucket)
-        except Exception as err:  # noqa: BLE001 - made meanwhile by another host
+        except FileExistsError:  # s3fs's BucketAlreadyOwnedByYou / BucketAlreadyExists: made meanwhile
+            return False
+        except Exception as err:  # noqa: BLE001
             code = getattr(err, "response", {}).get("Error", {}).get("Code", "")
             if code not in ("BucketAlreadyOwnedByYou", "BucketAlreadyExists"):
                 raise StorageError(f"S3 storage {self._where()}: could not create bucket {self.bucket!r}: "
                                    f"{code or type(err).__name__}: {err}") from err
         return True
+
+    def honours_conditional_create(self) -> bool:
+        """Whether the store refuses a second ``If-None-Match: *`` put of one key (some
+        S3-compatible servers ignore the header and overwrite): a probe of three requests."""
+        key = f".ace-probe/{uuid.uuid4().hex}"
+        try:
+            return self.create(key, b"1") and not self.create(key, b"2")
+        finally:
+            self.delete(key)
 
     def check(self) -> None:
         """Reach the bucket with these credentials (a HEAD of it) before any work starts."""

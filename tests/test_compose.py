@@ -12,7 +12,7 @@ REPO = Path(__file__).resolve().parents[1]
 ONE_SHOT = {"deploy", "bucket"}
 PROJECT_IMAGES = {"ace-lsr:dev", "ace-lsr:gpu"}
 # the programs each image has, for its health check (none installs curl)
-TOOLS = {"postgres:16.4": {"pg_isready", "CMD-SHELL"}, "chrislusf/seaweedfs:3.80": {"wget"},
+TOOLS = {"postgres:16.4": {"pg_isready", "CMD-SHELL"}, "chrislusf/seaweedfs:4.16": {"wget"},
          "prefecthq/prefect:3.9.4-python3.11": {"python"}, "ace-lsr:dev": {"python"}, "ace-lsr:gpu": {"python"}}
 
 
@@ -187,6 +187,10 @@ def test_the_kubernetes_job_template_fills_every_placeholder_and_matches_compose
     used = set(re.findall(r"\{\{\s*(\w+)\s*\}\}", json.dumps(template["job_configuration"])))
     assert used <= set(props), f"placeholders without a variable: {used - set(props)}"
     assert props["backoff_limit"]["default"] == 0  # the sweep resubmits a crashed cell, not Kubernetes
+    job = template["job_configuration"]["job_manifest"]
+    assert job["kind"] == "Job" and job["spec"]["parallelism"] == job["spec"]["completions"] == 1
+    assert set(job["spec"]["template"]["spec"]) <= {"restartPolicy", "serviceAccountName", "securityContext",
+                                                    "terminationGracePeriodSeconds", "containers", "volumes"}
     env = props["env"]["default"]
     compose_env = worker_env()
     # the same settings as a compose worker, the services by the same names and ports

@@ -127,7 +127,9 @@ class Network:
     """A bridge with this machine's services on ``.1`` and a namespace per host (``.2``, ...)."""
 
     def __init__(self, root: Path, names: list[str]):
-        n = 20 + os.getpid() % 200  # two suites on one machine get two subnets
+        n = 20 + os.getpid() % 200  # two suites on one machine get two subnets: the first one free from here
+        while _ip("link", "show", f"acebr{n}", check=False).returncode == 0:
+            n = 20 + (n - 19) % 200
         self.subnet = f"10.{88 + n // 250}.{n % 250}"
         self.bridge = f"acebr{n}"
         self.address = f"{self.subnet}.1"
@@ -135,7 +137,6 @@ class Network:
                       for i, name in enumerate(names)]
 
     def __enter__(self) -> Network:
-        self.down()  # what a killed earlier run of this suite left
         _ip("link", "add", self.bridge, "type", "bridge")
         _ip("addr", "add", f"{self.address}/24", "dev", self.bridge)
         _ip("link", "set", self.bridge, "up")
@@ -193,9 +194,10 @@ def _s3_server(address: str, logs: Path) -> tuple[subprocess.Popen, str, dict[st
     port = _free_port()
     endpoint = f"http://{address}:{port}"
     log = logs / "moto.log"
-    proc = subprocess.Popen([sys.executable, "-m", "moto.server", "-H", address, "-p", str(port)],
-                            env={**os.environ, "INITIAL_NO_AUTH_ACTION_COUNT": "3"}, stdout=open(log, "w"),
-                            stderr=subprocess.STDOUT)
+    with open(log, "w") as out:  # the server keeps its own copy of the file
+        proc = subprocess.Popen([sys.executable, "-m", "moto.server", "-H", address, "-p", str(port)],
+                                env={**os.environ, "INITIAL_NO_AUTH_ACTION_COUNT": "3"}, stdout=out,
+                                stderr=subprocess.STDOUT)
     wait_healthy(f"{endpoint}/moto-api/", "the test S3 server (moto)", proc, log, timeout=60)
     boot = {"endpoint_url": endpoint, "region_name": "us-east-1", "aws_access_key_id": "bootstrap",
             "aws_secret_access_key": "bootstrap"}

@@ -269,7 +269,7 @@ def test_a_server_that_answers_but_refuses_the_credentials_is_one_clear_error(mo
 
     class Guarded(BaseHTTPRequestHandler):
         def do_GET(self):  # noqa: N802 - http.server's name
-            ok = self.path.endswith("/health") or self.headers.get("Authorization") == good
+            ok = self.path.endswith("/health") or self.headers.get("Authorization") in (good, "Bearer right-token")
             self.send_response(200 if ok else 401)
             self.end_headers()
 
@@ -290,6 +290,11 @@ def test_a_server_that_answers_but_refuses_the_credentials_is_one_clear_error(mo
             session.check_servers()
         assert "wrong" not in str(err.value)
         monkeypatch.setenv("MLFLOW_TRACKING_PASSWORD", "right")
+        session.check_servers()
+        monkeypatch.setenv("MLFLOW_TRACKING_TOKEN", "wrong-token")  # a token, when set, is what MLflow sends
+        with pytest.raises(session.SessionError, match="refused the credentials .*set MLFLOW_TRACKING_TOKEN"):
+            session.check_servers()
+        monkeypatch.setenv("MLFLOW_TRACKING_TOKEN", "right-token")
         session.check_servers()
         monkeypatch.delenv("MLFLOW_TRACKING_URI")
         monkeypatch.setenv("PREFECT_API_URL", f"{url}/api")

@@ -15,7 +15,6 @@ import pytest
 
 pytestmark = [pytest.mark.flow, pytest.mark.slow]  # a PostgreSQL, a Prefect and an MLflow server, two workers
 
-REPO = Path(__file__).resolve().parents[2]
 HAVE_POSTGRES = bool(list(Path("/usr/lib/postgresql").glob("*/bin/initdb")) or shutil.which("initdb"))
 
 

@@ -84,6 +84,59 @@ def test_a_remote_log_s_entries_are_fetched_once_per_host(s3_storage, s3_server,
     # the first read: one listing and five GETs; the second: one listing and one GET
     assert _gets(s3_server["log"], "calls.jsonl.d/") - first == 2 and first - before == 6
 
+
+def test_threads_reading_one_remote_log_at_once_each_get_every_entry(s3_storage, tmp_path):
+    """Cells that finish together read the ledgers from several threads into one log cache."""
+    writer = open_backend(s3_storage + "/logs")
+    for i in range(20):
+        writer.append("ledger.jsonl", json.dumps({"i": i}).encode())
+    reader = open_backend(s3_storage + "/logs", log_cache=tmp_path / "log-cache")
+    got: list[list[int]] = []
+    barrier = threading.Barrier(4)
+
+    def read() -> None:
+        barrier.wait()
+        got.append([json.loads(e)["i"] for e in reader.read_log("ledger.jsonl")])
+
+    threads = [threading.Thread(target=read) for _ in range(4)]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join()
+    assert got == [list(range(20))] * 4
+    assert not [p for p in (tmp_path / "log-cache").rglob(".*")]  # no temporary file left
+
+
+def test_a_store_that_ignores_conditional_puts_needs_the_shared_locks(s3_storage, ace_home, monkeypatch):
+    """moto honours ``If-None-Match``; a store that does not (some S3-compatible servers overwrite)
+    would let two hosts both commit one step, so ``ace run`` then wants ACE_LOCK_URL."""
+    from flows import settings
+    from ops import session
+
+    records = settings.backend("records")
+    assert records.honours_conditional_create() and records.keys(".ace-probe") == []  # the probe cleans up
+    monkeypatch.setattr(S3Backend, "honours_conditional_create", lambda self: False)
+    for var in ("ACE_LOCK_URL", "PREFECT_API_URL", "MLFLOW_TRACKING_URI"):
+        monkeypatch.delenv(var, raising=False)
+    with pytest.raises(session.SessionError, match="ignores conditional puts .* set ACE_LOCK_URL"):
+        session.check_servers()
+    monkeypatch.setenv("ACE_LOCK_URL", "postgresql://nobody@127.0.0.1:1/x")  # (its check comes next)
+    with pytest.raises(session.SessionError, match="lock service"):
+        session.check_servers()
+
+
+def test_a_bucket_made_meanwhile_by_another_host_is_found_not_an_error(s3_storage, monkeypatch):
+    backend = open_backend(s3_storage)
+    assert backend.create_bucket() is False  # it exists
+
+    def missing(self):
+        raise StorageError(f"S3 storage {self.url}: no bucket {self.bucket!r}")
+
+    with monkeypatch.context() as m:
+        m.setattr(S3Backend, "check", missing)  # as if another host made it after this one looked
+        backend.create_bucket()  # no error (us-east-1 answers 200 for a bucket of one's own, other regions 409)
+    backend.check()
+
 def test_upload_and_download_move_whole_files(backend, tmp_path):
     src = tmp_path / "weights.pt"
     src.write_bytes(b"w" * 5000)
