@@ -144,8 +144,9 @@ elif point == "commit":
     real_commit = caching.Step._commit
 
     def _commit(self, *args, **kwargs):
-        real_commit(self, *args, **kwargs)
+        committed = real_commit(self, *args, **kwargs)  # the key's result (this one, or another process's)
         _tick()
+        return committed
 
     caching.Step._commit = _commit
 elif point != "none":
