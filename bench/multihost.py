@@ -83,19 +83,25 @@ def ledgers() -> tuple[list[dict], list[dict]]:
     return read_ledger(), read_ledger(settings.calls_ledger_path())
 
 
-def timed(what: str, fn):
+def timed(what: str, fn, own: dict[str, float] | None = None):
+    """The command's wall-clock; with ``own``, also its sweep's own time (``sweep_seconds`` of its
+    ``--json`` summary: the plan, the cells and the report, without the command's start-up: its
+    imports, the service checks, the sweep flow's start) as ``own[what]``."""
     t0 = time.perf_counter()
     out = fn()
     seconds = time.perf_counter() - t0
     if out.returncode:
         raise SystemExit(f"{what} failed:\n{out.stderr[-3000:]}")
-    print(f"  {what}: {seconds:.1f} s", file=sys.stderr)
+    if own is not None:
+        own[what] = json.loads(out.stdout)["sweep_seconds"]
+    print(f"  {what}: {seconds:.1f} s" + (f" (the sweep itself {own[what]:.1f} s)" if own else ""), file=sys.stderr)
     return seconds
 
 
 def main() -> None:
     root = Path(tempfile.mkdtemp(prefix="ace-bench-multihost-"))
     rows: list[tuple[str, str]] = []
+    own: dict[str, float] = {}  # each sweep's own time, apart from its command's start-up
     with cluster(root, ["host-a", "host-b", "host-c"], workers_on=["host-a", "host-b"]) as c:
         a, c_host = c["hosts"]["host-a"], c["hosts"]["host-c"]
         log = Path(c["s3"]["log"])
@@ -111,7 +117,7 @@ def main() -> None:
         os.kill(c["workers"]["host-b"].pid, signal.SIGCONT)
         calls0 = ledgers()[1]
         t_two = timed("cold sweep, 2 workers", lambda: a.ace("run", str(two), "--dispatch", "deployment", "--json",
-                                                             timeout=900))
+                                                             timeout=900), own)
         two_calls = len(ledgers()[1]) - len(calls0)  # the step calls of that sweep: what a warm run looks up
 
         # 2. the same sweep warm on host C, from a fresh home: into the sweep's own experiment
@@ -123,7 +129,7 @@ def main() -> None:
                          if getattr(s, "logs_to_tracking", False)}
         mark, (executed0, _) = log_length(log), ledgers()
         t_warm = timed("warm sweep on host C", lambda: c_host.ace("run", str(two), "--json",
-                                                                  ACE_HOME=str(root / "warm-home")))
+                                                                  ACE_HOME=str(root / "warm-home")), own)
         executed = ledgers()[0]
         warm_exec = [e["step"] for e in executed[len(executed0):] if e.get("host") == "host-c"]
         warm_calls = two_calls  # an up-to-date cell starts no flow run: the plan looks each call up
@@ -152,6 +158,10 @@ def main() -> None:
         ("cold sweep, 2 cells, 2 workers (wall-clock)", f"{t_two:.1f} s ({t_two / t_one:.2f} of 1 worker)"),
         ("the 2-worker sweep warm on host C, fresh home (wall-clock, services already up)",
          f"{t_warm:.1f} s = {100 * t_warm / t_two:.0f} % of its cold run; {len(warm_exec)} steps executed"),
+        ("the same, the sweep's own time (plan, cells, report; without the command's start-up)",
+         f"{own['warm sweep on host C']:.2f} s = {100 * own['warm sweep on host C'] / t_two:.1f} % of the cold "
+         f"command ({own['cold sweep, 2 workers']:.1f} s its sweep's own time); the start-up "
+         f"{t_warm - own['warm sweep on host C']:.1f} s"),
         ("the same into a fresh MLflow experiment",
          f"{t_fresh:.1f} s = {100 * t_fresh / t_two:.0f} % of the cold run; {len(fresh_compute)} steps computed, "
          f"{len(fresh_exec) - len(fresh_compute)} logging steps logged into the new experiment"),
@@ -170,7 +180,7 @@ def main() -> None:
     print("| measurement | value |\n|---|---|")
     for what, value in rows:
         print(f"| {what} | {value} |")
-    print(json.dumps({"t_one": t_one, "t_two": t_two, "t_warm": t_warm, "warm_executed": warm_exec,
+    print(json.dumps({"t_one": t_one, "t_two": t_two, "t_warm": t_warm, "own": own, "warm_executed": warm_exec,
                       "t_fresh": t_fresh, "fresh_computed": fresh_compute,
                       "per_computed": per_computed, "per_cached": per_cached, "computed_steps": n,
                       "warm_calls": warm_calls, "t_s3": t_s3, "t_local": t_local}))

@@ -150,7 +150,7 @@ def _is_module(name: str) -> bool:
         return False
 
 
-def _imported(module: str, node: ast.Import | ast.ImportFrom) -> dict[str, str]:
+def _imported(module: str, node: ast.Import | ast.ImportFrom, project: tuple[str, ...]) -> dict[str, str]:
     """{bound name: the module it comes from} for one import statement."""
     if isinstance(node, ast.Import):
         return {(a.asname or a.name.partition(".")[0]): a.name for a in node.names}
@@ -158,7 +158,9 @@ def _imported(module: str, node: ast.Import | ast.ImportFrom) -> dict[str, str]:
     out = {}
     for a in node.names:
         sub = f"{base}.{a.name}"
-        out[a.asname or a.name] = sub if _is_module(sub) else base
+        # only a project name can be part of a code hash: finding another package's submodule
+        # (``from torch import nn``) would import that package for nothing
+        out[a.asname or a.name] = sub if _is_project(base, project) and _is_module(sub) else base
     return out
 
 
@@ -171,7 +173,7 @@ def _module_imports(module: str, project: tuple[str, ...]) -> frozenset[str]:
     found: set[str] = set()
     for node in ast.walk(parsed[1]):
         if isinstance(node, (ast.Import, ast.ImportFrom)):
-            found.update(m for m in _imported(module, node).values() if _is_project(m, project))
+            found.update(m for m in _imported(module, node, project).values() if _is_project(m, project))
     with_packages: set[str] = set()
     for m in found | {module}:
         parts = m.split(".")
@@ -210,7 +212,7 @@ def _without_fields(tree: ast.Module) -> ast.Module:
     return tree
 
 
-def _bindings(module: str) -> tuple[dict[str, ast.AST], dict[str, str]]:
+def _bindings(module: str, project: tuple[str, ...]) -> tuple[dict[str, ast.AST], dict[str, str]]:
     """Of one module's top level: ({name: the def, class or assignment that binds it},
     {name: the module it is imported from})."""
     parsed = _parsed(module)
@@ -220,7 +222,7 @@ def _bindings(module: str) -> tuple[dict[str, ast.AST], dict[str, str]]:
         if isinstance(node, _Def):
             defs[node.name] = node
         elif isinstance(node, (ast.Import, ast.ImportFrom)):
-            imports.update(_imported(module, node))
+            imports.update(_imported(module, node, project))
         elif isinstance(node, (ast.Assign, ast.AnnAssign, ast.AugAssign)):
             targets = node.targets if isinstance(node, ast.Assign) else [node.target]
             defs.update({n.id: node for t in targets for n in ast.walk(t) if isinstance(n, ast.Name)})
@@ -239,7 +241,7 @@ def _function_node(fn: Callable) -> ast.AST:
 def _reach(fn: Callable, project: tuple[str, ...]) -> tuple[tuple[tuple[str, str], ...], frozenset[str]]:
     """(the normalised definitions of fn's module that fn reaches, the project modules it reaches)."""
     module = fn.__module__
-    defs, imports = _bindings(module)
+    defs, imports = _bindings(module, project)
     local: dict[str, str] = {}
     modules: set[str] = set()
     todo: list[tuple[str, ast.AST]] = [(f"<step {fn.__qualname__}>", _function_node(fn))]
@@ -250,7 +252,7 @@ def _reach(fn: Callable, project: tuple[str, ...]) -> tuple[tuple[tuple[str, str
         local[name] = normalised(node)
         for n in ast.walk(node):
             if isinstance(n, (ast.Import, ast.ImportFrom)):  # imports inside the body
-                modules.update(m for m in _imported(module, n).values() if _is_project(m, project))
+                modules.update(m for m in _imported(module, n, project).values() if _is_project(m, project))
             elif isinstance(n, ast.Name):
                 if n.id in defs:
                     todo.append((n.id, defs[n.id]))

@@ -91,6 +91,7 @@ def open_parent(sweep: SweepConfig, cells: list[ExperimentConfig]) -> str:
 def ace_sweep(sweep: SweepConfig) -> dict[str, Any]:
     """Run every cell of a sweep, then its report; fails at the end if any cell failed."""
     logger = get_run_logger()
+    began = time.time()  # the sweep's own time (plan, cells, report), apart from the command's start-up
     cells = [on_this_machine(c) for c in expand(sweep)]  # precision resolved once, here: one for every cell
     parent = open_parent(sweep, cells)
     n_workers = cells_at_once(sweep, cells)
@@ -111,7 +112,8 @@ def ace_sweep(sweep: SweepConfig) -> dict[str, Any]:
                "sweep/wall_seconds": round(time.time() - started, 2)}
     sweep_run.summarise(naive, executed)
     log_sweep_metrics(parent, metrics, executed)
-    return close_sweep(sweep, parent, sweep_run.failures, metrics)
+    summary = close_sweep(sweep, parent, sweep_run.failures, metrics)
+    return {**summary, "sweep_seconds": round(time.time() - began, 2)}
 
 
 def cells_at_once(sweep: SweepConfig, cells: list[ExperimentConfig]) -> int:

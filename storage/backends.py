@@ -249,7 +249,26 @@ class S3Backend:
             raise
 
     def read(self, key: str) -> bytes:
-        return self._call(key, self.fs.cat_file, self._path(key))
+        # max_concurrency=1: one GET (s3fs's default first HEADs the object for a ranged download)
+        return self._call(key, self.fs.cat_file, self._path(key), max_concurrency=1)
+
+    def _read_many(self, keys: list[str]) -> list[bytes]:
+        """Concurrent GETs of ``keys`` (at most 32 at a time), one request each (``fs.cat`` of a
+        list first HEADs every path)."""
+        import asyncio
+
+        from fsspec.asyn import sync
+
+        async def every() -> list[bytes]:
+            gate = asyncio.Semaphore(32)
+
+            async def one(key: str) -> bytes:
+                async with gate:
+                    return await self.fs._cat_file(self._path(key), max_concurrency=1)
+
+            return list(await asyncio.gather(*(one(k) for k in keys)))
+
+        return self._call(f"{len(keys)} objects", sync, self.fs.loop, every)
 
     def write(self, key: str, data: bytes) -> None:
         self._call(key, self.fs.pipe_file, self._path(key), data)  # one PUT: the whole object or none
@@ -316,9 +335,8 @@ class S3Backend:
                     held[k] = (self.log_cache / k).read_bytes()
         missing = [k for k in keys if k not in held]
         if missing:
-            got = self._call(log, self.fs.cat, [self._path(k) for k in missing])  # concurrent GETs
-            for k in missing:
-                held[k] = got[self._path(k)]
+            for k, entry in zip(missing, self._read_many(missing)):
+                held[k] = entry
                 if self.log_cache is not None:
                     self._keep(k, held[k])
         return [held[k] for k in keys]  # oldest first: the names start with the time

@@ -306,3 +306,17 @@ def test_the_project_fingerprint_follows_the_code_not_its_comments(tmp_path):
         where, got[name] = out.stdout.split()
         assert where == str(copy / "flows" / "__init__.py")  # each copy imports its own code
     assert got["same"] == keys.project_fingerprint() == got["reworded"] != got["edited"]
+
+
+def test_hashing_a_step_imports_no_package_outside_the_project(pkg, tmp_path):
+    """Whether ``from pkg import name`` names a submodule is asked only of project packages:
+    asking another package (``from torch import nn``) would import it, for a name no key uses."""
+    (tmp_path / "tkeys_outside").mkdir()
+    marker = tmp_path / "tkeys_outside" / "imported"
+    (tmp_path / "tkeys_outside" / "__init__.py").write_text(f"open({str(marker)!r}, 'w').close()\n")
+    (tmp_path / "tkeys_outside" / "sub.py").write_text("")
+    edit(pkg / "algo.py", "from tkeys.deep import SCALE\n",
+         "from tkeys.deep import SCALE\n\n\ndef _later():\n    from tkeys_outside import sub\n\n    return sub\n")
+    hashes(pkg)  # the algo module is reached: its imports are read, the outside package's never imported
+    assert not marker.exists()
+    sys.modules.pop("tkeys_outside", None)

@@ -81,8 +81,20 @@ def test_a_remote_log_s_entries_are_fetched_once_per_host(s3_storage, s3_server,
     first = _gets(s3_server["log"], "calls.jsonl.d/")
     writer.append("calls.jsonl", json.dumps({"i": 5}).encode())
     assert [json.loads(e)["i"] for e in reader.read_log("calls.jsonl")] == list(range(6))
-    # the first read: one listing and five GETs; the second: one listing and one GET
+    # the first read: one listing and five GETs; the second: one listing and one GET; no HEAD
     assert _gets(s3_server["log"], "calls.jsonl.d/") - first == 2 and first - before == 6
+    assert _gets(s3_server["log"], "calls.jsonl.d/", "HEAD") == 0
+
+
+def test_reading_an_object_is_one_get_and_no_head(s3_storage, s3_server):
+    """A cache record is read with one request (s3fs's default HEADs it first for its size)."""
+    from tests.storage.test_shared_store import _gets
+
+    store = open_backend(s3_storage + "/records")
+    store.write("step-abc.json", b"{}")
+    heads, gets = _gets(s3_server["log"], "step-abc", "HEAD"), _gets(s3_server["log"], "step-abc")
+    assert store.read("step-abc.json") == b"{}"
+    assert (_gets(s3_server["log"], "step-abc", "HEAD") - heads, _gets(s3_server["log"], "step-abc") - gets) == (0, 1)
 
 
 def test_threads_reading_one_remote_log_at_once_each_get_every_entry(s3_storage, tmp_path):

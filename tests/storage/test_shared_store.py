@@ -15,9 +15,9 @@ def _bucket_key(url: str, key: str) -> tuple[str, str]:
     return bucket, f"{prefix}/{key}"
 
 
-def _gets(log_path, key_part: str) -> int:
-    """GET requests for objects whose key contains ``key_part``, in moto's request log."""
-    return sum(1 for line in log_path.read_text().splitlines() if '"GET /' in line and key_part in line)
+def _gets(log_path, key_part: str, method: str = "GET") -> int:
+    """``method`` requests for objects whose key contains ``key_part``, in moto's request log."""
+    return sum(1 for line in log_path.read_text().splitlines() if f'"{method} /' in line and key_part in line)
 
 
 def test_artifacts_are_downloaded_once_per_host_and_a_truncated_object_is_healed(ace_home, s3_storage, s3_server,
