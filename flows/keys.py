@@ -25,7 +25,9 @@ Everything is hashed as a normalised syntax tree (a dump without line numbers, w
 removed, the same on every Python version: :func:`dump`), so a comment, a docstring or a
 reformatting changes no key, and any other edit of a reached module changes the key of exactly
 the steps that reach it. The hash
-is computed once per process (a running sweep keeps the keys it started with).
+is computed once per process (a running sweep keeps the keys it started with), and kept in
+``$ACE_HOME/cache/code-hashes/`` by the bytes of the sources (:func:`source_digest`), so the next
+process with the same code reads it.
 """
 
 from __future__ import annotations
@@ -36,7 +38,9 @@ import hashlib
 import importlib.util
 import inspect
 import json
+import os
 import textwrap
+import threading
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
@@ -266,10 +270,67 @@ def _reach(fn: Callable, project: tuple[str, ...]) -> tuple[tuple[tuple[str, str
 
 @functools.cache
 def code_hash(fn: Callable, project: tuple[str, ...] = PROJECT) -> str:
-    """The hash of ``fn`` and of all the project code it reaches (the module docstring)."""
+    """The hash of ``fn`` and of all the project code it reaches (the module docstring).
+
+    Kept on disk too (:func:`_memo`), by the bytes of every source file it can depend on, so a
+    process whose code is unchanged reads it instead of parsing the project again (0.7 s for a
+    pipeline's steps here, in every command and in every cell a worker runs)."""
+    memo, name = _memo(project), f"{fn.__module__}:{fn.__qualname__}"
+    if (known := memo.get(name)) is not None:
+        return known
     local, modules = _reach(fn, project)
     doc = {"local": local, "modules": sorted((m, _module_hash(m)) for m in modules)}
-    return hashlib.sha256(json.dumps(doc).encode()).hexdigest()
+    memo[name] = value = hashlib.sha256(json.dumps(doc).encode()).hexdigest()
+    _save_memo(project, memo)
+    return value
+
+
+MEMO_KEPT = 20  # memo files kept (one per version of the sources: several checkouts may share a home)
+
+
+@functools.cache
+def source_digest(project: tuple[str, ...] = PROJECT) -> str:
+    """One hash of the bytes of every source file of ``project`` and of this module: equal
+    exactly when no code hash can differ (a code hash is a function of these files and of
+    :data:`CONFIG_MODULES` alone)."""
+    h = hashlib.sha256(Path(__file__).read_bytes() + json.dumps(sorted(CONFIG_MODULES)).encode())
+    for package in project:
+        spec = importlib.util.find_spec(package)
+        for root in spec.submodule_search_locations or [] if spec else []:
+            for path in sorted(Path(root).rglob("*.py")):
+                h.update(f"{package}/{path.relative_to(root)}\0".encode())
+                h.update(hashlib.sha256(path.read_bytes()).digest())
+    return h.hexdigest()[:32]
+
+
+def _memo_path(project: tuple[str, ...]) -> Path:
+    from flows import settings
+
+    return settings.ace_home() / "cache" / "code-hashes" / f"{source_digest(project)}.json"
+
+
+@functools.cache
+def _memo(project: tuple[str, ...]) -> dict[str, str]:
+    """This process's code hashes of its sources (read once, as the hashes are computed once),
+    as far as any process computed them."""
+    try:
+        return dict(json.loads(_memo_path(project).read_text()))
+    except (OSError, ValueError):  # none yet, or unreadable: computed again
+        return {}
+
+
+def _save_memo(project: tuple[str, ...], memo: dict[str, str]) -> None:
+    """Best effort: another process's file is replaced whole (what it knew is recomputed if lost)."""
+    path = _memo_path(project)
+    tmp = path.with_name(f".{path.name}.{os.getpid()}.{threading.get_ident()}")
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        tmp.write_text(json.dumps(memo, sort_keys=True))
+        os.replace(tmp, path)
+        for old in sorted(path.parent.glob("*.json"), key=lambda p: p.stat().st_mtime)[:-MEMO_KEPT]:
+            old.unlink(missing_ok=True)
+    except OSError:
+        tmp.unlink(missing_ok=True)
 
 
 def reached_modules(fn: Callable, project: tuple[str, ...] = PROJECT) -> list[str]:

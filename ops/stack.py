@@ -228,13 +228,20 @@ def _mlflow_artifacts() -> str:
     return str(path)
 
 
+# MLflow checks a request's password with scrypt, about 0.13 s of the server's CPU on these
+# machines: a warm sweep's 60-odd requests spent 8 s on it. A check that passed is trusted for
+# this long (one server worker: a password changed through the API is forgotten at once).
+MLFLOW_AUTH_CACHE_S = 60
+
+
 def _mlflow_server_env(pg_url: str) -> dict[str, str]:
     """The MLflow server's settings: its database, basic authentication (an admin user made on
     first start, every other user without permissions), and the bucket's endpoint."""
     ini = stack_dir() / "mlflow-auth.ini"
     ini.write_text("[mlflow]\ndefault_permission = NO_PERMISSIONS\n"
                    f"database_uri = sqlite:///{stack_dir() / 'mlflow-auth.db'}\nadmin_username = {MLFLOW_ADMIN}\n"
-                   "authorization_function = mlflow.server.auth:authenticate_request_basic_auth\n")
+                   "authorization_function = mlflow.server.auth:authenticate_request_basic_auth\n"
+                   f"auth_cache_ttl_seconds = {MLFLOW_AUTH_CACHE_S}\n")
     env = {"MLFLOW_SERVER_ENABLE_JOB_EXECUTION": "false",
            "MLFLOW_BACKEND_STORE_URI": f"postgresql+psycopg2://{pg_url}/mlflow",
            "MLFLOW_AUTH_CONFIG_PATH": str(ini),

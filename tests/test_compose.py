@@ -85,6 +85,7 @@ def test_mlflow_asks_for_credentials_and_keeps_its_artifacts_in_the_bucket():
     ini = configparser.ConfigParser()
     ini.read(REPO / ini_path.removeprefix("/app/"))
     assert ini["mlflow"]["default_permission"] == "NO_PERMISSIONS"
+    assert int(ini["mlflow"]["auth_cache_ttl_seconds"]) > 0  # no scrypt check (0.13 s of CPU) per request
     assert ini["mlflow"]["admin_username"] == worker_env()["MLFLOW_TRACKING_USERNAME"]
     auth_db = ini["mlflow"]["database_uri"].removeprefix("sqlite:///")
     assert any(auth_db.startswith(v.split(":")[1]) for v in mlflow["volumes"])  # its users survive a restart

@@ -5,6 +5,7 @@ which imports another; a second step uses nothing. Edits anywhere in the reached
 change the first key, not the second; a comment or docstring changes no key."""
 
 import hashlib
+import json
 import importlib
 import sys
 import textwrap
@@ -79,7 +80,7 @@ def pkg(tmp_path, monkeypatch):
 def hashes(root) -> dict[str, str]:
     """The code hashes as a fresh process computes them (keys are computed once per process)."""
     for cache in (keys._parsed, keys._module_imports, keys.module_closure, keys._module_hash, keys._reach,
-                  keys.code_hash):
+                  keys.code_hash, keys.source_digest, keys._memo):
         cache.cache_clear()
     for name in [m for m in sys.modules if m.split(".")[0] == "tkeys"]:
         del sys.modules[name]
@@ -320,3 +321,16 @@ def test_hashing_a_step_imports_no_package_outside_the_project(pkg, tmp_path):
     hashes(pkg)  # the algo module is reached: its imports are read, the outside package's never imported
     assert not marker.exists()
     sys.modules.pop("tkeys_outside", None)
+
+
+def test_code_hashes_are_kept_on_disk_by_the_bytes_of_the_sources(pkg, ace_home):
+    """A process with unchanged sources reads the hashes another process computed; any edit of a
+    source file (a comment too) makes them computed again, and they come out as before."""
+    before = hashes(pkg)
+    memo = next((ace_home / "cache" / "code-hashes").glob("*.json"))
+    known = json.loads(memo.read_text())
+    assert known["tkeys.steps:plain"] == before["plain"]
+    memo.write_text(json.dumps({**known, "tkeys.steps:plain": "read from the memo"}))
+    assert hashes(pkg)["plain"] == "read from the memo"  # a fresh process reads it, parses nothing
+    edit(pkg / "other.py", "return 0", "return 0  # a comment")
+    assert hashes(pkg) == before  # another digest: computed afresh, the same hashes

@@ -103,7 +103,11 @@ def test_the_stack_is_locked_down_and_revives_a_dead_worker(stack):
     mlflow = env["MLFLOW_TRACKING_URI"] + "/api/2.0/mlflow/experiments/search?max_results=1"
     assert httpx.get(mlflow).status_code == 401
     assert httpx.get(mlflow, auth=("ace", "not-the-password")).status_code == 401
-    assert httpx.get(mlflow, auth=(env["MLFLOW_TRACKING_USERNAME"], env["MLFLOW_TRACKING_PASSWORD"])).status_code == 200
+    right = (env["MLFLOW_TRACKING_USERNAME"], env["MLFLOW_TRACKING_PASSWORD"])
+    assert httpx.get(mlflow, auth=right).status_code == 200
+    # a password check that passed is cached (auth_cache_ttl_seconds): a wrong one is still refused after it
+    assert httpx.get(mlflow, auth=("ace", "not-the-password")).status_code == 401
+    assert httpx.get(mlflow, auth=right).status_code == 200
     for svc in ("mlflow", "prefect"):  # not on a command line
         cmdline = " ".join(Path(f"/proc/{state[svc]['pid']}/cmdline").read_text().split("\0"))
         assert not any(secret in cmdline for secret in stack_mod.secrets_().values())
