@@ -255,7 +255,8 @@ _ROADMAP_STATS = ("n_nodes", "n_edges", "node_purity", "states_covered", "true_t
 def headline_metrics(res: dict) -> dict[str, float]:
     """The scores of a w grid (:func:`evaluate_grid`) that a run reports: ``eval/*`` at the
     label-free w (the headline), ``eval_val/*`` and ``eval_testbest/*`` (diagnostics) beside it,
-    and ``connect/*`` at the headline w."""
+    and ``connect/*`` at the headline w. ``eval/val_pairs_*`` are the validation pairs' scores at
+    the headline w (no test pair in them: the split to choose settings on)."""
     rows = {r["w"]: r for r in res["rows"] if "skipped" not in r}
     out: dict[str, float] = {}
     for prefix, choice in (("eval", "label_free"), ("eval_val", "validation"), ("eval_testbest", "test_best")):
@@ -266,6 +267,8 @@ def headline_metrics(res: dict) -> dict[str, float]:
         out[f"{prefix}/w"] = w
         out[f"{prefix}/epsilon"] = row["epsilon"]
         out.update({f"{prefix}/{k}": row[f"test_{k}"] for k in HEADLINE})
+        if prefix == "eval":  # the validation pairs' scores at the headline w: what settings are chosen on
+            out.update({f"eval/val_pairs_{k}": row[f"val_{k}"] for k in ("pct_any", "pct_all") if f"val_{k}" in row})
         out.update({f"{prefix}/lsr_{k}": row[k] for k in _ROADMAP_STATS})
         for k in ("n_edges", "pct_edges"):
             if f"connect_{k}" in row:

@@ -8,12 +8,13 @@ PostgreSQL, the Prefect and MLflow servers). It measures:
    (B's worker paused) and another of the same size (two other seeds: cold too) on 2 workers;
 2. the second sweep again on host C, warm, from a fresh ACE_HOME: into its own MLflow
    experiment (steps executed: 0 expected) and into a fresh one (only the logging steps run),
-   each time against the cold run's;
+   each time against the cold run's; then a larger sweep shaped like table1 (7 frameworks x 2
+   seeds), cold on both workers and warm on host C (how a warm run's cost grows with the sweep);
 3. S3 requests and bytes per computed step (the 1-worker run, host A's requests) and per
    cached step call (the first warm run, host C's), from the S3 server's request log;
 4. one cold ``ace run toy`` on host C with step state in the bucket against one in ACE_HOME.
 
-    python bench/multihost.py            # as root; about 6 minutes on 2 cores
+    python bench/multihost.py            # as root; about 10 minutes on 2 cores
 """
 
 from __future__ import annotations
@@ -35,10 +36,13 @@ from tests.multihost.cluster import cluster  # noqa: E402
 LINE = re.compile(r'^(\S+) .*"(GET|PUT|HEAD|POST|DELETE) /([^ ?]*)(\?\S*)? HTTP')
 
 
-def sweep_file(folder: Path, name: str, seeds: list[int]) -> Path:
+TABLE1 = ["eps-lsr", "ab-lsr", "a-lsr", "c-lsr", "eb-lsr", "e-lsr", "ace-lsr"]
+
+
+def sweep_file(folder: Path, name: str, seeds: list[int], frameworks: list[str] = ["eps-lsr"]) -> Path:  # noqa: B006
     path = folder / f"{name}.yaml"
-    path.write_text(f"sweep:\n  name: {name}\n  profile: toy\n  frameworks: [eps-lsr]\n  ratios: [0.5]\n"
-                    f"  seeds: {seeds}\n")
+    path.write_text(f"sweep:\n  name: {name}\n  profile: toy\n  frameworks: [{', '.join(frameworks)}]\n"
+                    f"  ratios: [0.5]\n  seeds: {seeds}\n")
     return path
 
 
@@ -140,6 +144,14 @@ def main() -> None:
         fresh_exec = [e["step"] for e in ledgers()[0][len(executed0):] if e.get("host") == "host-c"]
         fresh_compute = [s for s in fresh_exec if s not in logging_steps]
 
+        # 2b. the same on a larger sweep, shaped like table1 (seven frameworks, two seeds: 14
+        # cells), cold on both workers, then warm on host C from a fresh home
+        big = sweep_file(root, "table1_shaped", [14, 15], TABLE1)
+        t_big = timed("cold table1-shaped sweep, 2 workers", lambda: a.ace(
+            "run", str(big), "--dispatch", "deployment", "--json", timeout=1800), own)
+        t_big_warm = timed("that sweep warm on host C", lambda: c_host.ace(
+            "run", str(big), "--json", ACE_HOME=str(root / "warm-home-big")), own)
+
         # 3. S3 traffic per step
         sizes = object_sizes(c["s3"])
         per_computed = traffic(cold_reqs, sizes)
@@ -162,6 +174,11 @@ def main() -> None:
          f"{own['warm sweep on host C']:.2f} s = {100 * own['warm sweep on host C'] / t_two:.1f} % of the cold "
          f"command ({own['cold sweep, 2 workers']:.1f} s its sweep's own time); the start-up "
          f"{t_warm - own['warm sweep on host C']:.1f} s"),
+        ("a table1-shaped sweep (7 frameworks x 2 seeds, 14 cells), cold on 2 workers",
+         f"{t_big:.1f} s (the sweep itself {own['cold table1-shaped sweep, 2 workers']:.1f} s)"),
+        ("that sweep warm on host C, fresh home",
+         f"{t_big_warm:.1f} s = {100 * t_big_warm / t_big:.0f} % of its cold run; the sweep's own time "
+         f"{own['that sweep warm on host C']:.2f} s = {100 * own['that sweep warm on host C'] / t_big:.1f} %"),
         ("the same into a fresh MLflow experiment",
          f"{t_fresh:.1f} s = {100 * t_fresh / t_two:.0f} % of the cold run; {len(fresh_compute)} steps computed, "
          f"{len(fresh_exec) - len(fresh_compute)} logging steps logged into the new experiment"),
@@ -180,7 +197,8 @@ def main() -> None:
     print("| measurement | value |\n|---|---|")
     for what, value in rows:
         print(f"| {what} | {value} |")
-    print(json.dumps({"t_one": t_one, "t_two": t_two, "t_warm": t_warm, "own": own, "warm_executed": warm_exec,
+    print(json.dumps({"t_one": t_one, "t_two": t_two, "t_warm": t_warm, "own": own, "t_big": t_big,
+                      "t_big_warm": t_big_warm, "warm_executed": warm_exec,
                       "t_fresh": t_fresh, "fresh_computed": fresh_compute,
                       "per_computed": per_computed, "per_cached": per_cached, "computed_steps": n,
                       "warm_calls": warm_calls, "t_s3": t_s3, "t_local": t_local}))

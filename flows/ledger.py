@@ -21,7 +21,7 @@ from collections import Counter
 from collections.abc import Iterator
 from pathlib import Path
 
-from flows import settings
+from flows import settings, slots
 from storage import Backend, LocalBackend, locks
 
 _ledger_lock = threading.Lock()
@@ -67,12 +67,13 @@ def step_counts(cells: set[str], attempt: str) -> dict[str, Counter]:
 def key_lock(name: str) -> Iterator[None]:
     """An exclusive lock named ``name``: among the threads and processes of this host (a file
     lock), or of every host (a PostgreSQL advisory lock, when ``ACE_LOCK_URL`` names the server:
-    storage/locks.py)."""
+    storage/locks.py). While another holds it, this thread's sweep slot is free for a cell that
+    can run (flows/slots.py)."""
     if url := settings.lock_url():
-        with locks.postgres_lock(url, name):
+        with locks.postgres_lock(url, name, while_waiting=slots.given_up):
             yield
         return
-    with locks.file_lock(settings.results_dir() / "ace-locks" / f"{name}.lock"):
+    with locks.file_lock(settings.results_dir() / "ace-locks" / f"{name}.lock", while_waiting=slots.given_up):
         yield
 
 

@@ -35,7 +35,7 @@ from prefect import flow, get_run_logger
 
 from configs.loader import expand
 from configs.schema import ExperimentConfig, SweepConfig
-from flows import report, tracking
+from flows import report, slots, tracking
 from flows.ace_flow import ace_run, on_this_machine, runtime
 from flows.caching import failure_line
 from flows.ledger import cell_scope, step_counts
@@ -169,24 +169,35 @@ class SweepAttempt:
             self.logger.info(self.progress.line())
 
     def run_cells(self, todo: list[ExperimentConfig], plan: Plan, n_workers: int) -> None:
-        """Run ``todo`` on ``n_workers`` threads, recording each cell as it finishes; an abort
-        (SIGTERM, Ctrl-C) does not wait for the running cells (:func:`_no_wait_on_abort`)."""
-        pool = concurrent.futures.ThreadPoolExecutor(n_workers, thread_name_prefix="cell")
+        """Run ``todo``, ``n_workers`` at a time, recording each cell as it finishes; an abort
+        (SIGTERM, Ctrl-C) does not wait for the running cells (:func:`_no_wait_on_abort`).
+
+        Here, each cell has a thread and computes while it holds one of ``n_workers`` slots,
+        taken in ``todo``'s order; a cell that waits for a step another cell is computing lets
+        the next cell have its slot meanwhile (flows/slots.py). On a work pool the workers'
+        limits share the work out."""
+        local = self.sweep.dispatch != "deployment"
+        shares = slots.Slots(n_workers)
+        pool = concurrent.futures.ThreadPoolExecutor(len(todo) if local else n_workers, thread_name_prefix="cell")
         with live_display(self.progress, self.attempt, plan, n_workers, self.logger), _no_wait_on_abort(pool):
-            futures = {pool.submit(contextvars.copy_context().run, self.dispatch, cfg): cfg for cfg in todo}
+            futures = {pool.submit(contextvars.copy_context().run, self.dispatch, cfg,
+                                   shares.held(rank) if local else contextlib.nullcontext()): cfg
+                       for rank, cfg in enumerate(todo)}
             for fut in concurrent.futures.as_completed(futures):
                 self.record(cell_label(self.sweep, futures[fut]), fut)
 
-    def dispatch(self, cfg: ExperimentConfig) -> dict:
-        """Run one cell (on a cell thread): a child flow run here, or a flow run on the work pool."""
+    def dispatch(self, cfg: ExperimentConfig, share: contextlib.AbstractContextManager) -> dict:
+        """Run one cell (on a cell thread) holding its ``share`` of the machine: a child flow run
+        here, or a flow run on the work pool."""
         label = cell_label(self.sweep, cfg)
-        tracking.refuse_if_stopping(f"cell {label}")  # a freed thread must not start the next one
-        self.progress.started(label)
-        if self.sweep.dispatch == "deployment":  # a flow run on the work pool (ace stack): any worker may take it
-            return run_on_worker(cfg, self.parent, label, self.attempt, self.logger)
-        with cell_scope(label, self.attempt):
-            return ace_run.with_options(flow_run_name=label.replace("/", "-"))(
-                cfg, parent_run_id=self.parent, cell=label, attempt=self.attempt)
+        with share:
+            tracking.refuse_if_stopping(f"cell {label}")  # a freed slot must not start the next one
+            self.progress.started(label)
+            if self.sweep.dispatch == "deployment":  # a flow run on the work pool (ace stack): any worker may take it
+                return run_on_worker(cfg, self.parent, label, self.attempt, self.logger)
+            with cell_scope(label, self.attempt):
+                return ace_run.with_options(flow_run_name=label.replace("/", "-"))(
+                    cfg, parent_run_id=self.parent, cell=label, attempt=self.attempt)
 
     def record(self, label: str, fut: concurrent.futures.Future) -> None:
         """A finished cell's outcome: its result, or its failure (logged with its traceback), in

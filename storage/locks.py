@@ -22,7 +22,7 @@ import os
 import socket
 import time
 import urllib.parse
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from pathlib import Path
 
 from storage.backends import StorageError
@@ -32,12 +32,20 @@ KEEPALIVE = {"tcp_keepalives_idle": 10, "tcp_keepalives_interval": 5, "tcp_keepa
 POLL_S = (0.05, 1.0)  # the first and the longest wait between tries of a held lock
 
 
+Waiting = Callable[[], contextlib.AbstractContextManager]  # entered while a lock is held elsewhere
+
+
 @contextlib.contextmanager
-def file_lock(path: Path) -> Iterator[None]:
-    """An exclusive ``flock`` on ``path``, shared by every thread and process on this file system."""
+def file_lock(path: Path, while_waiting: Waiting = contextlib.nullcontext) -> Iterator[None]:
+    """An exclusive ``flock`` on ``path``, shared by every thread and process on this file system;
+    ``while_waiting()`` is entered for as long as another holds it."""
     path.parent.mkdir(parents=True, exist_ok=True)
     with open(path, "a") as f:
-        fcntl.flock(f, fcntl.LOCK_EX)
+        try:
+            fcntl.flock(f, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            with while_waiting():
+                fcntl.flock(f, fcntl.LOCK_EX)
         try:
             yield
         finally:
@@ -81,18 +89,22 @@ def check(url: str) -> None:
 
 
 @contextlib.contextmanager
-def postgres_lock(url: str, name: str) -> Iterator[None]:
-    """Hold the advisory lock ``name`` on the PostgreSQL server at ``url`` for the block."""
+def postgres_lock(url: str, name: str, while_waiting: Waiting = contextlib.nullcontext) -> Iterator[None]:
+    """Hold the advisory lock ``name`` on the PostgreSQL server at ``url`` for the block;
+    ``while_waiting()`` is entered for as long as another holds it."""
     conn = connect(url)
     try:
-        wait = POLL_S[0]
         with conn.cursor() as cur:
-            while True:
+            def take() -> bool:
                 cur.execute("SELECT pg_try_advisory_lock(%s)", (lock_key(name),))
-                if cur.fetchone()[0]:
-                    break
-                time.sleep(wait)
-                wait = min(wait * 2, POLL_S[1])
+                return bool(cur.fetchone()[0])
+
+            if not take():
+                with while_waiting():
+                    wait = POLL_S[0]
+                    while not take():
+                        time.sleep(wait)
+                        wait = min(wait * 2, POLL_S[1])
         yield
     finally:
         with contextlib.suppress(Exception):  # a connection the server dropped: its lock is gone with it

@@ -74,6 +74,12 @@ def test_headline_metrics_report_the_label_free_row_and_the_diagnostics_beside_i
     m = headline_metrics(res)
     assert m["eval/w"] == -0.5 and m["eval/pct_any"] == 40.0 and m["eval_val/pct_any"] == 60.0
     assert m["eval/lsr_n_graph_components"] == 2 and not any(k.startswith("eval_testbest") for k in m)
+    assert "eval/val_pairs_pct_any" not in m  # no validation pairs scored: none reported
+    res["rows"][0] |= {"val_pct_any": 35.0, "val_pct_all": 20.0}
+    res["rows"][1] |= {"val_pct_any": 70.0, "val_pct_all": 50.0}
+    m = headline_metrics(res)  # the validation pairs' scores at the headline w, not at the validation-best one
+    assert (m["eval/val_pairs_pct_any"], m["eval/val_pairs_pct_all"]) == (35.0, 20.0)
+    assert "eval_val/val_pairs_pct_any" not in m
     res["rows"][0] |= {"connect_n_edges": 0}  # Connect found nothing: the row has no % edges ...
     res["rows"][1] |= {"connect_n_edges": 3, "connect_pct_edges": 100.0}
     m = headline_metrics(res)

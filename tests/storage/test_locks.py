@@ -1,6 +1,7 @@
 """Locks: a host's file locks and the PostgreSQL advisory locks every host shares (a real server
 the fixtures start). Hosts of their own that need one step at once run it once: tests/multihost/."""
 
+import contextlib
 import os
 import signal
 import subprocess
@@ -22,9 +23,40 @@ def _overlaps(intervals: list[tuple[float, float]]) -> bool:
 @pytest.fixture(params=["file", "postgres"])
 def lock(request, tmp_path):
     if request.param == "file":
-        return lambda name: locks.file_lock(tmp_path / f"{name}.lock")
+        return lambda name, **kw: locks.file_lock(tmp_path / f"{name}.lock", **kw)
     url = request.getfixturevalue("lock_service")
-    return lambda name: locks.postgres_lock(url, name)
+    return lambda name, **kw: locks.postgres_lock(url, name, **kw)
+
+
+def test_while_another_holds_a_lock_the_waiter_s_block_is_entered_and_left_before_it_holds(lock):
+    """What a sweep cell does while it waits (flows/slots.py: it lends its slot) runs exactly
+    while the lock is held elsewhere, and not at all for a free lock."""
+    events: list[str] = []
+
+    @contextlib.contextmanager
+    def waiting():
+        events.append("waiting")
+        yield
+        events.append("done waiting")
+
+    with lock("free", while_waiting=waiting):
+        events.append("held free")
+    taken, release = threading.Event(), threading.Event()
+
+    def other() -> None:
+        with lock("k"):
+            taken.set()
+            release.wait(10)
+            events.append("released by the other")
+
+    t = threading.Thread(target=other)
+    t.start()
+    assert taken.wait(10)
+    threading.Timer(0.3, release.set).start()
+    with lock("k", while_waiting=waiting):
+        events.append("held k")
+    t.join()
+    assert events == ["held free", "waiting", "released by the other", "done waiting", "held k"]
 
 
 def test_a_lock_is_held_by_one_thread_at_a_time_and_names_are_independent(lock):

@@ -1,0 +1,96 @@
+"""A sweep's slots (flows/slots.py): at most n cells compute at once, granted in start order, and
+a cell waiting for a step another cell holds lets the next cell have its slot meanwhile."""
+
+import threading
+import time
+
+import pytest
+
+from flows import ledger, slots
+
+
+def _run_cells(shares: slots.Slots, ranks: list[int]) -> tuple[list[int], int]:
+    """Queue cells of ``ranks`` (in that order) while every slot is taken, then free the slots:
+    (the order the cells got a slot in, the most that computed at once)."""
+    order, busy, most = [], [0], [0]
+    gate = threading.Lock()
+
+    def cell(rank: int) -> None:
+        with shares.held(rank):
+            with gate:
+                order.append(rank)
+                busy[0] += 1
+                most[0] = max(most[0], busy[0])
+            time.sleep(0.05)
+            with gate:
+                busy[0] -= 1
+
+    for _ in range(shares.n):
+        shares.acquire(-1)
+    threads = [threading.Thread(target=cell, args=(r,)) for r in ranks]
+    for t in threads:
+        t.start()
+    time.sleep(0.2)
+    assert order == []
+    for _ in range(shares.n):
+        shares.release()
+    for t in threads:
+        t.join(5)
+    assert shares.busy == 0
+    return order, most[0]
+
+
+def test_slots_are_granted_in_rank_order_and_never_more_than_n_at_once():
+    assert _run_cells(slots.Slots(1), [5, 3, 4, 0, 2, 1]) == ([0, 1, 2, 3, 4, 5], 1)
+    order, most = _run_cells(slots.Slots(2), [5, 3, 4, 0, 2, 1])
+    assert sorted(order) == [0, 1, 2, 3, 4, 5] and most == 2
+
+
+def test_a_cell_waiting_for_a_step_s_lock_lends_its_slot_to_the_next_cell(ace_home):
+    """One slot. Another host (a thread without a slot) computes step k; cell 0 reaches k and
+    waits; cell 1 runs meanwhile on cell 0's slot; cell 0 goes on once k is free and cell 1
+    is done with the slot."""
+    shares = slots.Slots(1)
+    computing, k_done, cell1_ran = threading.Event(), threading.Event(), threading.Event()
+    events: list[str] = []
+
+    def other_host() -> None:
+        with ledger.key_lock("step-k"):
+            computing.set()
+            k_done.wait(10)
+            events.append("k computed")
+
+    def cell0() -> None:
+        with shares.held(0):
+            with ledger.key_lock("step-k"):  # held by the other host: cell 0 waits without its slot
+                events.append("cell 0 has k")
+
+    def cell1() -> None:
+        with shares.held(1):
+            events.append("cell 1 runs")
+            cell1_ran.set()
+            time.sleep(0.1)
+            events.append("cell 1 done")
+
+    host = threading.Thread(target=other_host)
+    host.start()
+    assert computing.wait(5)
+    c0 = threading.Thread(target=cell0)
+    c0.start()
+    time.sleep(0.2)  # cell 0 holds the slot and waits for k
+    c1 = threading.Thread(target=cell1)
+    c1.start()
+    assert cell1_ran.wait(5), "cell 1 did not get the slot cell 0 was waiting with"
+    k_done.set()
+    for t in (host, c0, c1):
+        t.join(5)
+    assert events == ["cell 1 runs", "k computed", "cell 1 done", "cell 0 has k"] and shares.busy == 0
+
+
+def test_a_lock_that_is_free_is_taken_without_giving_the_slot_up(ace_home, monkeypatch):
+    given = []
+    monkeypatch.setattr(slots, "given_up", lambda: given.append(1) or pytest.fail("gave its slot up"))
+    shares = slots.Slots(1)
+    with shares.held(0), ledger.key_lock("free"):
+        assert shares.busy == 1
+    assert given == [] and shares.busy == 0
