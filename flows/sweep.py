@@ -178,7 +178,8 @@ class SweepAttempt:
         limits share the work out."""
         local = self.sweep.dispatch != "deployment"
         shares = slots.Slots(n_workers)
-        pool = concurrent.futures.ThreadPoolExecutor(len(todo) if local else n_workers, thread_name_prefix="cell")
+        pool = concurrent.futures.ThreadPoolExecutor(max(1, len(todo)) if local else n_workers,
+                                                     thread_name_prefix="cell")
         with live_display(self.progress, self.attempt, plan, n_workers, self.logger), _no_wait_on_abort(pool):
             futures = {pool.submit(contextvars.copy_context().run, self.dispatch, cfg,
                                    shares.held(rank) if local else contextlib.nullcontext()): cfg
