@@ -104,10 +104,12 @@ def full_precision(dev: torch.device):
     return torch.autocast(dev.type, enabled=False)
 
 
-def memory_format(precision: str) -> torch.memory_format:
-    """Channels-last for bf16 (oneDNN's fast layout for bf16 convolutions); fp32 keeps the
-    default layout, so its floats are exactly those of a plain model."""
-    return torch.channels_last if precision == "bf16" else torch.contiguous_format
+def memory_format(precision: str, channels_last: bool = False) -> torch.memory_format:
+    """Channels-last for bf16 (oneDNN's fast layout for bf16 convolutions) and for fp32 when
+    ``channels_last`` (``compute.channels_last``: oneDNN's transposed convolutions and batch
+    norms are faster in it on CPU, with other floats); otherwise the default layout, whose
+    floats are exactly those of a plain model."""
+    return torch.channels_last if precision == "bf16" or channels_last else torch.contiguous_format
 
 
 @contextmanager

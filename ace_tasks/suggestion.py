@@ -153,11 +153,13 @@ class SuggestionModule:
 
 
 def train_sm(img1: np.ndarray, img2: np.ndarray, is_action: np.ndarray, action_id: np.ndarray, cfg: SMConfig,
-             seed: int, *, task: Task, precision: str = "fp32", progress: Progress = False) -> SuggestionModule:
+             seed: int, *, task: Task, precision: str = "fp32", channels_last: bool = False,
+             progress: Progress = False) -> SuggestionModule:
     """Build the SM from a pair dataset's action pairs (steps 1-4 of the module docstring).
 
     ``precision="bf16"`` trains the network under autocast on a channels-last model (the
-    contrastive loss in float32); the embeddings that are clustered are computed in float32.
+    contrastive loss in float32), as ``channels_last`` does in fp32; the embeddings that are
+    clustered are computed in float32.
     ``cfg.group_by="pick"`` makes two records similar when their actions share the pick (the
     paper's folding SM); the clusters are still labelled with the actions applied.
     """
@@ -166,7 +168,7 @@ def train_sm(img1: np.ndarray, img2: np.ndarray, is_action: np.ndarray, action_i
         raise ValueError("the SM needs at least two action pairs")
     keys = ids if cfg.group_by == "action" else pick_groups(task)[ids]
     first, second, similar = sample_pairs(keys, cfg.max_pairs, seed)
-    dev, layout = device(), memory_format(precision)
+    dev, layout = device(), memory_format(precision, channels_last)
     model = init_parameters(Siamese(images.shape[1], cfg.channels, cfg.latent_dim),
                             torch.Generator().manual_seed(seed)).to(dev).to(memory_format=layout)  # type: ignore[call-overload]
     opt = torch.optim.Adam(model.parameters(), lr=cfg.lr)

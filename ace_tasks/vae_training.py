@@ -150,6 +150,7 @@ def train_vae(
     on_checkpoint: Callable[[Path], None] | None = None,
     init: WarmStart | None = None,
     precision: str = "fp32",
+    channels_last: bool = False,
     progress: Progress = False,
 ) -> TrainResult:
     """Train the MM on pairs with the V2 loss and schedules.
@@ -169,13 +170,15 @@ def train_vae(
             ``cfg.max_epochs`` (``min_epochs`` counts from epoch 0 as well). The optimiser
             starts afresh.
         precision: ``fp32`` or ``bf16`` (mixed precision on a channels-last model; see
-            ace_tasks/compute.py). fp32 gives exactly the floats of a plain fp32 loop.
+            ace_tasks/compute.py). fp32 gives exactly the floats of a plain fp32 loop, unless
+        channels_last: the model and batches in channels-last memory in fp32 too (faster on CPU,
+            other floats: :func:`ace_tasks.compute.memory_format`).
         progress: show a progress bar with the losses.
 
     Returns:
         The final model in eval mode (default memory layout), the per-epoch history and why training stopped.
     """
-    data = _TrainingData.split(pairs, image_size, cfg, precision)
+    data = _TrainingData.split(pairs, image_size, cfg, precision, channels_last)
     run = _start_training(image_size, cfg, seed, init, data)
     resumed = _resume_from_checkpoint(run, checkpoint, data.dev)
     stop_reason = "max_epochs"
@@ -213,10 +216,12 @@ class _TrainingData:
     rec_scale: float
 
     @classmethod
-    def split(cls, pairs: PairTensors, image_size: int, cfg: VAEConfig, precision: str) -> _TrainingData:
+    def split(cls, pairs: PairTensors, image_size: int, cfg: VAEConfig, precision: str,
+              channels_last: bool = False) -> _TrainingData:
         train_idx, val_idx = split_train_val(len(pairs), cfg.val_fraction, cfg.split_seed)
         rec_scale = (cfg.rec_reference_size / image_size) ** 2 if cfg.rec_reference_size else 1.0
-        return cls(pairs, train_idx, val_idx, device(), memory_format(precision), precision, rec_scale)
+        return cls(pairs, train_idx, val_idx, device(), memory_format(precision, channels_last), precision,
+                   rec_scale)
 
 
 @dataclass
@@ -292,8 +297,7 @@ def _train_epoch(run: _Training, data: _TrainingData, cfg: VAEConfig, epoch: int
     gap = _gap(d_act, d_sim, cfg.dm_gap_percentile)
     return {
         **losses,
-        "val_loss": _validate(run.model, data.pairs, data.val_idx, data.dev, beta, cfg, run.dm, data.rec_scale,
-                              data.precision),
+        "val_loss": _validate(run.model, data, beta, cfg, run.dm),
         "beta": beta, "lr": lr, "dm": run.dm, "gap": gap,
         "mean_action_dist": float(d_act.mean()) if len(d_act) else math.nan,
         "mean_similar_dist": float(d_sim.mean()) if len(d_sim) else math.nan,
@@ -373,16 +377,16 @@ def _gap(d_act: torch.Tensor, d_sim: torch.Tensor, percentile: float) -> float:
 
 
 @torch.no_grad()
-def _validate(model, pairs, val_idx, dev, beta, cfg, dm, rec_scale, precision) -> float:
-    if len(val_idx) == 0:
+def _validate(model: VAE, data: _TrainingData, beta: float, cfg: VAEConfig, dm: float) -> float:
+    if len(data.val_idx) == 0:
         return math.nan
     model.eval()
     total, n = 0.0, 0
-    idx_all = torch.from_numpy(val_idx)
+    idx_all = torch.from_numpy(data.val_idx)
     for b in range(0, len(idx_all), cfg.batch_size):
         idx = idx_all[b : b + cfg.batch_size]
-        x1, x2, a = pairs.batch(idx, dev, memory_format(precision))
-        loss, _, _ = pair_loss(model, x1, x2, a, beta, cfg.gamma, dm, rec_scale, precision=precision)
+        x1, x2, a = data.pairs.batch(idx, data.dev, data.layout)
+        loss, _, _ = pair_loss(model, x1, x2, a, beta, cfg.gamma, dm, data.rec_scale, precision=data.precision)
         total += loss.item() * len(idx)
         n += len(idx)
     return total / n

@@ -117,7 +117,7 @@ def train_mm(train: TrainingSet, image_size: int, vae_cfg: VAEConfig, seed: int,
     with torch_threads(compute.threads):
         result = vae_training.train_vae(_pair_tensors(pairs), image_size, vae_cfg, seed, checkpoint=checkpoint.path,
                                         on_checkpoint=checkpoint.saved, precision=_precision(compute),
-                                        progress=_progress(progress))
+                                        channels_last=compute.channels_last, progress=_progress(progress))
     return _save_mm(store, result, image_size, vae_cfg, checkpoint, started)
 
 
@@ -137,7 +137,7 @@ def update_mm(train: TrainingSet, image_size: int, vae_cfg: VAEConfig, mm: MMRef
     with torch_threads(compute.threads):
         result = vae_training.train_vae(_pair_tensors(pairs), image_size, cfg, seed, checkpoint=checkpoint.path,
                                         on_checkpoint=checkpoint.saved, init=init, precision=_precision(compute),
-                                        progress=_progress(progress))
+                                        channels_last=compute.channels_last, progress=_progress(progress))
     return _save_mm(store, result, image_size, vae_cfg, checkpoint, started)
 
 
@@ -274,7 +274,8 @@ def train_sm(train: TrainingSet, sm_cfg: SMConfig, seed: int, compute: ComputeCo
     started = time.time()
     with torch_threads(compute.threads):
         sm = suggestion.train_sm(pairs.img1, pairs.img2, pairs.is_action, pairs.action_id, sm_cfg, seed,
-                                 precision=_precision(compute), progress=_progress(progress),
+                                 precision=_precision(compute), channels_last=compute.channels_last,
+                                 progress=_progress(progress),
                                  task=get_task(train.task, None))
     return SMRefs(weights=store.write("sm.pt", lambda p: suggestion.save_sm(sm, p)), stats=sm.stats(),
                   seconds=round(time.time() - started, 2))

@@ -26,7 +26,7 @@ def one_cell_sweep(folder: Path) -> str:
         (["bench_dataset.py"], "| physics (pymunk settle) |"),
         (["bench_folding.py"], "| F_100 + holdout"),
         (["bench_roadmap.py"], "partitions equal"),
-        pytest.param(["bench_mm.py"], "MM throughput ratio bf16 / fp32", marks=pytest.mark.slow),
+        pytest.param(["bench_mm.py"], "MM throughput ratio fp32 channels-last / fp32", marks=pytest.mark.slow),
         (["studies/calibration.py"], "choices:"),
         pytest.param(["bench_orchestration.py", ONE_CELL], "orchestration overhead per step call",
                      marks=pytest.mark.slow),

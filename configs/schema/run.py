@@ -29,6 +29,11 @@ class ComputeConfig(_Model):
         "losses and latents stay fp32); auto = bf16 where the GPU or CPU has native bf16 units, else fp32 "
         "(resolved before any cache key, see ace_tasks/compute.py).",
     )
+    channels_last: bool = Field(
+        False,
+        description="fp32 training on a channels-last model too (bf16 always is): faster on CPU (oneDNN), "
+        "other floats than the default layout's (docs/performance.md, issue 36).",
+    )
 
 
 class MlflowConfig(_Model):

@@ -188,6 +188,29 @@ def test_bf16_training_is_deterministic_close_to_fp32_and_keeps_fp32_where_it_ma
     assert loss.dtype == torch.float32 and d.dtype == torch.float32
 
 
+def test_fp32_channels_last_is_deterministic_and_the_same_computation_in_another_layout():
+    """``compute.channels_last`` changes the floats (oneDNN's kernels for that layout), not the
+    training: the same seed gives the same weights, the first step agrees with the default
+    layout's to float noise, and the model handed back is in the default layout."""
+    img1, img2, is_action = tiny_pairs(n=24)
+    data = vae_training.PairTensors.from_arrays(img1, img2, is_action)
+    one = TINY.model_copy(update={"max_epochs": 1, "min_epochs": 1, "batch_size": 24})  # one step
+    a = vae_training.train_vae(data, 16, one, seed=2, channels_last=True)
+    b = vae_training.train_vae(data, 16, one, seed=2, channels_last=True)
+    f = vae_training.train_vae(data, 16, one, seed=2)
+    sa, sb, sf = (r.model.state_dict() for r in (a, b, f))
+    assert all(torch.equal(sa[k], sb[k]) for k in sa)
+    assert any(not torch.equal(sa[k], sf[k]) for k in sa)
+    # the first step's loss (the same initial weights, in the other layout) agrees to float noise;
+    # not the weights after it: Adam turns the noise in the zero gradient of a conv bias (before a
+    # batch norm that cancels it) into a full step of +-lr
+    assert a.history[0]["train_loss"] == pytest.approx(f.history[0]["train_loss"], rel=1e-5)
+    assert all(v.is_contiguous() for v in sa.values() if v.is_floating_point())
+    four = TINY.model_copy(update={"max_epochs": 4, "min_epochs": 4})
+    cl, plain = (vae_training.train_vae(data, 16, four, seed=2, channels_last=c) for c in (True, False))
+    assert cl.history[-1]["train_loss"] == pytest.approx(plain.history[-1]["train_loss"], rel=0.02)
+
+
 # Recorded with the code before mixed precision existed (commit 496d9f4): fp32 must keep today's
 # floats bit for bit. oneDNN picks its fp32 kernels by instruction set and the CPU's vendor, so the
 # value is per (vendor, instruction set): the Intel Xeon's recorded then; the AMD EPYC's with AVX-512
