@@ -110,7 +110,7 @@ def check_servers(timeout: float = 4.0) -> None:
         records = settings.backend("records")
         try:
             records.check()
-            conditional = records.is_local or records.honours_conditional_create()  # type: ignore[attr-defined]
+            conditional = records.honours_conditional_create()
         except StorageError as err:
             raise SessionError(f"{err} (ACE_STORAGE_URL; unset it to keep step state in ACE_HOME)") from err
         if not conditional and not settings.lock_url():

@@ -47,6 +47,7 @@ class Backend(Protocol):
     def read_log(self, log: str) -> list[bytes]: ...
     def local_path(self, key: str) -> Path | None: ...
     def check(self) -> None: ...
+    def honours_conditional_create(self) -> bool: ...
 
 
 def open_backend(url: str, log_cache: Path | None = None) -> Backend:
@@ -177,6 +178,10 @@ class LocalBackend:
             self.root.mkdir(parents=True, exist_ok=True)
         except OSError as err:
             raise StorageError(f"storage folder {self.root} cannot be created: {err}") from err
+
+    def honours_conditional_create(self) -> bool:
+        """A hard link never replaces an existing file: always."""
+        return True
 
 
 def _error_code(err: BaseException) -> str:
