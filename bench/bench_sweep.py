@@ -1,10 +1,15 @@
-"""Wall-clock and peak memory of one sweep run, as a user runs it (``ace run SWEEP``).
+"""Wall-clock, CPU use and peak memory of one sweep run, as a user runs it (``ace run SWEEP``).
 
 Runs the sweep in a subprocess, samples the resident memory of its whole process tree
 (the sweep process, the embedded Prefect server, any workers) from ``/proc`` once a
 second, and prints wall-clock, peak tree RSS, peak single-process RSS and the sweep's
 step counts (executed vs naive, from its JSON summary). Run it twice on the same
 ``ACE_HOME`` for cold vs fully cached (benchmark 5 of issue 7).
+
+CPU use (issue 36): the machine's busy share of all its cores (``/proc/stat``, so the machine
+must be otherwise idle), sampled every second, over the whole run and from its start to the
+moment the last cell finished (the sweep's last "cells: n/n finished" line), and the seconds
+in which less than all but half a core was busy.
 
     python bench/bench_sweep.py table1 --home /tmp/ace-bench      # cold (fresh home)
     python bench/bench_sweep.py table1 --home /tmp/ace-bench      # again: fully cached
@@ -54,6 +59,46 @@ def tree_rss(root: int) -> tuple[int, int]:
     return total, largest
 
 
+def cpu_jiffies() -> tuple[int, int]:
+    """(busy, total) jiffies of all cores since boot (``/proc/stat``; idle and iowait are not busy)."""
+    fields = [int(x) for x in Path("/proc/stat").read_text().splitlines()[0].split()[1:]]
+    total = sum(fields[:8])  # user nice system idle iowait irq softirq steal (guest is inside user)
+    return total - fields[3] - fields[4], total
+
+
+def busy_share(samples: list[tuple[float, int, int]], until: float | None = None) -> float:
+    """The busy share of all cores (0-1) from the first sample to ``until`` (default: the last)."""
+    kept = [s for s in samples if until is None or s[0] <= until] or samples[:1]
+    (_, b0, t0), (_, b1, t1) = kept[0], kept[-1]
+    return (b1 - b0) / (t1 - t0) if t1 > t0 else 0.0
+
+
+def idle_seconds(samples: list[tuple[float, int, int]], until: float | None = None) -> float:
+    """Seconds (between samples) in which less than all cores but half a core was busy."""
+    cores = os.cpu_count() or 1
+    out = 0.0
+    for (ta, ba, ja), (tb, bb, jb) in zip(samples, samples[1:]):
+        if until is not None and tb > until:
+            break
+        if jb > ja and (bb - ba) / (jb - ja) * cores < cores - 0.5:
+            out += tb - ta
+    return out
+
+
+def last_cell_finished(stderr: str) -> float | None:
+    """The wall-clock time (epoch seconds, today) of the sweep's last "cells: n/n finished" line."""
+    import datetime
+    import re
+
+    last = None
+    for m in re.finditer(r"^(\d\d):(\d\d):(\d\d\.\d+) \| INFO .* cells: (\d+)/(\d+) finished", stderr, re.M):
+        if m.group(4) == m.group(5):
+            today = datetime.datetime.now().replace(hour=int(m.group(1)), minute=int(m.group(2)), second=0,
+                                                    microsecond=0)
+            last = today.timestamp() + float(m.group(3))
+    return last
+
+
 class MemorySampler(threading.Thread):
     """Samples a process tree's RSS every ``interval`` seconds until stopped."""
 
@@ -61,12 +106,14 @@ class MemorySampler(threading.Thread):
         super().__init__(daemon=True)
         self.pid, self.interval = pid, interval
         self.peak_total = self.peak_single = 0
+        self.cpu: list[tuple[float, int, int]] = []  # (time.time(), busy, total jiffies) each second
         self._stop_event = threading.Event()
 
     def run(self) -> None:
         while not self._stop_event.is_set():
             total, single = tree_rss(self.pid)
             self.peak_total, self.peak_single = max(self.peak_total, total), max(self.peak_single, single)
+            self.cpu.append((time.time(), *cpu_jiffies()))
             self._stop_event.wait(self.interval)
 
     def stop(self) -> None:
@@ -91,9 +138,14 @@ def run_sweep(sweep: str, home: Path, extra_env: dict[str, str] | None = None, k
         raise SystemExit(f"ace run {sweep} failed with exit status {proc.returncode}")
     summary = json.loads(out[out.index("{"):]) if "{" in out else {}
     (home / f"bench_sweep_{Path(sweep).stem}.stderr").write_text(err)  # a name or a path
+    last = last_cell_finished(err)
     return {
         "sweep": sweep,
         "wall_s": round(wall, 1),
+        "cpu_busy_pct": round(100 * busy_share(sampler.cpu), 1),
+        "to_last_cell_s": round(last - sampler.cpu[0][0], 1) if last and sampler.cpu else None,
+        "cpu_busy_to_last_cell_pct": round(100 * busy_share(sampler.cpu, last), 1) if sampler.cpu else None,
+        "idle_core_s_to_last_cell": round(idle_seconds(sampler.cpu, last), 1),
         "peak_tree_rss_gib": round(sampler.peak_total / 2**30, 2),
         "peak_process_rss_gib": round(sampler.peak_single / 2**30, 2),
         "steps_executed": summary.get("sweep/steps_executed"),
@@ -152,11 +204,13 @@ def main() -> None:
             rows = [run_sweep(args.sweep, Path(tmp), keep_api=args.tiny) for _ in range(2)]
     else:
         rows = [run_sweep(args.sweep, args.home)]
-    print("| sweep | wall s | peak tree RSS GiB | peak process RSS GiB | steps executed / naive |")
-    print("|---|---|---|---|---|")
+    print("| sweep | wall s | CPU busy: whole run / start to last cell (s) | seconds with a core idle | "
+          "peak tree RSS GiB | peak process RSS GiB | steps executed / naive |")
+    print("|---|---|---|---|---|---|---|")
     for r in rows:
-        print(f"| {r['sweep']} | {r['wall_s']} | {r['peak_tree_rss_gib']} | {r['peak_process_rss_gib']} "
-              f"| {r['steps_executed']} / {r['steps_naive']} |")
+        print(f"| {r['sweep']} | {r['wall_s']} | {r['cpu_busy_pct']} % / {r['cpu_busy_to_last_cell_pct']} % "
+              f"({r['to_last_cell_s']}) | {r['idle_core_s_to_last_cell']} | {r['peak_tree_rss_gib']} "
+              f"| {r['peak_process_rss_gib']} | {r['steps_executed']} / {r['steps_naive']} |")
     print(json.dumps(rows))
     if args.home is not None and (args.home / "ledger.jsonl").exists():
         print_time_by_step(args.home, since=started)
