@@ -28,6 +28,7 @@ class Slots:
         self.n = n
         self._free = n
         self._waiting: list[int] = []  # a heap of the ranks waiting for a slot
+        self._lending: set[int] = set()  # the ranks whose slot is lent while they wait for a step
         self._cond = threading.Condition()
 
     def acquire(self, rank: int) -> None:
@@ -49,6 +50,11 @@ class Slots:
         """Slots taken now."""
         with self._cond:
             return self.n - self._free
+
+    def lending(self) -> set[int]:
+        """The ranks that gave their slot up while they wait for a step (:func:`given_up`)."""
+        with self._cond:
+            return set(self._lending)
 
     @contextlib.contextmanager
     def held(self, rank: int) -> Iterator[None]:
@@ -75,9 +81,13 @@ def given_up() -> Iterator[None]:
         return
     slots, rank = held
     _local.slot = None
+    with slots._cond:
+        slots._lending.add(rank)
     slots.release()
     try:
         yield
     finally:
+        with slots._cond:
+            slots._lending.discard(rank)
         slots.acquire(rank)
         _local.slot = held

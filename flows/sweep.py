@@ -178,6 +178,8 @@ class SweepAttempt:
         limits share the work out."""
         local = self.sweep.dispatch != "deployment"
         shares = slots.Slots(n_workers)
+        labels = [cell_label(self.sweep, cfg) for cfg in todo]
+        self.progress.waiting = lambda: {labels[rank] for rank in shares.lending()}
         pool = concurrent.futures.ThreadPoolExecutor(max(1, len(todo)) if local else n_workers,
                                                      thread_name_prefix="cell")
         with live_display(self.progress, self.attempt, plan, n_workers, self.logger), _no_wait_on_abort(pool):

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import contextlib
 import threading
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Literal
 
@@ -24,6 +25,8 @@ class Progress:
     running: int = 0
     failed: int = 0
     rows: dict[str, str] = field(default_factory=dict)
+    # the running cells that lent their slot while they wait for a step another cell computes
+    waiting: Callable[[], set[str]] = field(default=lambda: set(), repr=False)
     _lock: threading.Lock = field(default_factory=threading.Lock, repr=False)
 
     def up_to_date(self, cell: str) -> None:
@@ -55,8 +58,10 @@ class Progress:
         return self.done + self.cached + self.failed
 
     def line(self) -> str:
+        waiting = len(self.waiting())
         return (f"cells: {self.done + self.cached}/{self.total} finished ({self.cached} fully cached), "
-                f"{self.running} running, {self.failed} failed")
+                f"{self.running} running{f' ({waiting} of them waiting for a step another cell computes)' if waiting else ''}"
+                f", {self.failed} failed")
 
     def markdown(self) -> str:
         lines = ["| cell | state |", "|---|---|"] + [f"| {k} | {v} |" for k, v in self.rows.items()]
@@ -79,6 +84,8 @@ class Progress:
             if e.get("attempt") == attempt and e.get("cell") in running:
                 where[e["cell"]] = e["step"]
                 last[e["cell"]] = e
+        for cell in self.waiting() & set(where):
+            where[cell] = f"waiting for {where[cell]}"
         executed = [e for e in read_ledger() if e.get("attempt") == attempt]
         done_s = sum(plan._estimates.get(e["step"], 0.0) for e in executed)
         finished = {(e.get("cell"), e.get("key")) for e in executed}

@@ -81,10 +81,24 @@ def test_a_cell_waiting_for_a_step_s_lock_lends_its_slot_to_the_next_cell(ace_ho
     c1 = threading.Thread(target=cell1)
     c1.start()
     assert cell1_ran.wait(5), "cell 1 did not get the slot cell 0 was waiting with"
+    assert shares.lending() == {0}  # what the sweep's progress line shows as waiting
     k_done.set()
     for t in (host, c0, c1):
         t.join(5)
     assert events == ["cell 1 runs", "k computed", "cell 1 done", "cell 0 has k"] and shares.busy == 0
+    assert shares.lending() == set()
+
+
+def test_the_progress_line_says_how_many_running_cells_wait_for_another_cell_s_step():
+    from flows.sweep_progress import Progress
+
+    p = Progress(total=3, rows=dict.fromkeys(["s/a", "s/b", "s/c"], "waiting"))
+    for cell in ("s/a", "s/b"):
+        p.started(cell)
+    assert p.line() == "cells: 0/3 finished (0 fully cached), 2 running, 0 failed"
+    p.waiting = lambda: {"s/b"}
+    assert p.line() == ("cells: 0/3 finished (0 fully cached), 2 running (1 of them waiting for a step another cell "
+                        "computes), 0 failed")
 
 
 def test_a_lock_that_is_free_is_taken_without_giving_the_slot_up(ace_home, monkeypatch):
