@@ -171,6 +171,7 @@ def train_vae(
             starts afresh.
         precision: ``fp32`` or ``bf16`` (mixed precision on a channels-last model; see
             ace_tasks/compute.py). fp32 gives exactly the floats of a plain fp32 loop, unless
+            ``channels_last``.
         channels_last: the model and batches in channels-last memory in fp32 too (faster on CPU,
             other floats: :func:`ace_tasks.compute.memory_format`).
         progress: show a progress bar with the losses.

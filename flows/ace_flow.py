@@ -30,16 +30,19 @@ from sim.task import get_task
 
 
 def on_this_machine(cfg: ExperimentConfig) -> ExperimentConfig:
-    """The config with ``compute.precision: auto`` resolved for this machine (fp32 or bf16).
+    """The config with ``compute.precision: auto`` resolved for this machine (fp32 or bf16), and
+    ``compute.channels_last`` off under bf16 (which always trains channels-last: one setting, one key).
 
     Every key (step cache keys, MLflow run and sweep keys) and every logged param is taken from
     the resolved config, so two machines that would compute different floats never share a
     cached result or a run. Idempotent.
     """
     precision = resolve_precision(cfg.compute.precision)
-    if precision == cfg.compute.precision:
+    channels_last = cfg.compute.channels_last and precision != "bf16"
+    if (precision, channels_last) == (cfg.compute.precision, cfg.compute.channels_last):
         return cfg
-    return cfg.model_copy(update={"compute": cfg.compute.model_copy(update={"precision": precision})})
+    return cfg.model_copy(update={"compute": cfg.compute.model_copy(update={"precision": precision,
+                                                                              "channels_last": channels_last})})
 
 
 def run_name(cfg: ExperimentConfig) -> str:

@@ -125,6 +125,8 @@ def _strip_docstrings(tree: ast.AST) -> ast.AST:
 
 @functools.cache
 def _parsed(module: str) -> tuple[Path, ast.Module] | None:
+    if _is_project(module, PROJECT):
+        source_digest(PROJECT)  # taken before the first parse: a file parsed later is as new or newer (_save_memo)
     spec = importlib.util.find_spec(module)
     if spec is None or not spec.origin or not spec.origin.endswith(".py"):
         return None
@@ -275,13 +277,16 @@ def code_hash(fn: Callable, project: tuple[str, ...] = PROJECT) -> str:
     Kept on disk too (:func:`_memo`), by the bytes of every source file it can depend on, so a
     process whose code is unchanged reads it instead of parsing the project again (0.7 s for a
     pipeline's steps here, in every command and in every cell a worker runs)."""
-    memo, name = _memo(project), f"{fn.__module__}:{fn.__qualname__}"
+    kept = _is_project(fn.__module__, project)  # its own file is one of those the digest covers
+    memo, name = _memo(project) if kept else {}, f"{fn.__module__}:{fn.__qualname__}"
     if (known := memo.get(name)) is not None:
         return known
     local, modules = _reach(fn, project)
     doc = {"local": local, "modules": sorted((m, _module_hash(m)) for m in modules)}
-    memo[name] = value = hashlib.sha256(json.dumps(doc).encode()).hexdigest()
-    _save_memo(project, memo)
+    value = hashlib.sha256(json.dumps(doc).encode()).hexdigest()
+    if kept:
+        memo[name] = value
+        _save_memo(project, memo)
     return value
 
 
@@ -296,10 +301,14 @@ def source_digest(project: tuple[str, ...] = PROJECT) -> str:
     h = hashlib.sha256(Path(__file__).read_bytes() + json.dumps(sorted(CONFIG_MODULES)).encode())
     for package in project:
         spec = importlib.util.find_spec(package)
-        for root in spec.submodule_search_locations or [] if spec else []:
-            for path in sorted(Path(root).rglob("*.py")):
-                h.update(f"{package}/{path.relative_to(root)}\0".encode())
-                h.update(hashlib.sha256(path.read_bytes()).digest())
+        if spec is None:
+            continue
+        roots = list(spec.submodule_search_locations or [])
+        files = [(package, Path(spec.origin))] if not roots and spec.origin else []  # a one-file module
+        files += [(f"{package}/{p.relative_to(root)}", p) for root in roots for p in sorted(Path(root).rglob("*.py"))]
+        for name, path in files:
+            h.update(f"{name}\0".encode())
+            h.update(hashlib.sha256(path.read_bytes()).digest())
     return h.hexdigest()[:32]
 
 
@@ -320,7 +329,13 @@ def _memo(project: tuple[str, ...]) -> dict[str, str]:
 
 
 def _save_memo(project: tuple[str, ...], memo: dict[str, str]) -> None:
-    """Best effort: another process's file is replaced whole (what it knew is recomputed if lost)."""
+    """Best effort: another process's file is replaced whole (what it knew is recomputed if lost).
+
+    Only while the sources are still those of this process's digest: a long-lived process (a
+    worker) parses a module when it first needs it, so after an edit (a ``git pull``) a hash
+    may come from newer files than its digest names; it is then kept in this process only."""
+    if source_digest.__wrapped__(project) != source_digest(project):
+        return
     path = _memo_path(project)
     tmp = path.with_name(f".{path.name}.{os.getpid()}.{threading.get_ident()}")
     try:

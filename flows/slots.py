@@ -7,8 +7,9 @@ cell that can run uses the core meanwhile, and it takes a slot again before it g
 
 Slots go to the waiting cell that comes first in the sweep's start order (its ``rank``), so a
 cell that was already under way finishes before a later one starts: the expensive first steps
-of different seeds still go first (flows/sweep.py's ``interleave``) and no more cells are half
-done at once than needed.
+of different seeds still go first (flows/sweep.py's ``interleave``). At most ``n + LENDERS``
+cells are under way at once (started, not finished), so waiting cells do not pile up (each
+holds a connection to the lock service while it waits).
 """
 
 from __future__ import annotations
@@ -18,31 +19,61 @@ import heapq
 import threading
 from collections.abc import Iterator
 
+LENDERS = 4  # cells that may wait for another's step, beyond the n that compute
+
+
+class SlotsClosed(RuntimeError):
+    """The sweep is ending (aborted): no cell starts or goes on."""
+
 
 class Slots:
-    """``n`` slots, each taken by one thread at a time, granted by rank (lowest first)."""
+    """``n`` slots, each taken by one thread at a time, granted by rank (lowest first); at most
+    ``n + LENDERS`` holders started and not finished."""
 
     def __init__(self, n: int):
         if n < 1:
             raise ValueError(f"a sweep needs at least one slot, got {n}")
         self.n = n
         self._free = n
+        self._started = 0  # cells under way: holding a slot or lending it
         self._waiting: list[int] = []  # a heap of the ranks waiting for a slot
         self._lending: set[int] = set()  # the ranks whose slot is lent while they wait for a step
+        self._closed = False
         self._cond = threading.Condition()
 
-    def acquire(self, rank: int) -> None:
+    def acquire(self, rank: int, start: bool = False) -> None:
+        """Take a slot (``start``: as a cell that is not under way yet, which waits while
+        ``n + LENDERS`` are); raises :class:`SlotsClosed` once :meth:`close` was called."""
         with self._cond:
             heapq.heappush(self._waiting, rank)
-            while not (self._free and self._waiting[0] == rank):
-                self._cond.wait()
-            heapq.heappop(self._waiting)
+            try:
+                while not (self._closed or (self._free and self._waiting[0] == rank
+                                            and (not start or self._started < self.n + LENDERS))):
+                    self._cond.wait()
+            except BaseException:  # an exception raised in this thread while it waited: out of the line
+                self._waiting.remove(rank)
+                heapq.heapify(self._waiting)
+                self._cond.notify_all()
+                raise
+            heapq.heappop(self._waiting) if self._waiting[0] == rank else self._waiting.remove(rank)
+            heapq.heapify(self._waiting)
+            if self._closed:
+                self._cond.notify_all()
+                raise SlotsClosed("the sweep is ending: no cell starts or goes on")
             self._free -= 1
+            self._started += start
             self._cond.notify_all()  # the next in line may take another free slot
 
-    def release(self) -> None:
+    def release(self, finish: bool = False) -> None:
         with self._cond:
             self._free += 1
+            self._started -= finish
+            self._cond.notify_all()
+
+    def close(self) -> None:
+        """The sweep is aborted: every waiting and later :meth:`acquire` raises :class:`SlotsClosed`."""
+        with self._cond:
+            self._closed = True
             self._cond.notify_all()
 
     @property
@@ -58,14 +89,21 @@ class Slots:
 
     @contextlib.contextmanager
     def held(self, rank: int) -> Iterator[None]:
-        """Hold a slot for the block (this thread's: :func:`given_up` frees it while it waits)."""
-        self.acquire(rank)
+        """Hold a slot for the block, a cell from start to end (this thread's: :func:`given_up`
+        frees it while it waits)."""
+        self.acquire(rank, start=True)
         _local.slot = (self, rank)
         try:
             yield
         finally:
+            owned = getattr(_local, "slot", None) is not None  # None: lost while re-taking it (closed)
             _local.slot = None
-            self.release()
+            if owned:
+                self.release(finish=True)
+            else:
+                with self._cond:
+                    self._started -= 1
+                    self._cond.notify_all()
 
 
 _local = threading.local()

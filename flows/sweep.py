@@ -182,7 +182,8 @@ class SweepAttempt:
         self.progress.waiting = lambda: {labels[rank] for rank in shares.lending()}
         pool = concurrent.futures.ThreadPoolExecutor(max(1, len(todo)) if local else n_workers,
                                                      thread_name_prefix="cell")
-        with live_display(self.progress, self.attempt, plan, n_workers, self.logger), _no_wait_on_abort(pool):
+        with live_display(self.progress, self.attempt, plan, n_workers, self.logger), \
+                _no_wait_on_abort(pool, shares):
             futures = {pool.submit(contextvars.copy_context().run, self.dispatch, cfg,
                                    shares.held(rank) if local else contextlib.nullcontext()): cfg
                        for rank, cfg in enumerate(todo)}
@@ -222,7 +223,7 @@ class SweepAttempt:
         try:
             self.results[label] = fut.result()
             cached = step_counts({label}, self.attempt)[label]["executed"] == 0
-        except tracking.Stopping:  # the signal handler ends this process in a moment
+        except (tracking.Stopping, slots.SlotsClosed):  # the process or the sweep is ending
             return "stopped", None
         except Exception as err:  # noqa: BLE001 - a failed cell must not stop the sweep
             self.failures[label] = failure_line(err)
@@ -277,11 +278,12 @@ def close_sweep(sweep: SweepConfig, parent: str, failures: dict[str, str], metri
 
 
 @contextlib.contextmanager
-def _no_wait_on_abort(pool: concurrent.futures.ThreadPoolExecutor):
+def _no_wait_on_abort(pool: concurrent.futures.ThreadPoolExecutor, shares: slots.Slots):
     """Shut the cells' pool down after the block, waiting for its running cells, unless the block
     is aborted (SIGTERM, which Prefect's flow engine raises here as ``TerminationSignal``, Ctrl-C,
-    an exit: a ``BaseException`` that is not an ``Exception``): then the queued cells are cancelled
-    and the abort goes on at once to the process's handler (ops/session.py), which marks the runs
+    an exit: a ``BaseException`` that is not an ``Exception``): then the queued cells are cancelled,
+    the slots closed (a cell waiting for one starts or goes on no more: it ends as stopped), and
+    the abort goes on at once to the process's handler (ops/session.py), which marks the runs
     killed and ends the process; finished steps are kept."""
     try:
         yield
@@ -289,6 +291,7 @@ def _no_wait_on_abort(pool: concurrent.futures.ThreadPoolExecutor):
         pool.shutdown(wait=True)
         raise
     except BaseException:
+        shares.close()
         pool.shutdown(wait=False, cancel_futures=True)
         raise
     pool.shutdown(wait=True)

@@ -257,9 +257,9 @@ class S3Backend:
         # max_concurrency=1: one GET (s3fs's default first HEADs the object for a ranged download)
         return self._call(key, self.fs.cat_file, self._path(key), max_concurrency=1)
 
-    def _read_many(self, keys: list[str]) -> list[bytes]:
+    def _read_many(self, what: str, keys: list[str]) -> list[bytes]:
         """Concurrent GETs of ``keys`` (at most 32 at a time), one request each (``fs.cat`` of a
-        list first HEADs every path)."""
+        list first HEADs every path); the first failure is raised once all of them have ended."""
         import asyncio
 
         from fsspec.asyn import sync
@@ -271,9 +271,12 @@ class S3Backend:
                 async with gate:
                     return await self.fs._cat_file(self._path(key), max_concurrency=1)
 
-            return list(await asyncio.gather(*(one(k) for k in keys)))
+            got = await asyncio.gather(*(one(k) for k in keys), return_exceptions=True)
+            if failed := next((g for g in got if isinstance(g, BaseException)), None):
+                raise failed
+            return list(got)  # type: ignore[arg-type]  # no exception among them
 
-        return self._call(f"{len(keys)} objects", sync, self.fs.loop, every)
+        return self._call(f"{what} ({len(keys)} entries)", sync, self.fs.loop, every)
 
     def write(self, key: str, data: bytes) -> None:
         self._call(key, self.fs.pipe_file, self._path(key), data)  # one PUT: the whole object or none
@@ -340,7 +343,7 @@ class S3Backend:
                     held[k] = (self.log_cache / k).read_bytes()
         missing = [k for k in keys if k not in held]
         if missing:
-            for k, entry in zip(missing, self._read_many(missing)):
+            for k, entry in zip(missing, self._read_many(log, missing)):
                 held[k] = entry
                 if self.log_cache is not None:
                     self._keep(k, held[k])

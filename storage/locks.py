@@ -36,16 +36,25 @@ Waiting = Callable[[], contextlib.AbstractContextManager]  # entered while a loc
 
 
 @contextlib.contextmanager
-def file_lock(path: Path, while_waiting: Waiting = contextlib.nullcontext) -> Iterator[None]:
-    """An exclusive ``flock`` on ``path``, shared by every thread and process on this file system;
-    ``while_waiting()`` is entered for as long as another holds it."""
+def file_lock(path: Path, while_waiting: Waiting | None = None) -> Iterator[None]:
+    """An exclusive ``flock`` on ``path``, shared by every thread and process on this file system.
+
+    ``while_waiting()`` (e.g. lending a sweep slot: flows/slots.py) is entered for as long as
+    another holds the lock; the lock is taken only after it is left (a waiter that was let in
+    lets go at once and tries again), so no one holds it while only waiting for something else."""
     path.parent.mkdir(parents=True, exist_ok=True)
     with open(path, "a") as f:
-        try:
-            fcntl.flock(f, fcntl.LOCK_EX | fcntl.LOCK_NB)
-        except BlockingIOError:
-            with while_waiting():
+        while True:
+            if while_waiting is None:
                 fcntl.flock(f, fcntl.LOCK_EX)
+                break
+            try:
+                fcntl.flock(f, fcntl.LOCK_EX | fcntl.LOCK_NB)
+                break
+            except BlockingIOError:
+                with while_waiting():
+                    fcntl.flock(f, fcntl.LOCK_EX)  # the holder is done ...
+                    fcntl.flock(f, fcntl.LOCK_UN)  # ... let go, and take it again after the block
         try:
             yield
         finally:
@@ -89,9 +98,9 @@ def check(url: str) -> None:
 
 
 @contextlib.contextmanager
-def postgres_lock(url: str, name: str, while_waiting: Waiting = contextlib.nullcontext) -> Iterator[None]:
+def postgres_lock(url: str, name: str, while_waiting: Waiting | None = None) -> Iterator[None]:
     """Hold the advisory lock ``name`` on the PostgreSQL server at ``url`` for the block;
-    ``while_waiting()`` is entered for as long as another holds it."""
+    ``while_waiting()`` is entered for as long as another holds it (as :func:`file_lock`)."""
     conn = connect(url)
     try:
         with conn.cursor() as cur:
@@ -99,12 +108,19 @@ def postgres_lock(url: str, name: str, while_waiting: Waiting = contextlib.nullc
                 cur.execute("SELECT pg_try_advisory_lock(%s)", (lock_key(name),))
                 return bool(cur.fetchone()[0])
 
-            if not take():
+            def wait_and_take() -> None:
+                wait = POLL_S[0]
+                while not take():
+                    time.sleep(wait)
+                    wait = min(wait * 2, POLL_S[1])
+
+            while not take():
+                if while_waiting is None:
+                    wait_and_take()
+                    break
                 with while_waiting():
-                    wait = POLL_S[0]
-                    while not take():
-                        time.sleep(wait)
-                        wait = min(wait * 2, POLL_S[1])
+                    wait_and_take()  # the holder is done ...
+                    cur.execute("SELECT pg_advisory_unlock(%s)", (lock_key(name),))  # ... let go, try again
         yield
     finally:
         with contextlib.suppress(Exception):  # a connection the server dropped: its lock is gone with it

@@ -200,7 +200,7 @@ def test_fp32_channels_last_is_deterministic_and_the_same_computation_in_another
     f = vae_training.train_vae(data, 16, one, seed=2)
     sa, sb, sf = (r.model.state_dict() for r in (a, b, f))
     assert all(torch.equal(sa[k], sb[k]) for k in sa)
-    assert any(not torch.equal(sa[k], sf[k]) for k in sa)
+    assert vae_training._TrainingData.split(data, 16, one, "fp32", True).layout == torch.channels_last  # its batches
     # the first step's loss (the same initial weights, in the other layout) agrees to float noise;
     # not the weights after it: Adam turns the noise in the zero gradient of a conv bias (before a
     # batch norm that cancels it) into a full step of +-lr

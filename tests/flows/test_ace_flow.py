@@ -167,6 +167,26 @@ def test_precision_is_part_of_the_key_and_auto_resolves_per_machine(prefect_api,
     monkeypatch.setattr(compute, "cpu_has_native_bf16", lambda cpuinfo=None: False)
     assert ace_run(load_config("smoke", ["compute.precision=auto"]))["mlflow_run_id"] == fp32["mlflow_run_id"]
     assert len(read_ledger()) == n_steps  # both fully cached
+    # bf16 always trains channels-last: asking for it too is the same run, not a second key
+    same = ace_run(load_config("smoke", ["compute.precision=bf16", "compute.channels_last=true"]))
+    assert same["mlflow_run_id"] == bf16["mlflow_run_id"] and len(read_ledger()) == n_steps
+
+
+def test_compute_channels_last_reaches_the_mm_and_the_sm_trainings(prefect_api, ace_home, monkeypatch):
+    from ace_tasks import compute, suggestion, vae_training
+    from flows.ace_flow import ace_run
+
+    layouts: list[tuple[str, str, bool]] = []
+    for module in (vae_training, suggestion):
+        def recording(precision, channels_last=False, _name=module.__name__):
+            layouts.append((_name, precision, channels_last))
+            return compute.memory_format(precision, channels_last)
+
+        monkeypatch.setattr(module, "memory_format", recording)
+    ace_run(load_config("smoke", ["framework=a-lsr", "compute.precision=fp32", "compute.channels_last=true"]))
+    used = {(name, cl) for name, precision, cl in layouts if precision == "fp32"}
+    assert ("ace_tasks.vae_training", True) in used and ("ace_tasks.suggestion", True) in used
+    assert not any(cl is False for _, _, cl in layouts)
 
 
 FRAMEWORK_NAMES = ("eps-lsr", "ab-lsr", "a-lsr", "c-lsr", "eb-lsr", "e-lsr", "ace-lsr")

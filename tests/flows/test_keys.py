@@ -176,7 +176,7 @@ def _plan(proj, started) -> list[dict]:
 def test_a_code_edit_in_a_copy_of_the_project_recomputes_exactly_the_steps_that_reach_it(prefect_api, tmp_path):
     """One run in a copy of the project, then three plans on its home, each from a copy of that copy: as it
     is, with ace_tasks/vae.py edited, and with only a docstring, a comment and a blank line of it changed.
-    The plans run at once (each reads its own copy's code, none writes the home)."""
+    The plans run at once (each reads its own copy's code; each writes only its own code-hash memo to the home)."""
     import os
     import shutil
     import subprocess
@@ -334,3 +334,34 @@ def test_code_hashes_are_kept_on_disk_by_the_bytes_of_the_sources(pkg, ace_home)
     assert hashes(pkg)["plain"] == "read from the memo"  # a fresh process reads it, parses nothing
     edit(pkg / "other.py", "return 0", "return 0  # a comment")
     assert hashes(pkg) == before  # another digest: computed afresh, the same hashes
+
+
+def _fresh_process() -> None:
+    for cache in (keys._parsed, keys._module_imports, keys.module_closure, keys._module_hash, keys._reach,
+                  keys.code_hash, keys.source_digest, keys._memo):
+        cache.cache_clear()
+    for name in [m for m in sys.modules if m.split(".")[0] == "tkeys"]:
+        del sys.modules[name]
+    importlib.invalidate_caches()
+
+
+def test_no_hash_is_kept_for_sources_edited_after_the_process_took_their_digest(pkg, ace_home):
+    """A long-lived process (a worker) parses a module when it first needs it: after an edit its
+    hash may come from newer files than its digest names, so it is not written down."""
+    _fresh_process()
+    steps = importlib.import_module("tkeys.steps")
+    keys.source_digest(PROJECT)  # the digest of the sources as this process started
+    edit(pkg / "deep.py", "SCALE = 2", "SCALE = 5")  # a `git pull` while it runs
+    keys.code_hash(steps.uses_helper, PROJECT)
+    assert not list((ace_home / "cache" / "code-hashes").glob("*.json"))
+
+
+def test_a_step_outside_the_project_is_hashed_but_never_kept(pkg, ace_home, tmp_path):
+    (tmp_path / "tkeys_script.py").write_text("def step(x):\n    return x\n")
+    _fresh_process()
+    script = importlib.import_module("tkeys_script")
+    try:
+        assert len(keys.code_hash(script.step, PROJECT)) == 64
+        assert not list((ace_home / "cache" / "code-hashes").glob("*.json"))  # its file is not in the digest
+    finally:
+        sys.modules.pop("tkeys_script", None)

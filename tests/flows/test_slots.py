@@ -9,6 +9,14 @@ import pytest
 from flows import ledger, slots
 
 
+def until(condition, timeout: float = 10.0) -> None:
+    """Wait for ``condition()`` (the tests poll rather than sleep a guess: 2 busy cores are slow)."""
+    deadline = time.monotonic() + timeout
+    while not condition():
+        assert time.monotonic() < deadline, "timed out"
+        time.sleep(0.01)
+
+
 def _run_cells(shares: slots.Slots, ranks: list[int]) -> tuple[list[int], int]:
     """Queue cells of ``ranks`` (in that order) while every slot is taken, then free the slots:
     (the order the cells got a slot in, the most that computed at once)."""
@@ -30,7 +38,7 @@ def _run_cells(shares: slots.Slots, ranks: list[int]) -> tuple[list[int], int]:
     threads = [threading.Thread(target=cell, args=(r,)) for r in ranks]
     for t in threads:
         t.start()
-    time.sleep(0.2)
+    until(lambda: len(shares._waiting) == len(ranks))  # every cell queued up, none started
     assert order == []
     for _ in range(shares.n):
         shares.release()
@@ -77,11 +85,12 @@ def test_a_cell_waiting_for_a_step_s_lock_lends_its_slot_to_the_next_cell(ace_ho
     assert computing.wait(5)
     c0 = threading.Thread(target=cell0)
     c0.start()
-    time.sleep(0.2)  # cell 0 holds the slot and waits for k
+    until(lambda: shares.lending() == {0})  # cell 0 reached k and lent its slot
     c1 = threading.Thread(target=cell1)
     c1.start()
     assert cell1_ran.wait(5), "cell 1 did not get the slot cell 0 was waiting with"
     assert shares.lending() == {0}  # what the sweep's progress line shows as waiting
+    assert not c0.is_alive() or "cell 0 has k" not in events
     k_done.set()
     for t in (host, c0, c1):
         t.join(5)
@@ -108,3 +117,63 @@ def test_a_lock_that_is_free_is_taken_without_giving_the_slot_up(ace_home, monke
     with shares.held(0), ledger.key_lock("free"):
         assert shares.busy == 1
     assert given == [] and shares.busy == 0
+
+
+def test_at_most_n_plus_lenders_cells_are_under_way_at_once():
+    """Cells that lend their slot let others start, but not without end: each waiting cell holds
+    a connection to the lock service."""
+    shares = slots.Slots(1)
+    release, started = threading.Event(), []
+
+    def cell(rank: int) -> None:
+        with shares.held(rank):
+            started.append(rank)
+            with slots.given_up():  # waits for a step another holds, its slot lent
+                release.wait(10)
+
+    threads = [threading.Thread(target=cell, args=(r,)) for r in range(slots.LENDERS + 3)]
+    for t in threads:
+        t.start()
+    until(lambda: len(started) == 1 + slots.LENDERS)
+    time.sleep(0.1)
+    assert sorted(started) == list(range(1 + slots.LENDERS))  # the others wait to start
+    release.set()
+    for t in threads:
+        t.join(10)
+    assert sorted(started) == list(range(slots.LENDERS + 3)) and shares.busy == 0
+
+
+def test_an_exception_while_waiting_leaves_the_line_and_close_ends_every_wait():
+    shares = slots.Slots(1)
+    shares.acquire(0)
+    errors: list[BaseException] = []
+
+    def waiter(rank: int) -> None:
+        try:
+            with shares.held(rank):
+                pass
+        except slots.SlotsClosed as err:
+            errors.append(err)
+
+    original = shares._cond.wait
+    calls = []
+
+    def interrupted_once(*a, **k):  # an exception raised in a waiting thread (an async exception)
+        if not calls:
+            calls.append(1)
+            raise KeyboardInterrupt
+        return original(*a, **k)
+
+    shares._cond.wait = interrupted_once
+    with pytest.raises(KeyboardInterrupt):
+        shares.acquire(1)
+    shares._cond.wait = original
+    assert shares._waiting == []  # it left the line: rank 1 does not block the others
+    t = threading.Thread(target=waiter, args=(2,))
+    t.start()
+    until(lambda: shares._waiting == [2])
+    shares.close()
+    t.join(5)
+    assert len(errors) == 1 and shares._waiting == []
+    with pytest.raises(slots.SlotsClosed):
+        shares.acquire(3)

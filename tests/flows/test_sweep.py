@@ -323,21 +323,32 @@ def test_an_aborted_sweep_does_not_wait_for_its_running_cells(abort):
 
     from flows.sweep import _no_wait_on_abort
 
+    from flows.slots import Slots, SlotsClosed
+
     kind = type(abort())
     release = threading.Event()
-    pool = concurrent.futures.ThreadPoolExecutor(1)
-    running = pool.submit(release.wait, 60)
+    pool = concurrent.futures.ThreadPoolExecutor(2)
+    shares = Slots(1)
+
+    def cell(rank: int):
+        with shares.held(rank):
+            release.wait(60)
+
+    running = pool.submit(cell, 0)
+    waiting = pool.submit(cell, 1)  # a cell thread waiting for a slot (local dispatch gives each cell a thread)
     queued = pool.submit(lambda: "ran")
     try:
-        with pytest.raises(kind), _no_wait_on_abort(pool):
+        with pytest.raises(kind), _no_wait_on_abort(pool, shares):
             raise abort()
         assert not running.done() and queued.cancelled()  # it did not wait for the running cell
+        with pytest.raises(SlotsClosed):  # and the waiting one never starts
+            waiting.result(5)
     finally:
         release.set()
-    with _no_wait_on_abort(done := concurrent.futures.ThreadPoolExecutor(1)):
+    with _no_wait_on_abort(done := concurrent.futures.ThreadPoolExecutor(1), Slots(1)):
         result = done.submit(time.sleep, 0.2)
     assert result.done()  # a normal end waits for every cell
-    with pytest.raises(RuntimeError), _no_wait_on_abort(failed := concurrent.futures.ThreadPoolExecutor(1)):
+    with pytest.raises(RuntimeError), _no_wait_on_abort(failed := concurrent.futures.ThreadPoolExecutor(1), Slots(1)):
         result = failed.submit(time.sleep, 0.2)
         raise RuntimeError("a bug in the sweep's loop")
     assert result.done()  # so does an ordinary error: the running cells finish and log
