@@ -38,16 +38,16 @@ import hashlib
 import importlib.util
 import inspect
 import json
-import os
 import textwrap
-import threading
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
 from pydantic import BaseModel
 
+from flows import settings
 from flows.artifacts import ArtifactRef
+from storage.cache import JsonMemo
 
 PROJECT = ("sim", "ace_tasks", "configs", "flows")
 # Their classes' field declarations are data (see above): the modules of the configs.schema package.
@@ -290,62 +290,50 @@ def code_hash(fn: Callable, project: tuple[str, ...] = PROJECT) -> str:
     return value
 
 
-MEMO_KEPT = 20  # memo files kept (one per version of the sources: several checkouts may share a home)
-
-
 @functools.cache
 def source_digest(project: tuple[str, ...] = PROJECT) -> str:
     """One hash of the bytes of every source file of ``project`` and of this module: equal
     exactly when no code hash can differ (a code hash is a function of these files and of
     :data:`CONFIG_MODULES` alone)."""
     h = hashlib.sha256(Path(__file__).read_bytes() + json.dumps(sorted(CONFIG_MODULES)).encode())
-    for package in project:
-        spec = importlib.util.find_spec(package)
-        if spec is None:
-            continue
-        roots = list(spec.submodule_search_locations or [])
-        files = [(package, Path(spec.origin))] if not roots and spec.origin else []  # a one-file module
-        files += [(f"{package}/{p.relative_to(root)}", p) for root in roots for p in sorted(Path(root).rglob("*.py"))]
-        for name, path in files:
-            h.update(f"{name}\0".encode())
-            h.update(hashlib.sha256(path.read_bytes()).digest())
+    for module, path in _source_files(project):
+        h.update(f"{module}\0".encode())
+        h.update(hashlib.sha256(path.read_bytes()).digest())
     return h.hexdigest()[:32]
 
 
-def _memo_path(project: tuple[str, ...]) -> Path:
-    from flows import settings
+def _source_files(project: tuple[str, ...]) -> list[tuple[str, Path]]:
+    """(module, file) of every source of ``project``: its packages' modules and one-file modules."""
+    found = []
+    for package in project:
+        spec = importlib.util.find_spec(package)
+        roots = list(spec.submodule_search_locations or []) if spec else []
+        if spec and spec.origin and not roots:
+            found.append((package, Path(spec.origin)))
+        for root in map(Path, roots):
+            for path in sorted(root.rglob("*.py")):
+                parts = path.relative_to(root.parent).with_suffix("").parts
+                found.append((".".join(parts[:-1] if parts[-1] == "__init__" else parts), path))
+    return found
 
-    return settings.ace_home() / "cache" / "code-hashes" / f"{source_digest(project)}.json"
+
+def _memo_file() -> JsonMemo:  # a file per version of the sources: several checkouts may share a home
+    return JsonMemo(settings.ace_home() / "cache" / "code-hashes")
 
 
 @functools.cache
 def _memo(project: tuple[str, ...]) -> dict[str, str]:
     """This process's code hashes of its sources (read once, as the hashes are computed once),
     as far as any process computed them."""
-    try:
-        return dict(json.loads(_memo_path(project).read_text()))
-    except (OSError, ValueError):  # none yet, or unreadable: computed again
-        return {}
+    return _memo_file().load(source_digest(project))
 
 
 def _save_memo(project: tuple[str, ...], memo: dict[str, str]) -> None:
-    """Best effort: another process's file is replaced whole (what it knew is recomputed if lost).
-
-    Only while the sources are still those of this process's digest: a long-lived process (a
+    """Only while the sources are still those of this process's digest: a long-lived process (a
     worker) parses a module when it first needs it, so after an edit (a ``git pull``) a hash
     may come from newer files than its digest names; it is then kept in this process only."""
-    if source_digest.__wrapped__(project) != source_digest(project):
-        return
-    path = _memo_path(project)
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.{threading.get_ident()}")
-    try:
-        path.parent.mkdir(parents=True, exist_ok=True)
-        tmp.write_text(json.dumps(memo, sort_keys=True))
-        os.replace(tmp, path)
-        for old in sorted(path.parent.glob("*.json"), key=lambda p: p.stat().st_mtime)[:-MEMO_KEPT]:
-            old.unlink(missing_ok=True)
-    except OSError:
-        tmp.unlink(missing_ok=True)
+    if source_digest.__wrapped__(project) == source_digest(project):
+        _memo_file().save(source_digest(project), memo)
 
 
 def reached_modules(fn: Callable, project: tuple[str, ...] = PROJECT) -> list[str]:
@@ -357,14 +345,5 @@ def reached_modules(fn: Callable, project: tuple[str, ...] = PROJECT) -> list[st
 def project_fingerprint(project: tuple[str, ...] = PROJECT) -> str:
     """One hash of all the project code steps can reach (every module of ``project``, hashed as
     :func:`code_hash` hashes it): equal on two hosts exactly when their copies compute alike."""
-    found = []
-    for package in project:
-        spec = importlib.util.find_spec(package)
-        if spec is None or not spec.submodule_search_locations:
-            continue
-        root = Path(next(iter(spec.submodule_search_locations)))
-        for path in sorted(root.rglob("*.py")):
-            parts = path.relative_to(root.parent).with_suffix("").parts
-            module = ".".join(parts[:-1] if parts[-1] == "__init__" else parts)
-            found.append((module, _module_hash(module)))
+    found = [(module, _module_hash(module)) for module, _ in _source_files(project)]
     return hashlib.sha256(json.dumps(found).encode()).hexdigest()[:16]

@@ -21,8 +21,8 @@ from collections import Counter
 from collections.abc import Iterator
 from pathlib import Path
 
-from flows import settings, slots
-from storage import Backend, LocalBackend, locks
+from flows import settings
+from storage import Backend, LocalBackend, locks, slots
 
 _ledger_lock = threading.Lock()
 _local = threading.local()  # .cell, .attempt: the sweep cell this thread runs, and the attempt at it
@@ -67,8 +67,7 @@ def step_counts(cells: set[str], attempt: str) -> dict[str, Counter]:
 def key_lock(name: str) -> Iterator[None]:
     """An exclusive lock named ``name``: among the threads and processes of this host (a file
     lock), or of every host (a PostgreSQL advisory lock, when ``ACE_LOCK_URL`` names the server:
-    storage/locks.py). While another holds it, this thread's sweep slot is free for a cell that
-    can run (flows/slots.py)."""
+    storage/locks.py). While another holds it, this thread's sweep slot is lent (storage/slots.py)."""
     if url := settings.lock_url():
         with locks.postgres_lock(url, name, while_waiting=slots.given_up):
             yield

@@ -31,12 +31,10 @@ COLUMNS = (
     ("eval/pct_any", "% any"),
 )
 EXTRA = ("eval/pct_any_strict", "eval/pct_all_strict", "eval/val_pairs_pct_any", "eval_val/pct_any",
-         "eval_testbest/pct_any",
-         "eval/pct_fail_ends", "eval/pct_fail_no_path", "eval/pct_fail_edges",
+         "eval_testbest/pct_any", "eval/pct_fail_ends", "eval/pct_fail_no_path", "eval/pct_fail_edges",
          "exec/pct_success", "exec/success_path_weighted", "sm/precision", "sm/recall", "mm/train_seconds")
 EXTRA_HEADS = ("strict % any", "strict % all", "validation pairs: % any", "% any (validation w)",
-               "% any (test-best w)",
-               "failed: node of another state", "failed: no plan", "failed: wrong edge",
+               "% any (test-best w)", "failed: node of another state", "failed: no plan", "failed: wrong edge",
                "% success (closed loop)", "SPL (closed loop)", "SM precision", "SM recall", "MM seconds")
 # The folding table (paper Sec. VI): closed-loop success per goal fold and over all five.
 FOLD_COLUMNS = (*((f"exec/success_fold{i}", f"fold {i}") for i in range(1, 6)), ("exec/pct_success", "all folds"))

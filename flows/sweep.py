@@ -35,13 +35,14 @@ from prefect import flow, get_run_logger
 
 from configs.loader import expand
 from configs.schema import ExperimentConfig, SweepConfig
-from flows import report, slots, tracking
+from flows import report, tracking
 from flows.ace_flow import ace_run, on_this_machine, runtime
 from flows.caching import failure_line
 from flows.ledger import cell_scope, step_counts
 from flows.plan import Plan
 from flows.sweep_plan import cell_label, cell_runs, plan_summary, plan_sweep, sweep_key, up_to_date_cells
 from flows.sweep_progress import Outcome, Progress, live_display
+from storage import slots
 
 log = logging.getLogger(__name__)
 
@@ -170,18 +171,14 @@ class SweepAttempt:
 
     def run_cells(self, todo: list[ExperimentConfig], plan: Plan, n_workers: int) -> None:
         """Run ``todo``, ``n_workers`` at a time, recording each cell as it finishes; an abort
-        (SIGTERM, Ctrl-C) does not wait for the running cells (:func:`_no_wait_on_abort`).
-
-        Here, each cell has a thread and computes while it holds one of ``n_workers`` slots,
-        taken in ``todo``'s order; a cell that waits for a step another cell is computing lets
-        the next cell have its slot meanwhile (flows/slots.py). On a work pool the workers'
-        limits share the work out."""
+        (SIGTERM, Ctrl-C) does not wait for the running cells (:func:`_no_wait_on_abort`). Here,
+        each cell has a thread and computes while it holds one of ``n_workers`` slots, in
+        ``todo``'s order, lent while it waits for another's step (storage/slots.py); on a work
+        pool the workers' limits share the work out."""
         local = self.sweep.dispatch != "deployment"
         shares = slots.Slots(n_workers)
-        labels = [cell_label(self.sweep, cfg) for cfg in todo]
-        self.progress.waiting = lambda: {labels[rank] for rank in shares.lending()}
-        pool = concurrent.futures.ThreadPoolExecutor(max(1, len(todo)) if local else n_workers,
-                                                     thread_name_prefix="cell")
+        self.progress.waiting = lambda: {cell_label(self.sweep, todo[rank]) for rank in shares.lending()}
+        pool = concurrent.futures.ThreadPoolExecutor(max(1, len(todo)) if local else n_workers, "cell")
         with live_display(self.progress, self.attempt, plan, n_workers, self.logger), \
                 _no_wait_on_abort(pool, shares):
             futures = {pool.submit(contextvars.copy_context().run, self.dispatch, cfg,

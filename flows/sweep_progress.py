@@ -59,9 +59,9 @@ class Progress:
 
     def line(self) -> str:
         waiting = len(self.waiting())
+        of_them = f" ({waiting} of them waiting for a step another cell computes)" if waiting else ""
         return (f"cells: {self.done + self.cached}/{self.total} finished ({self.cached} fully cached), "
-                f"{self.running} running{f' ({waiting} of them waiting for a step another cell computes)' if waiting else ''}"
-                f", {self.failed} failed")
+                f"{self.running} running{of_them}, {self.failed} failed")
 
     def markdown(self) -> str:
         lines = ["| cell | state |", "|---|---|"] + [f"| {k} | {v} |" for k, v in self.rows.items()]

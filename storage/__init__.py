@@ -11,15 +11,19 @@ The rooms:
 
 - :mod:`storage.backends`: objects by key (bytes in, bytes out), with the two writes a store
   needs: an atomic overwrite, and a create that succeeds exactly once across every process and
-  host (a hard link in a folder, a conditional ``If-None-Match`` put on S3);
+  host (a hard link in a folder, a conditional ``If-None-Match`` put on S3: :mod:`storage.s3`);
 - :mod:`storage.cache`: the local read-through copy of a remote store's objects, capped in size,
-  least recently used evicted first, so each host downloads an object once.
+  least recently used evicted first, so each host downloads an object once;
+- :mod:`storage.locks`: named exclusive locks, one host's (files) or every host's (PostgreSQL);
+- :mod:`storage.slots`: a sweep's shares of the machine, which a lock's waiter lends out.
 
 Nothing here knows what a step, a dataset or a model is (flows/artifacts.py and
 flows/caching.py build the content-addressed store and the step records on top), and none of it
-is part of a step's cache key: where a result is kept does not change what it is.
+is part of a step's cache key: where a result is kept, and when it is computed, does not change
+what it is.
 """
 
-from storage.backends import Backend, LocalBackend, NotFound, S3Backend, StorageError, open_backend
+from storage.backends import Backend, LocalBackend, NotFound, StorageError, open_backend
+from storage.s3 import S3Backend
 
 __all__ = ["Backend", "LocalBackend", "NotFound", "S3Backend", "StorageError", "open_backend"]

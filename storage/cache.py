@@ -6,10 +6,14 @@ file's access time; when the cache outgrows its cap, the files used longest ago 
 until it is back under 90 % of it. Objects are immutable (content-addressed), so a copy never
 goes stale; one found damaged is dropped (:meth:`drop`) and fetched again. The cap holds per
 process: processes sharing a cache may overshoot it by what they download at once.
+
+:class:`JsonMemo`: small JSON dicts a host keeps by name (the code hashes of a version of the
+sources, flows/keys.py), the newest few kept.
 """
 
 from __future__ import annotations
 
+import json
 import os
 import tempfile
 import threading
@@ -108,3 +112,29 @@ class ReadThroughCache:
                 p.unlink(missing_ok=True)
                 total -= st.st_size
             self._total = total
+
+
+class JsonMemo:
+    """JSON dicts in ``folder``, one file per name, each written whole (best effort: one that is
+    lost or unreadable reads as empty, and what it held is computed again); the ``kept`` newest."""
+
+    def __init__(self, folder: Path, kept: int = 20):
+        self.folder, self.kept = Path(folder), kept
+
+    def load(self, name: str) -> dict:
+        try:
+            return dict(json.loads((self.folder / f"{name}.json").read_text()))
+        except (OSError, ValueError):
+            return {}
+
+    def save(self, name: str, data: dict) -> None:
+        path = self.folder / f"{name}.json"
+        tmp = path.with_name(f".{path.name}.{os.getpid()}.{threading.get_ident()}")
+        try:
+            self.folder.mkdir(parents=True, exist_ok=True)
+            tmp.write_text(json.dumps(data, sort_keys=True))
+            os.replace(tmp, path)
+            for old in sorted(self.folder.glob("*.json"), key=lambda p: p.stat().st_mtime)[:-self.kept]:
+                old.unlink(missing_ok=True)
+        except OSError:
+            tmp.unlink(missing_ok=True)

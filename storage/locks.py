@@ -39,7 +39,7 @@ Waiting = Callable[[], contextlib.AbstractContextManager]  # entered while a loc
 def file_lock(path: Path, while_waiting: Waiting | None = None) -> Iterator[None]:
     """An exclusive ``flock`` on ``path``, shared by every thread and process on this file system.
 
-    ``while_waiting()`` (e.g. lending a sweep slot: flows/slots.py) is entered for as long as
+    ``while_waiting()`` (e.g. lending a sweep slot: storage/slots.py) is entered for as long as
     another holds the lock; the lock is taken only after it is left (a waiter that was let in
     lets go at once and tries again), so no one holds it while only waiting for something else."""
     path.parent.mkdir(parents=True, exist_ok=True)

@@ -5,8 +5,8 @@ which imports another; a second step uses nothing. Edits anywhere in the reached
 change the first key, not the second; a comment or docstring changes no key."""
 
 import hashlib
-import json
 import importlib
+import json
 import sys
 import textwrap
 from pathlib import Path

@@ -322,8 +322,7 @@ def test_an_aborted_sweep_does_not_wait_for_its_running_cells(abort):
     import threading
 
     from flows.sweep import _no_wait_on_abort
-
-    from flows.slots import Slots, SlotsClosed
+    from storage.slots import Slots, SlotsClosed
 
     kind = type(abort())
     release = threading.Event()

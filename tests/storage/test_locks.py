@@ -29,7 +29,7 @@ def lock(request, tmp_path):
 
 
 def test_while_another_holds_a_lock_the_waiter_s_block_is_entered_and_left_before_it_holds(lock):
-    """What a sweep cell does while it waits (flows/slots.py: it lends its slot) runs exactly
+    """What a sweep cell does while it waits (storage/slots.py: it lends its slot) runs exactly
     while the lock is held elsewhere, and not at all for a free lock."""
     events: list[str] = []
 

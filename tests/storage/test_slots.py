@@ -1,4 +1,4 @@
-"""A sweep's slots (flows/slots.py): at most n cells compute at once, granted in start order, and
+"""A sweep's slots (storage/slots.py): at most n cells compute at once, granted in start order, and
 a cell waiting for a step another cell holds lets the next cell have its slot meanwhile."""
 
 import threading
@@ -6,7 +6,8 @@ import time
 
 import pytest
 
-from flows import ledger, slots
+from flows import ledger
+from storage import slots
 
 
 def until(condition, timeout: float = 10.0) -> None:
