@@ -77,14 +77,19 @@ def pkg(tmp_path, monkeypatch):
         del sys.modules[name]
 
 
-def hashes(root) -> dict[str, str]:
-    """The code hashes as a fresh process computes them (keys are computed once per process)."""
+def _fresh_process() -> None:
+    """Forget what this process computed and imported of the project (keys are computed once per process)."""
     for cache in (keys._parsed, keys._module_imports, keys.module_closure, keys._module_hash, keys._reach,
                   keys.code_hash, keys.source_digest, keys._memo):
         cache.cache_clear()
     for name in [m for m in sys.modules if m.split(".")[0] == "tkeys"]:
         del sys.modules[name]
     importlib.invalidate_caches()
+
+
+def hashes(root) -> dict[str, str]:
+    """The code hashes as a fresh process computes them."""
+    _fresh_process()
     steps = importlib.import_module("tkeys.steps")
     return {name: keys.code_hash(getattr(steps, name), PROJECT)
             for name in ("uses_helper", "plain", "lazy", "configured")}
@@ -334,15 +339,6 @@ def test_code_hashes_are_kept_on_disk_by_the_bytes_of_the_sources(pkg, ace_home)
     assert hashes(pkg)["plain"] == "read from the memo"  # a fresh process reads it, parses nothing
     edit(pkg / "other.py", "return 0", "return 0  # a comment")
     assert hashes(pkg) == before  # another digest: computed afresh, the same hashes
-
-
-def _fresh_process() -> None:
-    for cache in (keys._parsed, keys._module_imports, keys.module_closure, keys._module_hash, keys._reach,
-                  keys.code_hash, keys.source_digest, keys._memo):
-        cache.cache_clear()
-    for name in [m for m in sys.modules if m.split(".")[0] == "tkeys"]:
-        del sys.modules[name]
-    importlib.invalidate_caches()
 
 
 def test_no_hash_is_kept_for_sources_edited_after_the_process_took_their_digest(pkg, ace_home):
