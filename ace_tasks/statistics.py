@@ -58,6 +58,18 @@ def paired_gain(gains: pd.Series, min_gain: float = MIN_GAIN_PP) -> tuple[bool, 
     return bool(mean > min_gain and mean - hw > 0), mean, mean - hw, mean + hw
 
 
+MAX_LOSS_PP = 2.0  # issue 36's written rule (docs/training-budget.md): a cheaper training may cost at most this
+
+
+def paired_loss_within(diffs: pd.Series, max_loss: float = MAX_LOSS_PP) -> tuple[bool, float, float, float]:
+    """docs/training-budget.md's rule on paired differences (a candidate minus the reference, one
+    per seed): it passes when their mean is at least ``-max_loss``; nothing else enters. Returns
+    (passes, mean, and the 95 % t-interval of the mean, reported beside it)."""
+    mean = float(diffs.mean())
+    hw = confidence_interval(float(diffs.std()), len(diffs))
+    return bool(mean >= -max_loss), mean, mean - hw, mean + hw
+
+
 def interval(mean: float, std: float, n: int, level: float = 0.95, percent: bool = True) -> tuple[float, float]:
     """The t-interval of a mean, clipped to what the metric can be: [0, 100] for a percentage,
     [0, inf) for a count (nan bounds for fewer than two seeds)."""

@@ -153,3 +153,19 @@ def test_the_sixth_study_pairs_cells_and_keeps_the_papers_factor_unless_beaten()
     assert winner == "0.5" and "0.5 - 1.0: +4.7 pp" in lines[0]
     winner, _ = study.decide(scores.assign(**{"0.5": scores["1.0"] + [3.0, -2.0, 4.0]}), six.keep)
     assert winner == "1.0"  # +1.7 pp: not above the 2 pp margin
+
+
+def test_the_training_budget_study_pairs_a_candidate_with_the_reference_by_seed():
+    import importlib.util
+
+    import pandas as pd
+
+    spec = importlib.util.spec_from_file_location("training_budget", STUDIES / "training_budget.py")
+    study = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(study)
+    ref = pd.DataFrame({"framework": ["eps-lsr"] * 3 + ["ace-lsr"], "seed": [0, 1, 2, 0], "m": [80.0, 70.0, 60.0, 5.0]})
+    cand = pd.DataFrame({"framework": ["eps-lsr"] * 2, "seed": [2, 0], "m": [61.0, 77.0]})
+    diffs = study.paired(ref, cand, "eps-lsr", "m")
+    assert diffs.to_dict() == {0: -3.0, 2: 1.0}  # by seed, only the seeds both ran
+    assert study.paired(ref, cand, "ace-lsr", "m").empty
+    assert list(study.CANDIDATES) == [0, 1, 2, 3, 4] and study.SWEEP == "training_budget"

@@ -185,3 +185,10 @@ def test_each_task_s_runs_are_set_beside_the_paper_s_table_for_that_task_only():
     assert "[" not in report.table1_markdown(report.summarise(toy, 0.5), 0.5, report.paper_table(toy))
     assert report.published_values(None) == {}
     assert report.published_values("folding")[("eps-lsr", 0.5, "exec/success_fold2")] == 100
+
+
+def test_the_training_budget_rule_passes_a_paired_loss_of_at_most_two_points():
+    ok, mean, low, high = statistics.paired_loss_within(pd.Series([-1.0, -3.0, -2.0, 0.0, -4.0]))
+    assert ok and mean == -2.0 and low < mean < high  # exactly -2: passes
+    assert not statistics.paired_loss_within(pd.Series([-2.5, -1.5, -2.2]))[0]  # -2.07: fails
+    assert statistics.paired_loss_within(pd.Series([-9.0, 9.0, 1.0]))[0]  # mean +0.33: the spread is not asked
