@@ -15,7 +15,6 @@ holds a connection to the lock service while it waits).
 from __future__ import annotations
 
 import contextlib
-import heapq
 import threading
 from collections.abc import Iterator
 
@@ -36,33 +35,33 @@ class Slots:
         self.n = n
         self._free = n
         self._started = 0  # cells under way: holding a slot or lending it
-        self._waiting: list[int] = []  # a heap of the ranks waiting for a slot
+        self._waiting: dict[int, bool] = {}  # rank -> whether it waits to start (False: to go on)
         self._lending: set[int] = set()  # the ranks whose slot is lent while they wait for a step
         self._closed = False
         self._cond = threading.Condition()
+
+    def _next(self) -> int | None:
+        """The rank a free slot goes to: the lowest waiting one that may take it (a cell waiting to
+        start may not while ``n + LENDERS`` are under way; one going on always may, so a cell that
+        cannot start never blocks those that would finish and make room)."""
+        may = [r for r, start in self._waiting.items() if not start or self._started < self.n + LENDERS]
+        return min(may) if self._free and may else None
 
     def acquire(self, rank: int, start: bool = False) -> None:
         """Take a slot (``start``: as a cell that is not under way yet, which waits while
         ``n + LENDERS`` are); raises :class:`SlotsClosed` once :meth:`close` was called."""
         with self._cond:
-            heapq.heappush(self._waiting, rank)
+            self._waiting[rank] = start
             try:
-                while not (self._closed or (self._free and self._waiting[0] == rank
-                                            and (not start or self._started < self.n + LENDERS))):
+                while not (self._closed or self._next() == rank):
                     self._cond.wait()
-            except BaseException:  # an exception raised in this thread while it waited: out of the line
-                self._waiting.remove(rank)
-                heapq.heapify(self._waiting)
+            finally:  # granted, closed, or an exception raised in this thread while it waited: out of the line
+                del self._waiting[rank]
                 self._cond.notify_all()
-                raise
-            heapq.heappop(self._waiting) if self._waiting[0] == rank else self._waiting.remove(rank)
-            heapq.heapify(self._waiting)
             if self._closed:
-                self._cond.notify_all()
                 raise SlotsClosed("the sweep is ending: no cell starts or goes on")
             self._free -= 1
             self._started += start
-            self._cond.notify_all()  # the next in line may take another free slot
 
     def release(self, finish: bool = False) -> None:
         with self._cond:

@@ -169,12 +169,42 @@ def test_an_exception_while_waiting_leaves_the_line_and_close_ends_every_wait():
     with pytest.raises(KeyboardInterrupt):
         shares.acquire(1)
     shares._cond.wait = original
-    assert shares._waiting == []  # it left the line: rank 1 does not block the others
+    assert shares._waiting == {}  # it left the line: rank 1 does not block the others
     t = threading.Thread(target=waiter, args=(2,))
     t.start()
-    until(lambda: shares._waiting == [2])
+    until(lambda: shares._waiting == {2: True})
     shares.close()
     t.join(5)
-    assert len(errors) == 1 and shares._waiting == []
+    assert len(errors) == 1 and shares._waiting == {}
     with pytest.raises(slots.SlotsClosed):
         shares.acquire(3)
+
+
+def test_a_cell_that_may_not_start_never_blocks_one_that_would_go_on():
+    """Every cell under way is lending (the cap is full) and one that has not started, of a lower
+    rank, waits: a lender whose step is done still gets the free slot back (else no cell would
+    ever finish to make room: a deadlock)."""
+    shares = slots.Slots(1)
+    locks_held = {rank: threading.Event() for rank in range(-1, 1 + slots.LENDERS)}  # each cell's step
+    went_on: list[int] = []
+
+    def cell(rank: int) -> None:
+        with shares.held(rank):
+            with slots.given_up():
+                locks_held[rank].wait(10)
+            went_on.append(rank)
+
+    cells = [threading.Thread(target=cell, args=(r,)) for r in range(1 + slots.LENDERS)]
+    for t in cells:
+        t.start()
+    until(lambda: len(shares.lending()) == 1 + slots.LENDERS)  # all lending, the slot free, the cap full
+    late = threading.Thread(target=cell, args=(-1,))  # the lowest rank, not started: it may not start
+    late.start()
+    until(lambda: -1 in shares._waiting)
+    locks_held[2].set()  # cell 2's step is done: it takes the slot back, ahead of the lower rank
+    until(lambda: went_on == [2])
+    for e in locks_held.values():
+        e.set()
+    for t in (*cells, late):
+        t.join(10)
+    assert sorted(went_on) == [-1, *range(1 + slots.LENDERS)] and shares.busy == 0
