@@ -220,7 +220,8 @@ class SweepAttempt:
         try:
             self.results[label] = fut.result()
             cached = step_counts({label}, self.attempt)[label]["executed"] == 0
-        except (tracking.Stopping, slots.SlotsClosed):  # the process or the sweep is ending
+        except (tracking.Stopping, slots.SlotsClosed):  # the process or the sweep is ending (a cell that
+            # ended on closed slots is only recorded if the loop still runs: close() comes with an abort)
             return "stopped", None
         except Exception as err:  # noqa: BLE001 - a failed cell must not stop the sweep
             self.failures[label] = failure_line(err)

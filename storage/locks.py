@@ -25,7 +25,7 @@ import urllib.parse
 from collections.abc import Callable, Iterator
 from pathlib import Path
 
-from storage.backends import StorageError
+from storage.errors import StorageError
 
 KEEPALIVE = {"tcp_keepalives_idle": 10, "tcp_keepalives_interval": 5, "tcp_keepalives_count": 3,
              "tcp_user_timeout": 30000}  # the server's side of each lock connection

@@ -6,10 +6,11 @@ that reaches a step another cell (or another host) is computing waits for that s
 cell that can run uses the core meanwhile, and it takes a slot again before it goes on.
 
 Slots go to the waiting cell that comes first in the sweep's start order (its ``rank``), so a
-cell that was already under way finishes before a later one starts: the expensive first steps
-of different seeds still go first (flows/sweep.py's ``interleave``). At most ``n + LENDERS``
-cells are under way at once (started, not finished), so waiting cells do not pile up (each
-holds a connection to the lock service while it waits).
+cell that was already under way usually finishes before a later one starts, and the expensive
+first steps of different seeds still go first (flows/sweep.py's ``interleave``). At most
+``n + LENDERS`` cells are under way at once (started, not finished), so waiting cells do not
+pile up (each holds a connection to the lock service while it waits); a cell that may not start
+for that reason never holds back one that would go on.
 """
 
 from __future__ import annotations

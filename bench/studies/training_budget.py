@@ -31,6 +31,7 @@ CANDIDATES: dict[int, tuple[str, list[str]]] = {  # docs/training-budget.md, in 
 }
 FRAMEWORKS = ("eps-lsr", "ace-lsr")
 DECIDES, CHECK, SECONDS = "eval/val_pairs_pct_any", "eval/pct_any", "mm/train_seconds"
+SEEDS = 5  # the rule's seeds (0-4)
 
 
 def paired(reference, candidate, framework: str, metric: str):
@@ -67,14 +68,24 @@ def main() -> None:
                 print(f"| {number}: {name} | {fw} | 0 | no seed finished in both | | | | |")
                 continue
             ok, mean, low, high = paired_loss_within(val)
-            t_ok, t_mean, t_low, t_high = paired_loss_within(test)
-            secs = paired(reference, candidate, fw, SECONDS)
-            ref_s = reference[reference["framework"] == fw][SECONDS].mean()
-            ratio = (ref_s + secs.mean()) / ref_s if len(secs) and ref_s else float("nan")
-            print(f"| {number}: {name} | {fw} | {len(val)} | {mean:+.1f} [{low:+.1f}, {high:+.1f}] | "
-                  f"{'pass' if ok else 'FAIL'} | {t_mean:+.1f} [{t_low:+.1f}, {t_high:+.1f}] | "
-                  f"{'agrees' if t_ok == ok else 'DISAGREES'} | {ratio:.2f} |")
-    print("A candidate becomes a default only when both frameworks pass with 5 seeds and the check agrees.")
+            verdict = ("pass" if ok else "FAIL") + ("" if len(val) >= SEEDS else f" (provisional: {len(val)} seeds)")
+            check = "-"
+            if not test.empty:
+                t_ok, t_mean, t_low, t_high = paired_loss_within(test)
+                check = f"{t_mean:+.1f} [{t_low:+.1f}, {t_high:+.1f}] | {'agrees' if t_ok == ok else 'DISAGREES'}"
+            print(f"| {number}: {name} | {fw} | {len(val)} | {mean:+.1f} [{low:+.1f}, {high:+.1f}] | {verdict} | "
+                  f"{check if check != '-' else '- | -'} | {seconds_ratio(reference, candidate, fw)} |")
+    print(f"A candidate becomes a default only when both frameworks pass with {SEEDS} seeds and the check agrees. "
+          "MM seconds cover train_mm only (a candidate on update_mm saves in the cells' step time instead: "
+          "bench/bench_sweep.py --ledger).")
+
+
+def seconds_ratio(reference, candidate, framework: str) -> str:
+    """The candidate's mean MM training time over the reference's, over the seeds both ran."""
+    ref = reference[reference["framework"] == framework].set_index("seed")[SECONDS]
+    cand = candidate[candidate["framework"] == framework].set_index("seed")[SECONDS]
+    both = ref.dropna().index.intersection(cand.dropna().index)
+    return f"{cand[both].mean() / ref[both].mean():.2f}" if len(both) and ref[both].mean() else "-"
 
 
 if __name__ == "__main__":

@@ -188,19 +188,22 @@ def test_bf16_training_is_deterministic_close_to_fp32_and_keeps_fp32_where_it_ma
     assert loss.dtype == torch.float32 and d.dtype == torch.float32
 
 
-def test_fp32_channels_last_is_deterministic_and_the_same_computation_in_another_layout():
+def test_fp32_channels_last_is_deterministic_and_the_same_computation_in_another_layout(monkeypatch):
     """``compute.channels_last`` changes the floats (oneDNN's kernels for that layout), not the
     training: the same seed gives the same weights, the first step agrees with the default
     layout's to float noise, and the model handed back is in the default layout."""
     img1, img2, is_action = tiny_pairs(n=24)
     data = vae_training.PairTensors.from_arrays(img1, img2, is_action)
     one = TINY.model_copy(update={"max_epochs": 1, "min_epochs": 1, "batch_size": 24})  # one step
+    layouts = []  # the layout each training's batches and model were put in
+    real = vae_training.memory_format
+    monkeypatch.setattr(vae_training, "memory_format", lambda p, cl=False: layouts.append(real(p, cl)) or layouts[-1])
     a = vae_training.train_vae(data, 16, one, seed=2, channels_last=True)
     b = vae_training.train_vae(data, 16, one, seed=2, channels_last=True)
     f = vae_training.train_vae(data, 16, one, seed=2)
+    assert layouts == [torch.channels_last, torch.channels_last, torch.contiguous_format]
     sa, sb, sf = (r.model.state_dict() for r in (a, b, f))
     assert all(torch.equal(sa[k], sb[k]) for k in sa)
-    assert vae_training._TrainingData.split(data, 16, one, "fp32", True).layout == torch.channels_last  # its batches
     # the first step's loss (the same initial weights, in the other layout) agrees to float noise;
     # not the weights after it: Adam turns the noise in the zero gradient of a conv bias (before a
     # batch norm that cancels it) into a full step of +-lr

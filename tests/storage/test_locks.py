@@ -37,7 +37,17 @@ def test_while_another_holds_a_lock_the_waiter_s_block_is_entered_and_left_befor
     def waiting():
         events.append("waiting")
         yield
-        events.append("done waiting")
+        # the waiter let go of the lock before it re-takes its slot: someone else can take it now
+        free: list[bool] = []
+
+        def take() -> None:
+            with lock("k"):
+                free.append(True)
+
+        probe = threading.Thread(target=take)
+        probe.start()
+        probe.join(10)
+        events.append("done waiting" if free == [True] else "held while waiting for a slot")
 
     with lock("free", while_waiting=waiting):
         events.append("held free")
