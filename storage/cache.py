@@ -132,9 +132,11 @@ class JsonMemo:
         tmp = path.with_name(f".{path.name}.{os.getpid()}.{threading.get_ident()}")
         try:
             self.folder.mkdir(parents=True, exist_ok=True)
+            new = not path.exists()
             tmp.write_text(json.dumps(dict(data), sort_keys=True))  # a copy: cells' threads add to it
             os.replace(tmp, path)
-            for old in sorted(self.folder.glob("*.json"), key=lambda p: p.stat().st_mtime)[:-self.kept]:
-                old.unlink(missing_ok=True)
+            if new:  # only a new name can take the folder past ``kept``
+                for old in sorted(self.folder.glob("*.json"), key=lambda p: p.stat().st_mtime)[:-self.kept]:
+                    old.unlink(missing_ok=True)
         except OSError:
             tmp.unlink(missing_ok=True)

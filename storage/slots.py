@@ -64,11 +64,24 @@ class Slots:
             self._free -= 1
             self._started += start
 
-    def release(self, finish: bool = False) -> None:
+    def release(self, finish: bool = False, free: bool = True) -> None:
+        """Give the slot back (``finish``: the cell is done; ``free=False``: its slot was freed
+        already, when the cell lost it while re-taking it)."""
         with self._cond:
-            self._free += 1
+            self._free += free
             self._started -= finish
             self._cond.notify_all()
+
+    def lend(self, rank: int) -> None:
+        """``rank`` waits for another's step: its slot is free meanwhile (:meth:`take_back`)."""
+        with self._cond:
+            self._lending.add(rank)
+        self.release()
+
+    def take_back(self, rank: int) -> None:
+        with self._cond:
+            self._lending.discard(rank)
+        self.acquire(rank)
 
     def close(self) -> None:
         """The sweep is aborted: every waiting and later :meth:`acquire` raises :class:`SlotsClosed`."""
@@ -98,12 +111,7 @@ class Slots:
         finally:
             owned = getattr(_local, "slot", None) is not None  # None: lost while re-taking it (closed)
             _local.slot = None
-            if owned:
-                self.release(finish=True)
-            else:
-                with self._cond:
-                    self._started -= 1
-                    self._cond.notify_all()
+            self.release(finish=True, free=owned)
 
 
 _local = threading.local()
@@ -119,13 +127,9 @@ def given_up() -> Iterator[None]:
         return
     slots, rank = held
     _local.slot = None
-    with slots._cond:
-        slots._lending.add(rank)
-    slots.release()
+    slots.lend(rank)
     try:
         yield
     finally:
-        with slots._cond:
-            slots._lending.discard(rank)
-        slots.acquire(rank)
+        slots.take_back(rank)
         _local.slot = held

@@ -236,3 +236,19 @@ def test_a_folder_store_keeps_the_layout_of_ace_home(ace_home, monkeypatch):
     monkeypatch.setenv("ACE_STORAGE_URL", "s3://shared/sweeps")
     assert settings.backend("records").url == "s3://shared/sweeps/records"
     assert Path(settings.storage_cache().root).parent == ace_home / "storage-cache"
+
+
+def test_a_json_memo_keeps_the_newest_names_and_reads_a_lost_one_as_empty(tmp_path):
+    import os
+
+    from storage.cache import JsonMemo
+
+    memo = JsonMemo(tmp_path / "memo", kept=2)
+    for i, name in enumerate(("a", "b", "c")):
+        memo.save(name, {"i": i})
+        os.utime(tmp_path / "memo" / f"{name}.json", (i, i))  # distinct ages, oldest first
+    assert sorted(p.stem for p in (tmp_path / "memo").glob("*.json")) == ["b", "c"]
+    memo.save("c", {"i": 3})  # rewriting a kept name removes nothing
+    assert memo.load("b") == {"i": 1} and memo.load("c") == {"i": 3} and memo.load("a") == {}
+    (tmp_path / "memo" / "b.json").write_text("{not json")
+    assert memo.load("b") == {}
