@@ -280,7 +280,7 @@ def _no_wait_on_abort(pool: concurrent.futures.ThreadPoolExecutor, shares: slots
     """Shut the cells' pool down after the block, waiting for its running cells, unless the block
     is aborted (SIGTERM, which Prefect's flow engine raises here as ``TerminationSignal``, Ctrl-C,
     an exit: a ``BaseException`` that is not an ``Exception``): then the queued cells are cancelled,
-    the slots closed (a cell waiting for one starts or goes on no more: it ends as stopped), and
+    the slots closed (a cell waiting to start ends as stopped; one under way is left to the handler), and
     the abort goes on at once to the process's handler (ops/session.py), which marks the runs
     killed and ends the process; finished steps are kept."""
     try:

@@ -23,7 +23,7 @@ LENDERS = 4  # cells that may wait for another's step, beyond the n that compute
 
 
 class SlotsClosed(RuntimeError):
-    """The sweep is ending (aborted): no cell starts or goes on."""
+    """The sweep is ending (aborted): no cell starts (one under way goes on, or ends with the process)."""
 
 
 class Slots:
@@ -45,22 +45,24 @@ class Slots:
         """The rank a free slot goes to: the lowest waiting one that may take it (a cell waiting to
         start may not while ``n + LENDERS`` are under way; one going on always may, so a cell that
         cannot start never blocks those that would finish and make room)."""
-        may = [r for r, start in self._waiting.items() if not start or self._started < self.n + LENDERS]
+        may = [r for r, start in self._waiting.items()
+               if not start or (not self._closed and self._started < self.n + LENDERS)]
         return min(may) if self._free and may else None
 
     def acquire(self, rank: int, start: bool = False) -> None:
         """Take a slot (``start``: as a cell that is not under way yet, which waits while
-        ``n + LENDERS`` are); raises :class:`SlotsClosed` once :meth:`close` was called."""
+        ``n + LENDERS`` are, and raises :class:`SlotsClosed` once :meth:`close` was called; a
+        cell under way is never refused: it finishes, or ends with the process)."""
         with self._cond:
             self._waiting[rank] = start
             try:
-                while not (self._closed or self._next() == rank):
+                while not ((start and self._closed) or self._next() == rank):
                     self._cond.wait()
             finally:  # granted, closed, or an exception raised in this thread while it waited: out of the line
                 del self._waiting[rank]
                 self._cond.notify_all()
-            if self._closed:
-                raise SlotsClosed("the sweep is ending: no cell starts or goes on")
+            if start and self._closed:
+                raise SlotsClosed("the sweep is ending: no cell starts")
             self._free -= 1
             self._started += start
 
@@ -84,7 +86,9 @@ class Slots:
         self.acquire(rank)
 
     def close(self) -> None:
-        """The sweep is aborted: every waiting and later :meth:`acquire` raises :class:`SlotsClosed`."""
+        """The sweep is aborted: every cell waiting to start, and any later one, raises
+        :class:`SlotsClosed`. Cells under way are left alone: the process's signal handler marks
+        their runs killed and ends it (a cell ended here would be a failed run, not a killed one)."""
         with self._cond:
             self._closed = True
             self._cond.notify_all()

@@ -144,7 +144,7 @@ def test_at_most_n_plus_lenders_cells_are_under_way_at_once():
     assert sorted(started) == list(range(slots.LENDERS + 3)) and shares.busy == 0
 
 
-def test_an_exception_while_waiting_leaves_the_line_and_close_ends_every_wait():
+def test_an_exception_while_waiting_leaves_the_line_and_close_refuses_every_cell_not_started():
     shares = slots.Slots(1)
     shares.acquire(0)
     errors: list[BaseException] = []
@@ -177,7 +177,9 @@ def test_an_exception_while_waiting_leaves_the_line_and_close_ends_every_wait():
     t.join(5)
     assert len(errors) == 1 and shares._waiting == {}
     with pytest.raises(slots.SlotsClosed):
-        shares.acquire(3)
+        shares.acquire(3, start=True)
+    shares.release()
+    shares.acquire(4)  # a cell under way is never refused: it goes on (or ends with the process)
 
 
 def test_a_cell_that_may_not_start_never_blocks_one_that_would_go_on():
