@@ -25,6 +25,7 @@ def one_cell_sweep(folder: Path) -> str:
     [
         (["bench_dataset.py"], "| physics (pymunk settle) |"),
         (["bench_folding.py"], "| F_100 + holdout"),
+        pytest.param(["folding_task.py"], "oracle planner per goal", marks=pytest.mark.slow),
         (["bench_roadmap.py"], "partitions equal"),
         pytest.param(["bench_mm.py"], "MM throughput ratio fp32 channels-last / fp32", marks=pytest.mark.slow),
         (["studies/calibration.py"], "choices:"),

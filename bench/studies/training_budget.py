@@ -62,6 +62,9 @@ def main() -> None:
         except NotRunHere as err:
             print(f"| {number}: {name} | - | 0 | not run yet: {err} | | | | |")
             continue
+        if candidate.empty:
+            print(f"| {number}: {name} | - | 0 | no cell finished yet | | | | |")
+            continue
         for fw in FRAMEWORKS:
             val, test = paired(reference, candidate, fw, DECIDES), paired(reference, candidate, fw, CHECK)
             if val.empty:

@@ -4,6 +4,16 @@
 - :mod:`sim.folding.task`: the task: canonical folds, the enumerated states, pixel actions in bins,
   rendering, the goal folds of the closed-loop protocol.
 - :mod:`sim.folding.env`: :class:`~sim.folding.env.FoldingEnv`, its Gymnasium environment.
+
+Folding v2 (issue 33, docs/folding-v2.md; not yet behind the Task interface, which still serves
+the eight-fold task above):
+
+- :mod:`sim.folding.lines`: the 14 canonical fold lines, drawn with a robot's jitter, grasp
+  offsets and slips; pixel actions and their bins.
+- :mod:`sim.folding.nominal`: the nominal states (a zero-noise enumeration) and the label rule.
+- :mod:`sim.folding.episodes`: episodes of folds from the flat shirt and the pairs they give.
+- :mod:`sim.folding.audit`: the checks that need no training (coverage, oracle, random and
+  ground-truth-roadmap planners in closed loop).
 """
 
 from __future__ import annotations

@@ -23,10 +23,12 @@ the IoU generalised to counts (1 for equal maps, 0 for disjoint ones).
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass
 
 import numpy as np
 import shapely
+import shapely.errors
 from shapely import affinity
 from shapely.geometry import Point, Polygon, box
 from shapely.geometry.base import BaseGeometry
@@ -41,6 +43,7 @@ SHIRT_OUTLINE: tuple[tuple[float, float], ...] = (
 TABLE = box(0.0, 0.0, 1.0, 1.0)
 MIN_MOVED_AREA = 1e-3  # of the unit table: about 4 pixels of a 64 x 64 image
 _EPS = 1e-9
+_GRID = 1e-9  # fold_over's precision grid (shapely's grid_size), far below a pixel (1/64)
 
 
 @dataclass(frozen=True)
@@ -53,9 +56,9 @@ class Cloth:
     def flat(cls) -> Cloth:
         return cls((Polygon(SHIRT_OUTLINE),))
 
-    @property
+    @functools.cached_property
     def outline(self) -> BaseGeometry:
-        """The area the cloth covers, seen from above."""
+        """The area the cloth covers, seen from above (computed once: a configuration is immutable)."""
         return shapely.union_all(self.layers)
 
     def layers_at(self, point: tuple[float, float]) -> list[int]:
@@ -104,6 +107,49 @@ def fold(cloth: Cloth, pick: tuple[float, float], place: tuple[float, float]) ->
     if sum(m.area for m in moved) < MIN_MOVED_AREA:
         return None
     flap = [reflect(m, mid, normal) for m in reversed(moved)]
+    layers = tuple(_clean(g) for g in (*stay, *flap) if g.area > _EPS)
+    result = Cloth(tuple(g for g in layers if not g.is_empty))
+    if not TABLE.buffer(1e-6).covers(result.outline):
+        return None  # off the table (and out of the camera's view)
+    return result
+
+
+def fold_over(cloth: Cloth, pick: tuple[float, float], place: tuple[float, float], slip: int = 0,
+              strict: bool = False) -> Cloth | None:
+    """Folding v2's fold: the gripper pinches the whole stack under ``pick``, so every layer from the
+    lowest one there up is folded over (its part on the pick side); ``slip`` layers of that stack,
+    from the bottom, slip out of the grasp and stay (``slip=1``: one layer too few grasped, the real
+    robot's main failure; a stack of one layer then holds nothing). None if invalid, also when the
+    polygon work fails (:class:`shapely.errors.GEOSException`): the robot's fold failed (``strict``
+    raises it instead, for counting such failures)."""
+    held = cloth.layers_at(pick)
+    if len(held) <= slip:
+        return None  # off the cloth, or nothing held
+    try:
+        return _fold_from(cloth, held[slip], pick, place)
+    except shapely.errors.GEOSException:
+        if strict:
+            raise
+        return None
+
+
+def _fold_from(cloth: Cloth, lowest: int, pick, place) -> Cloth | None:
+    """Mirror the pick-side parts of layers ``lowest`` and up over the bisector of pick -> place, on
+    a 1e-9 precision grid (no slivers from repeated clipping)."""
+    p, q = np.asarray(pick, float), np.asarray(place, float)
+    length = float(np.linalg.norm(q - p))
+    if length < _EPS:
+        return None
+    normal = (q - p) / length
+    mid = (p + q) / 2
+    side = pick_side(mid, normal)
+    stay, moved = list(cloth.layers[:lowest]), []
+    for layer in cloth.layers[lowest:]:
+        stay.append(layer.difference(side, grid_size=_GRID))
+        moved.append(layer.intersection(side, grid_size=_GRID))
+    if sum(m.area for m in moved) < MIN_MOVED_AREA:
+        return None
+    flap = [shapely.set_precision(reflect(m, mid, normal), _GRID) for m in reversed(moved)]
     layers = tuple(_clean(g) for g in (*stay, *flap) if g.area > _EPS)
     result = Cloth(tuple(g for g in layers if not g.is_empty))
     if not TABLE.buffer(1e-6).covers(result.outline):
