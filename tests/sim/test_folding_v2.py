@@ -5,6 +5,7 @@ import numpy as np
 import pytest
 import shapely.errors
 
+from sim.folding import audit
 from sim.folding.cloth import Cloth, count_iou, count_map, fold, fold_over
 from sim.folding.episodes import GOALS, STRATEGIES, Collection, collect
 from sim.folding.lines import (
@@ -17,7 +18,6 @@ from sim.folding.lines import (
     nominal_grasp,
     sample_grasp,
 )
-from sim.folding import audit
 from sim.folding.nominal import DEPTH, MERGE, RESOLUTION, THRESHOLD, enumerate_nominal, label_many
 
 
