@@ -198,8 +198,10 @@ def oracle_planner(states: NominalStates, goal: int) -> Planner:
 def random_planner() -> Planner:
     """A random canonical line with cloth on its pick side, at a drawn grasp."""
     def plan(cloth: Cloth, rng: np.random.Generator) -> Action | None:
-        lines = [k for k, line in enumerate(FOLD_LINES) if grasp_region(cloth, line).area > 1e-6]
-        return sample_grasp(cloth, FOLD_LINES[lines[rng.integers(len(lines))]], rng) if lines else None
+        for k in rng.permutation(len(FOLD_LINES)):  # the first, in a random order, with cloth to take
+            if grasp_region(cloth, FOLD_LINES[k]).area > 1e-6:
+                return sample_grasp(cloth, FOLD_LINES[k], rng)
+        return None
     return plan
 
 

@@ -61,6 +61,19 @@ class Cloth:
         """The area the cloth covers, seen from above (computed once: a configuration is immutable)."""
         return shapely.union_all(self.layers)
 
+    def covers_above(self, i: int) -> BaseGeometry | None:
+        """The area the layers above layer ``i`` (later in the stack) cover, None if there are none;
+        each computed once per configuration (the grasp region of every line asks)."""
+        if i + 1 >= len(self.layers):
+            return None
+        if i not in self._above:
+            self._above[i] = shapely.union_all(self.layers[i + 1:])
+        return self._above[i]
+
+    @functools.cached_property
+    def _above(self) -> dict[int, BaseGeometry]:
+        return {}
+
     def layers_at(self, point: tuple[float, float]) -> list[int]:
         """Indices of the layers covering ``point`` (bottom first)."""
         p = Point(point)

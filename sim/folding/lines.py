@@ -95,10 +95,10 @@ def grasp_region(cloth: Cloth, line: FoldLine) -> BaseGeometry:
             xy = shapely.get_coordinates(flap)
             reach = float(-((xy - point) @ normal).min())
             outer = flap.intersection(pick_side(point - 0.5 * reach * normal, normal))
-            above = cloth.layers[i + 1:]
-            if not above:
+            above = cloth.covers_above(i)
+            if above is None:
                 return outer
-            single = outer.difference(shapely.union_all(above))
+            single = outer.difference(above)
             return single if single.area >= MIN_GRASP_AREA else outer
     return side.intersection(cloth.outline)  # no cloth (to speak of) on the pick side
 
