@@ -2,20 +2,24 @@
 
 An episode starts from the flat shirt and makes up to ``max_folds`` folds with the robot's noise
 (:mod:`sim.folding.lines`), never snapping: each fold acts on the configuration the last one
-actually left. Most episodes fold at random (a length drawn from ``lengths``, each fold a random
-canonical line whose pick side holds cloth); a share ``strategy_share`` follows one of the
-:data:`STRATEGIES` (the five :data:`GOALS` and eight other folding sequences), each of its steps
-replaced by a random line with probability ``substitute``. A fold that changes nothing (a grasp
-that held nothing, a fold off the table) is retried with another line, up to ``retries`` times.
+actually left. Most episodes fold at random (a length drawn from ``lengths``: by default always
+three folds, the enumeration's depth; each fold a random canonical line whose pick side holds
+cloth); a share ``strategy_share`` follows the :data:`STRATEGIES` (the five :data:`GOALS` and eight
+other folding sequences) in turn, the first showing of each as it is and later ones with each
+step replaced by a random line with probability ``substitute``. A fold that changes nothing (a
+grasp that held nothing, a fold off the table) is retried with another line, up to ``retries``
+times.
 
 Every fold is an action pair (before, after, the commanded pick and place in pixels); a similar
-pair renders one configuration of an episode twice (each render has its own pose: the nudge).
+pair re-photographs the end of an episode (``similar_from="ends"``; or any configuration it went
+through: ``"all"``), rendered twice (each render has its own pose: the nudge).
 The ground-truth line of each fold and whether a layer slipped are kept for scoring only.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from typing import Literal
 
 import numpy as np
 
@@ -55,7 +59,7 @@ class Collection:
     strategy_share: float = 0.15
     substitute: float = 0.5
     retries: int = 5
-    similar_from: str = "ends"  # "ends": a similar pair re-photographs the end of an episode; "all": any configuration
+    similar_from: Literal["ends", "all"] = "ends"  # which configurations similar pairs re-photograph
     noise: Noise = field(default_factory=Noise)
 
 

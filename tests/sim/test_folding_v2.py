@@ -23,6 +23,7 @@ from sim.folding.nominal import DEPTH, MERGE, RESOLUTION, THRESHOLD, enumerate_n
 
 @pytest.fixture(scope="module")
 def states():
+    """The nominal states (about 20 s on one core: the tests that need them are marked slow)."""
     return enumerate_nominal(DEPTH, MERGE, RESOLUTION)
 
 
@@ -99,6 +100,7 @@ def test_grasps_lie_on_the_flap_and_mirror_over_the_line():
         assert float((place - pick) @ normal) > 0  # the flap moves along the normal
 
 
+@pytest.mark.slow  # the enumeration: about 20 s
 def test_nominal_states_and_their_labels(states):
     assert (states.n_states, states.n_transitions()) == (578, 1572)
     assert np.bincount(states.depth).tolist() == [1, 14, 98, 465]
@@ -106,6 +108,7 @@ def test_nominal_states_and_their_labels(states):
     assert [lab.state for lab in own] == list(range(states.n_states))
 
 
+@pytest.mark.slow  # the enumeration: about 20 s
 def test_goals_and_strategies_are_nominal_sequences(states):
     assert len(GOALS) == 5 and len(STRATEGIES) == 13 and len(set(STRATEGIES)) == 13
     ends = []
@@ -134,12 +137,14 @@ def test_recorded_actions_bin_within_the_image():
         assert all(0 <= v < 64 for v in f.code) and all(0 <= b < 7 for b in binned(f.code, 64, 7))
 
 
+@pytest.mark.slow  # the enumeration: about 20 s
 def test_the_label_threshold_is_the_first_percentile_of_noisy_iou_on_calibration_seeds(states):
     configs, target = audit.noisy_sequences(states, 800, 1000, Noise(slip=0.0))
     own = states.iou(np.stack([count_map(c, RESOLUTION) for c in configs]))[np.arange(len(configs)), target]
     assert round(float(np.percentile(own, 1)), 3) == THRESHOLD
 
 
+@pytest.mark.slow  # the enumeration: about 20 s
 def test_at_most_two_percent_of_noisy_configurations_are_mislabelled(states):
     configs, target = audit.noisy_sequences(states, 800, 2000, Noise(slip=0.0))  # other seeds
     labels = np.array([lab.state for lab in label_many(configs, states, THRESHOLD)])
