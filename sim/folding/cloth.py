@@ -9,6 +9,9 @@ was on top of the moving stack is now the lowest of the folded flap). Layers bel
 one stay. This is what lets a fold be undone: picking the flap where it was placed and putting
 it back where it was picked moves only the flap.
 
+Folding v2's :func:`fold_over` pinches the whole stack under the pick instead, so every layer on
+the pick side folds, and models a slip (docs/folding-v2.md).
+
 A fold is invalid (``None``) when the pick is off the cloth, when pick and place coincide,
 when it moves less than :data:`MIN_MOVED_AREA` of cloth, or when the result leaves the table
 (the unit square, which is also the camera's view).
