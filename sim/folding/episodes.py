@@ -103,23 +103,24 @@ def fold_once(cloth: Cloth, line: int, noise: Noise, resolution: int,
 def run_episode(plan: list[int | None], cfg: Collection, resolution: int, rng: np.random.Generator,
                 strategy: int = -1) -> Episode:
     """Fold the flat shirt along ``plan`` (a line id per step; None: a random line), retrying a fold
-    that changed nothing with a random line; the episode ends early where no fold works."""
+    that changed nothing with a random line (so a slipped step of a strategy becomes a random one);
+    the episode ends early where no fold works."""
     configs, folds = [Cloth.flat()], []
     for wanted in plan:
-        line = wanted
+        done, line = None, wanted
         for _ in range(cfg.retries):
             if line is None:
                 line = _random_line(configs[-1], rng)
                 if line is None:
-                    break
+                    break  # no line has cloth to take
             done = fold_once(configs[-1], line, cfg.noise, resolution, rng)
             if done is not None:
-                configs.append(done[0])
-                folds.append(done[1])
                 break
             line = None
-        else:
+        if done is None:
             break
+        configs.append(done[0])
+        folds.append(done[1])
     return Episode(tuple(configs), tuple(folds), strategy)
 
 
@@ -156,7 +157,9 @@ class PairPlan:
 def collect(seed: int, n_pairs: int, action_fraction: float, cfg: Collection, resolution: int) -> PairPlan:
     """Episodes (each from its own generator, seeded by (seed, episode)) until they made
     ``round(action_fraction * n_pairs)`` folds, the last one cut; the other pairs are similar pairs of
-    configurations drawn uniformly from those the episodes went through; then the pairs shuffled."""
+    configurations drawn uniformly from the episodes' ends (``similar_from="ends"``; the cut
+    episode's end among them) or from every configuration they went through (``"all"``); then the
+    pairs shuffled."""
     n_action = round(action_fraction * n_pairs)
     configs: list[Cloth] = []
     folds: list[Fold] = []

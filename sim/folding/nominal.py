@@ -4,7 +4,8 @@ The nominal states are the configurations the canonical folds (:data:`sim.foldin
 each at its zero-noise grasp) make from the flat shirt in at most ``depth`` folds, breadth-first;
 two configurations are one state when the count IoU of their layer-count maps
 (:func:`sim.folding.cloth.count_iou`) is at least ``merge``. ``table[s, k]`` is the state line k
-makes from state s (-1: invalid there, or no state: it leads beyond ``depth``).
+makes from state s (-1: invalid there, a fold that merges back into s, or no state: it leads
+beyond ``depth``).
 
 A configuration's label (:func:`label`) is its nearest nominal state by count IoU when that IoU is
 at least the threshold, else -1 (no state); the margin between the best and the second-best
@@ -25,7 +26,7 @@ from sim.folding.cloth import Cloth, count_map, fold_over
 from sim.folding.lines import FOLD_LINES, nominal_grasp
 
 DEPTH = 3  # the enumeration's depth: the longest episode (episodes are capped at it)
-MERGE = 0.95  # about the median count IoU of a noisy fold sequence with its own state (0.946)
+MERGE = 0.95  # about the median count IoU of a noisy fold sequence with its own state (0.945)
 RESOLUTION = 32  # of the count maps (a 1 % jitter is a third of a cell)
 THRESHOLD = 0.729  # the label rule's: the 1st percentile of that IoU on calibration seeds (bench/folding_task.py)
 

@@ -64,6 +64,8 @@ def test_area_is_conserved_by_noisy_folds():
 
 
 def test_a_fold_and_its_reverse_restore_the_shirt():
+    """The reverse pinches only the flap where it lies (cloth.fold); v2's robot has no such action
+    (its grasp at the place takes both layers there), so this checks the geometry, not an action."""
     flat = Cloth.flat()
     for line in FOLD_LINES:
         pick, place = nominal_grasp(flat, line)
@@ -102,6 +104,7 @@ def test_grasps_lie_on_the_flap_and_mirror_over_the_line():
 
 @pytest.mark.slow  # the enumeration: about 20 s
 def test_nominal_states_and_their_labels(states):
+    """The counts of the enumeration; and no two states share a count map (each labels itself)."""
     assert (states.n_states, states.n_transitions()) == (578, 1572)
     assert np.bincount(states.depth).tolist() == [1, 14, 98, 465]
     own = label_many(list(states.configurations), states, THRESHOLD)
@@ -125,7 +128,7 @@ def test_collections_are_deterministic_per_seed_and_differ_between_seeds():
     cfg = Collection()
     a, b, c = (collect(seed, 120, 0.65, cfg, 64) for seed in (0, 0, 1))
     assert [f.code for f in a.folds] == [f.code for f in b.folds]
-    assert np.array_equal(a.first, b.first) and np.array_equal(a.fold, b.fold)
+    assert np.array_equal(a.first, b.first) and np.array_equal(a.second, b.second) and np.array_equal(a.fold, b.fold)
     assert all(np.array_equal(count_map(x, 32), count_map(y, 32)) for x, y in zip(a.configurations, b.configurations))
     assert [f.code for f in a.folds] != [f.code for f in c.folds]
     assert (a.fold >= 0).sum() == round(0.65 * 120) and len(a.fold) == 120
