@@ -21,13 +21,15 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[2]))
 
 SWEEP = "training_budget"
 CHANNELS_LAST = ["compute.channels_last=true"]
+# Candidate 0 failed the rule (docs/training-budget.md), so, as the rule says, 1-4 are measured
+# without its channels-last step.
 CANDIDATES: dict[int, tuple[str, list[str]]] = {  # docs/training-budget.md, in its order
     0: ("channels-last fp32 step", CHANNELS_LAST),
-    1: ("update_mm 15 -> 8 epochs", [*CHANNELS_LAST, "ace.update.mm_epochs=8"]),
-    2: ("MM epochs 60/45 -> 40/30", [*CHANNELS_LAST, "vae.max_epochs=40", "vae.min_epochs=30", "vae.beta_max_epoch=27",
+    1: ("update_mm 15 -> 8 epochs", ["ace.update.mm_epochs=8"]),
+    2: ("MM epochs 60/45 -> 40/30", ["vae.max_epochs=40", "vae.min_epochs=30", "vae.beta_max_epoch=27",
                                      "vae.lr_schedule=[[0, 0.001], [27, 0.0001]]"]),
-    3: ("steps per epoch: 2500 -> 1500 reference pairs", [*CHANNELS_LAST, "vae.steps_reference_pairs=1500"]),
-    4: ("first conv 32 -> 16 channels", [*CHANNELS_LAST, "vae.base_channels=16"]),
+    3: ("steps per epoch: 2500 -> 1500 reference pairs", ["vae.steps_reference_pairs=1500"]),
+    4: ("first conv 32 -> 16 channels", ["vae.base_channels=16"]),
 }
 FRAMEWORKS = ("eps-lsr", "ace-lsr")
 DECIDES, CHECK, SECONDS = "eval/val_pairs_pct_any", "eval/pct_any", "mm/train_seconds"
