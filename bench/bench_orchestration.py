@@ -83,9 +83,9 @@ def plain(sweep_file: Path, home: Path, keep_api: bool = False) -> dict:
 def _plain_loop(sweep_file: str) -> None:
     """Run in the child process: every cell's pipeline with steps called directly."""
     from configs.loader import load_sweep
-    from flows import settings
     from flows.ace_flow import pipeline
     from flows.plan import direct
+    from storage import settings
 
     settings.configure_environment()
     _, cells = load_sweep(sweep_file)

@@ -81,8 +81,8 @@ def traffic(reqs: list[tuple[str, str]], sizes: dict[str, int]) -> dict[str, flo
 
 
 def ledgers() -> tuple[list[dict], list[dict]]:
-    from flows import settings
     from flows.ledger import read_ledger
+    from storage import settings
 
     return read_ledger(), read_ledger(settings.calls_ledger_path())
 

@@ -17,6 +17,7 @@ from typing import Any
 import yaml
 from prefect import flow, get_run_logger
 from prefect.context import FlowRunContext
+from prefect.states import Completed
 
 from ace_tasks import grid as roadmap_grid
 from ace_tasks.compute import resolve_precision
@@ -27,6 +28,7 @@ from flows.artifacts import ArtifactRef, ArtifactStore
 from flows.ledger import cell_scope
 from flows.plan import active_plan
 from sim.task import get_task
+from storage.slots import StepBusy, deferring
 
 
 def on_this_machine(cfg: ExperimentConfig) -> ExperimentConfig:
@@ -121,6 +123,10 @@ def open_run(cfg: ExperimentConfig, parent_run_id: str | None = None, sweep: str
     return run_id
 
 
+DEFERRED = "Deferred"  # the state name of a cell that ended at a busy step (ace_run's ``defer``)
+DEFERRED_PREFIX = "waits for the step lock "  # its message, then the lock's name
+
+
 class RuntimeMismatch(RuntimeError):
     """A worker's Python, torch or project code differs from the sweep's client's."""
 
@@ -147,12 +153,15 @@ def refuse_other_runtime(client: dict[str, str]) -> None:
 
 @flow(name="ace-run", flow_run_name="{config.name}-{config.framework}", log_prints=True)
 def ace_run(config: ExperimentConfig, parent_run_id: str | None = None, cell: str | None = None,
-            attempt: str | None = None, client: dict[str, str] | None = None) -> dict[str, Any]:
+            attempt: str | None = None, client: dict[str, str] | None = None, defer: bool = False) -> Any:
     """Run one configured experiment and return a summary (MLflow run id, artifacts).
 
     ``parent_run_id``, ``cell`` and ``attempt`` are set by a sweep: the MLflow parent run, the
     cell's label and the sweep run's id (its steps are counted and explained under them, also
     on a stack worker). ``client``: the sweep client's :func:`runtime`, which a worker must share.
+    ``defer`` (a cell on a work pool whose sweep has other cells to run): at a step another
+    cell is computing, end at once in a Completed state named ``Deferred`` whose message names
+    the step's lock, the MLflow run left running, so the worker takes another cell meanwhile.
     """
     if client is not None:
         refuse_other_runtime(client)  # before anything is created
@@ -162,13 +171,19 @@ def ace_run(config: ExperimentConfig, parent_run_id: str | None = None, cell: st
     (logger.debug if cell else logger.info)("MLflow run %s at %s", run_id, tracking.client().tracking_uri)
     if worker := os.environ.get("ACE_WORKER_NAME"):
         tracking.set_tags(run_id, {"ace.worker": worker})
-    ok = False
+    ok: bool | None = False
     try:
-        with cell_scope(cell, attempt) if cell else contextlib.nullcontext():
+        with cell_scope(cell, attempt) if cell else contextlib.nullcontext(), \
+                deferring() if defer else contextlib.nullcontext():
             summary = pipeline(config, run_id)
         ok = True
+    except StepBusy as busy:
+        ok = None  # neither finished nor failed: the cell goes on in its next submission
+        logger.info("%s; deferred: the sweep submits this cell again once it is free", busy)
+        return Completed(name=DEFERRED, message=f"{DEFERRED_PREFIX}{busy.lock}")
     finally:
-        tracking.finish_run(run_id, "FINISHED" if ok else "FAILED")
+        if ok is not None:
+            tracking.finish_run(run_id, "FINISHED" if ok else "FAILED")
     return summary
 
 

@@ -25,8 +25,7 @@ import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
 
 from ace_tasks.datasets import save_npz
-from flows import settings
-from storage import Backend, LocalBackend, NotFound
+from storage import Backend, LocalBackend, NotFound, settings
 
 
 class ArtifactError(RuntimeError):
@@ -72,7 +71,7 @@ _lock = threading.Lock()
 class ArtifactStore:
     """Immutable, content-addressed files in the storage of step state (default: the folder
     ``$ACE_HOME/artifacts``; with ``ACE_STORAGE_URL``, an S3 bucket read through this host's
-    capped local copy, flows/settings.py)."""
+    capped local copy, storage/settings.py)."""
 
     def __init__(self, root: Path | None = None):
         self.backend: Backend = LocalBackend(Path(root)) if root is not None else settings.backend("artifacts")

@@ -8,7 +8,7 @@ bumps; never the flow-run id, so a new run of the same sweep reuses every finish
 
 Results (small values and artifact references) are kept in one place: a record per key in
 the store's ``records`` area (``settings.results_dir()/ace-index`` by default, or the shared
-S3 bucket: flows/settings.py), holding the step's outputs, its pickled result and which host,
+S3 bucket: storage/settings.py), holding the step's outputs, its pickled result and which host,
 CPU and versions computed it, written after the artifacts it names and created only if none
 exists. The record is the commit point: a kill before it re-executes the step, a kill after it
 never does, and of two hosts that computed one key the first to commit wins for both. A
@@ -42,7 +42,6 @@ import typing
 from collections.abc import Callable, Iterable
 from typing import Any
 
-from flows import settings
 from flows.artifacts import ArtifactRef, ArtifactStore, collect_refs
 from flows.keys import canonical, code_hash, digest
 from flows.ledger import (
@@ -57,7 +56,7 @@ from flows.ledger import (
 )
 from flows.plan import Plan, PlannedStep, active_plan, direct_memo, is_pending, placeholder
 from flows.tracking import computed_by, refuse_if_stopping
-from storage import StorageError
+from storage import StorageError, settings
 
 log = logging.getLogger(__name__)
 
@@ -235,7 +234,7 @@ class Step:
         append(settings.calls_ledger_path(), {"step": self.name, "key": base, "cell": current_cell(),
                                                "attempt": current_attempt(), "at": time.time()})
         self._remember(base, parameters)
-        with key_lock(f"{self.name}-{base}"):  # one execution of a key at a time, everywhere
+        with key_lock(f"{self.name}-{base}", may_defer=True):  # one execution of a key at a time, everywhere
             cached = self.lookup(base)[0]
             from prefect import tags
 

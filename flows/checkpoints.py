@@ -16,9 +16,8 @@ import os
 from pathlib import Path
 from typing import Any
 
-from flows import settings
 from flows.keys import canonical, digest
-from storage import NotFound
+from storage import NotFound, settings
 
 
 class Checkpoint:

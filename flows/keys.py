@@ -45,8 +45,8 @@ from typing import Any
 
 from pydantic import BaseModel
 
-from flows import settings
 from flows.artifacts import ArtifactRef
+from storage import settings
 from storage.cache import JsonMemo
 
 PROJECT = ("sim", "ace_tasks", "configs", "flows")

@@ -21,8 +21,7 @@ from collections import Counter
 from collections.abc import Iterator
 from pathlib import Path
 
-from flows import settings
-from storage import Backend, LocalBackend, locks, slots
+from storage import Backend, LocalBackend, locks, settings, slots
 
 _ledger_lock = threading.Lock()
 _local = threading.local()  # .cell, .attempt: the sweep cell this thread runs, and the attempt at it
@@ -54,25 +53,34 @@ def current_attempt() -> str | None:
 def step_counts(cells: set[str], attempt: str) -> dict[str, Counter]:
     """Calls and executions per cell of one attempt, from the two ledgers (every process writes
     them, so this counts what process workers did for it too, and nothing another process did
-    for the same cells): {cell: Counter(calls=..., executed=...)}."""
+    for the same cells): {cell: Counter(calls=..., executed=...)}.
+
+    A cell that was deferred (storage/slots.py's ``StepBusy``) and submitted again calls its first steps once
+    more: a call counts once per (step, key) and cell."""
     out: dict[str, Counter] = {c: Counter() for c in cells}
-    for kind, entries in (("calls", read_ledger(settings.calls_ledger_path())), ("executed", read_ledger())):
-        for e in entries:
-            if e.get("cell") in out and e.get("attempt") == attempt:
-                out[e["cell"]][kind] += 1
+    called = {(e["cell"], e["step"], e["key"]) for e in read_ledger(settings.calls_ledger_path())
+              if e.get("cell") in out and e.get("attempt") == attempt}
+    for cell, _, _ in called:
+        out[cell]["calls"] += 1
+    for e in read_ledger():
+        if e.get("cell") in out and e.get("attempt") == attempt:
+            out[e["cell"]]["executed"] += 1
     return out
 
 
+
 @contextlib.contextmanager
-def key_lock(name: str) -> Iterator[None]:
+def key_lock(name: str, may_defer: bool = False) -> Iterator[None]:
     """An exclusive lock named ``name``: among the threads and processes of this host (a file
     lock), or of every host (a PostgreSQL advisory lock, when ``ACE_LOCK_URL`` names the server:
-    storage/locks.py). While another holds it, this thread's sweep slot is lent (storage/slots.py)."""
+    storage/locks.py). While another holds it, this thread's sweep slot is lent (storage/slots.py),
+    or, ``may_defer`` in a :func:`storage.slots.deferring` block, :class:`storage.slots.StepBusy` is raised."""
+    waiting = slots.while_waiting(name, may_defer)
     if url := settings.lock_url():
-        with locks.postgres_lock(url, name, while_waiting=slots.given_up):
+        with locks.postgres_lock(url, name, while_waiting=waiting):
             yield
         return
-    with locks.file_lock(settings.results_dir() / "ace-locks" / f"{name}.lock", while_waiting=slots.given_up):
+    with locks.file_lock(settings.results_dir() / "ace-locks" / f"{name}.lock", while_waiting=waiting):
         yield
 
 

@@ -250,7 +250,7 @@ def write_sweep_report(sweep, parent_run_id: str) -> dict[str, str]:
     copied to its ``state/reports/<sweep name>/`` too).
     """
     from ace_tasks import plots
-    from flows import settings
+    from storage import settings
 
     experiment = tracking.client().get_run(parent_run_id).info.experiment_id
     name = tracking.client().get_experiment(experiment).name

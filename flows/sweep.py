@@ -21,9 +21,9 @@
 import concurrent.futures
 import contextlib
 import contextvars
-import inspect
 import logging
 import os
+import threading
 import time
 import traceback
 import uuid
@@ -36,15 +36,17 @@ from prefect import flow, get_run_logger
 from configs.loader import expand
 from configs.schema import ExperimentConfig, SweepConfig
 from flows import report, tracking
-from flows.ace_flow import ace_run, on_this_machine, runtime
+from flows.ace_flow import ace_run, on_this_machine
 from flows.caching import failure_line
 from flows.ledger import cell_scope, step_counts
 from flows.plan import Plan
 from flows.sweep_plan import cell_label, cell_runs, plan_summary, plan_sweep, sweep_key, up_to_date_cells
 from flows.sweep_progress import Outcome, Progress, live_display
+from flows.work_pool import pool_capacity, run_on_worker
 from storage import slots
 
 log = logging.getLogger(__name__)
+POOL_POLL_S = 30.0  # how often a sweep on a work pool reads the pool's capacity again
 
 
 def concurrency(sweep: SweepConfig, cells: list[ExperimentConfig]) -> int:
@@ -118,12 +120,12 @@ def ace_sweep(sweep: SweepConfig) -> dict[str, Any]:
 
 
 def cells_at_once(sweep: SweepConfig, cells: list[ExperimentConfig]) -> int:
-    """How many cells run at once: :func:`concurrency`'s share of this machine, or every cell when
-    they are dispatched to a work pool (the workers do the work; keep them all busy)."""
-    n_workers = concurrency(sweep, cells)
-    if sweep.dispatch == "deployment":
-        n_workers = len(cells)
-    return n_workers
+    """How many cells run at once: :func:`concurrency`'s share of this machine, or, dispatched to
+    a work pool, ``max_concurrency`` if set, else what the pool runs at once
+    (:func:`flows.work_pool.pool_capacity`; every cell where it does not say)."""
+    if sweep.dispatch != "deployment":
+        return concurrency(sweep, cells)
+    return min(len(cells), sweep.max_concurrency or pool_capacity() or len(cells))
 
 
 def start_order(sweep: SweepConfig, cells: list[ExperimentConfig], skip: dict[str, str]) -> list[ExperimentConfig]:
@@ -173,19 +175,42 @@ class SweepAttempt:
         """Run ``todo``, ``n_workers`` at a time, recording each cell as it finishes; an abort
         (SIGTERM, Ctrl-C) does not wait for the running cells (:func:`_no_wait_on_abort`). Here,
         each cell has a thread and computes while it holds one of ``n_workers`` slots, in
-        ``todo``'s order, lent while it waits for another's step (storage/slots.py); on a work
-        pool the workers' limits share the work out."""
-        local = self.sweep.dispatch != "deployment"
+        ``todo``'s order, lent while it waits for another's step (storage/slots.py). On a work
+        pool a slot is a flow run submitted; a cell that reaches a step another cell computes
+        ends deferred while other cells wait, and its slot is lent until that step's lock is
+        free (:func:`run_on_worker`)."""
         shares = slots.Slots(n_workers)
         self.progress.waiting = lambda: {cell_label(self.sweep, todo[rank]) for rank in shares.lending()}
-        pool = concurrent.futures.ThreadPoolExecutor(max(1, len(todo)) if local else n_workers, "cell")
+        pool = concurrent.futures.ThreadPoolExecutor(max(1, len(todo)), "cell")
         with live_display(self.progress, self.attempt, plan, n_workers, self.logger), \
-                _no_wait_on_abort(pool, shares):
-            futures = {pool.submit(contextvars.copy_context().run, self.dispatch, cfg,
-                                   shares.held(rank) if local else contextlib.nullcontext()): cfg
+                _no_wait_on_abort(pool, shares), self._following_the_pool(shares, len(todo)):
+            futures = {pool.submit(contextvars.copy_context().run, self.dispatch, cfg, shares.held(rank)): cfg
                        for rank, cfg in enumerate(todo)}
             for fut in concurrent.futures.as_completed(futures):
                 self.record(cell_label(self.sweep, futures[fut]), fut)
+
+    @contextlib.contextmanager
+    def _following_the_pool(self, shares: slots.Slots, cells: int, every_s: float = POOL_POLL_S):
+        """Dispatched to a work pool without ``max_concurrency``: the slots follow the pool's
+        capacity (workers that start or stop while the sweep runs), read every ``every_s``."""
+        stop = threading.Event()
+
+        def follow() -> None:
+            while not stop.wait(every_s):
+                with contextlib.suppress(Exception):  # an unreachable server for a moment: keep the last count
+                    if (n := pool_capacity()) is not None and min(cells, n) != shares.n:
+                        self.logger.info("the work pool runs %d cells at once now", n)
+                        shares.resize(min(cells, n))
+
+        following = self.sweep.dispatch == "deployment" and not self.sweep.max_concurrency
+        thread = threading.Thread(target=contextvars.copy_context().run, args=(follow,), name="pool-capacity",
+                                  daemon=True)  # in the flow run's context: pool_capacity knows where it runs
+        if following:
+            thread.start()
+        try:
+            yield
+        finally:
+            stop.set()
 
     def dispatch(self, cfg: ExperimentConfig, share: contextlib.AbstractContextManager) -> dict:
         """Run one cell (on a cell thread) holding its ``share`` of the machine: a child flow run
@@ -293,76 +318,6 @@ def _no_wait_on_abort(pool: concurrent.futures.ThreadPoolExecutor, shares: slots
         pool.shutdown(wait=False, cancel_futures=True)
         raise
     pool.shutdown(wait=True)
-
-
-CELL_DEPLOYMENT = "ace-run/cell"  # the deployment a worker runs cells from (ops/stack.py deploys it)
-
-
-class CellFailed(RuntimeError):
-    """A cell's flow run on a worker did not complete."""
-
-
-CELL_RESUBMISSIONS = 2  # a cell whose flow run crashed (its worker died) is submitted again, twice at most
-PENDING_LIMIT_S = 180  # a flow run a worker took but never started (it died first) is crashed after this
-
-
-def wait_for_flow_run(flow_run_id: Any, poll_s: float = 2.0) -> Any:
-    """The flow run once it is final. One left Pending (a worker took it, then died before its
-    process started, so no heartbeat ever came for ops/automations.py to miss) for
-    :data:`PENDING_LIMIT_S` is set Crashed here; one Running without heartbeats is crashed by the
-    stack's automation. A Scheduled one waits for a free worker as long as it takes."""
-    from prefect.client.orchestration import get_client
-    from prefect.states import Crashed
-
-    with get_client(sync_client=True) as client:
-        while True:
-            fr = client.read_flow_run(flow_run_id)
-            state = fr.state
-            if state is not None and state.is_final():
-                return fr
-            if state is not None and state.is_pending() and time.time() - state.timestamp.timestamp() > PENDING_LIMIT_S:
-                # not forced: Prefect's rules refuse it if the run started meanwhile
-                client.set_flow_run_state(flow_run_id, Crashed(message=f"Pending for {PENDING_LIMIT_S} s: its worker "
-                                                                       "never started it"))
-            time.sleep(poll_s)
-
-
-def run_on_worker(cfg: ExperimentConfig, parent: str, label: str, attempt: str, logger: Any = log) -> dict:
-    """Run one cell as a flow run of the ``ace-run/cell`` deployment and wait for it. The cell's
-    config comes resolved by this client (its precision), and the worker refuses it unless it runs
-    this client's Python, torch and project code (:func:`flows.ace_flow.refuse_other_runtime`).
-
-    Each submission has an idempotency key (the sweep's MLflow parent run, the cell, the code and
-    a submission number), so a resumed sweep finds the flow run it submitted before instead of
-    creating a second while that one still runs, and waits for it. One that ended in an earlier
-    attempt is passed over (the cell runs anew: its steps are cached if their results are still
-    there). A flow run of this attempt that crashed (its worker died: ops/automations.py marks
-    it) is submitted again, up to :data:`CELL_RESUBMISSIONS` times; one that failed fails the cell."""
-    from prefect.deployments import run_deployment
-
-    client = runtime()
-    base = tracking.run_key("cell-submission", {"parent": parent, "cell": label, "code": client["code"]})
-    crashed = 0
-    for number in range(1000):  # the numbers earlier attempts used are passed over
-        fr = run_deployment(CELL_DEPLOYMENT, parameters={"config": cfg.model_dump(mode="json"), "parent_run_id": parent,
-                                                         "cell": label, "attempt": attempt, "client": client},
-                            flow_run_name=label.replace("/", "-"), timeout=0, as_subflow=True,
-                            idempotency_key=f"{base}-{number}")
-        assert not inspect.isawaitable(fr)  # called from sync code: Prefect returns the flow run here
-        ours = (fr.parameters or {}).get("attempt") == attempt
-        if not ours and fr.state is not None and fr.state.is_final():
-            continue  # an earlier attempt's run that ended (even completed: what it made may be gone): a new one
-        fr = wait_for_flow_run(fr.id)  # ours, or an earlier attempt's still running: wait for it
-        state = fr.state
-        if state is not None and state.is_completed():
-            return {"flow_run_id": str(fr.id), "submissions": number + 1}
-        ended = f"{state.type.value}: {state.message}" if state is not None else "without a state"
-        if state is not None and state.is_crashed() and crashed < CELL_RESUBMISSIONS:
-            crashed += 1
-            logger.warning("cell %s: flow run %s crashed (%s); submitting it again", label, fr.name, state.message)
-            continue
-        raise CellFailed(f"flow run {fr.name} ended {ended}")
-    raise CellFailed(f"cell {label}: no submission number left")
 
 
 def _attempt(run_id: str) -> int:

@@ -74,8 +74,8 @@ class Progress:
         shared out over the cells that run at once)."""
         import time
 
-        from flows import settings
         from flows.ledger import read_ledger
+        from storage import settings
 
         running = {k for k, v in self.rows.items() if v == "running"}
         where = dict.fromkeys(sorted(running), "starting")

@@ -29,7 +29,7 @@ from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
-from flows import settings
+from storage import settings
 
 KEY_TAG = "ace.key"
 HOST = socket.gethostname()

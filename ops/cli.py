@@ -40,8 +40,8 @@ def cmd_run(args: argparse.Namespace) -> int:
     if _is_sweep(args):
         return _run_sweep(args)
     cfg = _load(args)  # fails here, before anything is created, on a broken config
-    from flows import settings
     from ops import display, session
+    from storage import settings
 
     with session.work_session(args.verbose):
         from flows.ace_flow import ace_run
@@ -81,8 +81,8 @@ def _log_heartbeat(name: str):
 
 def _run_sweep(args: argparse.Namespace) -> int:
     sweep, cells = _load_sweep(args)  # every cell validated before anything is created
-    from flows import settings
     from ops import display, session
+    from storage import settings
 
     print(f"sweep {sweep.name}: {len(cells)} cells", file=sys.stderr)
     with session.work_session(args.verbose):
@@ -175,7 +175,7 @@ def cmd_dataset(args: argparse.Namespace) -> int:
 
 def cmd_info(args: argparse.Namespace) -> int:
     from configs.loader import available_profiles
-    from flows import settings
+    from storage import settings
 
     for what, where in [*settings.locations(), ("profiles", ", ".join(available_profiles()))]:
         print(f"{what:<19} {where}")
@@ -328,8 +328,8 @@ def cmd_ui(args: argparse.Namespace) -> int:
 def _prepare() -> None:
     """For a command that reads or writes the local state but runs no flow: a usable home and
     reachable servers (one-line errors), then the environment for Prefect and MLflow."""
-    from flows import settings
     from ops import session
+    from storage import settings
 
     session.check_home()
     session.check_servers()
@@ -338,7 +338,7 @@ def _prepare() -> None:
 
 def _has_store() -> bool:
     """Whether there is a tracking store to read (an embedded one is not created just to find it empty)."""
-    from flows import settings
+    from storage import settings
 
     uri = settings.tracking_uri()
     if uri.startswith("sqlite:///") and not Path(uri.removeprefix("sqlite:///")).exists():

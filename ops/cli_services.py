@@ -35,9 +35,8 @@ def cmd_storage(args: argparse.Namespace) -> int:
     """``ace storage check``: reach the store of step state with these credentials;
     ``init``: also make its bucket when missing, waiting up to ``--wait`` s for the store to
     answer (compose's ``bucket`` job runs it as the object store starts)."""
-    from flows import settings
     from ops.session import SessionError
-    from storage import StorageError
+    from storage import StorageError, settings
 
     url = settings.storage_url()
     if url is None:

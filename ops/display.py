@@ -102,8 +102,8 @@ def run_status(name: str, since: float, now: float | None = None) -> str:
     sweep's cells on the same home, which name their cell there, are left out)."""
     import time
 
-    from flows import settings
     from flows.ledger import read_ledger
+    from storage import settings
 
     def mine(e: dict) -> bool:
         return e.get("at", 0.0) >= since and e.get("cell") is None

@@ -38,11 +38,12 @@ import time
 from collections.abc import Callable, Iterator
 from pathlib import Path
 
-from flows import settings, tracking
+from flows import tracking
 from flows.tracking import HOST
 from ops.prefect_runs import end_prefect_runs
 from ops.processes import NotHealthy, health_problem, is_healthy, stop_process, wait_healthy
 from ops.ui import adopt_persistent_prefect
+from storage import settings
 
 log = logging.getLogger(__name__)
 SERVER_STARTUP_TIMEOUT_S = 180  # a fresh Prefect database takes about 30 s to create here

@@ -30,10 +30,10 @@ import sys
 import time
 from pathlib import Path
 
-from flows import settings
 from ops import PREFECT_CLIENT_DEFAULTS, postgres
 from ops.automations import HEARTBEAT_S, ensure_zombie_automation
 from ops.processes import wait_healthy
+from storage import settings
 
 REPO = Path(__file__).resolve().parent.parent
 POOL = "ace-local"

@@ -16,8 +16,8 @@ import subprocess
 import sys
 from pathlib import Path
 
-from flows import settings
 from ops.processes import NotHealthy, is_healthy, stop_process, wait_healthy
+from storage import settings
 
 
 def server_file() -> Path:

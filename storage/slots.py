@@ -11,13 +11,18 @@ first steps of different seeds still go first (flows/sweep.py's ``interleave``).
 ``n + LENDERS`` cells are under way at once (started, not finished), so waiting cells do not
 pile up (each holds a connection to the lock service while it waits); a cell that may not start
 for that reason never holds back one that would go on.
+
+A cell on a work pool cannot lend the worker its flow run holds; instead it defers
+(:func:`deferring`): at a step another holds, it raises :class:`StepBusy`, its flow run ends,
+and the sweep lends its slot until the step's lock is free (flows/work_pool.py).
 """
 
 from __future__ import annotations
 
 import contextlib
+import functools
 import threading
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 
 LENDERS = 4  # cells that may wait for another's step, beyond the n that compute
 
@@ -47,7 +52,7 @@ class Slots:
         cannot start never blocks those that would finish and make room)."""
         may = [r for r, start in self._waiting.items()
                if not start or (not self._closed and self._started < self.n + LENDERS)]
-        return min(may) if self._free and may else None
+        return min(may) if self._free > 0 and may else None
 
     def acquire(self, rank: int, start: bool = False) -> None:
         """Take a slot (``start``: as a cell that is not under way yet, which waits while
@@ -85,6 +90,16 @@ class Slots:
             self._lending.discard(rank)
         self.acquire(rank)
 
+    def resize(self, n: int) -> None:
+        """``n`` slots from now on (a work pool's workers came or went): more are granted at once;
+        with fewer, the cells holding slots go on, and none is granted until they are below ``n``."""
+        if n < 1:
+            raise ValueError(f"a sweep needs at least one slot, got {n}")
+        with self._cond:
+            self._free += n - self.n
+            self.n = n
+            self._cond.notify_all()
+
     def close(self) -> None:
         """The sweep is aborted: every cell waiting to start, and any later one, raises
         :class:`SlotsClosed`. Cells under way are left alone: the process's signal handler marks
@@ -97,7 +112,12 @@ class Slots:
     def busy(self) -> int:
         """Slots taken now."""
         with self._cond:
-            return self.n - self._free
+            return self.n - self._free  # above n for a while after a resize down
+
+    def wanted(self) -> bool:
+        """Whether a cell waits for a slot now (to start, or to go on)."""
+        with self._cond:
+            return bool(self._waiting)
 
     def lending(self) -> set[int]:
         """The ranks that gave their slot up while they wait for a step (:func:`given_up`)."""
@@ -121,6 +141,12 @@ class Slots:
 _local = threading.local()
 
 
+def others_wait() -> bool:
+    """Whether this thread holds a slot that another cell waits for (one it could give up to)."""
+    held = getattr(_local, "slot", None)
+    return held is not None and held[0].wanted()
+
+
 @contextlib.contextmanager
 def given_up() -> Iterator[None]:
     """Within the block, this thread's slot (if it holds one) is free for another cell; it is
@@ -137,3 +163,37 @@ def given_up() -> Iterator[None]:
     finally:
         slots.take_back(rank)
         _local.slot = held
+
+
+class StepBusy(RuntimeError):
+    """A deferring cell (:func:`deferring`) reached a step another cell is computing: it ends
+    here, its worker free for another cell, and is submitted again once the step's lock is free
+    (flows/work_pool.py's ``run_on_worker``). ``lock``: the lock's name."""
+
+    def __init__(self, lock: str):
+        super().__init__(f"step lock {lock} is held by another cell")
+        self.lock = lock
+
+
+@contextlib.contextmanager
+def deferring() -> Iterator[None]:
+    """Within the block, this thread does not wait for a step another holds the lock of: the
+    step raises :class:`StepBusy` (a cell on a work pool, whose sweep has other cells to run)."""
+    before = getattr(_local, "defer", False)
+    _local.defer = True
+    try:
+        yield
+    finally:
+        _local.defer = before
+
+
+@contextlib.contextmanager
+def _busy(name: str) -> Iterator[None]:
+    raise StepBusy(name)
+    yield  # pragma: no cover - a generator, never reached
+
+
+def while_waiting(name: str, may_defer: bool) -> Callable[[], contextlib.AbstractContextManager]:
+    """What this thread does while another holds lock ``name`` (flows/ledger.py's ``key_lock``):
+    raise :class:`StepBusy` if it may defer and is :func:`deferring`, else give its slot up."""
+    return functools.partial(_busy, name) if may_defer and getattr(_local, "defer", False) else given_up

@@ -118,7 +118,7 @@ def test_databases_exist_and_the_workers_get_the_documented_settings():
     assert env["PREFECT_API_URL"] == "http://prefect-server:4200/api"
     assert env["MLFLOW_TRACKING_URI"] == "http://mlflow:5000"
     assert env["PREFECT_RESULTS_LOCAL_STORAGE_PATH"].startswith(env["ACE_HOME"])
-    settings_src = (REPO / "flows" / "settings.py").read_text()
+    settings_src = (REPO / "storage" / "settings.py").read_text()
     for var in ("ACE_HOME", "ACE_STORAGE_URL", "ACE_LOCK_URL", "MLFLOW_TRACKING_URI"):
         assert var in settings_src
     assert services["deploy"]["environment"] == services["worker-gpu"]["environment"]

@@ -22,8 +22,9 @@ import statistics
 
 from ace_tasks.statistics import confidence_interval as ci
 from configs.loader import load_sweep
-from flows import report, settings, tracking
+from flows import report, tracking
 from flows.sweep_plan import sweep_key
+from storage import settings
 
 METRICS = ("eval/pct_any", "eval/pct_all", "eval/pct_trans", "eval_val/pct_any", "mm/train_seconds")
 

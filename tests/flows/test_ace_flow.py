@@ -196,9 +196,9 @@ FRAMEWORK_NAMES = ("eps-lsr", "ab-lsr", "a-lsr", "c-lsr", "eb-lsr", "e-lsr", "ac
 def test_seven_frameworks_run_end_to_end_and_share_steps(prefect_api, ace_home):
     from collections import Counter
 
-    from flows import settings
     from flows.ace_flow import ace_run, pipeline
     from flows.plan import planning
+    from storage import settings
 
     with planning() as plan:  # before anything exists: what will the seven runs call and compute?
         for fw in FRAMEWORK_NAMES:

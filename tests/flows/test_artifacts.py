@@ -76,9 +76,9 @@ def test_one_record_per_key_a_damaged_one_recomputes_and_the_plan_checks_it(pref
     the middle of a write, or a damaged disk) is a miss with a warning naming the file."""
     from prefect import flow
 
-    from flows import settings
     from flows.ledger import read_ledger
     from flows.plan import planning
+    from storage import settings
 
     @flow
     def once() -> dict:
@@ -129,8 +129,8 @@ def _logs(run_id: str, value: int) -> int:
 
 
 def test_direct_mode_calls_steps_once_per_input_and_skips_logging(ace_home):
-    from flows import settings
     from flows.plan import direct
+    from storage import settings
 
     _direct_calls.clear()
     with direct() as memo:

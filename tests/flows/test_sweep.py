@@ -156,7 +156,7 @@ def test_concurrent_cells_execute_each_shared_step_once(prefect_api, ace_home, t
     assert m["sweep/steps_naive"] == summary["sweep/steps_naive"] and m["sweep/cells"] == 4
     # A second pass is all cache: every cell reported as fully cached, nothing executed; the
     # cells are up to date, so none is even started (no step call), yet the naive count holds.
-    from flows import settings
+    from storage import settings
 
     calls_before = len(read_ledger(settings.calls_ledger_path()))
     again = ace_sweep(sweep)
@@ -237,14 +237,14 @@ def test_scheduled_sweep_runs_through_a_deployment(prefect_api, ace_home, tmp_pa
 
 
 def test_prefect_yaml_deployments_name_real_flows_and_sweeps():
-    """prefect.yaml declares the cell deployment a sweep dispatches to (flows.sweep.CELL_DEPLOYMENT)
+    """prefect.yaml declares the cell deployment a sweep dispatches to (flows.work_pool.CELL_DEPLOYMENT)
     and the scheduled sweeps, each by a module entrypoint (the worker's installed code, no path of
     the deploying machine) and without a pull step that points at one."""
     import importlib
 
     import yaml
 
-    from flows.sweep import CELL_DEPLOYMENT
+    from flows.work_pool import CELL_DEPLOYMENT
 
     doc = yaml.safe_load((REPO / "prefect.yaml").read_text())
     assert doc["prefect-version"] == __import__("prefect").__version__
@@ -267,10 +267,10 @@ def test_prefect_yaml_deployments_name_real_flows_and_sweeps():
 
 
 def test_the_live_status_names_each_running_cell_s_step_and_an_eta(ace_home):
-    from flows import settings
     from flows.ledger import append
     from flows.plan import Plan, PlannedStep
     from flows.sweep_progress import Progress, heartbeat
+    from storage import settings
 
     progress = Progress(total=3, done=1, running=2, rows={"s/a": "running", "s/b": "done", "s/c": "running"})
     calls = settings.calls_ledger_path()

@@ -54,7 +54,7 @@ def ledger() -> list[dict]:
 
 
 def records() -> list[dict]:
-    from flows import settings
+    from storage import settings
 
     backend = settings.backend("records")
     return [json.loads(backend.read(k)) for k in backend.keys("") if k.endswith(".json")]
@@ -129,7 +129,7 @@ def test_hosts_share_steps_survive_a_cut_host_and_fail_clearly(cluster, tmp_path
     assert by_host == {"host-a": str(a.checkout), "host-b": str(b.checkout)}
     runs = flow_runs_of(cluster, "shared/")
     assert len(runs) == 2 and all([r["state"]["type"] for r in rs] == ["COMPLETED"] for rs in runs.values())
-    from flows import settings
+    from storage import settings
 
     assert "reports/shared/report.md" in settings.backend("state").keys("reports/shared")  # beside the steps
     first_metrics = child_metrics(cluster, "ace-lsr-toy")

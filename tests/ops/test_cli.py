@@ -90,9 +90,10 @@ def test_a_failing_run_prints_one_traceback_of_its_own_frames_and_how_to_resume(
 
 def test_a_run_without_a_terminal_says_every_so_often_which_step_it_is_in(ace_home, monkeypatch, capsys):
     """No progress bars in a log: a line every HEARTBEAT_S with the running step and the counts."""
-    from flows import settings, sweep_progress
+    from flows import sweep_progress
     from flows.ledger import append
     from ops import cli, display
+    from storage import settings
 
     since = time.time()
     assert display.run_status("r", since) == "r: starting"

@@ -77,10 +77,11 @@ def stack(postgres_programs, tmp_path_factory):
 
 
 @needs_postgres
-def test_the_stack_is_locked_down_and_revives_a_dead_worker(stack):
+def test_the_stack_is_locked_down_defers_a_waiting_cell_and_revives_a_dead_worker(stack, tmp_path):
     """PostgreSQL wants its password, the Prefect API and the MLflow server their credentials,
-    browsers only Prefect's own origin; no secret is on a server's command line. Then a worker
-    dies and ``up`` starts it again. (One test: on two xdist workers, two would start two stacks.)"""
+    browsers only Prefect's own origin; no secret is on a server's command line. A sweep's cell
+    at a step another process computes gives its worker to the next cell. Then a worker dies and
+    ``up`` starts it again. (One test: on two xdist workers, two would start two stacks.)"""
     from ops import stack as stack_mod
 
     env, state = stack["env"], stack["state"]
@@ -111,7 +112,95 @@ def test_the_stack_is_locked_down_and_revives_a_dead_worker(stack):
     for svc in ("mlflow", "prefect"):  # not on a command line
         cmdline = " ".join(Path(f"/proc/{state[svc]['pid']}/cmdline").read_text().split("\0"))
         assert not any(secret in cmdline for secret in stack_mod.secrets_().values())
+    _a_cell_at_a_busy_step_gives_its_worker_to_the_next_cell(env, tmp_path)
     _a_dead_worker_is_started_again_by_up_and_the_servers_are_left_alone()
+
+
+HOLDER = """
+import sys
+from configs.loader import load_sweep
+from flows import ledger
+from flows.sweep_plan import plan_sweep
+from flows.work_pool import pool_capacity
+
+sweep, _ = load_sweep(sys.argv[1], [])
+(key,) = {p.key for p in plan_sweep(sweep).steps if p.step == "train_mm" and p.cell.endswith("seed0")}
+print(pool_capacity(), flush=True)
+with ledger.key_lock(f"train_mm-{key}"):  # as another host computing seed 0's MM
+    print("held", flush=True)
+    sys.stdin.readline()
+"""
+
+
+def _a_cell_at_a_busy_step_gives_its_worker_to_the_next_cell(env: dict, tmp_path: Path) -> None:
+    """Two cells, one slot (``max_concurrency: 1``). Another process holds seed 0's MM step (its
+    dataset computed before, so the plan knows the step's key): seed 0's flow run ends Deferred
+    instead of holding the worker, seed 1 runs to the end meanwhile, and seed 0 is submitted again
+    once the step is free. The sweep ends with both cells, each MM trained once, one MLflow run each."""
+    import json
+    import sys
+
+    from flows.ledger import read_ledger
+
+    sweep = tmp_path / "defer.yaml"
+    sweep.write_text("sweep:\n  name: defer\n  profile: toy\n  frameworks: [eps-lsr]\n  ratios: [0.5]\n"
+                     "  seeds: [0, 1]\n  max_concurrency: 1\n")
+    data = subprocess.run([sys.executable, "-m", "ops.cli", "run", "toy", "--set", "framework=dataset"], env=env,
+                          capture_output=True, text=True, timeout=300)
+    assert data.returncode == 0, data.stderr[-3000:]
+    holder = subprocess.Popen([sys.executable, "-c", HOLDER, str(sweep)], env=env, stdin=subprocess.PIPE,
+                              stdout=subprocess.PIPE, text=True)
+    client = None
+    try:
+        assert holder.stdout.readline().strip() == "2"  # the pool's capacity: its two online workers
+        assert holder.stdout.readline().strip() == "held"
+        client = subprocess.Popen([sys.executable, "-m", "ops.cli", "run", str(sweep), "--dispatch", "deployment",
+                                   "--json"], env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        runs = _wait_for(lambda r: [x["state_name"] for x in r.get("seed0", [])] == ["Deferred"]
+                         and [x["state_name"] for x in r.get("seed1", [])] == ["Completed"], env)
+        assert holder.poll() is None  # seed 1 ran to its end while seed 0's step was still held
+        deferred = runs["seed0"][0]
+        assert "train_mm-" in deferred["state"]["message"]  # the lock it waits for, named
+        assert deferred["end_time"] < runs["seed1"][0]["start_time"]  # its worker freed before seed 1 began
+        holder.stdin.write("done\n")
+        holder.stdin.flush()
+        out, err = client.communicate(timeout=300)
+        assert client.returncode == 0, err[-4000:]
+    finally:
+        for proc in (holder, client):
+            if proc is not None and proc.poll() is None:
+                proc.kill()
+    summary = json.loads(out)
+    assert not summary["failed"] and summary["cells"] == 2
+    runs = _flow_runs(env)
+    assert [x["state_name"] for x in runs["seed0"]] == ["Deferred", "Completed"]
+    assert [x["state_name"] for x in runs["seed1"]] == ["Completed"]
+    trained = [e for e in read_ledger() if e["step"] == "train_mm"]
+    assert sorted(e["cell"] for e in trained) == ["defer/eps-lsr__T50__seed0", "defer/eps-lsr__T50__seed1"]
+
+
+def _flow_runs(env: dict) -> dict[str, list[dict]]:
+    """The cell deployment's flow runs of the ``defer`` sweep, by seed, oldest first."""
+    api, auth = env["PREFECT_API_URL"], tuple(env["PREFECT_API_AUTH_STRING"].split(":", 1))
+    dep = httpx.get(f"{api}/deployments/name/ace-run/cell", auth=auth).json()
+    resp = httpx.post(f"{api}/flow_runs/filter", auth=auth, json={"limit": 50})
+    resp.raise_for_status()
+    out: dict[str, list[dict]] = {}
+    for r in sorted(resp.json(), key=lambda r: r["created"]):
+        if r["deployment_id"] == dep["id"] and r["parameters"]["cell"].startswith("defer/"):
+            out.setdefault(r["parameters"]["cell"].rsplit("__", 1)[1], []).append(r)
+    return out
+
+
+def _wait_for(condition, env: dict, timeout: float = 300) -> dict[str, list[dict]]:
+    deadline = time.time() + timeout
+    while time.time() < deadline:
+        runs = _flow_runs(env)
+        if condition(runs):
+            return runs
+        time.sleep(1)
+    states = {k: [x["state_name"] for x in v] for k, v in _flow_runs(env).items()}
+    raise AssertionError(f"timed out; flow runs: {states}")
 
 
 def _a_dead_worker_is_started_again_by_up_and_the_servers_are_left_alone() -> None:

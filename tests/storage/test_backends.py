@@ -122,8 +122,8 @@ def test_threads_reading_one_remote_log_at_once_each_get_every_entry(s3_storage,
 def test_a_store_that_ignores_conditional_puts_needs_the_shared_locks(s3_storage, ace_home, monkeypatch):
     """moto honours ``If-None-Match``; a store that does not (some S3-compatible servers overwrite)
     would let two hosts both commit one step, so ``ace run`` then wants ACE_LOCK_URL."""
-    from flows import settings
     from ops import session
+    from storage import settings
 
     records = settings.backend("records")
     assert records.honours_conditional_create() and records.keys(".ace-probe") == []  # the probe cleans up
@@ -227,7 +227,7 @@ def test_the_read_through_cache_downloads_once_and_evicts_the_least_recently_use
 
 
 def test_a_folder_store_keeps_the_layout_of_ace_home(ace_home, monkeypatch):
-    from flows import settings
+    from storage import settings
 
     monkeypatch.delenv("ACE_STORAGE_URL", raising=False)
     assert settings.backend("artifacts").root == ace_home / "artifacts"

@@ -73,8 +73,8 @@ def _shared_step(n: int) -> dict:
 
 def test_a_step_record_is_committed_once_and_the_first_commit_is_every_host_s_result(ace_home, s3_storage, tmp_path,
                                                                                     monkeypatch):
-    from flows import settings
     from flows.ledger import read_ledger
+    from storage import settings
 
     _calls.clear()
     first = _shared_step._run(3)
@@ -129,7 +129,8 @@ def test_an_mm_interrupted_on_one_host_resumes_on_another_from_the_bucket(ace_ho
 
 
 def test_a_cell_s_manifest_lives_in_the_bucket(ace_home, s3_storage, tmp_path, monkeypatch):
-    from flows import ledger, settings
+    from flows import ledger
+    from storage import settings
 
     ledger.manifest_update("cell-1", "train_mm", {"key": "k1", "code": "c1", "inputs": "i1"})
     monkeypatch.setenv("ACE_HOME", str(tmp_path / "host-b"))  # another host says why a step recomputes

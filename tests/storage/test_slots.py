@@ -210,3 +210,90 @@ def test_a_cell_that_may_not_start_never_blocks_one_that_would_go_on():
     for t in (*cells, late):
         t.join(10)
     assert sorted(went_on) == [-1, *range(1 + slots.LENDERS)] and shares.busy == 0
+
+
+def test_resizing_grants_new_slots_at_once_and_a_smaller_size_only_once_cells_are_below_it():
+    """A work pool whose workers come or go (flows/sweep.py follows its capacity)."""
+    shares = slots.Slots(1)
+    got: list[int] = []
+
+    def cell(rank: int, leave: threading.Event) -> None:
+        with shares.held(rank):
+            got.append(rank)
+            leave.wait(5)
+
+    leave = {r: threading.Event() for r in range(4)}
+    threads = {r: threading.Thread(target=cell, args=(r, leave[r])) for r in range(4)}
+    threads[0].start()
+    until(lambda: got == [0])
+    for r in (1, 2, 3):
+        threads[r].start()
+    until(lambda: len(shares._waiting) == 3)
+    assert shares.wanted()
+    shares.resize(3)  # two more workers: cells 1 and 2 start at once
+    until(lambda: sorted(got) == [0, 1, 2])
+    shares.resize(1)  # two went away: cell 3 waits until fewer than one computes
+    for r in (0, 1):
+        leave[r].set()
+        threads[r].join(5)
+    time.sleep(0.1)
+    assert 3 not in got and shares.busy == 1  # cell 2 still holds the one slot
+    leave[2].set()
+    until(lambda: 3 in got)
+    leave[3].set()
+    threads[3].join(5)
+    assert shares.busy == 0 and not shares.wanted()
+    with pytest.raises(ValueError):
+        shares.resize(0)
+
+
+def test_a_cell_knows_whether_another_waits_for_its_slot():
+    shares = slots.Slots(1)
+    assert not slots.others_wait()  # no slot held by this thread
+    with shares.held(0):
+        assert not slots.others_wait()
+        other = threading.Thread(target=shares.acquire, args=(1,))
+        other.start()
+        until(shares.wanted)
+        assert slots.others_wait()
+    other.join(5)  # it got the slot cell 0 left
+    assert not other.is_alive() and not shares.wanted() and shares.busy == 1
+    shares.release()
+
+
+def test_a_deferring_cell_ends_at_a_step_another_computes_instead_of_waiting(ace_home):
+    """A cell on a work pool (flows/work_pool.py) raises StepBusy, naming the lock, at a step's
+    lock another holds; one not deferring waits for it, and locks other than steps' never defer."""
+    held, leave = threading.Event(), threading.Event()
+
+    def other_cell() -> None:
+        with ledger.key_lock("train_mm-k"):
+            held.set()
+            leave.wait(10)
+
+    t = threading.Thread(target=other_cell)
+    t.start()
+    assert held.wait(5)
+    with slots.deferring():
+        with pytest.raises(slots.StepBusy) as busy:
+            with ledger.key_lock("train_mm-k", may_defer=True):
+                pytest.fail("took a held lock")
+        assert busy.value.lock == "train_mm-k" and "train_mm-k" in str(busy.value)
+        with ledger.key_lock("free-k", may_defer=True):  # a free one is taken
+            pass
+        threading.Timer(0.2, leave.set).start()
+        with ledger.key_lock("train_mm-k"):  # not a step's lock: waits, even here
+            assert leave.is_set()
+    t.join(5)
+    with ledger.key_lock("train_mm-k", may_defer=True):  # outside deferring(): taken (free now)
+        pass
+
+
+def test_a_call_repeated_by_a_deferred_cell_counts_once(ace_home):
+    from storage import settings
+
+    for step, key in (("a", "1"), ("b", "2"), ("a", "1")):  # the second submission calls a again
+        ledger.append(settings.calls_ledger_path(), {"step": step, "key": key, "cell": "s/c", "attempt": "x"})
+    ledger.append(settings.calls_ledger_path(), {"step": "a", "key": "1", "cell": "s/c", "attempt": "y"})
+    counts = ledger.step_counts({"s/c"}, "x")
+    assert counts["s/c"]["calls"] == 2 and counts["s/c"]["executed"] == 0

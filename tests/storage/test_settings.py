@@ -1,6 +1,6 @@
 import os
 
-from flows import settings
+from storage import settings
 
 
 def test_ace_home_relocates_everything(ace_home):
