@@ -7,8 +7,8 @@ three folds, the enumeration's depth; each fold a random canonical line whose pi
 cloth); a share ``strategy_share`` follows the :data:`STRATEGIES` (the five :data:`GOALS` and eight
 other folding sequences) in turn, the first showing of each as it is and later ones with each
 step replaced by a random line with probability ``substitute``. A fold that changes nothing (a
-grasp that held nothing, a fold off the table) is retried with another line, up to ``retries``
-times.
+grasp that held nothing, a fold off the table) is retried, up to ``retries`` times: a strategy's
+line as it is, a random fold with another random line.
 
 Every fold is an action pair (before, after, the commanded pick and place in pixels); a similar
 pair re-photographs the end of an episode (``similar_from="ends"``; or any configuration it went
@@ -103,8 +103,9 @@ def fold_once(cloth: Cloth, line: int, noise: Noise, resolution: int,
 def run_episode(plan: list[int | None], cfg: Collection, resolution: int, rng: np.random.Generator,
                 strategy: int = -1) -> Episode:
     """Fold the flat shirt along ``plan`` (a line id per step; None: a random line), retrying a fold
-    that changed nothing with a random line (so a slipped step of a strategy becomes a random one);
-    the episode ends early where no fold works."""
+    that changed nothing (a slip that held nothing) as it was meant: a strategy's line again, with
+    a new grasp, and a random step with another random line; the episode ends early where no fold
+    works."""
     configs, folds = [Cloth.flat()], []
     for wanted in plan:
         done, line = None, wanted
@@ -116,7 +117,7 @@ def run_episode(plan: list[int | None], cfg: Collection, resolution: int, rng: n
             done = fold_once(configs[-1], line, cfg.noise, resolution, rng)
             if done is not None:
                 break
-            line = None
+            line = wanted
         if done is None:
             break
         configs.append(done[0])

@@ -7,7 +7,7 @@ import shapely.errors
 
 from sim.folding import audit
 from sim.folding.cloth import Cloth, count_iou, count_map, fold, fold_over
-from sim.folding.episodes import GOALS, STRATEGIES, Collection, collect
+from sim.folding.episodes import GOALS, STRATEGIES, Collection, collect, run_episode
 from sim.folding.lines import (
     FOLD_LINES,
     LINE_IDS,
@@ -132,6 +132,22 @@ def test_collections_are_deterministic_per_seed_and_differ_between_seeds():
     assert all(np.array_equal(count_map(x, 32), count_map(y, 32)) for x, y in zip(a.configurations, b.configurations))
     assert [f.code for f in a.folds] != [f.code for f in c.folds]
     assert (a.fold >= 0).sum() == round(0.65 * 120) and len(a.fold) == 120
+
+
+def test_a_strategy_step_that_changed_nothing_is_tried_again_as_it_is():
+    """A slip from one layer holds nothing: the step is retried with its own line (a new grasp),
+    never swapped for a random one; with every grasp slipping, the episode ends there."""
+    plan = [LINE_IDS[name] for name in GOALS[2]]
+    slippery = Collection(noise=Noise(slip=0.5))
+    retried = 0
+    for seed in range(30):
+        rng = np.random.default_rng(seed)
+        episode = run_episode(plan, slippery, 64, rng, strategy=2)
+        assert [f.line for f in episode.folds] == plan[: len(episode.folds)]
+        retried += len(episode.folds) < len(plan) or any(f.slipped for f in episode.folds)
+    assert retried  # the draws did slip
+    never = run_episode(plan, Collection(noise=Noise(slip=1.0)), 64, np.random.default_rng(0))
+    assert never.folds == () and len(never.configurations) == 1
 
 
 def test_recorded_actions_bin_within_the_image():
