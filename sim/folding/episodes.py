@@ -12,7 +12,8 @@ line as it is, a random fold with another random line.
 
 Every fold is an action pair (before, after, the commanded pick and place in pixels); a similar
 pair re-photographs the end of an episode (``similar_from="ends"``; or any configuration it went
-through: ``"all"``), rendered twice (each render has its own pose: the nudge).
+through: ``"all"``), a strategy's twice as often as a random one's (``strategy_weight``), rendered
+twice (each render has its own pose: the nudge).
 The ground-truth line of each fold and whether a layer slipped are kept for scoring only.
 """
 
@@ -60,6 +61,7 @@ class Collection:
     substitute: float = 0.5
     retries: int = 5
     similar_from: Literal["ends", "all"] = "ends"  # which configurations similar pairs re-photograph
+    strategy_weight: float = 2.0  # how much likelier a strategy episode's configuration is re-photographed
     noise: Noise = field(default_factory=Noise)
 
 
@@ -153,18 +155,20 @@ class PairPlan:
     second: np.ndarray
     fold: np.ndarray
     episodes: int
+    strategy: np.ndarray  # by configuration: its episode's strategy (index into STRATEGIES), -1 for random
 
 
 def collect(seed: int, n_pairs: int, action_fraction: float, cfg: Collection, resolution: int) -> PairPlan:
     """Episodes (each from its own generator, seeded by (seed, episode)) until they made
     ``round(action_fraction * n_pairs)`` folds, the last one cut; the other pairs are similar pairs of
-    configurations drawn uniformly from the episodes' ends (``similar_from="ends"``; the cut
-    episode's end among them) or from every configuration they went through (``"all"``); then the
-    pairs shuffled."""
+    configurations drawn from the episodes' ends (``similar_from="ends"``; the cut episode's end
+    among them) or from every configuration they went through (``"all"``), a strategy episode's
+    ``strategy_weight`` times as likely as a random one's (a person photographs what they showed
+    more than what a robot tried); then the pairs shuffled."""
     n_action = round(action_fraction * n_pairs)
     configs: list[Cloth] = []
     folds: list[Fold] = []
-    first, second, ends = [], [], []
+    first, second, ends, strategy = [], [], [], []
     e = turn = 0
     while len(folds) < n_action:
         episode = draw_episode(cfg, resolution, np.random.default_rng([seed, 1, e]), turn)
@@ -172,6 +176,7 @@ def collect(seed: int, n_pairs: int, action_fraction: float, cfg: Collection, re
         turn += episode.strategy >= 0
         base = len(configs)
         configs.extend(episode.configurations)
+        strategy.extend([episode.strategy] * len(episode.configurations))
         ends.append(len(configs) - 1)
         for i, f in enumerate(episode.folds[: n_action - len(folds)]):
             first.append(base + i)
@@ -179,8 +184,10 @@ def collect(seed: int, n_pairs: int, action_fraction: float, cfg: Collection, re
             folds.append(f)
     rng = np.random.default_rng([seed, 2])
     pool = np.array(ends if cfg.similar_from == "ends" else range(len(configs)))
-    similar = pool[rng.integers(len(pool), size=n_pairs - n_action)]
+    p = np.where(np.asarray(strategy)[pool] >= 0, cfg.strategy_weight, 1.0)
+    similar = pool[rng.choice(len(pool), size=n_pairs - n_action, p=p / p.sum())]
     order = rng.permutation(n_pairs)
     fold = np.concatenate([np.arange(n_action), np.full(len(similar), -1)])[order]
     return PairPlan(tuple(configs), tuple(folds), np.concatenate([first, similar])[order].astype(np.int64),
-                    np.concatenate([second, similar])[order].astype(np.int64), fold.astype(np.int64), e)
+                    np.concatenate([second, similar])[order].astype(np.int64), fold.astype(np.int64), e,
+                    np.array(strategy, np.int64))

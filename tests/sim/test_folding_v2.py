@@ -150,6 +150,21 @@ def test_a_strategy_step_that_changed_nothing_is_tried_again_as_it_is():
     assert never.folds == () and len(never.configurations) == 1
 
 
+def test_similar_pairs_re_photograph_episode_ends_a_strategy_s_more_often():
+    def similar(weight: float):
+        plan = collect(0, 600, 0.65, Collection(strategy_weight=weight), 64)
+        shown = plan.first[plan.fold < 0]
+        assert np.array_equal(shown, plan.second[plan.fold < 0])  # one configuration, twice
+        starts = set(plan.first[plan.fold >= 0].tolist())
+        ends = {i for i in shown.tolist() if i not in starts}  # no fold of its episode starts there
+        assert ends == set(shown.tolist())
+        return plan.strategy[shown] >= 0
+
+    assert similar(1e9).all()  # only strategies' ends
+    even, twice = similar(1.0).mean(), similar(2.0).mean()
+    assert 0.05 < even < twice < 0.5  # about 15 % of the episodes are strategies'
+
+
 def test_recorded_actions_bin_within_the_image():
     plan = collect(0, 200, 0.65, Collection(), 64)
     for f in plan.folds:
