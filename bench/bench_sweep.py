@@ -16,6 +16,9 @@ in which less than all but half a core was busy.
     python bench/bench_sweep.py smoke_ratio --tiny                # CI: a fresh temporary home, cold then
                                                                   # cached ($PREFECT_API_URL's server if set)
     python bench/bench_sweep.py table1 --home /tmp/ace-bench --ledger  # where its steps' time went
+    ACE_HOME=/tmp/ace-stack ace stack up --workers 2 && eval "$(ace stack env)"
+    python bench/bench_sweep.py table1 --dispatch deployment          # cells on the stack's workers (cold:
+                                                                      # a fresh stack home)
 """
 
 from __future__ import annotations
@@ -121,12 +124,14 @@ class MemorySampler(threading.Thread):
         self.join()
 
 
-def run_sweep(sweep: str, home: Path, extra_env: dict[str, str] | None = None, keep_api: bool = False) -> dict:
+def run_sweep(sweep: str, home: Path, extra_env: dict[str, str] | None = None, keep_api: bool = False,
+              dispatch: str | None = None) -> dict:
     env = {**os.environ, "ACE_HOME": str(home), **(extra_env or {})}
     if not keep_api:
         env.pop("PREFECT_API_URL", None)  # the embedded defaults, as a newcomer runs it
     started = time.perf_counter()
-    proc = subprocess.Popen([sys.executable, "-m", "ops.cli", "run", sweep, "--json"],
+    where = ["--dispatch", dispatch] if dispatch else []
+    proc = subprocess.Popen([sys.executable, "-m", "ops.cli", "run", sweep, "--json", *where],
                             env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     sampler = MemorySampler(proc.pid)
     sampler.start()
@@ -192,18 +197,26 @@ def main() -> None:
     ap.add_argument("--tiny", action="store_true", help="CI mode: a fresh temporary home, cold then cached, "
                     "on $PREFECT_API_URL's server where one is set")
     ap.add_argument("--ledger", action="store_true", help="only print where the time of --home's ledger went")
+    ap.add_argument("--dispatch", choices=("local", "deployment"), help="deployment: the cells on the work pool of "
+                    "the stack this shell points at (ace stack env); its ACE_HOME, which must be fresh for a cold run")
     args = ap.parse_args()
+    if args.dispatch == "deployment":
+        if "PREFECT_API_URL" not in os.environ or args.home or args.tiny:
+            raise SystemExit("--dispatch deployment measures the stack this shell points at: set its variables "
+                             "(eval \"$(ace stack env)\"), without --home or --tiny (the stack's ACE_HOME is used)")
     if args.ledger:
         from configs.loader import load_sweep
 
         print_time_by_step(args.home, cells=f"{load_sweep(args.sweep)[0].name}/")
         return
     started = time.time()
-    if args.tiny or args.home is None:
+    if args.dispatch == "deployment":
+        rows = [run_sweep(args.sweep, Path(os.environ["ACE_HOME"]), keep_api=True, dispatch="deployment")]
+    elif args.tiny or args.home is None:
         with tempfile.TemporaryDirectory(prefix="ace-bench-") as tmp:
-            rows = [run_sweep(args.sweep, Path(tmp), keep_api=args.tiny) for _ in range(2)]
+            rows = [run_sweep(args.sweep, Path(tmp), keep_api=args.tiny, dispatch=args.dispatch) for _ in range(2)]
     else:
-        rows = [run_sweep(args.sweep, args.home)]
+        rows = [run_sweep(args.sweep, args.home, dispatch=args.dispatch)]
     print("| sweep | wall s | CPU busy: whole run / start to last cell (s) | seconds with a core idle | "
           "peak tree RSS GiB | peak process RSS GiB | steps executed / naive |")
     print("|---|---|---|---|---|---|---|")

@@ -170,3 +170,12 @@ def test_the_training_budget_study_pairs_a_candidate_with_the_reference_by_seed(
     assert diffs.to_dict() == {0: -3.0, 2: 1.0}  # by seed, only the seeds both ran
     assert study.paired(ref, cand, "ace-lsr", "m").empty
     assert list(study.CANDIDATES) == [0, 1, 2, 3, 4] and study.SWEEP == "training_budget"
+
+
+def test_the_sweep_benchmark_on_a_work_pool_asks_for_the_stack_first(tmp_path):
+    """--dispatch deployment measures the stack the shell points at: without its variables it stops
+    at once, naming what to set, before any cell runs."""
+    env = {k: v for k, v in os.environ.items() if k != "PREFECT_API_URL"}
+    out = subprocess.run([sys.executable, str(BENCH / "bench_sweep.py"), one_cell_sweep(tmp_path), "--dispatch",
+                          "deployment"], capture_output=True, text=True, timeout=120, env=env)
+    assert out.returncode != 0 and "ace stack env" in out.stderr
