@@ -96,8 +96,8 @@ def ace_sweep(sweep: SweepConfig) -> dict[str, Any]:
     logger = get_run_logger()
     began = time.time()  # the sweep's own time (plan, cells, report), apart from the command's start-up
     cells = [on_this_machine(c) for c in expand(sweep)]  # precision resolved once, here: one for every cell
+    n_workers = cells_at_once(sweep, cells)  # on a work pool: refused here if the server has no cell deployment
     parent = open_parent(sweep, cells)
-    n_workers = cells_at_once(sweep, cells)
     attempt = uuid.uuid4().hex  # this run's steps are counted under it, whoever else works here
     logger.info("sweep %s: %d cells, %d at once; MLflow parent run %s", sweep.name, len(cells), n_workers, parent)
     runs = cell_runs(sweep)

@@ -375,10 +375,12 @@ def _skip_the_last_collection() -> None:
 
 def _told_in_one_line(err: Exception) -> bool:
     """Whether ``err`` is a bad config (``configs.loader.ConfigError``) or environment
-    (``ops.session.SessionError``), each looked up only if its module was loaded (else it was not
-    raised): ``ace stack`` or ``ace ui`` need not load the config schemas just to catch it."""
+    (``ops.session.SessionError``, ``flows.work_pool.NoCellDeployment``), each looked up only if its
+    module was loaded (else it was not raised): ``ace stack`` or ``ace ui`` need not load the
+    config schemas just to catch it."""
     kinds = [getattr(sys.modules.get(module), name, None)
-             for module, name in (("configs.loader", "ConfigError"), ("ops.session", "SessionError"))]
+             for module, name in (("configs.loader", "ConfigError"), ("ops.session", "SessionError"),
+                                  ("flows.work_pool", "NoCellDeployment"))]
     return any(kind is not None and isinstance(err, kind) for kind in kinds)
 
 

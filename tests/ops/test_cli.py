@@ -73,6 +73,25 @@ def test_the_end_of_a_sweep_is_a_table_of_its_cells(tmp_path):
     assert display.sweep_rows(str(tmp_path / "missing.csv")) == []
 
 
+def test_a_sweep_for_a_work_pool_without_a_cell_deployment_stops_with_one_line(tmp_path, prefect_api):
+    """``--dispatch deployment`` on a server nobody deployed the cells to: one error line saying how
+    to get one, before the sweep's MLflow parent run exists."""
+    import os
+
+    env = {k: v for k, v in os.environ.items() if not k.startswith(("PREFECT_", "MLFLOW_"))}
+    env.update(ACE_HOME=str(tmp_path / "home"), PREFECT_API_URL=prefect_api)
+    out = subprocess.run([sys.executable, "-m", "ops.cli", "run", "smoke_table1", "--dispatch", "deployment"],
+                         env=env, capture_output=True, text=True, timeout=300)
+    lines = [x for x in out.stderr.splitlines() if x.startswith("error:")]
+    assert out.returncode == 2 and len(lines) == 1, out.stderr[-2000:]
+    assert "ace-run/cell deployment" in lines[0] and "ace stack up" in lines[0]
+    assert "Traceback" not in out.stderr
+    from mlflow.tracking import MlflowClient
+
+    mlflow = MlflowClient(f"sqlite:///{tmp_path / 'home' / 'mlflow.db'}")
+    assert mlflow.search_runs([e.experiment_id for e in mlflow.search_experiments()]) == []
+
+
 @pytest.mark.slow
 def test_a_failing_run_prints_one_traceback_of_its_own_frames_and_how_to_resume(tmp_path):
     import os
