@@ -179,3 +179,29 @@ def test_the_sweep_benchmark_on_a_work_pool_asks_for_the_stack_first(tmp_path):
     out = subprocess.run([sys.executable, str(BENCH / "bench_sweep.py"), one_cell_sweep(tmp_path), "--dispatch",
                           "deployment"], capture_output=True, text=True, timeout=120, env=env)
     assert out.returncode != 0 and "ace stack env" in out.stderr
+
+
+def test_the_folding_depth_probe_enumerates_and_calibrates_a_shallow_task():
+    """bench/studies/folding_mix.py depth, at two folds: the nominal states by depth, and the label
+    rule calibrated on noise of up to two folds (the probe docs/folding-v2.md ran at four)."""
+    out = subprocess.run([sys.executable, str(STUDIES / "folding_mix.py"), "depth", "--depth", "2", "--sequences",
+                          "60"], capture_output=True, text=True, timeout=300)
+    assert out.returncode == 0, out.stderr[-2000:]
+    import json
+
+    probe = json.loads(out.stdout)
+    assert probe["by_depth"] == [1, 14, 98] and probe["states"] == 113
+    assert 0.5 < probe["own_iou_p1"] <= probe["own_iou_median"] <= 1 and 0 <= probe["pct_mislabelled"] <= 5
+
+
+@pytest.mark.slow
+def test_the_folding_mix_study_scores_a_collection():
+    out = subprocess.run([sys.executable, str(STUDIES / "folding_mix.py"), "mix", "--seeds", "1", "--trials", "2"],
+                         capture_output=True, text=True, timeout=600)
+    assert out.returncode == 0, out.stderr[-2000:]
+    import json
+
+    last = out.stdout.splitlines()[-1]
+    assert last.startswith("mean ")
+    mean = json.loads(last.removeprefix("mean "))  # data seed 0, as docs/folding-v2.md's per-seed table
+    assert mean["goals_in_f50"] == 5 and mean["binned_actions"] == 127 and mean["cover_f100"] == 1.0
