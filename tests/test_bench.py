@@ -170,6 +170,11 @@ def test_the_training_budget_study_pairs_a_candidate_with_the_reference_by_seed(
     assert diffs.to_dict() == {0: -3.0, 2: 1.0}  # by seed, only the seeds both ran
     assert study.paired(ref, cand, "ace-lsr", "m").empty
     assert list(study.CANDIDATES) == [0, 1, 2, 3, 4] and study.SWEEP == "training_budget"
+    good = {"seeds": 5, "ok": True, "test_ok": True}
+    assert study.passes([{"framework": "eps-lsr", **good}, {"framework": "ace-lsr", **good}])
+    assert not study.passes([{"framework": "eps-lsr", **good}, {"framework": "ace-lsr", **good, "test_ok": False}])
+    assert not study.passes([{"framework": "eps-lsr", **good}, {"framework": "ace-lsr", **good, "seeds": 4}])
+    assert not study.passes([{"framework": "eps-lsr", **good}])  # one framework not run
 
 
 def test_the_sweep_benchmark_on_a_work_pool_asks_for_the_stack_first(tmp_path):

@@ -9,6 +9,7 @@ A candidate whose sweep has not finished is listed with the command that runs it
 
     ACE_HOME=/work/ace36 python bench/studies/training_budget.py            # every candidate
     ACE_HOME=/work/ace36 python bench/studies/training_budget.py 0 1        # some of them
+    ACE_HOME=/work/ace36 python bench/studies/training_budget.py together   # the passed ones, measured together
 """
 
 from __future__ import annotations
@@ -44,11 +45,51 @@ def paired(reference, candidate, framework: str, metric: str):
     return (cand[both] - ref[both]).dropna()
 
 
+def verdicts(reference, candidate) -> list[dict]:
+    """Per framework: the rule on the validation pairs, then the check on the test pairs."""
+    from ace_tasks.statistics import paired_loss_within
+
+    out = []
+    for fw in FRAMEWORKS:
+        val, test = paired(reference, candidate, fw, DECIDES), paired(reference, candidate, fw, CHECK)
+        row: dict = {"framework": fw, "seeds": len(val)}
+        if not val.empty:
+            row["ok"], row["mean"], row["low"], row["high"] = paired_loss_within(val)
+        if not test.empty:
+            row["test_ok"], row["test_mean"], row["test_low"], row["test_high"] = paired_loss_within(test)
+        row["seconds"] = seconds_ratio(reference, candidate, fw)
+        out.append(row)
+    return out
+
+
+def passes(rows: list[dict]) -> bool:
+    """The rule's whole verdict: both frameworks pass with every seed, and the test pairs agree."""
+    return len(rows) == len(FRAMEWORKS) and all(r["seeds"] >= SEEDS and r.get("ok") and r.get("test_ok")
+                                                  for r in rows)
+
+
+def combination_overrides(candidates: dict[int, tuple[str, list[str]]] | None = None) -> list[str]:
+    """The overrides of every single candidate that passed (the set measured together next)."""
+    from flows.sweep_plan import NotRunHere, finished_cells
+
+    reference = finished_cells(SWEEP, [])
+    out: list[str] = []
+    for _, overrides in (candidates or CANDIDATES).values():
+        try:
+            candidate = finished_cells(SWEEP, overrides)
+        except NotRunHere:
+            continue
+        if not candidate.empty and passes(verdicts(reference, candidate)):
+            out += overrides
+    return out
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("candidates", nargs="*", type=int, default=sorted(CANDIDATES))
+    ap.add_argument("candidates", nargs="*", default=[str(c) for c in sorted(CANDIDATES)],
+                    help="candidate numbers, or 'together': the passed ones measured together")
     args = ap.parse_args()
-    from ace_tasks.statistics import MAX_LOSS_PP, paired_loss_within
+    from ace_tasks.statistics import MAX_LOSS_PP
     from flows.sweep_plan import NotRunHere, finished_cells
 
     reference = finished_cells(SWEEP, [])
@@ -58,28 +99,32 @@ def main() -> None:
           "| test % any: mean difference [95 % CI] | check | MM seconds: candidate / reference |")
     print("|---|---|---|---|---|---|---|---|")
     for number in args.candidates:
-        name, overrides = CANDIDATES[number]
+        if number == "together":
+            name, overrides = "the passed ones together", combination_overrides()
+            name += f" ({' '.join(overrides)})"
+        else:
+            name, overrides = CANDIDATES[int(number)]
+            name = f"{number}: {name}"
         try:
             candidate = finished_cells(SWEEP, overrides)
         except NotRunHere as err:
-            print(f"| {number}: {name} | - | 0 | not run yet: {err} | | | | |")
+            print(f"| {name} | - | 0 | not run yet: {err} | | | | |")
             continue
         if candidate.empty:
-            print(f"| {number}: {name} | - | 0 | no cell finished yet | | | | |")
+            print(f"| {name} | - | 0 | no cell finished yet | | | | |")
             continue
-        for fw in FRAMEWORKS:
-            val, test = paired(reference, candidate, fw, DECIDES), paired(reference, candidate, fw, CHECK)
-            if val.empty:
-                print(f"| {number}: {name} | {fw} | 0 | no seed finished in both | | | | |")
+        for r in verdicts(reference, candidate):
+            if not r["seeds"]:
+                print(f"| {name} | {r['framework']} | 0 | no seed finished in both | | | | |")
                 continue
-            ok, mean, low, high = paired_loss_within(val)
-            verdict = ("pass" if ok else "FAIL") + ("" if len(val) >= SEEDS else f" (provisional: {len(val)} seeds)")
-            check = "-"
-            if not test.empty:
-                t_ok, t_mean, t_low, t_high = paired_loss_within(test)
-                check = f"{t_mean:+.1f} [{t_low:+.1f}, {t_high:+.1f}] | {'agrees' if t_ok == ok else 'DISAGREES'}"
-            print(f"| {number}: {name} | {fw} | {len(val)} | {mean:+.1f} [{low:+.1f}, {high:+.1f}] | {verdict} | "
-                  f"{check if check != '-' else '- | -'} | {seconds_ratio(reference, candidate, fw)} |")
+            verdict = ("pass" if r["ok"] else "FAIL") + ("" if r["seeds"] >= SEEDS else
+                                                          f" (provisional: {r['seeds']} seeds)")
+            check = "- | -"
+            if "test_ok" in r:
+                check = (f"{r['test_mean']:+.1f} [{r['test_low']:+.1f}, {r['test_high']:+.1f}] | "
+                         f"{'agrees' if r['test_ok'] == r['ok'] else 'DISAGREES'}")
+            print(f"| {name} | {r['framework']} | {r['seeds']} | {r['mean']:+.1f} [{r['low']:+.1f}, {r['high']:+.1f}] "
+                  f"| {verdict} | {check} | {r['seconds']} |")
     print(f"A candidate becomes a default only when both frameworks pass with {SEEDS} seeds and the check agrees. "
           "MM seconds cover train_mm only (a candidate on update_mm saves in the cells' step time instead: "
           "bench/bench_sweep.py --ledger).")
