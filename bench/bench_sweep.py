@@ -16,6 +16,7 @@ in which less than all but half a core was busy.
     python bench/bench_sweep.py smoke_ratio --tiny                # CI: a fresh temporary home, cold then
                                                                   # cached ($PREFECT_API_URL's server if set)
     python bench/bench_sweep.py table1 --home /tmp/ace-bench --ledger  # where its steps' time went
+    python bench/bench_sweep.py table1 --home /tmp/ace-fp32 --set compute.precision=fp32  # as without bf16
     ACE_HOME=/tmp/ace-stack ace stack up --workers 2 && eval "$(ace stack env)"
     python bench/bench_sweep.py table1 --dispatch deployment          # cells on the stack's workers (cold:
                                                                       # a fresh stack home)
@@ -125,12 +126,13 @@ class MemorySampler(threading.Thread):
 
 
 def run_sweep(sweep: str, home: Path, extra_env: dict[str, str] | None = None, keep_api: bool = False,
-              dispatch: str | None = None) -> dict:
+              dispatch: str | None = None, overrides: list[str] | None = None) -> dict:
     env = {**os.environ, "ACE_HOME": str(home), **(extra_env or {})}
     if not keep_api:
         env.pop("PREFECT_API_URL", None)  # the embedded defaults, as a newcomer runs it
     started = time.perf_counter()
     where = ["--dispatch", dispatch] if dispatch else []
+    where += [arg for o in overrides or [] for arg in ("--set", o)]
     proc = subprocess.Popen([sys.executable, "-m", "ops.cli", "run", sweep, "--json", *where],
                             env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     sampler = MemorySampler(proc.pid)
@@ -199,6 +201,9 @@ def main() -> None:
     ap.add_argument("--ledger", action="store_true", help="only print where the time of --home's ledger went")
     ap.add_argument("--dispatch", choices=("local", "deployment"), help="deployment: the cells on the work pool of "
                     "the stack this shell points at (ace stack env); its ACE_HOME, which must be fresh for a cold run")
+    ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                    help="an override for every cell, as `ace run --set` (e.g. compute.precision=fp32: a CPU "
+                    "without bf16 units, on one that has them)")
     args = ap.parse_args()
     if args.dispatch == "deployment":
         if "PREFECT_API_URL" not in os.environ or args.home or args.tiny:
@@ -211,12 +216,14 @@ def main() -> None:
         return
     started = time.time()
     if args.dispatch == "deployment":
-        rows = [run_sweep(args.sweep, Path(os.environ["ACE_HOME"]), keep_api=True, dispatch="deployment")]
+        rows = [run_sweep(args.sweep, Path(os.environ["ACE_HOME"]), keep_api=True, dispatch="deployment",
+                          overrides=args.set)]
     elif args.tiny or args.home is None:
         with tempfile.TemporaryDirectory(prefix="ace-bench-") as tmp:
-            rows = [run_sweep(args.sweep, Path(tmp), keep_api=args.tiny, dispatch=args.dispatch) for _ in range(2)]
+            rows = [run_sweep(args.sweep, Path(tmp), keep_api=args.tiny, dispatch=args.dispatch, overrides=args.set)
+                    for _ in range(2)]
     else:
-        rows = [run_sweep(args.sweep, args.home, dispatch=args.dispatch)]
+        rows = [run_sweep(args.sweep, args.home, dispatch=args.dispatch, overrides=args.set)]
     print("| sweep | wall s | CPU busy: whole run / start to last cell (s) | seconds with a core idle | "
           "peak tree RSS GiB | peak process RSS GiB | steps executed / naive |")
     print("|---|---|---|---|---|---|---|")

@@ -210,3 +210,12 @@ def test_the_folding_mix_study_scores_a_collection():
     assert last.startswith("mean ")
     mean = json.loads(last.removeprefix("mean "))  # data seed 0, as docs/folding-v2.md's per-seed table
     assert mean["goals_in_f50"] == 5 and mean["binned_actions"] == 127 and mean["cover_f100"] == 1.0
+
+
+def test_the_sweep_benchmark_passes_its_overrides_to_every_cell(tmp_path):
+    """--set reaches `ace run`: a key no config has stops the sweep before any work (a run with a
+    valid one, compute.precision=fp32, is what docs/performance.md measures on a bf16 CPU)."""
+    out = subprocess.run([sys.executable, str(BENCH / "bench_sweep.py"), one_cell_sweep(tmp_path), "--home",
+                          str(tmp_path / "home"), "--set", "compute.no_such_setting=1"], capture_output=True, text=True,
+                         timeout=300, env={k: v for k, v in os.environ.items() if k != "PREFECT_API_URL"})
+    assert out.returncode != 0 and "no_such_setting" in out.stderr and "failed with exit status 2" in out.stderr
