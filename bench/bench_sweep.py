@@ -206,7 +206,7 @@ def main() -> None:
                     "without bf16 units, on one that has them)")
     args = ap.parse_args()
     if args.dispatch == "deployment":
-        if "PREFECT_API_URL" not in os.environ or args.home or args.tiny:
+        if "PREFECT_API_URL" not in os.environ or "ACE_HOME" not in os.environ or args.home or args.tiny:
             raise SystemExit("--dispatch deployment measures the stack this shell points at: set its variables "
                              "(eval \"$(ace stack env)\"), without --home or --tiny (the stack's ACE_HOME is used)")
     if args.ledger:

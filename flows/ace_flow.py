@@ -179,6 +179,8 @@ def ace_run(config: ExperimentConfig, parent_run_id: str | None = None, cell: st
         ok = True
     except StepBusy as busy:
         ok = None  # neither finished nor failed: the cell goes on in its next submission
+        # no process holds the run until then: not one an interrupted process left (ops/session.py)
+        tracking.set_tags(run_id, {tracking.PROCESS_TAG: DEFERRED})
         logger.info("%s; deferred: the sweep submits this cell again once it is free", busy)
         return Completed(name=DEFERRED, message=f"{DEFERRED_PREFIX}{busy.lock}")
     finally:

@@ -56,7 +56,7 @@ from flows.ledger import (
 )
 from flows.plan import Plan, PlannedStep, active_plan, direct_memo, is_pending, placeholder
 from flows.tracking import computed_by, refuse_if_stopping
-from storage import StorageError, settings
+from storage import StorageError, settings, slots
 
 log = logging.getLogger(__name__)
 
@@ -234,7 +234,10 @@ class Step:
         append(settings.calls_ledger_path(), {"step": self.name, "key": base, "cell": current_cell(),
                                                "attempt": current_attempt(), "at": time.time()})
         self._remember(base, parameters)
-        with key_lock(f"{self.name}-{base}", may_defer=True):  # one execution of a key at a time, everywhere
+        # One execution of a key at a time, everywhere. A deferring cell (a work pool's) gives up
+        # only at a step still to compute: another reading a cached one holds the lock a moment.
+        computing = slots.is_deferring() and not self.lookup(base)[0]
+        with key_lock(f"{self.name}-{base}", may_defer=computing):
             cached = self.lookup(base)[0]
             from prefect import tags
 

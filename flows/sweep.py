@@ -125,7 +125,8 @@ def cells_at_once(sweep: SweepConfig, cells: list[ExperimentConfig]) -> int:
     (:func:`flows.work_pool.pool_capacity`; every cell where it does not say)."""
     if sweep.dispatch != "deployment":
         return concurrency(sweep, cells)
-    return min(len(cells), sweep.max_concurrency or pool_capacity() or len(cells))
+    capacity = pool_capacity()  # raises, before anything is created, where the server has no cell deployment
+    return min(len(cells), sweep.max_concurrency or capacity or len(cells))
 
 
 def start_order(sweep: SweepConfig, cells: list[ExperimentConfig], skip: dict[str, str]) -> list[ExperimentConfig]:
@@ -199,7 +200,7 @@ class SweepAttempt:
             while not stop.wait(every_s):
                 with contextlib.suppress(Exception):  # an unreachable server for a moment: keep the last count
                     if (n := pool_capacity()) is not None and min(cells, n) != shares.n:
-                        self.logger.info("the work pool runs %d cells at once now", n)
+                        self.logger.info("the work pool runs %d cells at once now (%d to run)", n, cells)
                         shares.resize(min(cells, n))
 
         following = self.sweep.dispatch == "deployment" and not self.sweep.max_concurrency

@@ -17,7 +17,7 @@ from configs.schema import ExperimentConfig
 from flows import tracking
 from flows.ace_flow import DEFERRED, DEFERRED_PREFIX, runtime
 from flows.ledger import key_lock
-from storage import slots
+from storage import settings, slots
 
 log = logging.getLogger(__name__)
 
@@ -73,6 +73,7 @@ class CellFailed(RuntimeError):
 
 CELL_RESUBMISSIONS = 2  # a cell whose flow run crashed (its worker died) is submitted again, twice at most
 PENDING_LIMIT_S = 180  # a flow run a worker took but never started (it died first) is crashed after this
+DEFER_BACKOFF_S = 5.0  # a deferred cell whose step lock is free at once waits this long before its next submission
 
 
 def wait_for_flow_run(flow_run_id: Any, poll_s: float = 2.0) -> Any:
@@ -108,8 +109,9 @@ def run_on_worker(cfg: ExperimentConfig, parent: str, label: str, attempt: str, 
     there). A flow run of this attempt that crashed (its worker died: ops/automations.py marks
     it) is submitted again, up to :data:`CELL_RESUBMISSIONS` times; one that failed fails the cell.
 
-    While another cell waits for a slot, the flow run defers (``ace_run``'s ``defer``): one that
-    ended at a step another cell computes gives its slot up until that step's lock is free
+    While another cell waits for a slot and the locks are a service every host shares
+    (``ACE_LOCK_URL``), the flow run defers (``ace_run``'s ``defer``): one that ended at a step
+    another cell computes gives its slot up until that step's lock is free
     (:func:`flows.ledger.key_lock`), then the cell is submitted again (its finished steps cached)."""
     from prefect.deployments import run_deployment
 
@@ -117,11 +119,12 @@ def run_on_worker(cfg: ExperimentConfig, parent: str, label: str, attempt: str, 
     base = tracking.run_key("cell-submission", {"parent": parent, "cell": label, "code": client["code"]})
     crashed = 0
     for number in range(1000):  # the numbers earlier attempts used are passed over
-        fr = run_deployment(CELL_DEPLOYMENT, parameters={"config": cfg.model_dump(mode="json"), "parent_run_id": parent,
-                                                         "cell": label, "attempt": attempt, "client": client,
-                                                         "defer": slots.others_wait()},
-                            flow_run_name=label.replace("/", "-"), timeout=0, as_subflow=True,
-                            idempotency_key=f"{base}-{number}")
+        parameters: dict[str, Any] = {"config": cfg.model_dump(mode="json"), "parent_run_id": parent, "cell": label,
+                      "attempt": attempt, "client": client}
+        if settings.lock_url() and slots.others_wait():  # only a lock every host shares can be waited for here
+            parameters["defer"] = True
+        fr = run_deployment(CELL_DEPLOYMENT, parameters=parameters, flow_run_name=label.replace("/", "-"), timeout=0,
+                            as_subflow=True, idempotency_key=f"{base}-{number}")
         assert not inspect.isawaitable(fr)  # called from sync code: Prefect returns the flow run here
         ours = (fr.parameters or {}).get("attempt") == attempt
         if not ours and fr.state is not None and fr.state.is_final():
@@ -131,8 +134,11 @@ def run_on_worker(cfg: ExperimentConfig, parent: str, label: str, attempt: str, 
         if state is not None and state.is_completed() and state.name == DEFERRED:
             lock = (state.message or "").removeprefix(DEFERRED_PREFIX)
             logger.info("cell %s waits for step lock %s, its slot given to another cell", label, lock)
+            began = time.monotonic()
             with key_lock(lock):  # the slot is lent while another holds it
                 pass
+            if time.monotonic() - began < 1.0:
+                time.sleep(DEFER_BACKOFF_S)  # free already: the step is done, or its holder between steps
             continue
         if state is not None and state.is_completed():
             return {"flow_run_id": str(fr.id), "submissions": number + 1}

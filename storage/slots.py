@@ -46,12 +46,16 @@ class Slots:
         self._closed = False
         self._cond = threading.Condition()
 
+    def _may(self) -> list[int]:
+        """The waiting ranks that may take a free slot: a cell waiting to start may not while
+        ``n + LENDERS`` are under way; one going on always may, so a cell that cannot start never
+        blocks those that would finish and make room."""
+        return [r for r, start in self._waiting.items()
+                if not start or (not self._closed and self._started < self.n + LENDERS)]
+
     def _next(self) -> int | None:
-        """The rank a free slot goes to: the lowest waiting one that may take it (a cell waiting to
-        start may not while ``n + LENDERS`` are under way; one going on always may, so a cell that
-        cannot start never blocks those that would finish and make room)."""
-        may = [r for r, start in self._waiting.items()
-               if not start or (not self._closed and self._started < self.n + LENDERS)]
+        """The rank a free slot goes to: the lowest waiting one that may take it."""
+        may = self._may()
         return min(may) if self._free > 0 and may else None
 
     def acquire(self, rank: int, start: bool = False) -> None:
@@ -115,9 +119,9 @@ class Slots:
             return self.n - self._free  # above n for a while after a resize down
 
     def wanted(self) -> bool:
-        """Whether a cell waits for a slot now (to start, or to go on)."""
+        """Whether a cell waits for a slot now that could take one (to start, or to go on)."""
         with self._cond:
-            return bool(self._waiting)
+            return bool(self._may())
 
     def lending(self) -> set[int]:
         """The ranks that gave their slot up while they wait for a step (:func:`given_up`)."""
@@ -187,6 +191,11 @@ def deferring() -> Iterator[None]:
         _local.defer = before
 
 
+def is_deferring() -> bool:
+    """Whether this thread is in a :func:`deferring` block."""
+    return getattr(_local, "defer", False)
+
+
 @contextlib.contextmanager
 def _busy(name: str) -> Iterator[None]:
     raise StepBusy(name)
@@ -196,4 +205,4 @@ def _busy(name: str) -> Iterator[None]:
 def while_waiting(name: str, may_defer: bool) -> Callable[[], contextlib.AbstractContextManager]:
     """What this thread does while another holds lock ``name`` (flows/ledger.py's ``key_lock``):
     raise :class:`StepBusy` if it may defer and is :func:`deferring`, else give its slot up."""
-    return functools.partial(_busy, name) if may_defer and getattr(_local, "defer", False) else given_up
+    return functools.partial(_busy, name) if may_defer and is_deferring() else given_up

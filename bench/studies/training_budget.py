@@ -101,6 +101,9 @@ def main() -> None:
     for number in args.candidates:
         if number == "together":
             name, overrides = "the passed ones together", combination_overrides()
+            if not overrides:
+                print(f"| {name} | - | 0 | no candidate passed: nothing to measure together | | | | |")
+                continue
             name += f" ({' '.join(overrides)})"
         else:
             name, overrides = CANDIDATES[int(number)]

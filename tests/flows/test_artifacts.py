@@ -114,6 +114,43 @@ def test_one_record_per_key_a_damaged_one_recomputes_and_the_plan_checks_it(pref
     assert plan.steps[0].status == "compute" and plan.steps[0].reason == "new input"
 
 
+def test_a_deferring_cell_waits_for_a_cached_step_and_defers_only_at_one_to_compute(prefect_api, ace_home):
+    """A work pool's cell (storage/slots.py's ``deferring``) gives up at a step whose lock another
+    holds only when the step is still to compute; another reading a cached step holds the lock a
+    moment, and the cell waits for it."""
+    import threading
+    import time
+
+    from prefect import flow
+
+    from flows.ledger import key_lock
+    from storage import slots
+
+    @flow
+    def call(text: str) -> dict:
+        with slots.deferring():
+            return _refs_step(text)
+
+    assert call("cached")["n"] == len("cached")  # computed now: nobody held its lock
+
+    def hold(text: str, seconds: float, held: threading.Event) -> None:
+        with key_lock(f"_refs_step-{_refs_step.base_key({'text': text})}"):
+            held.set()
+            time.sleep(seconds)
+
+    for text, defers in (("cached", False), ("to compute", True)):
+        held = threading.Event()
+        other = threading.Thread(target=hold, args=(text, 1.0, held))
+        other.start()
+        assert held.wait(10)
+        if defers:
+            with pytest.raises(slots.StepBusy, match="_refs_step-"):
+                call(text)
+        else:
+            assert call(text)["n"] == len(text)  # waited for the reader, then read the cache
+        other.join(10)
+
+
 _direct_calls: list[int] = []
 
 

@@ -55,11 +55,12 @@ def test_an_oracle_reaches_every_goal_and_a_random_planner_almost_never(states):
 def test_a_roadmap_on_true_labels_reaches_the_goals_at_f100_and_at_f50_with_an_oracle_connect(states, data):
     """ACE's mechanism could repair the scarcity: a roadmap on the true labels reaches at least 85 %
     of the goals at F_100, and at F_50 once an oracle Connect adds the true transitions between the
-    states F_50 shows (at F_50 alone it reaches 67.7 %, above the target's 65 %: docs/folding-v2.md)."""
-    f100, connected = [], []
+    states F_50 shows, clearly more than F_50 alone (67.7 %, above the target's 65 %: docs/folding-v2.md)."""
+    f100, alone, connected = [], [], []
     for seed, (full, half) in data.items():
-        for subset, oracle, out in ((full, None, f100), (half, states, connected)):
+        for subset, oracle, out in ((full, None, f100), (half, None, alone), (half, states, connected)):
             roadmap = audit.label_roadmap(subset, oracle, PIXELS)
             out += [audit.run_trials(audit.roadmap_planner(roadmap, states, g, PIXELS), g, states, THRESHOLD,
                                      Noise(), 40, seed) for g in audit.goal_states(states)]
     assert np.mean(f100) >= 0.85 and np.mean(connected) >= 0.85, (np.mean(f100), np.mean(connected))
+    assert np.mean(connected) >= np.mean(alone) + 0.2, (np.mean(alone), np.mean(connected))

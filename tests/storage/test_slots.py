@@ -289,6 +289,30 @@ def test_a_deferring_cell_ends_at_a_step_another_computes_instead_of_waiting(ace
         pass
 
 
+def test_a_cell_held_back_by_the_cap_does_not_count_as_wanting_a_slot():
+    """Only a waiter that could take a free slot makes a submission defer: with n + LENDERS cells
+    under way, one waiting to start could not."""
+    shares = slots.Slots(1)
+    for rank in range(1 + slots.LENDERS):
+        shares.acquire(rank, start=True)
+        shares.release()  # under way, not holding a slot (as a lender)
+    starter = threading.Thread(target=shares.acquire, args=(99,), kwargs={"start": True})
+    starter.start()
+    until(lambda: 99 in shares._waiting)
+    assert not shares.wanted()  # the cap is full: it may not start
+    back = threading.Thread(target=shares.acquire, args=(0,))  # a lender coming back may
+    shares.acquire(-1)  # the slot taken, so both wait
+    back.start()
+    until(lambda: 0 in shares._waiting)
+    assert shares.wanted()
+    shares.release()
+    back.join(5)
+    shares.release(finish=True)  # cell 0 done: now 99 may start
+    starter.join(5)
+    assert not starter.is_alive()
+    shares.release(finish=True)
+
+
 def test_a_call_repeated_by_a_deferred_cell_counts_once(ace_home):
     from storage import settings
 
