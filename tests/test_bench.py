@@ -175,6 +175,14 @@ def test_the_training_budget_study_pairs_a_candidate_with_the_reference_by_seed(
     assert not study.passes([{"framework": "eps-lsr", **good}, {"framework": "ace-lsr", **good, "test_ok": False}])
     assert not study.passes([{"framework": "eps-lsr", **good}, {"framework": "ace-lsr", **good, "seeds": 4}])
     assert not study.passes([{"framework": "eps-lsr", **good}])  # one framework not run
+    recorded = study.recorded_reference(STUDIES / "training_budget_reference.csv")  # the record docs/ wrote down
+    assert len(recorded) == 10 and sorted(set(recorded["framework"])) == ["ace-lsr", "eps-lsr"]
+    assert recorded.set_index(["framework", "seed"]).loc[("eps-lsr", 0), study.DECIDES] == 85.3
+    cand = recorded.assign(**{study.DECIDES: recorded[study.DECIDES] - 1.0, study.CHECK: recorded[study.CHECK] - 3.0})
+    rows = study.verdicts(recorded, cand)  # no MM seconds in a record: the ratio is left out
+    assert [(r["framework"], r["seeds"], round(r["mean"], 6), r["ok"], r["test_ok"], r["seconds"]) for r in rows] == [
+        ("eps-lsr", 5, -1.0, True, False, "-"), ("ace-lsr", 5, -1.0, True, False, "-")]
+    assert not study.passes(rows)  # the test pairs disagree
 
 
 def test_the_sweep_benchmark_on_a_work_pool_asks_for_the_stack_first(tmp_path):

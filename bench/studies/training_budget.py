@@ -10,6 +10,11 @@ A candidate whose sweep has not finished is listed with the command that runs it
     ACE_HOME=/work/ace36 python bench/studies/training_budget.py            # every candidate
     ACE_HOME=/work/ace36 python bench/studies/training_budget.py 0 1        # some of them
     ACE_HOME=/work/ace36 python bench/studies/training_budget.py together   # the passed ones, measured together
+    ACE_HOME=/work/ace36 python bench/studies/training_budget.py 4 --reference bench/studies/training_budget_reference.csv
+
+``--reference`` pairs the candidates with a recorded reference (a CSV of ``framework, seed`` and the
+metrics above, as docs/training-budget.md wrote them down) instead of this home's reference runs:
+for a home that never ran the reference, or lost it.
 """
 
 from __future__ import annotations
@@ -68,11 +73,22 @@ def passes(rows: list[dict]) -> bool:
                                                   for r in rows)
 
 
-def combination_overrides(candidates: dict[int, tuple[str, list[str]]] | None = None) -> list[str]:
+def recorded_reference(path: Path):
+    """A reference written down (``framework``, ``seed`` and the metrics), as finished cells' rows."""
+    import pandas as pd
+
+    table = pd.read_csv(path, comment="#")
+    missing = {"framework", "seed", DECIDES, CHECK} - set(table.columns)
+    if missing:
+        raise SystemExit(f"{path}: no column {', '.join(sorted(missing))} (needs framework, seed, {DECIDES}, {CHECK})")
+    return table
+
+
+def combination_overrides(candidates: dict[int, tuple[str, list[str]]] | None = None, reference=None) -> list[str]:
     """The overrides of every single candidate that passed (the set measured together next)."""
     from flows.sweep_plan import NotRunHere, finished_cells
 
-    reference = finished_cells(SWEEP, [])
+    reference = finished_cells(SWEEP, []) if reference is None else reference
     out: list[str] = []
     for _, overrides in (candidates or CANDIDATES).values():
         try:
@@ -88,19 +104,21 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("candidates", nargs="*", default=[str(c) for c in sorted(CANDIDATES)],
                     help="candidate numbers, or 'together': the passed ones measured together")
+    ap.add_argument("--reference", type=Path, help="a recorded reference (CSV) instead of this home's runs")
     args = ap.parse_args()
     from ace_tasks.statistics import MAX_LOSS_PP
     from flows.sweep_plan import NotRunHere, finished_cells
 
-    reference = finished_cells(SWEEP, [])
-    print(f"reference: {SWEEP}, {len(reference)} finished cells; rule: paired mean of {DECIDES} >= -{MAX_LOSS_PP} pp "
+    reference = recorded_reference(args.reference) if args.reference else finished_cells(SWEEP, [])
+    where = f"recorded in {args.reference}" if args.reference else "finished here"
+    print(f"reference: {SWEEP}, {len(reference)} cells {where}; rule: paired mean of {DECIDES} >= -{MAX_LOSS_PP} pp "
           "for each framework")
     print("| candidate | framework | seeds | validation % any: candidate - reference, mean [95 % CI] | rule "
           "| test % any: mean difference [95 % CI] | check | MM seconds: candidate / reference |")
     print("|---|---|---|---|---|---|---|---|")
     for number in args.candidates:
         if number == "together":
-            name, overrides = "the passed ones together", combination_overrides()
+            name, overrides = "the passed ones together", combination_overrides(reference=reference)
             if not overrides:
                 print(f"| {name} | - | 0 | no candidate passed: nothing to measure together | | | | |")
                 continue
@@ -135,6 +153,8 @@ def main() -> None:
 
 def seconds_ratio(reference, candidate, framework: str) -> str:
     """The candidate's mean MM training time over the reference's, over the seeds both ran."""
+    if SECONDS not in reference or SECONDS not in candidate:
+        return "-"
     ref = reference[reference["framework"] == framework].set_index("seed")[SECONDS]
     cand = candidate[candidate["framework"] == framework].set_index("seed")[SECONDS]
     both = ref.dropna().index.intersection(cand.dropna().index)
