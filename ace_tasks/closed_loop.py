@@ -192,14 +192,14 @@ class RoadmapPlanner:
     edges' actions as action ids (``action_of_code``: the task's inverse of its action code).
 
     ``replan="every_step"`` plans afresh from every observation. ``"on_deviation"`` (chosen over
-    every_step on validation pairs: docs/results.md) keeps the plan while each new observation stays
+    every_step on validation pairs: docs/studies/07-closed-loop-box-stacking.md) keeps the plan while each new observation stays
     on it: its nearest node is one of the plan's nodes still ahead, or it lies within the
     roadmap's epsilon (the scale Connect uses) of the node the plan expected next; the plan goes
     on from there, and is done (``[]``) at its last node. Anything else, or a goal image that maps
     to another node, plans afresh. Only latents are read, never a state: a state split over
     several nodes then does not send the robot on another route at every step. ``"at_end"`` (the
     default, chosen over on_deviation on validation pairs and replicated on other cells:
-    docs/results.md) carries the plan out to its end whatever the observations say, then looks:
+    docs/studies/07-closed-loop-box-stacking.md) carries the plan out to its end whatever the observations say, then looks:
     at the goal, or plan afresh from there.
 
     When is it at the goal? ``at_goal="node"``: when the observation's nearest node is the goal

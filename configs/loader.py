@@ -3,7 +3,10 @@
 A profile is a YAML mapping of values. ``extends: <profile>`` at its top inherits another
 profile and overrides only the keys it lists (deep merge). A profile is named by a path,
 or by its name under this folder (``smoke``, ``default``, ``experiments/table1`` or just
-``table1`` for a sweep in ``experiments/``).
+``table1`` for a sweep in ``experiments/``). The headline sweeps are in ``experiments/paper/``, the
+finished studies' in ``experiments/studies/``; a sweep there is also found by its bare name
+(``training_budget``, or ``experiments/training_budget`` as the studies' recorded commands wrote it
+before the move) where that name is unique.
 Command-line overrides use dotted keys: ``--set sim.image_size=32``.
 """
 
@@ -46,10 +49,24 @@ def resolve_profile(name_or_path: str | Path, relative_to: Path | None = None) -
                       CONFIG_DIR / "experiments" / f"{name_or_path}.yaml"):
         if candidate.is_file():
             return candidate
+    if (nested := _nested_sweep(str(name_or_path))) is not None:
+        return nested
     raise ConfigError(
         f"no config file or profile named {str(name_or_path)!r}; "
         f"profiles: {', '.join(available_profiles())}"
     )
+
+
+def _nested_sweep(name: str) -> Path | None:
+    """A sweep in a subfolder of ``experiments/`` (paper/, studies/) named by its bare name."""
+    stem = name.removeprefix("experiments/")
+    if "/" in stem or not stem:
+        return None
+    found = sorted((CONFIG_DIR / "experiments").glob(f"*/{stem}.yaml"))
+    if len(found) > 1:
+        raise ConfigError(f"{name!r} names {len(found)} sweeps: "
+                          + ", ".join(str(p.relative_to(CONFIG_DIR).with_suffix("")) for p in found) + "; name one")
+    return found[0] if found else None
 
 
 def _deep_merge(base: dict, update: Mapping) -> dict:

@@ -1,6 +1,6 @@
 """A closed-loop execution setting, its baseline against its challenger, by closed-loop success on
 the validation pairs of a sweep's cells, paired by cell, under the decision rule written in
-docs/results.md before each study ran (a mean paired gain above 2 pp with its 95 % interval above
+docs/studies/07-closed-loop-box-stacking.md before each study ran (a mean paired gain above 2 pp with its 95 % interval above
 0 adopts the challenger):
 
 - ``replan`` ("Pre-registered: when to replan"): ``every_step`` against ``on_deviation``;
@@ -12,7 +12,7 @@ docs/results.md before each study ran (a mean paired gain above 2 pp with its 95
     ace run experiments/table1_5seeds --set execution.pairs=validation --set execution.replan=on_deviation
     python bench/studies/closed_loop_execution.py table1_5seeds
 
-    S="experiments/selection_study_connect --set dataset.seed=3 --set execution.pairs=validation"
+    S="experiments/studies/selection_study_connect --set dataset.seed=3 --set execution.pairs=validation"
     ace run $S --set execution.at_goal=node; ace run $S --set execution.at_goal=latent
     python bench/studies/closed_loop_execution.py selection_study_connect --setting at_goal --set dataset.seed=3
     python bench/studies/closed_loop_execution.py selection_study_connect --versus on_deviation at_end \

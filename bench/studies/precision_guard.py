@@ -8,8 +8,8 @@ bf16 may become the default only if, for every framework, |mean_s d_s| <= 1.96 s
 the range that the mean difference of two arms stays inside 95 % of the time when they differ
 only as two seeds do. The headline is ``eval/pct_any`` (w chosen without labels).
 
-    ace run experiments/precision_guard --set compute.precision=fp32
-    ace run experiments/precision_guard --set compute.precision=bf16
+    ace run experiments/studies/precision_guard --set compute.precision=fp32
+    ace run experiments/studies/precision_guard --set compute.precision=bf16
     python bench/studies/precision_guard.py
 """
 
@@ -33,13 +33,13 @@ def arm(precision: str, home: str | None) -> dict[tuple[str, int], dict[str, flo
     """{(framework, seed): metrics} of the sweep's cells run with ``precision`` (in ``home``, or ACE_HOME)."""
     if home:
         os.environ["ACE_HOME"] = home
-    sweep, cells = load_sweep("experiments/precision_guard", [f"compute.precision={precision}"])
+    sweep, cells = load_sweep("experiments/studies/precision_guard", [f"compute.precision={precision}"])
     c = tracking.client()
     exp = c.get_experiment_by_name(cells[0].mlflow.experiment)
     parent = tracking.find_run(exp.experiment_id, sweep_key(sweep, cells)) if exp else None
     if parent is None:
         raise SystemExit(f"no finished precision_guard sweep in {precision}: run "
-                         f"`ace run experiments/precision_guard --set compute.precision={precision}` first")
+                         f"`ace run experiments/studies/precision_guard --set compute.precision={precision}` first")
     df = report.collect_runs(cells[0].mlflow.experiment, parent_run_id=parent)
     out = {}
     for row in df.to_dict("records"):

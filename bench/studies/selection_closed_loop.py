@@ -6,7 +6,7 @@ paired by cell, each under the decision rule written in docs/selection.md before
 - ``reliability_factor`` ("A sixth study"): Connect's match radius (and Augment's LPM-R check),
   ``ace.lpm.reliability_factor`` x epsilon.
 
-    S="experiments/selection_study_connect --set dataset.seed=3 --set execution.pairs=validation"
+    S="experiments/studies/selection_study_connect --set dataset.seed=3 --set execution.pairs=validation"
     ace run $S --set roadmap.selection.connect_rule=lcc     # lcc:0.8 (the rule frozen by the fourth study)
     ace run $S --set roadmap.selection.connect_rule=null    # cmax:10 (chosen by this study: the default now)
     ace run $S --set roadmap.selection.connect_rule=lcc --set roadmap.selection.lcc_share=0.9   # lcc:0.9
@@ -15,7 +15,7 @@ paired by cell, each under the decision rule written in docs/selection.md before
     for f in 1.0 0.75 0.5; do ace run $S --set ace.lpm.reliability_factor=$f; done
     python bench/studies/selection_closed_loop.py --study reliability_factor
     # its replication: table1_connect's C- and ACE-LSR cells (data seed 0)
-    for f in 1.0 0.5; do ace run experiments/table1_connect --set execution.pairs=validation \
+    for f in 1.0 0.5; do ace run experiments/studies/table1_connect --set execution.pairs=validation \
         --set ace.lpm.reliability_factor=$f; done
     python bench/studies/selection_closed_loop.py --study reliability_factor --sweep table1_connect \
         --set dataset.seed=0 --candidates 1.0 0.5

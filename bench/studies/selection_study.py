@@ -8,8 +8,8 @@ candidate with the smallest mean gap over all cells wins (ties within 0.5 pp: th
 rule in cmax, lcc, heldout, hdbscan order, then the first constant). Only ``val_*`` fields
 are read: the test pairs play no part.
 
-    ace run experiments/selection_study
-    ace run experiments/selection_study_v2
+    ace run experiments/studies/selection_study
+    ace run experiments/studies/selection_study_v2
     python bench/studies/selection_study.py [--out docs/selection-study.md]
     python bench/studies/selection_study.py --sweeps selection_study_connect --keep cmax:10 \
         --among cmax:10 cmax-base:10 --margin 1.0      # the third study (docs/selection.md)

@@ -1,5 +1,5 @@
 """Issue 36's decision on less training (docs/training-budget.md): applies the rule written there
-to the runs of ``configs/experiments/training_budget.yaml`` and each candidate's overrides.
+to the runs of ``configs/experiments/studies/training_budget.yaml`` and each candidate's overrides.
 
 For each candidate and framework (eps-LSR, ACE-LSR): the paired difference per seed of
 ``eval/val_pairs_pct_any`` (the validation pairs: what decides), the rule's verdict

@@ -31,7 +31,7 @@ class ExecConfig(BaseModel):
         "at_end",
         description="Plan afresh only when a plan is done and the robot is not at the goal, when the new "
         "observation leaves the plan, or after every action (ace_tasks.closed_loop.RoadmapPlanner; chosen on "
-        "validation pairs, docs/results.md).",
+        "validation pairs, docs/studies/07-closed-loop-box-stacking.md).",
     )
     at_goal: Literal["node", "latent"] = Field(
         "node",

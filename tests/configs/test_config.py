@@ -125,9 +125,56 @@ def test_a_name_that_is_both_a_profile_and_a_sweep_is_refused(tmp_path, monkeypa
     assert loader.resolve_profile("experiments/twin") == tmp_path / "experiments" / "twin.yaml"
 
 
-def test_no_shipped_profile_shares_its_name_with_a_sweep():
-    sweeps = {p.stem for p in (CONFIG_DIR / "experiments").glob("*.yaml")}
-    assert not sweeps & {p.stem for p in CONFIG_DIR.glob("*.yaml")}
+def test_a_sweep_in_a_subfolder_is_found_by_its_bare_name_unless_two_share_it(tmp_path, monkeypatch):
+    """paper/ and studies/ sweeps answer to their bare name (and to experiments/NAME, as the studies'
+    recorded commands wrote them before the move); a name two subfolders share is refused."""
+    from configs import loader
+
+    for folder in ("studies", "paper"):
+        (tmp_path / "experiments" / folder).mkdir(parents=True)
+    (tmp_path / "experiments" / "studies" / "budget.yaml").write_text("sweep: {name: budget}\n")
+    monkeypatch.setattr(loader, "CONFIG_DIR", tmp_path)
+    found = tmp_path / "experiments" / "studies" / "budget.yaml"
+    assert loader.resolve_profile("budget") == loader.resolve_profile("experiments/budget") == found
+    assert loader.resolve_profile("experiments/studies/budget") == loader.resolve_profile("studies/budget") == found
+    (tmp_path / "experiments" / "paper" / "budget.yaml").write_text("sweep: {name: budget}\n")
+    with pytest.raises(ConfigError, match="'budget' names 2 sweeps: experiments/paper/budget, experiments/studies/budget"):
+        loader.resolve_profile("budget")
+    with pytest.raises(ConfigError, match="no config file or profile named 'nothing'"):
+        loader.resolve_profile("nothing")
+
+
+def test_the_shipped_sweeps_names_are_unique_and_none_is_a_profile_s():
+    """Every sweep answers to its bare name: no two share a file name or a sweep name, and none a profile's."""
+    files = sorted((CONFIG_DIR / "experiments").rglob("*.yaml"))
+    stems = [p.stem for p in files]
+    assert len(stems) == len(set(stems)) and not set(stems) & {p.stem for p in CONFIG_DIR.glob("*.yaml")}
+    names = [load_sweep(str(p))[0].name for p in files]
+    assert len(names) == len(set(names))
+    assert {p.parent.name for p in files} == {"experiments", "paper", "studies"}
+
+
+PINNED = ("compute.precision", "dataset.seed", "ace.update.mm", "ace.update.mm_epochs", "execution.replan")
+
+
+def test_the_headline_sweeps_pin_what_matters_and_today_s_defaults():
+    """configs/experiments/paper/: each sweep pins precision, data seed and the MM update (a later
+    default change leaves the headline alone), and table1_v2's cells are today's default profile's
+    own cells: a default change makes this fail, so whoever makes it decides whether the headline
+    is measured again (then the pins follow) or keeps its pins (then this test says so)."""
+    files = sorted((CONFIG_DIR / "experiments" / "paper").glob("*.yaml"))
+    assert {p.stem for p in files} == {"table1_v2", "table1_epsilon", "ratio", "table1_data_seed4",
+                                       "table1_data_seed5", "folding_f50"}
+    for path in files:
+        sweep, cells = load_sweep(str(path))
+        pinned = {o.split("=")[0] for o in sweep.overrides}
+        assert set(PINNED) <= pinned, (path.name, set(PINNED) - pinned)
+        assert all(c.compute.precision == "fp32" for c in cells)
+    _, cells = load_sweep("paper/table1_v2")
+    _, plain = load_sweep("table1_5seeds", ["compute.precision=fp32"])
+    assert [c.model_dump() for c in cells] == [c.model_dump() for c in plain]
+    _, seed4 = load_sweep("paper/table1_data_seed4")
+    assert {c.dataset.seed for c in seed4} == {4} and {c.framework for c in seed4} == {"eps-lsr", "ace-lsr"}
 
 
 def test_the_folding_profile_is_the_paper_s_folding_setting():

@@ -1,7 +1,7 @@
 # The accuracy guard of bf16 mixed precision (docs/performance.md, "Precision"): eps-LSR and
 # ACE-LSR at T_50, seeds 0-2, run once per precision on the same data:
-#   ace run experiments/precision_guard --set compute.precision=fp32
-#   ace run experiments/precision_guard --set compute.precision=bf16
+#   ace run experiments/studies/precision_guard --set compute.precision=fp32
+#   ace run experiments/studies/precision_guard --set compute.precision=bf16
 #   python bench/studies/precision_guard.py      # the paired differences and the rule's verdict
 sweep:
   name: precision_guard

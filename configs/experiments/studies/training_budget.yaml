@@ -1,7 +1,7 @@
 # Issue 36's measurements (docs/training-budget.md): eps-LSR and ACE-LSR at T_50, 5 MM seeds,
 # fp32 pinned, on the default profile. The reference is this file as it is; a candidate is the
 # same sweep with its settings added, e.g.
-#   ace run experiments/training_budget --set compute.channels_last=true
+#   ace run experiments/studies/training_budget --set compute.channels_last=true
 # Decisions are made on eval/val_pairs_pct_any (validation pairs) only.
 sweep:
   name: training_budget
