@@ -76,10 +76,11 @@ class UpdateConfig(_Model):
     ``retrain`` trains a new MM from scratch on the augmented set, with the full schedule;
     ``continue`` goes on training the MM of T_o on it for ``mm_epochs`` more epochs, its
     schedules (learning rate, beta, d_m) going on where they stopped. Measured side by side
-    on Table I in docs/performance.md (section 7)."""
+    on Table I in docs/performance.md (section 7). ``mm_epochs`` 8 since issue 36 (15 before):
+    docs/training-budget.md's rule, on validation pairs, found no loss (candidate 1)."""
 
     mm: Literal["retrain", "continue"] = Field("continue", description="Continue training the MM, or retrain it.")
-    mm_epochs: int = Field(15, ge=1, description="Epochs of continued training (mm: continue).")
+    mm_epochs: int = Field(8, ge=1, description="Epochs of continued training (mm: continue).")
 
 
 class ACEConfig(_Model):

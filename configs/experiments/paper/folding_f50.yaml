@@ -8,4 +8,4 @@ sweep:
   frameworks: [eps-lsr, ace-lsr]
   ratios: [0.5]
   seeds: [0, 1, 2]
-  overrides: [compute.precision=fp32, dataset.seed=0, ace.update.mm=continue, ace.update.mm_epochs=15, execution.replan=at_end]
+  overrides: [compute.precision=fp32, dataset.seed=0, ace.update.mm=continue, ace.update.mm_epochs=8, execution.replan=at_end]
