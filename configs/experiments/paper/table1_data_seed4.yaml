@@ -8,4 +8,4 @@ sweep:
   frameworks: [eps-lsr, ace-lsr]
   ratios: [0.5]
   seeds: [0, 1, 2]
-  overrides: [compute.precision=fp32, dataset.seed=4, roadmap.method=v2, roadmap.selection.rule=cmax, ace.lpm.reliability_factor=0.5, ace.update.mm=continue, ace.update.mm_epochs=8, execution.replan=at_end, execution.pairs=test]
+  overrides: [compute.precision=fp32, dataset.seed=4, roadmap.method=v2, roadmap.selection.rule=cmax, ace.lpm.reliability_factor=0.5, ace.update.mm=continue, ace.update.mm_epochs=8, execution.replan=at_end, execution.pairs=test, roadmap.selection.max_components=10, roadmap.selection.connect_rule=null, execution.at_goal=node]

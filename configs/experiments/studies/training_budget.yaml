@@ -3,10 +3,11 @@
 # same sweep with its settings added, e.g.
 #   ace run experiments/studies/training_budget --set compute.channels_last=true
 # Decisions are made on eval/val_pairs_pct_any (validation pairs) only.
+# mm_epochs pinned at 15, the default this study ran with (8 since issue 36), so its runs keep their keys.
 sweep:
   name: training_budget
   profile: default
   frameworks: [eps-lsr, ace-lsr]
   ratios: [0.5]
   seeds: [0, 1, 2, 3, 4]
-  overrides: ["compute.precision=fp32"]
+  overrides: ["compute.precision=fp32", "ace.update.mm_epochs=15"]
