@@ -35,38 +35,35 @@ def available_profiles() -> list[str]:
 
 
 def resolve_profile(name_or_path: str | Path, relative_to: Path | None = None) -> Path:
-    """A profile's file: a path (tried next to ``relative_to`` first), or a profile name."""
+    """A profile's file: a path (tried next to ``relative_to`` first), or a profile or sweep name."""
     path = Path(name_or_path)
     if relative_to is not None and not path.is_absolute() and (relative_to / path).is_file():
         return (relative_to / path).resolve()
     if path.is_file():
         return path.resolve()
-    profile, sweep = CONFIG_DIR / f"{name_or_path}.yaml", CONFIG_DIR / "experiments" / f"{name_or_path}.yaml"
-    if profile.is_file() and sweep.is_file():
-        raise ConfigError(f"{str(name_or_path)!r} names both a profile and a sweep; write configs/{name_or_path}.yaml "
-                          f"for the profile or experiments/{name_or_path} for the sweep")
-    for candidate in (CONFIG_DIR / f"{name_or_path}.yaml", CONFIG_DIR / str(name_or_path),
-                      CONFIG_DIR / "experiments" / f"{name_or_path}.yaml"):
-        if candidate.is_file():
-            return candidate
-    if (nested := _nested_sweep(str(name_or_path))) is not None:
-        return nested
+    found = _named(str(name_or_path))
+    if len(found) > 1:
+        kinds = ", ".join(f"configs/{p.relative_to(CONFIG_DIR)}" for p in found)
+        raise ConfigError(f"{str(name_or_path)!r} names more than one config ({kinds}); name one by its path "
+                          "under configs/, without .yaml")
+    if found:
+        return found[0]
     raise ConfigError(
         f"no config file or profile named {str(name_or_path)!r}; "
         f"profiles: {', '.join(available_profiles())}"
     )
 
 
-def _nested_sweep(name: str) -> Path | None:
-    """A sweep in a subfolder of ``experiments/`` (paper/, studies/) named by its bare name."""
-    stem = name.removeprefix("experiments/")
-    if "/" in stem or not stem:
-        return None
-    found = sorted((CONFIG_DIR / "experiments").glob(f"*/{stem}.yaml"))
-    if len(found) > 1:
-        raise ConfigError(f"{name!r} names {len(found)} sweeps: "
-                          + ", ".join(str(p.relative_to(CONFIG_DIR).with_suffix("")) for p in found) + "; name one")
-    return found[0] if found else None
+def _named(name: str) -> list[Path]:
+    """Every config file a name can mean: a profile (``smoke``), a path under configs/
+    (``experiments/paper/table1_v2``), a sweep in ``experiments/`` (``table1``), or, by its bare
+    name alone, a sweep in a subfolder of it (``training_budget``, also ``experiments/training_budget``)."""
+    stem = name.removesuffix(".yaml")
+    bare = stem.removeprefix("experiments/")
+    candidates = [CONFIG_DIR / f"{stem}.yaml", CONFIG_DIR / "experiments" / f"{stem}.yaml"]
+    if bare and "/" not in bare:
+        candidates += [d / f"{bare}.yaml" for d in sorted((CONFIG_DIR / "experiments").iterdir()) if d.is_dir()]
+    return list(dict.fromkeys(p for p in candidates if p.is_file()))
 
 
 def _deep_merge(base: dict, update: Mapping) -> dict:

@@ -28,6 +28,7 @@ from flows.artifacts import ArtifactRef, ArtifactStore
 from flows.ledger import cell_scope
 from flows.plan import active_plan
 from sim.task import get_task
+from storage import settings
 from storage.slots import StepBusy, deferring
 
 
@@ -153,7 +154,8 @@ def refuse_other_runtime(client: dict[str, str]) -> None:
 
 @flow(name="ace-run", flow_run_name="{config.name}-{config.framework}", log_prints=True)
 def ace_run(config: ExperimentConfig, parent_run_id: str | None = None, cell: str | None = None,
-            attempt: str | None = None, client: dict[str, str] | None = None, defer: bool = False) -> Any:
+            attempt: str | None = None, client: dict[str, str] | None = None, defer: bool = False,
+            resubmitter: str | None = None) -> Any:
     """Run one configured experiment and return a summary (MLflow run id, artifacts).
 
     ``parent_run_id``, ``cell`` and ``attempt`` are set by a sweep: the MLflow parent run, the
@@ -161,7 +163,11 @@ def ace_run(config: ExperimentConfig, parent_run_id: str | None = None, cell: st
     on a stack worker). ``client``: the sweep client's :func:`runtime`, which a worker must share.
     ``defer`` (a cell on a work pool whose sweep has other cells to run): at a step another
     cell is computing, end at once in a Completed state named ``Deferred`` whose message names
-    the step's lock, the MLflow run left running, so the worker takes another cell meanwhile.
+    the step's lock, the MLflow run left running, so the worker takes another cell meanwhile;
+    only where the step locks are a service every host shares (``ACE_LOCK_URL``: the sweep waits
+    on the same lock). ``resubmitter``: the ``host:pid`` of the sweep process that submits the cell
+    again; the deferred run is tagged with it, so that if that process dies the run is closed as
+    one it left (ops/session.py's ``crash_stale_runs``).
     """
     if client is not None:
         refuse_other_runtime(client)  # before anything is created
@@ -174,13 +180,13 @@ def ace_run(config: ExperimentConfig, parent_run_id: str | None = None, cell: st
     ok: bool | None = False
     try:
         with cell_scope(cell, attempt) if cell else contextlib.nullcontext(), \
-                deferring() if defer else contextlib.nullcontext():
+                deferring() if defer and settings.lock_url() else contextlib.nullcontext():
             summary = pipeline(config, run_id)
         ok = True
     except StepBusy as busy:
         ok = None  # neither finished nor failed: the cell goes on in its next submission
-        # no process holds the run until then: not one an interrupted process left (ops/session.py)
-        tracking.set_tags(run_id, {tracking.PROCESS_TAG: DEFERRED})
+        # held by the sweep that submits it again until then (ops/session.py closes it if that one dies)
+        tracking.set_tags(run_id, {tracking.PROCESS_TAG: resubmitter or DEFERRED})
         logger.info("%s; deferred: the sweep submits this cell again once it is free", busy)
         return Completed(name=DEFERRED, message=f"{DEFERRED_PREFIX}{busy.lock}")
     finally:

@@ -10,6 +10,7 @@ slot is lent until the step's lock is free, then the cell is submitted again.
 
 import inspect
 import logging
+import os
 import time
 from typing import Any
 
@@ -122,7 +123,7 @@ def run_on_worker(cfg: ExperimentConfig, parent: str, label: str, attempt: str, 
         parameters: dict[str, Any] = {"config": cfg.model_dump(mode="json"), "parent_run_id": parent, "cell": label,
                       "attempt": attempt, "client": client}
         if settings.lock_url() and slots.others_wait():  # only a lock every host shares can be waited for here
-            parameters["defer"] = True
+            parameters.update(defer=True, resubmitter=f"{tracking.HOST}:{os.getpid()}")
         fr = run_deployment(CELL_DEPLOYMENT, parameters=parameters, flow_run_name=label.replace("/", "-"), timeout=0,
                             as_subflow=True, idempotency_key=f"{base}-{number}")
         assert not inspect.isawaitable(fr)  # called from sync code: Prefect returns the flow run here
@@ -138,7 +139,8 @@ def run_on_worker(cfg: ExperimentConfig, parent: str, label: str, attempt: str, 
             with key_lock(lock):  # the slot is lent while another holds it
                 pass
             if time.monotonic() - began < 1.0:
-                time.sleep(DEFER_BACKOFF_S)  # free already: the step is done, or its holder between steps
+                with slots.given_up():  # free already: the step is done, or its holder between steps
+                    time.sleep(DEFER_BACKOFF_S)
             continue
         if state is not None and state.is_completed():
             return {"flow_run_id": str(fr.id), "submissions": number + 1}

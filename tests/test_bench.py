@@ -177,7 +177,14 @@ def test_the_training_budget_study_pairs_a_candidate_with_the_reference_by_seed(
     assert not study.passes([{"framework": "eps-lsr", **good}])  # one framework not run
     recorded = study.recorded_reference(STUDIES / "training_budget_reference.csv")  # the record docs/ wrote down
     assert len(recorded) == 10 and sorted(set(recorded["framework"])) == ["ace-lsr", "eps-lsr"]
-    assert recorded.set_index(["framework", "seed"]).loc[("eps-lsr", 0), study.DECIDES] == 85.3
+    by_cell = recorded.set_index(["framework", "seed"])
+    doc = (BENCH.parent / "docs" / "training-budget.md").read_text()
+    table = doc[doc.index("| seed | eps-LSR validation % any | eps-LSR test % any |"):].split("\n")[2:7]
+    for line in table:  # the CSV is docs/training-budget.md's reference table, every value
+        seed, eps_val, eps_test, ace_val, ace_test = (float(c) for c in line.strip("|").split("|"))
+        seed = int(seed)
+        assert list(by_cell.loc[("eps-lsr", seed), [study.DECIDES, study.CHECK]]) == [eps_val, eps_test]
+        assert list(by_cell.loc[("ace-lsr", seed), [study.DECIDES, study.CHECK]]) == [ace_val, ace_test]
     cand = recorded.assign(**{study.DECIDES: recorded[study.DECIDES] - 1.0, study.CHECK: recorded[study.CHECK] - 3.0})
     rows = study.verdicts(recorded, cand)  # no MM seconds in a record: the ratio is left out
     assert [(r["framework"], r["seeds"], round(r["mean"], 6), r["ok"], r["test_ok"], r["seconds"]) for r in rows] == [

@@ -120,7 +120,8 @@ def test_a_name_that_is_both_a_profile_and_a_sweep_is_refused(tmp_path, monkeypa
     (tmp_path / "experiments" / "twin.yaml").write_text("sweep: {name: twin, frameworks: [eps-lsr], ratios: [0.5], "
                                                         "seeds: [0]}\n")
     monkeypatch.setattr(loader, "CONFIG_DIR", tmp_path)
-    with pytest.raises(ConfigError, match="'twin' names both a profile and a sweep"):
+    with pytest.raises(ConfigError, match=r"'twin' names more than one config \(configs/twin.yaml, "
+                                          r"configs/experiments/twin.yaml\)"):
         loader.resolve_profile("twin")
     assert loader.resolve_profile("experiments/twin") == tmp_path / "experiments" / "twin.yaml"
 
@@ -137,8 +138,15 @@ def test_a_sweep_in_a_subfolder_is_found_by_its_bare_name_unless_two_share_it(tm
     found = tmp_path / "experiments" / "studies" / "budget.yaml"
     assert loader.resolve_profile("budget") == loader.resolve_profile("experiments/budget") == found
     assert loader.resolve_profile("experiments/studies/budget") == loader.resolve_profile("studies/budget") == found
+    assert loader.resolve_profile("budget.yaml") == loader.resolve_profile("experiments/budget.yaml") == found
+    with pytest.raises(ConfigError, match="no config file or profile named 'budge[?]'"):
+        loader.resolve_profile("budge?")  # a name, not a pattern
     (tmp_path / "experiments" / "paper" / "budget.yaml").write_text("sweep: {name: budget}\n")
-    with pytest.raises(ConfigError, match="'budget' names 2 sweeps: experiments/paper/budget, experiments/studies/budget"):
+    with pytest.raises(ConfigError, match="'budget' names more than one config .configs/experiments/paper/budget.yaml, "
+                                          "configs/experiments/studies/budget.yaml."):
+        loader.resolve_profile("budget")
+    (tmp_path / "budget.yaml").write_text("extends: default\n")  # a profile of the same name: also ambiguous
+    with pytest.raises(ConfigError, match="'budget' names more than one config .configs/budget.yaml, "):
         loader.resolve_profile("budget")
     with pytest.raises(ConfigError, match="no config file or profile named 'nothing'"):
         loader.resolve_profile("nothing")

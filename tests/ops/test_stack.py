@@ -161,6 +161,9 @@ def _a_cell_at_a_busy_step_gives_its_worker_to_the_next_cell(env: dict, tmp_path
         assert holder.poll() is None  # seed 1 ran to its end while seed 0's step was still held
         deferred = runs["seed0"][0]
         assert "train_mm-" in deferred["state"]["message"]  # the lock it waits for, named
+        sweep_process = f"{socket.gethostname()}:{client.pid}"  # the one that submits it again
+        assert deferred["parameters"]["resubmitter"] == sweep_process
+        assert _running_mlflow_run_tags(env, "eps-lsr__T50__seed0")["ace.process"] == sweep_process
         assert deferred["end_time"] < runs["seed1"][0]["start_time"]  # its worker freed before seed 1 began
         holder.stdin.write("done\n")
         holder.stdin.flush()
@@ -177,6 +180,18 @@ def _a_cell_at_a_busy_step_gives_its_worker_to_the_next_cell(env: dict, tmp_path
     assert [x["state_name"] for x in runs["seed1"]] == ["Completed"]
     trained = [e for e in read_ledger() if e["step"] == "train_mm"]
     assert sorted(e["cell"] for e in trained) == ["defer/eps-lsr__T50__seed0", "defer/eps-lsr__T50__seed1"]
+
+
+def _running_mlflow_run_tags(env: dict, run_name_part: str) -> dict[str, str]:
+    """The tags of the stack's one running MLflow run whose name holds ``run_name_part``."""
+    api, auth = env["MLFLOW_TRACKING_URI"] + "/api/2.0/mlflow", (env["MLFLOW_TRACKING_USERNAME"],
+                                                                   env["MLFLOW_TRACKING_PASSWORD"])
+    exps = [e["experiment_id"] for e in httpx.get(f"{api}/experiments/search?max_results=100", auth=auth).json()
+            ["experiments"]]
+    found = httpx.post(f"{api}/runs/search", json={"experiment_ids": exps, "max_results": 100,
+                                                     "filter": "attributes.status = 'RUNNING'"}, auth=auth).json()
+    (run,) = [r for r in found.get("runs", []) if run_name_part in r["info"]["run_name"]]
+    return {t["key"]: t["value"] for t in run["data"].get("tags", [])}
 
 
 def _flow_runs(env: dict) -> dict[str, list[dict]]:
