@@ -1,5 +1,8 @@
 """Plans executed in closed loop in the simulator (issue 17; the paper judged folding this way).
 
+The cases (:func:`goal_cases`: a task's fixed protocol; :func:`pair_cases`: test or validation
+pairs) are (true start, true goal, goal image); :func:`trial_metrics` gives the ``exec/*`` scores.
+
 From a start observation the planner plans to a goal image; the first action of its plan is
 carried out in the task's environment, the new observation is taken and it plans again. A
 trial stops when the planner finds itself at the goal (its plan is empty), when it finds no
@@ -32,8 +35,12 @@ from typing import Any
 
 import numpy as np
 
+from ace_tasks.datasets import Holdout
 from ace_tasks.planning import PathFinder, nearest_nodes
 from ace_tasks.roadmap import Roadmap
+from ace_tasks.scoring import sample_eval_pairs
+from configs.schema import EvalConfig, ExecConfig
+from sim.task import Task
 
 Planner = Callable[[np.ndarray, np.ndarray], "list[int] | None"]
 STOPS = ("at goal", "no plan", "step limit", "no action")
@@ -192,15 +199,15 @@ class RoadmapPlanner:
     edges' actions as action ids (``action_of_code``: the task's inverse of its action code).
 
     ``replan="every_step"`` plans afresh from every observation. ``"on_deviation"`` (chosen over
-    every_step on validation pairs: docs/studies/07-closed-loop-box-stacking.md) keeps the plan while each new observation stays
-    on it: its nearest node is one of the plan's nodes still ahead, or it lies within the
-    roadmap's epsilon (the scale Connect uses) of the node the plan expected next; the plan goes
-    on from there, and is done (``[]``) at its last node. Anything else, or a goal image that maps
-    to another node, plans afresh. Only latents are read, never a state: a state split over
-    several nodes then does not send the robot on another route at every step. ``"at_end"`` (the
-    default, chosen over on_deviation on validation pairs and replicated on other cells:
-    docs/studies/07-closed-loop-box-stacking.md) carries the plan out to its end whatever the observations say, then looks:
-    at the goal, or plan afresh from there.
+    every_step on validation pairs: docs/studies/07-closed-loop-box-stacking.md) keeps the plan
+    while each new observation stays on it: its nearest node is one of the plan's nodes still
+    ahead, or it lies within the roadmap's epsilon (the scale Connect uses) of the node the plan
+    expected next; the plan goes on from there, and is done (``[]``) at its last node. Anything
+    else, or a goal image that maps to another node, plans afresh. Only latents are read, never a
+    state: a state split over several nodes then does not send the robot on another route at every
+    step. ``"at_end"`` (the default, chosen over on_deviation on validation pairs and replicated on
+    other cells: docs/studies/07-closed-loop-box-stacking.md) carries the plan out to its end
+    whatever the observations say, then looks: at the goal, or plan afresh from there.
 
     When is it at the goal? ``at_goal="node"``: when the observation's nearest node is the goal
     image's. ``"latent"``: also when the two latents lie within the roadmap's epsilon of each
@@ -264,3 +271,37 @@ class RoadmapPlanner:
         ids = [None if a is None else self.action_of_code(a) for a in plans.actions[0]]
         self._path, self._actions = list(plans.paths[0]), [-1 if u is None else u for u in ids]
         return list(self._actions)
+
+
+Case = tuple[int, int, np.ndarray]  # (true start state, true goal state, goal image)
+
+
+def goal_cases(simulator: Task, protocol: tuple[int, tuple[int, ...]], trials: int, seed: int) -> list[Case]:
+    """The task's fixed protocol (folding: the flat shirt to each goal fold), ``trials`` a goal, each
+    with a fresh observation of the goal."""
+    start, goals = protocol
+    rng = np.random.default_rng([seed, 17])
+    return [(start, g, simulator.observe(g, rng)) for g in goals for _ in range(trials)]
+
+
+def pair_cases(hold: Holdout, evaluation: EvalConfig, execution: ExecConfig) -> list[Case]:
+    """The first ``execution.n_pairs`` test (or validation) pairs of the holdout."""
+    pairs = sample_eval_pairs(len(hold), evaluation.n_test_pairs, evaluation.n_val_pairs, evaluation.seed)
+    starts, goals = ((pairs.test_start, pairs.test_goal) if execution.pairs == "test"
+                     else (pairs.val_start, pairs.val_goal))
+    n = min(execution.n_pairs, len(starts))
+    return [(int(hold.states[s]), int(hold.states[g]), hold.images[g]) for s, g in zip(starts[:n], goals[:n])]
+
+
+def trial_metrics(trials: list, table: np.ndarray, max_steps: int) -> dict:
+    """``exec/*`` of the trials (success, how they stopped, actions, invalid actions, the diagnostics),
+    plus the success-by-budget curves under ``curve`` and ``optimal_curve``."""
+    out = {"exec/pct_success": round(success_rate(trials), 4), "exec/n_trials": float(len(trials))}
+    out.update({f"exec/stop_{k.replace(' ', '_')}": float(v) for k, v in stop_counts(trials).items()})
+    out["exec/mean_actions"] = round(sum(len(t.actions) for t in trials) / max(len(trials), 1), 4)
+    out["exec/pct_invalid_actions"] = round(100.0 * sum(not v for t in trials for v in t.valid)
+                                            / max(sum(len(t.valid) for t in trials), 1), 4)
+    how = diagnostics(trials, table, max_steps)
+    curves = {"curve": how.pop("curve"), "optimal_curve": how.pop("optimal_curve")}
+    out.update({f"exec/{k}": round(v, 4) for k, v in how.items()})
+    return {**out, **curves}

@@ -98,7 +98,7 @@ def _explore(mode, mm, sm, lpm, covered, task: Task, size: int, cfg, seed, progr
     z = vae.encode_images(mm, img[None])[0].astype(np.float64)
     last = None
     for t in progress_bar(range(cfg.n_steps), f"explore ({mode})", progress, unit="step"):
-        allowed = np.ones(task.n_actions, bool)
+        allowed = task.action_set().copy()
         if cfg.no_undo and last is not None and reverse[last] >= 0:
             allowed[reverse[last]] = False
         if mode == "ace":

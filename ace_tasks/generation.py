@@ -1,10 +1,10 @@
 """Rendering the data of a task: T_100 (pairs), the holdout, the nested subsamples, the card.
 
-- T_100: ``n_pairs`` tuples (O_1, O_2, rho). An *action pair* renders a state s the task's
-  data collection visits (:meth:`sim.task.Task.sample_states`: box stacking uniform, folding at
-  the end of a random folding sequence), then T(s, u) for a random valid u; a *similar pair*
-  renders s twice. Every image has its own nuisance (drop offsets, lighting, pose). The share of
-  action pairs is exact: ``round(action_fraction * n_pairs)``.
+- T_100: ``n_pairs`` tuples (O_1, O_2, rho). The task's data collection says what each image shows
+  (:meth:`sim.task.Task.draw_pairs`: for box stacking an action pair renders a random state s,
+  then T(s, u) for a random valid u, and a similar pair renders s twice; folding v2 records
+  episodes of folds): :mod:`sim.collection`. Every image has its own nuisance (drop offsets,
+  lighting, pose).
 - Holdout: ``n_holdout`` single observations, for planning evaluation.
 - Subsamples: :func:`ace_tasks.datasets.draw_subsamples`.
 
@@ -25,13 +25,7 @@ from ace_tasks.datasets import Holdout, PairDataset, code_dtype, draw_subsamples
 from ace_tasks.progress import Progress
 from ace_tasks.progress import bar as progress_bar
 from configs.schema import DatasetConfig, SimConfig
-from sim.task import Task
-
-_SPLIT_PLAN, _SPLIT_TRAIN, _SPLIT_HOLDOUT, _SPLIT_ACTION = 0, 1, 2, 3
-
-
-def _rng(seed: int, split: int, index: int = 0) -> np.random.Generator:
-    return np.random.default_rng([seed, split, index])
+from sim.task import SPLIT_HOLDOUT, SPLIT_TRAIN, Task, seeded
 
 
 def n_transitions(task: Task) -> int:
@@ -39,61 +33,32 @@ def n_transitions(task: Task) -> int:
     return int((task.transition_table() >= 0).sum())
 
 
-def plan_pairs(cfg: DatasetConfig, task: Task) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Choose which pairs are action pairs, their start states and action ids.
-
-    Returns:
-        is_action (N,) bool, state1 (N,) int16, action_id (N,) int16 (-1 for similar).
-    """
-    rng = _rng(cfg.seed, _SPLIT_PLAN)
-    n = cfg.n_pairs
-    is_action = np.zeros(n, dtype=bool)
-    is_action[rng.permutation(n)[: round(cfg.action_fraction * n)]] = True
-    state1 = task.sample_states(rng, n)
-    table = task.transition_table()
-    action_id = np.full(n, -1, dtype=np.int16)
-    for i in np.nonzero(is_action)[0]:
-        valid = np.nonzero(table[state1[i]] >= 0)[0]
-        while not len(valid):  # a dead end (a fully folded shirt): an action pair starts elsewhere
-            state1[i] = task.sample_states(rng, 1)[0]
-            valid = np.nonzero(table[state1[i]] >= 0)[0]
-        action_id[i] = valid[rng.integers(len(valid))]
-    return is_action, state1, action_id
-
-
 def generate_pairs(sim: SimConfig, cfg: DatasetConfig, task: Task,
                    progress: Progress = False) -> tuple[PairDataset, int]:
     """Render T_100. Returns the dataset and the number of drops redone because a box toppled.
 
-    The pairs record each action's code (:meth:`sim.task.Task.record_action`: the box task's grid
-    cells; the folding robot's pick and place pixels, scattered in their bins)."""
-    is_action, state1, action_id = plan_pairs(cfg, task)
-    table = task.transition_table()
-    state2 = np.where(is_action, table[state1, np.maximum(action_id, 0)], state1).astype(np.int16)
+    The pairs record each action's code (:meth:`sim.task.Task.draw_pairs`: the box task's grid
+    cells; the folding robot's pick and place pixels)."""
+    draw = task.draw_pairs(cfg)
     size = sim.image_size
     img1 = np.empty((cfg.n_pairs, size, size, 3), dtype=np.uint8)
     img2 = np.empty_like(img1)
     redone = 0
     for i in progress_bar(range(cfg.n_pairs), "rendering pairs", progress, unit="pair"):
-        rng = _rng(cfg.seed, _SPLIT_TRAIN, i)
-        img1[i], r1 = task.render(int(state1[i]), rng)
-        img2[i], r2 = task.render(int(state2[i]), rng)
+        rng = seeded(cfg.seed, SPLIT_TRAIN, i)
+        img1[i], r1 = task.render_scene(draw.scene1[i], rng)
+        img2[i], r2 = task.render_scene(draw.scene2[i], rng)
         redone += r1 + r2
-    dtype = code_dtype(task.code_high())
-    action: np.ndarray = np.full((cfg.n_pairs, 4), -1, dtype=dtype)
-    recorded = [task.record_action(int(action_id[i]), _rng(cfg.seed, _SPLIT_ACTION, int(i)))
-                for i in np.nonzero(is_action)[0]]
-    action[is_action] = np.array(recorded, dtype=dtype).reshape(-1, 4)
     pairs = PairDataset(
         img1=img1,
         img2=img2,
-        is_action=is_action,
-        action=action,
-        action_id=action_id,
-        state1=state1,
-        state2=state2,
-        grid1=task.state_arrays(state1),
-        grid2=task.state_arrays(state2),
+        is_action=draw.is_action,
+        action=draw.action.astype(code_dtype(task.code_high())),
+        action_id=draw.action_id.astype(np.int16),
+        state1=draw.state1.astype(np.int16),
+        state2=draw.state2.astype(np.int16),
+        grid1=draw.grid1,
+        grid2=draw.grid2,
     )
     return pairs, redone
 
@@ -101,14 +66,14 @@ def generate_pairs(sim: SimConfig, cfg: DatasetConfig, task: Task,
 def generate_holdout(sim: SimConfig, cfg: DatasetConfig, task: Task,
                      progress: Progress = False) -> tuple[Holdout, int]:
     """Render the holdout observations. Returns them and the number of redone drops."""
-    states = task.sample_states(_rng(cfg.seed, _SPLIT_HOLDOUT), cfg.n_holdout)
+    draw = task.draw_holdout(cfg)
     size = sim.image_size
     images = np.empty((cfg.n_holdout, size, size, 3), dtype=np.uint8)
     redone = 0
     for i in progress_bar(range(cfg.n_holdout), "rendering holdout", progress, unit="obs"):
-        images[i], r = task.render(int(states[i]), _rng(cfg.seed, _SPLIT_HOLDOUT, i + 1))
+        images[i], r = task.render_scene(draw.scenes[i], seeded(cfg.seed, SPLIT_HOLDOUT, i + 1))
         redone += r
-    return Holdout(images=images, states=states, grids=task.state_arrays(states)), redone
+    return Holdout(images=images, states=draw.states.astype(np.int16), grids=draw.grids), redone
 
 
 @dataclass(frozen=True)

@@ -19,7 +19,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from ace_tasks import closed_loop, datasets, plots, scoring, vae
+from ace_tasks import closed_loop, datasets, plots, vae
 from ace_tasks.compute import torch_threads
 from ace_tasks.roadmap import roadmap_from_arrays
 from configs.schema import ComputeConfig, EvalConfig, ExecConfig, SimConfig, TaskConfig
@@ -43,9 +43,9 @@ def execute_plans(holdout: ArtifactRef, mm: MMRefs, grid: GridRefs, sim: SimConf
     model = vae.load_vae(store.open(mm.weights))
     roadmap = roadmap_from_arrays(datasets.load_npz(store.open(grid.roadmap)))
     if protocol is not None:
-        cases = goal_cases(simulator, protocol, execution.fold_trials, evaluation.seed)
+        cases = closed_loop.goal_cases(simulator, protocol, execution.fold_trials, evaluation.seed)
     else:
-        cases = pair_cases(datasets.load_holdout(store.open(holdout)), evaluation, execution)
+        cases = closed_loop.pair_cases(datasets.load_holdout(store.open(holdout)), evaluation, execution)
 
     def encode(images):
         with torch_threads(compute.threads):
@@ -54,7 +54,7 @@ def execute_plans(holdout: ArtifactRef, mm: MMRefs, grid: GridRefs, sim: SimConf
     planner = closed_loop.RoadmapPlanner(roadmap, encode, simulator.action_of_code, execution.replan,
                                          execution.at_goal)
     trials = closed_loop.run_trials(simulator.make_env, planner, cases, execution.max_steps, evaluation.seed)
-    out = trial_metrics(trials, simulator.transition_table(), execution.max_steps)
+    out = closed_loop.trial_metrics(trials, simulator.transition_table(), execution.max_steps)
     budget = {"planner": out.pop("curve"), "optimal": out.pop("optimal_curve")}
     pictures: dict[str, np.ndarray] = {}
     if protocol is not None:
@@ -71,41 +71,8 @@ def execute_plans(holdout: ArtifactRef, mm: MMRefs, grid: GridRefs, sim: SimConf
                                               "plans": images.model_dump(mode="json") if images else None})
 
 
-Case = tuple[int, int, np.ndarray]  # (true start state, true goal state, goal image)
-
-
-def goal_cases(simulator: Task, protocol: tuple[int, tuple[int, ...]], trials: int, seed: int) -> list[Case]:
-    """The task's fixed protocol (folding: the flat shirt to each goal fold), ``trials`` a goal, each
-    with a fresh observation of the goal."""
-    start, goals = protocol
-    rng = np.random.default_rng([seed, 17])
-    return [(start, g, simulator.observe(g, rng)) for g in goals for _ in range(trials)]
-
-
-def pair_cases(hold: datasets.Holdout, evaluation: EvalConfig, execution: ExecConfig) -> list[Case]:
-    """The first ``execution.n_pairs`` test (or validation) pairs of the holdout."""
-    pairs = scoring.sample_eval_pairs(len(hold), evaluation.n_test_pairs, evaluation.n_val_pairs, evaluation.seed)
-    starts, goals = ((pairs.test_start, pairs.test_goal) if execution.pairs == "test"
-                     else (pairs.val_start, pairs.val_goal))
-    n = min(execution.n_pairs, len(starts))
-    return [(int(hold.states[s]), int(hold.states[g]), hold.images[g]) for s, g in zip(starts[:n], goals[:n])]
-
-
-def trial_metrics(trials: list, table: np.ndarray, max_steps: int) -> dict:
-    """``exec/*`` of the trials (success, how they stopped, actions, invalid actions, the diagnostics),
-    plus the success-by-budget curves under ``curve`` and ``optimal_curve``."""
-    out = {"exec/pct_success": round(closed_loop.success_rate(trials), 4), "exec/n_trials": float(len(trials))}
-    out.update({f"exec/stop_{k.replace(' ', '_')}": float(v) for k, v in closed_loop.stop_counts(trials).items()})
-    out["exec/mean_actions"] = round(sum(len(t.actions) for t in trials) / max(len(trials), 1), 4)
-    out["exec/pct_invalid_actions"] = round(100.0 * sum(not v for t in trials for v in t.valid)
-                                            / max(sum(len(t.valid) for t in trials), 1), 4)
-    how = closed_loop.diagnostics(trials, table, max_steps)
-    curves = {"curve": how.pop("curve"), "optimal_curve": how.pop("optimal_curve")}
-    out.update({f"exec/{k}": round(v, 4) for k, v in how.items()})
-    return {**out, **curves}
-
-
-def goal_plan_pictures(simulator: Task, planner: closed_loop.RoadmapPlanner, model, roadmap, cases: list[Case],
+def goal_plan_pictures(simulator: Task, planner: closed_loop.RoadmapPlanner, model, roadmap,
+                       cases: list[closed_loop.Case],
                        protocol: tuple[int, tuple[int, ...]], trials: int, seed: int, compute: ComputeConfig
                        ) -> dict[str, np.ndarray]:
     """The first trial's first plan to each goal, as a visual plan (start, decoded nodes, actions, goal)."""

@@ -17,7 +17,11 @@ from typing import Any, Protocol, runtime_checkable
 
 import numpy as np
 
-from configs.schema import SimConfig, TaskConfig, TaskName
+from configs.schema import DatasetConfig, SimConfig, TaskConfig, TaskName
+from sim.collection import SPLIT_HOLDOUT as SPLIT_HOLDOUT  # re-exported: the renderer seeds its images by them
+from sim.collection import SPLIT_TRAIN as SPLIT_TRAIN
+from sim.collection import HoldoutDraw, PairDraw
+from sim.collection import seeded as seeded
 
 
 @runtime_checkable
@@ -82,6 +86,23 @@ class Task(Protocol):
 
     def sample_states(self, rng: np.random.Generator, n: int) -> np.ndarray:
         """``(n,) int16`` states the data collection visits (box: uniform; folding: along folding sequences)."""
+        ...
+
+    def draw_pairs(self, cfg: DatasetConfig) -> PairDraw:
+        """What each pair of a dataset shows and records, before rendering (:mod:`sim.collection`)."""
+        ...
+
+    def draw_holdout(self, cfg: DatasetConfig) -> HoldoutDraw:
+        """What each holdout observation shows, before rendering."""
+        ...
+
+    def render_scene(self, scene: Any, rng: np.random.Generator) -> tuple[np.ndarray, int]:
+        """:meth:`render` of a draw's scene (a state; folding v2: a cloth configuration)."""
+        ...
+
+    def action_set(self) -> np.ndarray:
+        """``(n_actions,) bool``: the actions the robot can command (what a random explorer draws
+        from; folding v2: the binned actions a canonical fold's grasp gives somewhere)."""
         ...
 
     def state_arrays(self, states: np.ndarray) -> np.ndarray:

@@ -1,7 +1,7 @@
 """A closed-loop execution setting, its baseline against its challenger, by closed-loop success on
 the validation pairs of a sweep's cells, paired by cell, under the decision rule written in
-docs/studies/07-closed-loop-box-stacking.md before each study ran (a mean paired gain above 2 pp with its 95 % interval above
-0 adopts the challenger):
+docs/studies/07-closed-loop-box-stacking.md before each study ran (a mean paired gain above 2 pp
+with its 95 % interval above 0 adopts the challenger):
 
 - ``replan`` ("Pre-registered: when to replan"): ``every_step`` against ``on_deviation``;
 - ``at_goal`` ("Pre-registered: when the robot is at the goal"): ``node`` against ``latent``;

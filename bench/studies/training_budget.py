@@ -10,7 +10,8 @@ A candidate whose sweep has not finished is listed with the command that runs it
     ACE_HOME=/work/ace36 python bench/studies/training_budget.py            # every candidate
     ACE_HOME=/work/ace36 python bench/studies/training_budget.py 0 1        # some of them
     ACE_HOME=/work/ace36 python bench/studies/training_budget.py together   # the passed ones, measured together
-    ACE_HOME=/work/ace36 python bench/studies/training_budget.py 4 --reference bench/studies/training_budget_reference.csv
+    ACE_HOME=/work/ace36 python bench/studies/training_budget.py 4 --reference \\
+        bench/studies/training_budget_reference.csv
 
 ``--reference`` pairs the candidates with a recorded reference (a CSV of ``framework, seed`` and the
 metrics above, as docs/training-budget.md wrote them down) instead of this home's reference runs:

@@ -50,6 +50,12 @@ class FoldingConfig(BaseModel):
 
     model_config = ConfigDict(extra="forbid", frozen=True)
 
+    model: Literal["eight_folds", "fold_lines"] = Field(
+        "eight_folds",
+        description="eight_folds: eight fold actions over 146 states, snapped after each fold (docs/folding.md; "
+        "the small variant the tests use); fold_lines: folding v2, 14 canonical lines with a robot's noise, no "
+        "snapping, binned pick-and-place actions (docs/folding-v2.md; not frozen yet, so not the default).",
+    )
     bins: int = Field(7, ge=3, le=20, description="Pick/place bins per image side (7: 14 % of the image; paper ~15 %).")
     max_folds: int = Field(3, ge=1, le=4, description="States are at most this many folds from the flat shirt.")
     iou_threshold: float = Field(
@@ -67,6 +73,15 @@ class FoldingConfig(BaseModel):
         lt=0.5,
         description="Recorded pick/place pixels scatter this share of a bin around its centre.",
     )
+
+    @model_validator(mode="after")
+    def _settings_of_the_model(self) -> FoldingConfig:
+        eight_folds_only = {"max_folds", "iou_threshold", "resolution", "action_noise"} & self.model_fields_set
+        if self.model == "fold_lines" and eight_folds_only:
+            raise ValueError(f"folding.{', folding.'.join(sorted(eight_folds_only))} set the eight-fold model only; "
+                             "folding v2 (model: fold_lines) takes its states, label rule and noise from "
+                             "sim/folding/nominal.py and lines.py (docs/folding-v2.md)")
+        return self
 
 
 class TaskConfig(BaseModel):

@@ -8,9 +8,10 @@ from configs.schema import SimConfig
 from sim.box import state
 from sim.box.env import BoxStackEnv
 from sim.box.scene import observe
+from sim.collection import TableCollection
 
 
-class BoxStackingTask:
+class BoxStackingTask(TableCollection):
     """The box-stacking task (:mod:`sim.box.state`, :mod:`sim.box.scene`, :mod:`sim.box.env`) behind
     the :class:`sim.task.Task` interface. Built without a ``sim`` config it is symbolic only (what
     scoring reads); rendering and the env then refuse with a clear error."""

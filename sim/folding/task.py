@@ -30,6 +30,7 @@ import gymnasium as gym
 import numpy as np
 
 from configs.schema import FoldingConfig, SimConfig
+from sim.collection import TableCollection
 from sim.folding.cloth import Cloth, count_iou, count_iou_many, count_map, coverage, fold
 from sim.lighting import sample_lighting
 
@@ -134,7 +135,7 @@ def enumerate_states(cfg: FoldingConfig) -> FoldingStates:
     return out
 
 
-class FoldingTask:
+class FoldingTask(TableCollection):
     """The folding task behind the :class:`sim.task.Task` interface. Built without a ``sim`` config
     it is symbolic only; rendering then refuses with a clear error."""
 

@@ -22,6 +22,7 @@ import gymnasium as gym
 import numpy as np
 
 from configs.schema import SimConfig
+from sim.collection import TableCollection
 
 BOARD_COLOUR = np.array([0.82, 0.80, 0.74])
 TOKEN_COLOUR = np.array([0.80, 0.22, 0.16])
@@ -38,7 +39,7 @@ def ring_cells(columns: int, rows: int) -> tuple[tuple[int, int], ...]:
     return tuple(top + right + bottom + left)
 
 
-class ToyTask:
+class ToyTask(TableCollection):
     """The ring task behind the :class:`sim.task.Task` interface."""
 
     name = "toy"

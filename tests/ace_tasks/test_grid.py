@@ -242,13 +242,13 @@ def test_before_shortcuts_cmax_and_lcc_read_the_roadmaps_own_counts():
 
 
 def cloud_latents(seed: int, n_bridges: int = 6, spacing: float = 2.0):
-    """Latents from a real pair plan (ace_tasks.generation.plan_pairs): every state a tight cloud in
+    """Latents from a real pair plan (sim.collection.plan_pairs): every state a tight cloud in
     16-d; ``n_bridges`` chains of glitched observations (similar pairs) each joining two states
     that no action links, spaced ``spacing`` apart: single linkage chains the two once epsilon
     passes the spacing, long after the clouds are whole."""
-    from ace_tasks.generation import plan_pairs
     from configs.schema import DatasetConfig
     from sim.box.state import ACTIONS, N_STATES, transition_table
+    from sim.collection import plan_pairs
 
     table = transition_table()
     is_action, s1, aid = plan_pairs(DatasetConfig(n_pairs=1500), BOX)

@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 from gymnasium.utils.env_checker import check_env
 
-from configs.schema import SimConfig
+from configs.schema import DatasetConfig, SimConfig
 from sim.task import TASKS, Task, get_task
 
 SIM = SimConfig(image_size=32)
@@ -32,6 +32,23 @@ def test_action_codes_round_trip_and_reverses_are_involutions(task):
             assert task.reverse_action(r) == u
         assert task.describe_action(u)
     assert task.action_of_code((999, 999, 999, 999)) is None
+
+
+def test_a_draw_follows_the_table_records_its_actions_and_renders(task):
+    cfg = DatasetConfig(n_pairs=40, n_holdout=10, seed=1)
+    draw = task.draw_pairs(cfg)
+    act = draw.is_action
+    assert act.sum() == round(cfg.action_fraction * 40)
+    assert (task.transition_table()[draw.state1[act], draw.action_id[act]] == draw.state2[act]).all()
+    assert (draw.action_id[~act] == -1).all() and np.array_equal(draw.state1[~act], draw.state2[~act])
+    assert all(task.action_of_code(c) == u for c, u in zip(draw.action[act], draw.action_id[act]))
+    assert (draw.action[~act] == -1).all() and len(draw.scene1) == len(draw.grid2) == 40
+    image, _ = task.render_scene(draw.scene2[0], np.random.default_rng(0))
+    assert image.shape == (32, 32, 3)
+    holdout = task.draw_holdout(cfg)
+    assert len(holdout.states) == len(holdout.scenes) == len(holdout.grids) == 10
+    assert np.array_equal(holdout.states, task.draw_holdout(cfg).states)
+    assert task.action_set().shape == (task.n_actions,) and task.action_set().all()
 
 
 def test_observations_are_noisy_images_and_seeded(task):

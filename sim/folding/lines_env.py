@@ -1,0 +1,96 @@
+"""Gymnasium environment of folding v2 (the closed loop and Explore act through it)."""
+
+from __future__ import annotations
+
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+from gymnasium import spaces
+
+from sim.folding.cloth import Cloth
+from sim.folding.lines import Noise, execute
+from sim.folding.lines_task import FoldLinesTask
+
+
+class FoldLinesEnv(gym.Env):
+    """Pick-and-place folds of a T-shirt with a robot's noise, observed top-down as RGB images.
+
+    ## Action Space
+    ``Discrete(bins ** 4)``: a binned (pick, place) id (:mod:`sim.folding.lines_task`); the robot
+    grasps in the pick bin where a canonical fold would (``task.command``) and folds with its
+    jitter and slip (:func:`sim.folding.lines.execute`).
+
+    ## Observation Space
+    ``Box(0, 255, (H, W, 3), uint8)``, H = W = ``sim.image_size``.
+
+    ## Starting State
+    ``options={"state": s}``: state s's nominal configuration; otherwise the end of a random
+    episode of 0 to 3 folds.
+
+    ## Episode End
+    Never on its own (the caller decides). The configuration a fold actually leaves carries on (no
+    snapping). An id whose pick misses the cloth, or a grasp that holds nothing, changes nothing and
+    reports ``info["valid"] = False``.
+
+    ``info`` carries the true ``state_index`` (the configuration's label), ``configuration`` and
+    whether a layer ``slipped``: ground truth for scoring only.
+    """
+
+    metadata = {"render_modes": ["rgb_array"]}
+
+    def __init__(self, task: FoldLinesTask, render_mode: str | None = "rgb_array", noise: Noise | None = None):
+        self.task = task
+        self.render_mode = render_mode
+        self.noise = Noise() if noise is None else noise
+        size = task.sim.image_size
+        self.action_space = spaces.Discrete(task.n_actions)
+        self.observation_space = spaces.Box(0, 255, (size, size, 3), dtype=np.uint8)
+        self._cloth: Cloth | None = None
+        self._state = -1
+        self._obs: np.ndarray | None = None
+
+    @property
+    def configuration(self) -> Cloth:
+        if self._cloth is None:
+            raise RuntimeError("call reset() first")
+        return self._cloth
+
+    def _carry_on(self, cloth: Cloth) -> None:
+        self._cloth = cloth
+        self._state = int(self.task.labels([cloth])[0])
+
+    def _observe(self) -> np.ndarray:
+        self._obs, _ = self.task.render_scene(self.configuration, self.np_random)
+        return self._obs
+
+    def _info(self, **extra: Any) -> dict[str, Any]:
+        return {"state_index": self._state, "configuration": self.configuration, **extra}
+
+    def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
+        super().reset(seed=seed)
+        start = (options or {}).get("state")
+        if start is None:
+            self._carry_on(self.task.random_end(self.np_random))
+        else:
+            self._cloth, self._state = self.task.configuration(int(start)), int(start)
+        return self._observe(), self._info()
+
+    def step(self, action: int):
+        if not self.action_space.contains(action):
+            raise ValueError(f"action must be an id in 0..{self.task.n_actions - 1}, got {action!r}")
+        grasp = self.task.command(self.configuration, int(action))
+        result, slipped = (None, False) if grasp is None else execute(self.configuration, np.asarray(grasp[0]),
+                                                                      np.asarray(grasp[1]), self.noise, self.np_random)
+        valid = result is not None
+        if result is not None:
+            self._carry_on(result)
+        return self._observe(), 0.0, False, False, self._info(valid=valid, action=int(action), slipped=slipped)
+
+    def render(self) -> np.ndarray | None:
+        if self.render_mode == "rgb_array" and self._obs is not None:
+            return self._obs.copy()
+        return None
+
+    def close(self) -> None:
+        self._obs = None
