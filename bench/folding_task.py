@@ -31,7 +31,8 @@ from sim.folding import audit
 from sim.folding.cloth import Cloth, count_map
 from sim.folding.episodes import Collection, collect
 from sim.folding.lines import FOLD_LINES, Noise, execute, sample_grasp
-from sim.folding.nominal import DEPTH, MERGE, RESOLUTION, THRESHOLD, enumerate_nominal, label_many
+from sim.folding.lines_task import compute_nominal_actions
+from sim.folding.nominal import DEPTH, MERGE, RESOLUTION, THRESHOLD, enumerate_states, label_many
 from sim.folding.task import render_cloth
 
 N_PAIRS, ACTION_FRACTION, N_HOLDOUT, PIXELS, BINS = 1150, 0.65, 1000, 64, 7
@@ -108,12 +109,19 @@ def main() -> None:
     args = parser.parse_args()
     seeds, trials = (1, 4) if args.tiny else (args.seeds, args.trials)
     t = time.perf_counter()
-    states = enumerate_nominal(DEPTH, MERGE, RESOLUTION)
+    states = enumerate_states(DEPTH, MERGE, RESOLUTION)  # computed, whatever the disk cache holds
     report: dict = {"states": {"n": states.n_states, "transitions": states.n_transitions(),
                                "by_depth": np.bincount(states.depth).tolist(),
                                "enumerate_s": time.perf_counter() - t}}
+    t = time.perf_counter()
+    table, given = compute_nominal_actions(7)
+    report["states"]["id_table_s"] = time.perf_counter() - t
+    report["states"]["id_table_entries"] = int((table >= 0).sum())
+    report["states"]["ids_given"] = int(given.sum())
     print(f"nominal states: {states.n_states} ({report['states']['by_depth']} by depth), "
-          f"{states.n_transitions()} transitions; enumerated in {report['states']['enumerate_s']:.1f} s")
+          f"{states.n_transitions()} transitions; enumerated in {report['states']['enumerate_s']:.1f} s; "
+          f"the Task's table over binned ids: {report['states']['id_table_entries']} entries, "
+          f"{report['states']['ids_given']} ids, {report['states']['id_table_s']:.1f} s")
     report["calibration"] = c = calibration(states, 60 if args.tiny else 800)
     print(f"label rule: noisy own IoU 1st percentile {c['own_iou_p1']:.3f}, median {c['own_iou_median']:.3f} "
           f"({c['n_calibration']} configurations); threshold {c['threshold']}: "

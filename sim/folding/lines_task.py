@@ -36,6 +36,7 @@ import numpy as np
 import shapely
 
 from configs.schema import DatasetConfig, FoldingConfig, SimConfig
+from sim.cache import source_key, stored
 from sim.collection import SPLIT_EPISODE, HoldoutDraw, PairDraw, seeded
 from sim.folding import episodes, nominal
 from sim.folding.cloth import Cloth, count_map, fold_over
@@ -98,6 +99,16 @@ def commands(cloth: Cloth, bins: int) -> dict[int, tuple[tuple[float, float], tu
 
 @functools.lru_cache(maxsize=2)
 def nominal_actions(bins: int) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`compute_nominal_actions`, kept in the process and on disk (:mod:`sim.cache`: about 50 s
+    of one core the first time)."""
+    key = source_key(("sim.folding.cloth", "sim.folding.lines", "sim.folding.nominal", __name__), bins)
+    table, given = stored("nominal-actions", key, lambda: compute_nominal_actions(bins))
+    for a in (table, given):
+        a.setflags(write=False)
+    return table, given
+
+
+def compute_nominal_actions(bins: int) -> tuple[np.ndarray, np.ndarray]:
     """The transition table ``(n_nominal + 1, bins ** 4) int16`` of :meth:`FoldLinesTask.transition_table`
     (its last row: no state) and the ``(bins ** 4,) bool`` ids some canonical grasp gives on some
     nominal state (:meth:`FoldLinesTask.action_set`)."""
@@ -116,8 +127,6 @@ def nominal_actions(bins: int) -> tuple[np.ndarray, np.ndarray]:
     for (s, u), t in zip(keys, labels):
         if t != s:  # a fold that changes nothing visible is invalid
             table[s, u] = t
-    for a in (table, given):
-        a.setflags(write=False)
     return table, given
 
 

@@ -22,6 +22,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from sim.cache import source_key, stored
 from sim.folding.cloth import Cloth, count_map, fold_over
 from sim.folding.lines import FOLD_LINES, nominal_grasp
 
@@ -95,6 +96,16 @@ def _frontier_folds(configs: list[Cloth], frontier: list[int], resolution: int) 
 
 @functools.lru_cache(maxsize=4)
 def enumerate_nominal(depth: int, merge: float, resolution: int) -> NominalStates:
+    """:func:`enumerate_states`, kept in the process and on disk (:mod:`sim.cache`: 15-20 s of one
+    core the first time)."""
+    key = source_key(("sim.folding.cloth", "sim.folding.lines", "sim.folding.nominal"), depth, merge, resolution)
+    out = stored("nominal-states", key, lambda: enumerate_states(depth, merge, resolution))
+    for a in (out.maps, out.depth, out.table, out.levels, out.totals):
+        a.setflags(write=False)
+    return out
+
+
+def enumerate_states(depth: int, merge: float, resolution: int) -> NominalStates:
     """Breadth-first from the flat shirt over the canonical lines at their zero-noise grasps, one
     depth at a time: every fold of the frontier, then each result, in order, is the earlier state
     (or new state of this depth) it has the highest IoU with if that reaches ``merge``, else a new
