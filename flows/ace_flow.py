@@ -245,7 +245,7 @@ def framework(cfg: ExperimentConfig, data: refs.DatasetRefs, run_id: str) -> dic
     tasks.log_lsr(run_id, state.mm, grid, plans, cfg.task)
     executed = execution.execute_plans(data.holdout, state.mm, grid, cfg.sim, cfg.eval, cfg.execution, cfg.compute,
                                        cfg.task)
-    if cfg.execution.n_pairs or get_task(cfg.task, None).goal_protocol() is not None:
+    if cfg.execution.n_pairs or get_task(cfg.task, None).goal_protocol(cfg.execution.pairs) is not None:
         execution.log_execution(run_id, executed, cfg.task)
     if extends_lsr:  # (not ``if scores``: while planning, a component's stats are still placeholders)
         tasks.log_components(run_id, state.scores, grid, state.augmented, state.explored)

@@ -37,7 +37,7 @@ def execute_plans(holdout: ArtifactRef, mm: MMRefs, grid: GridRefs, sim: SimConf
     ``trial`` (start, goal, final state, actions, stop), in closed loop."""
     store = ArtifactStore()
     simulator = get_task(task, sim)
-    protocol = simulator.goal_protocol()
+    protocol = simulator.goal_protocol(execution.pairs)
     if grid.roadmap is None or (protocol is None and execution.n_pairs == 0):
         return store.save_json("execution.json", {"metrics": {}, "trials": []})
     model = vae.load_vae(store.open(mm.weights))

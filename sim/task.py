@@ -13,7 +13,7 @@ generation and scoring use it; a model or a selection rule never does.
 
 from __future__ import annotations
 
-from typing import Any, Protocol, runtime_checkable
+from typing import Any, Literal, Protocol, runtime_checkable
 
 import numpy as np
 
@@ -22,6 +22,8 @@ from sim.collection import SPLIT_HOLDOUT as SPLIT_HOLDOUT  # re-exported: the re
 from sim.collection import SPLIT_TRAIN as SPLIT_TRAIN
 from sim.collection import HoldoutDraw, PairDraw
 from sim.collection import seeded as seeded
+
+Split = Literal["test", "validation"]  # which goals a protocol names
 
 
 @runtime_checkable
@@ -109,9 +111,10 @@ class Task(Protocol):
         """A small ground-truth picture of each state (box: the 3x3 grid; folding: a 16x16 layer-count map)."""
         ...
 
-    def goal_protocol(self) -> tuple[int, tuple[int, ...]] | None:
+    def goal_protocol(self, split: Split = "test") -> tuple[int, tuple[int, ...]] | None:
         """The closed-loop protocol's fixed start state and goal states (folding: the flat shirt and
-        the five goal folds), or None where plans are executed between test pairs (box stacking)."""
+        the five goal folds; ``split="validation"``: other goals, for choosing settings without
+        reading a test goal), or None where plans are executed between test pairs (box stacking)."""
         ...
 
     def describe_code(self, code: tuple[int, ...]) -> str:

@@ -40,8 +40,9 @@ class ExecConfig(BaseModel):
     )
     pairs: Literal["test", "validation"] = Field(
         "test",
-        description="Box stacking: execute the first test pairs (reported) or validation pairs "
-        "(for choosing execution settings without reading a test pair).",
+        description="Execute the first test pairs (reported) or validation pairs (for choosing settings "
+        "without reading a test pair); folding: the five goal folds or the validation goals "
+        "(sim.task.Task.goal_protocol).",
     )
 
 

@@ -71,7 +71,7 @@ class BoxStackingTask(TableCollection):
         pc, pl, qc, ql = code
         return f"({pc},{pl})->({qc},{ql})"
 
-    def goal_protocol(self) -> None:
+    def goal_protocol(self, split: str = "test") -> None:
         return None  # plans are executed between test pairs
 
     def codes(self) -> np.ndarray:

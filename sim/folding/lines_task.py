@@ -183,10 +183,10 @@ class FoldLinesTask:
             raise ValueError(f"state {state} has no configuration (nominal states: 0..{self.no_state - 1})")
         return self.nominal.configurations[state]
 
-    def goal_states(self) -> tuple[int, ...]:
-        """The nominal states of :data:`sim.folding.episodes.GOALS`, each folded from the flat shirt."""
+    def goal_states(self, folds: tuple[tuple[str, ...], ...] = episodes.GOALS) -> tuple[int, ...]:
+        """The nominal states of ``folds`` (:data:`sim.folding.episodes.GOALS`), each from the flat shirt."""
         out = []
-        for sequence in episodes.GOALS:
+        for sequence in folds:
             s = 0
             for name in sequence:
                 s = int(self.nominal.table[s, LINE_IDS[name]])
@@ -195,9 +195,12 @@ class FoldLinesTask:
             out.append(s)
         return tuple(out)
 
-    def goal_protocol(self) -> tuple[int, tuple[int, ...]]:
-        """From the flat shirt (state 0) to each goal fold (the paper's protocol)."""
-        return 0, self.goal_states()
+    def goal_protocol(self, split: str = "test") -> tuple[int, tuple[int, ...]]:
+        """From the flat shirt (state 0) to each goal fold (the paper's protocol), or
+        (``split="validation"``) to the end of each of the eight other strategies
+        (:data:`sim.folding.episodes.OTHER_STRATEGIES`: reachable, none a goal fold's state; the
+        data show them as often as the goals), for choosing settings without reading a test goal."""
+        return 0, self.goal_states(episodes.GOALS if split == "test" else episodes.OTHER_STRATEGIES)
 
     # --- actions ------------------------------------------------------------------------
     def action_code(self, u: int) -> tuple[int, int, int, int]:

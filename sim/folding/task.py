@@ -74,6 +74,15 @@ GOAL_FOLDS: tuple[tuple[str, ...], ...] = (
 )
 
 
+# Goals for choosing settings (execution.pairs: validation), none of them a goal fold above.
+VALIDATION_FOLDS: tuple[tuple[str, ...], ...] = (
+    ("hem up",),
+    ("top down",),
+    ("left sleeve in", "hem up"),
+    ("right sleeve in", "hem up"),
+)
+
+
 def bin_centre(index: int, bins: int) -> float:
     """Centre of bin ``index`` of ``bins`` along a side of the unit table."""
     return (index + 0.5) / bins
@@ -168,11 +177,11 @@ class FoldingTask(TableCollection):
     def configuration(self, state: int) -> Cloth:
         return self._states.configurations[state]
 
-    def goal_states(self) -> tuple[int, ...]:
-        """The states of :data:`GOAL_FOLDS`, each folded from the flat shirt (state 0)."""
+    def goal_states(self, folds: tuple[tuple[str, ...], ...] = GOAL_FOLDS) -> tuple[int, ...]:
+        """The states of ``folds`` (:data:`GOAL_FOLDS`), each folded from the flat shirt (state 0)."""
         ids = {f.name: u for u, f in enumerate(FOLDS)}
         out = []
-        for sequence in GOAL_FOLDS:
+        for sequence in folds:
             s = 0
             for name in sequence:
                 s = int(self.transition_table()[s, ids[name]])
@@ -181,9 +190,10 @@ class FoldingTask(TableCollection):
             out.append(s)
         return tuple(out)
 
-    def goal_protocol(self) -> tuple[int, tuple[int, ...]]:
-        """From the flat shirt (state 0) to each goal fold (the paper's protocol)."""
-        return 0, self.goal_states()
+    def goal_protocol(self, split: str = "test") -> tuple[int, tuple[int, ...]]:
+        """From the flat shirt (state 0) to each goal fold (the paper's protocol), or to each of
+        :data:`VALIDATION_FOLDS` (``split="validation"``)."""
+        return 0, self.goal_states(GOAL_FOLDS if split == "test" else VALIDATION_FOLDS)
 
     @property
     def sim(self) -> SimConfig:

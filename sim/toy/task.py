@@ -85,7 +85,7 @@ class ToyTask(TableCollection):
     def reverse_ids(self) -> np.ndarray:
         return np.array([self.reverse_action(u) for u in range(self.n_actions)], dtype=np.int64)
 
-    def goal_protocol(self) -> None:
+    def goal_protocol(self, split: str = "test") -> None:
         return None  # plans are executed between test pairs
 
     def sample_states(self, rng: np.random.Generator, n: int) -> np.ndarray:

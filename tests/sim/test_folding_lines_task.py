@@ -50,6 +50,9 @@ def test_the_table_is_the_nominal_effect_of_each_id_and_reaches_every_goal(task)
             assert (table[s] == t).any(), (sequence, name)
             s = t
         assert s == goal
+    start, others = task.goal_protocol("validation")  # the other strategies' ends: reachable, no goal's
+    assert len(others) == 8 and not set(others) & set(goals)
+    assert all(0 < task.nominal.depth[g] <= 3 for g in others)
 
 
 def test_the_env_carries_on_from_the_actual_configuration(task):

@@ -119,6 +119,10 @@ def test_every_task_answers_what_the_glue_asks(task):
     if protocol is not None:
         start, goals = protocol
         assert 0 <= start < task.n_states and goals and all(0 <= g < task.n_states for g in goals)
+        same_start, others = task.goal_protocol("validation")  # for choosing settings: other goals
+        assert same_start == start and others and not set(others) & set(goals) and len(set(others)) == len(others)
+    else:
+        assert task.goal_protocol("validation") is None
     assert isinstance(task.state_note, str) and task.action_legend
     assert task.redo_label is None or task.redo_label
     for u in range(task.n_actions):
