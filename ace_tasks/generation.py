@@ -100,7 +100,9 @@ def describe_pairs(pairs: PairDataset, task: Task) -> dict:
     act = pairs.is_action
     state_counts = np.bincount(np.concatenate([pairs.state1, pairs.state2]), minlength=task.n_states)
     action_counts = np.bincount(pairs.action_id[act], minlength=task.n_actions)
-    transitions = {(int(s), int(u)) for s, u in zip(pairs.state1[act], pairs.action_id[act])}
+    start, action = pairs.state1[act], pairs.action_id[act]
+    known = task.transition_table()[start, action] >= 0  # folding v2 records folds its table does not hold
+    transitions = {(int(s), int(u)) for s, u in zip(start[known], action[known])}
     return {
         "n_pairs": len(pairs),
         "n_action_pairs": int(act.sum()),

@@ -22,10 +22,10 @@ import numpy as np
 
 from ace_tasks import grid as roadmap_grid
 from ace_tasks import scoring
-from ace_tasks.generation import plan_pairs
 from ace_tasks.roadmap import LinkageTree, points_of, similar_pair_stats
 from configs.loader import load_config
 from sim.box.state import ACTIONS, N_STATES, transition_table
+from sim.collection import plan_pairs
 from sim.task import get_task
 
 BOX = get_task("box_stacking", None)  # the box task's actions and truth (symbolic)

@@ -2,9 +2,9 @@
 and transition table: about a minute of one core, the same in every process).
 
 An entry is a pickle named by what it is and a key: the SHA-256 of the source files of the modules
-that compute it and of its arguments, so an edit of that code computes it afresh and an entry is
-never stale. Entries are written atomically (a temporary file, then a rename), so processes that
-compute one at the same time do not corrupt it.
+that compute it, of its arguments and of the numpy, shapely and GEOS versions, so an edit of that
+code or an upgrade of those libraries computes it afresh. Entries are written atomically (a
+temporary file, then a rename), so processes that compute one at the same time do not corrupt it.
 
 Where: ``$ACE_SIM_CACHE`` (``off``: no disk cache, compute in every process), else
 ``$XDG_CACHE_HOME/ace-lsr/sim``, else ``~/.cache/ace-lsr/sim``: outside ``ACE_HOME``, since it
@@ -37,8 +37,12 @@ def cache_dir() -> Path | None:
 
 
 def source_key(modules: tuple[str, ...], *args: object) -> str:
-    """A key from the named modules' source files and the arguments' reprs."""
-    h = hashlib.sha256()
+    """A key from the named modules' source files, the arguments' reprs and the versions of the
+    libraries the simulators compute with (numpy, shapely and its GEOS)."""
+    import numpy
+    import shapely
+
+    h = hashlib.sha256(f"{numpy.__version__} {shapely.__version__} {shapely.geos_version_string}".encode())
     for name in modules:
         h.update(name.encode())
         spec = importlib.util.find_spec(name)
@@ -62,11 +66,14 @@ def stored(name: str, key: str, compute: Callable[[], T]) -> T:
     except (OSError, pickle.UnpicklingError, EOFError, AttributeError, ImportError):
         pass
     value = compute()
+    tmp = None
     try:
         folder.mkdir(parents=True, exist_ok=True)
-        with tempfile.NamedTemporaryFile(dir=folder, prefix=f".{name}-", delete=False) as f:
-            pickle.dump(value, f, protocol=pickle.HIGHEST_PROTOCOL)
-        os.replace(f.name, path)
+        with tempfile.NamedTemporaryFile(dir=folder, prefix=f".{name}-", delete=False) as out:
+            tmp = Path(out.name)
+            pickle.dump(value, out, protocol=pickle.HIGHEST_PROTOCOL)
+        os.replace(tmp, path)
     except OSError:  # a read-only or full disk: computed, not stored
-        pass
+        if tmp is not None:
+            tmp.unlink(missing_ok=True)
     return value

@@ -78,6 +78,9 @@ class FoldingConfig(BaseModel):
     @model_validator(mode="after")
     def _settings_of_the_model(self) -> FoldingConfig:
         eight_folds_only = {"max_folds", "iou_threshold", "resolution", "action_noise"} & self.model_fields_set
+        if self.model == "fold_lines" and self.bins > 13:
+            raise ValueError(f"folding.bins {self.bins} with model fold_lines makes {self.bins ** 4} action ids, more "
+                             "than int16 action ids hold (at most 13 bins a side)")
         if self.model == "fold_lines" and eight_folds_only:
             raise ValueError(f"folding.{', folding.'.join(sorted(eight_folds_only))} set the eight-fold model only; "
                              "folding v2 (model: fold_lines) takes its states, label rule and noise from "

@@ -30,11 +30,13 @@ class FoldLinesEnv(gym.Env):
 
     ## Episode End
     Never on its own (the caller decides). The configuration a fold actually leaves carries on (no
-    snapping). An id whose pick misses the cloth, or a grasp that holds nothing, changes nothing and
-    reports ``info["valid"] = False``.
+    snapping), even one that leaves the label as it was. ``info["valid"]`` says, as the transition
+    table does, whether the fold made another state; ``info["moved"]`` whether the cloth moved at all
+    (an id whose pick misses the cloth, or a grasp that holds nothing, changes nothing).
 
     ``info`` carries the true ``state_index`` (the configuration's label), ``configuration`` and
-    whether a layer ``slipped``: ground truth for scoring only.
+    whether a layer ``slipped``: ground truth for scoring only (``valid`` and ``moved`` as the
+    other tasks' envs report them).
     """
 
     metadata = {"render_modes": ["rgb_array"]}
@@ -49,6 +51,12 @@ class FoldLinesEnv(gym.Env):
         self._cloth: Cloth | None = None
         self._state = -1
         self._obs: np.ndarray | None = None
+
+    @property
+    def state_index(self) -> int:
+        """The current configuration's label (ground truth)."""
+        self.configuration  # noqa: B018 - raises before reset()
+        return self._state
 
     @property
     def configuration(self) -> Cloth:
@@ -82,10 +90,12 @@ class FoldLinesEnv(gym.Env):
         grasp = self.task.command(self.configuration, int(action))
         result, slipped = (None, False) if grasp is None else execute(self.configuration, np.asarray(grasp[0]),
                                                                       np.asarray(grasp[1]), self.noise, self.np_random)
-        valid = result is not None
+        before = self._state
         if result is not None:
             self._carry_on(result)
-        return self._observe(), 0.0, False, False, self._info(valid=valid, action=int(action), slipped=slipped)
+        valid = result is not None and self._state != before  # the table's sense: another state
+        return self._observe(), 0.0, False, False, self._info(valid=valid, moved=result is not None,
+                                                               action=int(action), slipped=slipped)
 
     def render(self) -> np.ndarray | None:
         if self.render_mode == "rgb_array" and self._obs is not None:

@@ -60,6 +60,14 @@ def bin_code(u: int, bins: int) -> tuple[int, int, int, int]:
     return pc, pr, qc, qr
 
 
+def episode_seed(seed: int) -> int:
+    """The seed :func:`sim.folding.episodes.collect` draws a dataset's episodes with: derived from the
+    data seed, so that its generators (``[episode_seed, 1, e]``) are not the renderer's
+    (``[seed, 1, i]``, :func:`sim.collection.seeded`). bench/folding_task.py's seeds 0-4 are
+    ``collect``'s own, so its statistics are of the same process on other draws."""
+    return int(np.random.SeedSequence([seed, SPLIT_EPISODE, 1]).generate_state(1)[0])
+
+
 @functools.lru_cache(maxsize=4)
 def _pixel_centres() -> np.ndarray:
     c = (np.arange(FRAME) + 0.5) / FRAME
@@ -69,8 +77,9 @@ def _pixel_centres() -> np.ndarray:
 
 def commands(cloth: Cloth, bins: int) -> dict[int, tuple[tuple[float, float], tuple[float, float]]]:
     """Every id some canonical line's grasp gives on ``cloth``, with the pick and place the robot
-    makes of it there: the means, over the pixels of those grasp regions that bin to the id, of
-    the pixel (the pick) and its mirror over the line (the place)."""
+    makes of it there: the means, over the pixels of those grasp regions whose commanded fold bins
+    to the id as the data record it (the pick's pixel and its mirror's pixel, :func:`action_id`),
+    of the pixel (the pick) and its mirror over the line (the place)."""
     xy = _pixel_centres()
     picks, places = [], []
     for line in FOLD_LINES:
@@ -87,9 +96,9 @@ def commands(cloth: Cloth, bins: int) -> dict[int, tuple[tuple[float, float], tu
     if not picks:
         return {}
     pick, place = np.concatenate(picks), np.concatenate(places)
-    pb = np.minimum((pick * bins).astype(int), bins - 1)
-    qb = np.clip(np.floor(place * bins).astype(int), 0, bins - 1)
-    ids = ((pb[:, 0] * bins + pb[:, 1]) * bins + qb[:, 0]) * bins + qb[:, 1]
+    pixels = np.clip(np.floor(np.concatenate([pick, place], 1) * FRAME), 0, FRAME - 1).astype(np.int64)
+    b = np.minimum(pixels * bins // FRAME, bins - 1)  # sim.folding.lines.binned, for many at once
+    ids = ((b[:, 0] * bins + b[:, 1]) * bins + b[:, 2]) * bins + b[:, 3]
     out = {}
     for u in np.unique(ids):
         m = ids == u
@@ -236,7 +245,7 @@ class FoldLinesTask:
         return np.full(self.n_actions, -1, np.int64)
 
     def action_set(self) -> np.ndarray:
-        """The ids some canonical grasp gives on some nominal state (177 at 7 bins)."""
+        """The ids some canonical grasp gives on some nominal state (192 at 7 bins): the robot's repertoire."""
         return nominal_actions(self.bins)[1]
 
     def command(self, cloth: Cloth, u: int) -> tuple[tuple[float, float], tuple[float, float]] | None:
@@ -282,7 +291,7 @@ class FoldLinesTask:
     def draw_pairs(self, cfg: DatasetConfig) -> PairDraw:
         """:func:`sim.folding.episodes.collect`'s pairs: the actual configurations, the recorded
         picks and places, their ids, the labels of both ends and the configurations' count maps."""
-        plan = episodes.collect(cfg.seed, cfg.n_pairs, cfg.action_fraction, self.collection, FRAME)
+        plan = episodes.collect(episode_seed(cfg.seed), cfg.n_pairs, cfg.action_fraction, self.collection, FRAME)
         labels = self.labels(plan.configurations)
         is_action = plan.fold >= 0
         action = np.full((cfg.n_pairs, 4), -1, np.int64)

@@ -83,21 +83,23 @@ def test_card_counts(pairs):
 
 
 def test_describe_pairs_on_a_hand_made_set():
+    table = BOX.transition_table()
+    s, bad = (int(np.nonzero(table[:, 0] >= 0)[0][0]), int(np.nonzero(table[:, 0] < 0)[0][0]))
     p = datasets.PairDataset(
-        img1=np.zeros((3, 2, 2, 3), np.uint8),
-        img2=np.zeros((3, 2, 2, 3), np.uint8),
-        is_action=np.array([True, True, False]),
-        action=np.array([ACTIONS[0], ACTIONS[0], (-1, -1, -1, -1)], np.int8),
-        action_id=np.array([0, 0, -1], np.int16),
-        state1=np.array([5, 5, 9], np.int16),
-        state2=np.array([6, 6, 9], np.int16),
-        grid1=np.zeros((3, 3, 3), np.int8),
-        grid2=np.zeros((3, 3, 3), np.int8),
+        img1=np.zeros((4, 2, 2, 3), np.uint8),
+        img2=np.zeros((4, 2, 2, 3), np.uint8),
+        is_action=np.array([True, True, False, True]),
+        action=np.array([ACTIONS[0], ACTIONS[0], (-1, -1, -1, -1), ACTIONS[0]], np.int8),
+        action_id=np.array([0, 0, -1, 0], np.int16),
+        state1=np.array([s, s, 9, bad], np.int16),
+        state2=np.array([table[s, 0], table[s, 0], 9, bad], np.int16),
+        grid1=np.zeros((4, 3, 3), np.int8),
+        grid2=np.zeros((4, 3, 3), np.int8),
     )
     c = generation.describe_pairs(p, BOX)
-    assert c["transitions_covered"] == 1  # the same (state, action) twice
-    assert c["states_covered"] == 3 and c["state_counts"][9] == 2
-    assert c["action_counts"][0] == 2 and c["n_similar_pairs"] == 1
+    assert c["transitions_covered"] == 1  # the same (state, action) twice; one the table does not hold (v2's
+    assert c["states_covered"] == len({s, int(table[s, 0]), 9, bad}) and c["state_counts"][9] == 2  # noisy folds)
+    assert c["action_counts"][0] == 3 and c["n_similar_pairs"] == 1
 
 
 def test_folding_data_follows_folding_sequences_and_records_binned_pixels():

@@ -2,13 +2,14 @@
 
 import numpy as np
 import pytest
+import shapely
 
 from ace_tasks import generation
 from configs.schema import DatasetConfig, SimConfig, TaskConfig
 from sim.folding import episodes
 from sim.folding.cloth import count_iou, count_map
-from sim.folding.lines import LINE_IDS
-from sim.folding.lines_task import FRAME, action_id, bin_code
+from sim.folding.lines import FOLD_LINES, LINE_IDS, grasp_region, nominal_grasp, to_pixels
+from sim.folding.lines_task import FRAME, action_id, bin_code, commands, episode_seed
 from sim.task import Task, get_task
 
 pytestmark = pytest.mark.slow  # the enumeration and the table: about a minute of one core per process
@@ -41,7 +42,7 @@ def test_the_table_is_the_nominal_effect_of_each_id_and_reaches_every_goal(task)
     assert table.shape == (579, 2401) and (table[task.no_state] == -1).all()
     assert not (table == np.arange(579)[:, None]).any()
     given = task.action_set()
-    assert given.sum() == 177 and not (table[:, ~given] >= 0).any()  # only ids a canonical grasp gives
+    assert given.sum() == 192 and not (table[:, ~given] >= 0).any()  # only ids a canonical grasp gives
     start, goals = task.goal_protocol()
     for goal, sequence in zip(goals, episodes.GOALS):
         s = start
@@ -64,9 +65,8 @@ def test_the_env_carries_on_from_the_actual_configuration(task):
     assert info["valid"]
     state = info["state_index"]
     actual, nominal = info["configuration"], task.configuration(state) if state < task.no_state else None
-    assert actual is env.configuration
-    assert nominal is None or actual is not nominal  # no snapping: the noisy fold carries on
-    assert nominal is None or count_iou(count_map(actual, 32), count_map(nominal, 32)) < 1.0
+    assert actual is env.configuration and env.state_index == state == int(task.labels([actual])[0])
+    assert nominal is None or count_iou(count_map(actual, 32), count_map(nominal, 32)) < 1.0  # no snapping
     before = env.configuration
     off_cloth = action_id((0, 0, 63, 63), 7)  # a pick in the table's corner
     assert task.command(before, off_cloth) is None
@@ -74,6 +74,26 @@ def test_the_env_carries_on_from_the_actual_configuration(task):
     assert not info["valid"] and env.configuration is before
     arbitrary = action_id((32, 40, 5, 60), 7)  # on the cloth, no canonical fold's: carried out as commanded
     assert not task.action_set()[arbitrary] and task.command(before, arbitrary) is not None
+    _, _, _, _, info = env.step(arbitrary)
+    assert info["valid"] == (info["moved"] and info["state_index"] != state)  # valid: another state
+
+
+def test_commands_bin_each_grasp_as_the_data_record_it(task):
+    """The ids of commands() are the ids a recorded pick and place get (pixels, then bins)."""
+    cloth = task.configuration(0)
+    grasps = commands(cloth, 7)
+    c = (np.arange(FRAME) + 0.5) / FRAME
+    x, y = np.meshgrid(c, c)
+    pixels = np.stack([x.ravel(), y.ravel()], 1)
+    for name in ("top down", "left sleeve in", "right hem corner up"):
+        line = FOLD_LINES[LINE_IDS[name]]
+        region = grasp_region(cloth, line)
+        normal, point = np.asarray(line.normal), np.asarray(line.point)
+        for pick in pixels[shapely.contains_xy(region, pixels[:, 0], pixels[:, 1])]:
+            place = pick - 2.0 * ((pick - point) @ normal) * normal
+            assert task.action_of_code((*to_pixels(pick, FRAME), *to_pixels(place, FRAME))) in grasps
+    for u, (pick, _) in grasps.items():  # an id's mean pick lies in its pick bin
+        assert tuple(v * 7 // FRAME for v in to_pixels(np.asarray(pick), FRAME)) == bin_code(u, 7)[:2]
 
 
 def test_noisy_execution_of_each_goal_fold_by_its_ids_mostly_lands_on_the_goal(task):
@@ -86,10 +106,12 @@ def test_noisy_execution_of_each_goal_fold_by_its_ids_mostly_lands_on_the_goal(t
         for trial in range(10):
             _, info = env.reset(seed=trial, options={"state": start})
             s = start
-            for name in sequence:
-                t = int(task.nominal.table[s, LINE_IDS[name]])
-                _, _, _, _, info = env.step(int(np.nonzero(table[s] == t)[0][0]))
-                s = t
+            for name in sequence:  # the id the line's noise-free grasp records
+                pick, place = nominal_grasp(task.configuration(s), FOLD_LINES[LINE_IDS[name]])
+                u = task.action_of_code((*to_pixels(pick, FRAME), *to_pixels(place, FRAME)))
+                assert table[s, u] == task.nominal.table[s, LINE_IDS[name]]
+                _, _, _, _, info = env.step(int(u))
+                s = int(table[s, u])
             reached.append(info["state_index"] == goal)
     assert np.mean(reached) >= 0.8
 
@@ -109,9 +131,12 @@ def test_data_are_episodes_labelled_and_byte_identical_per_seed(task):
     assert (draw.state1[act] == 0).mean() > 0.2  # episodes start from the flat shirt
     other = task.draw_pairs(cfg.model_copy(update={"seed": 3}))
     assert not np.array_equal(other.action, draw.action)
+    assert episode_seed(2) not in (2, episode_seed(3))  # the episodes' generators are not the renderer's
 
 
-def test_eight_fold_settings_are_refused_with_fold_lines():
+def test_eight_fold_settings_and_too_many_bins_are_refused_with_fold_lines():
     with pytest.raises(ValueError, match="eight-fold model only"):
         TaskConfig.model_validate({"name": "folding", "folding": {"model": "fold_lines", "max_folds": 2}})
+    with pytest.raises(ValueError, match="int16"):
+        TaskConfig.model_validate({"name": "folding", "folding": {"model": "fold_lines", "bins": 14}})
     assert TaskConfig.model_validate("folding").folding.model == "eight_folds"
