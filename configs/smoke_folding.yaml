@@ -1,12 +1,14 @@
 # Tiny folding profile for tests and CI: the smoke profile on the folding task, with enough data
-# and MM training that its closed loop reaches a goal fold (ACE-LSR, seed 0: 20 % of the trials,
-# fold 5 both times; measured 2026-12-20), so the folding flow test asserts a real success.
+# and MM training that its closed loop reaches a goal fold, so the folding flow test asserts a real
+# success. With 240 pairs and 2 trials a goal, ACE-LSR seed 0 reached 20 % on an AMD EPYC with
+# AVX-512 (2026-12-20) and 0 % on one with AVX2 only (2026-12-21: fp32 kernels differ by CPU), so
+# it has 400 pairs and 4 trials a goal (the test passes on the AVX2 CPU).
 extends: smoke
 name: smoke_folding
 task: folding
 
 dataset:
-  n_pairs: 240
+  n_pairs: 400
   n_holdout: 40
 
 vae:
@@ -19,7 +21,7 @@ vae:
 roadmap:
   directed: true
 
-execution: {fold_trials: 2}
+execution: {fold_trials: 4}
 
 ace:
   lpm: {reliability_factor: 1.5}

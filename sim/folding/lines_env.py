@@ -6,14 +6,14 @@ from typing import Any
 
 import gymnasium as gym
 import numpy as np
-from gymnasium import spaces
 
 from sim.folding.cloth import Cloth
 from sim.folding.lines import Noise, execute
 from sim.folding.lines_task import FoldLinesTask
+from sim.state_env import StateIndexEnv
 
 
-class FoldLinesEnv(gym.Env):
+class FoldLinesEnv(StateIndexEnv):
     """Pick-and-place folds of a T-shirt with a robot's noise, observed top-down as RGB images.
 
     ## Action Space
@@ -39,23 +39,18 @@ class FoldLinesEnv(gym.Env):
     other tasks' envs report them).
     """
 
-    metadata = {"render_modes": ["rgb_array"]}
+    task: FoldLinesTask
 
     def __init__(self, task: FoldLinesTask, render_mode: str | None = "rgb_array", noise: Noise | None = None):
-        self.task = task
-        self.render_mode = render_mode
+        super().__init__(task, render_mode)  # the spaces, rendering and closing of the other tasks' envs
         self.noise = Noise() if noise is None else noise
-        size = task.sim.image_size
-        self.action_space = spaces.Discrete(task.n_actions)
-        self.observation_space = spaces.Box(0, 255, (size, size, 3), dtype=np.uint8)
         self._cloth: Cloth | None = None
-        self._state = -1
-        self._obs: np.ndarray | None = None
 
     @property
     def state_index(self) -> int:
         """The current configuration's label (ground truth)."""
         self.configuration  # noqa: B018 - raises before reset()
+        assert self._state is not None
         return self._state
 
     @property
@@ -69,14 +64,15 @@ class FoldLinesEnv(gym.Env):
         self._state = int(self.task.labels([cloth])[0])
 
     def _observe(self) -> np.ndarray:
-        self._obs, _ = self.task.render_scene(self.configuration, self.np_random)
-        return self._obs
+        obs, _ = self.task.render_scene(self.configuration, self.np_random)
+        self._obs = obs
+        return obs
 
     def _info(self, **extra: Any) -> dict[str, Any]:
-        return {"state_index": self._state, "configuration": self.configuration, **extra}
+        return {"state_index": self.state_index, "configuration": self.configuration, **extra}
 
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
-        super().reset(seed=seed)
+        gym.Env.reset(self, seed=seed)  # seeding only: StateIndexEnv.reset draws a state index
         start = (options or {}).get("state")
         if start is None:
             self._carry_on(self.task.random_end(self.np_random))
@@ -90,17 +86,9 @@ class FoldLinesEnv(gym.Env):
         grasp = self.task.command(self.configuration, int(action))
         result, slipped = (None, False) if grasp is None else execute(self.configuration, np.asarray(grasp[0]),
                                                                       np.asarray(grasp[1]), self.noise, self.np_random)
-        before = self._state
+        before = self.state_index
         if result is not None:
             self._carry_on(result)
-        valid = result is not None and self._state != before  # the table's sense: another state
+        valid = result is not None and self.state_index != before  # the table's sense: another state
         return self._observe(), 0.0, False, False, self._info(valid=valid, moved=result is not None,
                                                                action=int(action), slipped=slipped)
-
-    def render(self) -> np.ndarray | None:
-        if self.render_mode == "rgb_array" and self._obs is not None:
-            return self._obs.copy()
-        return None
-
-    def close(self) -> None:
-        self._obs = None

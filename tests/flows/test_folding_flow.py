@@ -25,7 +25,7 @@ def test_ace_lsr_on_the_folding_task_logs_the_folding_protocol(prefect_api, ace_
     for k in range(1, 6):
         assert 0 <= m[f"exec/success_fold{k}"] <= 100
     assert m["exec/pct_success"] == pytest.approx(sum(m[f"exec/success_fold{k}"] for k in range(1, 6)) / 5)
-    assert m["exec/pct_success"] > 0  # the closed loop reaches a goal fold (smoke_folding.yaml: 20 %)
+    assert m["exec/pct_success"] > 0  # the closed loop reaches a goal fold (smoke_folding.yaml)
     assert m["sm/n_records"] > 0 and "explore/n_attempts" in m and "connect/n_edges" in m
     card = ArtifactStore().load_json(ArtifactRef.model_validate(out["card"]["card"]))
     assert card["subsets"]["T100"]["n_pairs"] == cfg.dataset.n_pairs
