@@ -2,7 +2,7 @@
 # and MM training that its closed loop reaches a goal fold, so the folding flow test asserts a real
 # success. With 240 pairs and 2 trials a goal, ACE-LSR seed 0 reached 20 % on an AMD EPYC with
 # AVX-512 (2026-12-20) and 0 % on one with AVX2 only (2026-12-21: fp32 kernels differ by CPU), so
-# it has 400 pairs and 4 trials a goal (the test passes on the AVX2 CPU).
+# it has 400 pairs and 4 trials a goal: 30 % of 20 trials on the AVX2 CPU (folds 1, 2 and 5).
 extends: smoke
 name: smoke_folding
 task: folding
