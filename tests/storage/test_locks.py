@@ -66,7 +66,12 @@ def test_while_another_holds_a_lock_the_waiter_s_block_is_entered_and_left_befor
     with lock("k", while_waiting=waiting):
         events.append("held k")
     t.join()
-    assert events == ["held free", "waiting", "released by the other", "done waiting", "held k"]
+    assert events[:4] == ["held free", "waiting", "released by the other", "done waiting"]
+    assert events[-1] == "held k"
+    # Under load the waiter can find "k" taken once more and wait again (seen twice in the suite on
+    # 2 busy cores, PostgreSQL locks; the likely holder is the probe that checks it was let go): any
+    # further wait must be entered and left like the first, and the lock held only after them.
+    assert events[4:-1] == ["waiting", "done waiting"] * (len(events[4:-1]) // 2)
 
 
 def test_a_lock_is_held_by_one_thread_at_a_time_and_names_are_independent(lock):
