@@ -108,7 +108,7 @@ def commands(cloth: Cloth, bins: int) -> dict[int, tuple[tuple[float, float], tu
 
 @functools.lru_cache(maxsize=2)
 def nominal_actions(bins: int) -> tuple[np.ndarray, np.ndarray]:
-    """:func:`compute_nominal_actions`, kept in the process and on disk (:mod:`sim.cache`: about 50 s
+    """:func:`compute_nominal_actions`, kept in the process and on disk (:mod:`sim.cache`: 48 s
     of one core the first time)."""
     key = source_key(("sim.folding.cloth", "sim.folding.lines", "sim.folding.nominal", __name__), bins)
     table, given = stored("nominal-actions", key, lambda: compute_nominal_actions(bins))
@@ -181,10 +181,15 @@ class FoldLinesTask:
 
     def labels(self, cloths: Sequence[Cloth]) -> np.ndarray:
         """``(n,) int16`` the state of each configuration (no state: :attr:`no_state`)."""
-        if not len(cloths):
-            return np.zeros(0, np.int16)
-        maps = np.stack([count_map(c, self.nominal.resolution) for c in cloths])
-        return _labels_of_maps(maps, self.nominal).astype(np.int16)
+        return self._labels(self._maps(cloths))
+
+    def _maps(self, cloths: Sequence[Cloth]) -> np.ndarray:
+        """The configurations' count maps at the nominal states' resolution."""
+        r = self.nominal.resolution
+        return np.stack([count_map(c, r) for c in cloths]) if len(cloths) else np.zeros((0, r, r), np.uint8)
+
+    def _labels(self, maps: np.ndarray) -> np.ndarray:
+        return _labels_of_maps(maps, self.nominal).astype(np.int16) if len(maps) else np.zeros(0, np.int16)
 
     def configuration(self, state: int) -> Cloth:
         """State ``state``'s nominal configuration (no state has none)."""
@@ -292,7 +297,8 @@ class FoldLinesTask:
         """:func:`sim.folding.episodes.collect`'s pairs: the actual configurations, the recorded
         picks and places, their ids, the labels of both ends and the configurations' count maps."""
         plan = episodes.collect(episode_seed(cfg.seed), cfg.n_pairs, cfg.action_fraction, self.collection, FRAME)
-        labels = self.labels(plan.configurations)
+        maps = self._maps(plan.configurations)  # each configuration's map once: its label and its picture
+        labels, grids = self._labels(maps), _pool16(maps)
         is_action = plan.fold >= 0
         action = np.full((cfg.n_pairs, 4), -1, np.int64)
         action[is_action] = np.array([plan.folds[k].code for k in plan.fold[is_action]], np.int64).reshape(-1, 4)
@@ -300,18 +306,14 @@ class FoldLinesTask:
         ids[is_action] = [action_id(c, self.bins) for c in action[is_action]]
         scenes1 = [plan.configurations[i] for i in plan.first]
         scenes2 = [plan.configurations[i] for i in plan.second]
-        return PairDraw(is_action, action, ids, labels[plan.first], labels[plan.second], self._grids(scenes1),
-                        self._grids(scenes2), scenes1, scenes2)
+        return PairDraw(is_action, action, ids, labels[plan.first], labels[plan.second], grids[plan.first],
+                        grids[plan.second], scenes1, scenes2)
 
     def draw_holdout(self, cfg: DatasetConfig) -> HoldoutDraw:
         """The ends of ``n_holdout`` random episodes of 0 to 3 folds, each from its own generator."""
         scenes = [self.random_end(seeded(cfg.seed, SPLIT_EPISODE, i)) for i in range(cfg.n_holdout)]
-        return HoldoutDraw(self.labels(scenes), self._grids(scenes), scenes)
-
-    def _grids(self, cloths: Sequence[Cloth]) -> np.ndarray:
-        if not len(cloths):
-            return np.zeros((0, 16, 16), np.int8)
-        return _pool16(np.stack([count_map(c, self.nominal.resolution) for c in cloths]))
+        maps = self._maps(scenes)
+        return HoldoutDraw(self._labels(maps), _pool16(maps), scenes)
 
     # --- observations -------------------------------------------------------------------
     def observe(self, state: int, rng: np.random.Generator) -> np.ndarray:
