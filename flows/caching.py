@@ -86,6 +86,34 @@ class InjectedFailure(RuntimeError):
     """Raised by a step named in ``ACE_FAIL_STEP`` (tests, and trying resume by hand)."""
 
 
+def return_freed_memory() -> None:
+    """Hand the memory a step freed back to the system (glibc's ``malloc_trim``; nothing elsewhere).
+
+    A step runs in a Prefect worker thread, and glibc gives each thread an arena of its own; a
+    step's big buffers (its datasets' images, 30 MB each at the default size, its batches) are freed
+    into that arena when it returns, and stay part of the process's resident memory while other
+    blocks in the arena keep it from shrinking. A sweep runs hundreds of steps in many threads, so
+    that memory added up: 4.65 GiB at the end of a cold 5-seed Table I, most of it free blocks in
+    thread arenas (docs/performance.md, section 8). ``malloc_trim(0)`` returns every free page of
+    every arena; it takes milliseconds."""
+    if _LIBC is not None:
+        _LIBC.malloc_trim(0)
+
+
+def _glibc() -> Any:
+    import ctypes
+    import ctypes.util
+
+    try:
+        libc = ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6")
+        return libc if hasattr(libc, "malloc_trim") else None
+    except OSError:  # not glibc (macOS, musl): nothing to trim
+        return None
+
+
+_LIBC = _glibc()
+
+
 def _inject_failure(step_name: str) -> None:
     spec = os.environ.get("ACE_FAIL_STEP", "")
     if not spec:
@@ -198,6 +226,8 @@ class Step:
         except Exception as err:
             note_step(err, self.name)
             raise
+        finally:
+            return_freed_memory()
         seconds = time.time() - started
         result = self._commit(base, result, seconds)
         record_execution(self.name, base, seconds)

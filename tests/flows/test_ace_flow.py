@@ -172,6 +172,7 @@ def test_precision_is_part_of_the_key_and_auto_resolves_per_machine(prefect_api,
     assert same["mlflow_run_id"] == bf16["mlflow_run_id"] and len(read_ledger()) == n_steps
 
 
+@pytest.mark.slow
 def test_compute_channels_last_reaches_the_mm_and_the_sm_trainings(prefect_api, ace_home, monkeypatch):
     from ace_tasks import compute, suggestion, vae_training
     from flows.ace_flow import ace_run

@@ -177,3 +177,57 @@ def test_direct_mode_calls_steps_once_per_input_and_skips_logging(ace_home):
     assert len(memo) == 2
     assert not settings.ledger_path().exists() and not settings.calls_ledger_path().exists()
     assert not (settings.results_dir() / "ace-index").exists()  # nothing cached on disk
+
+
+@step(version="1")
+def _counted(text: str) -> int:
+    return len(text)
+
+
+def test_a_computed_step_hands_its_freed_memory_back_and_a_cached_one_has_none(prefect_api, ace_home, monkeypatch):
+    from prefect import flow
+
+    from flows import caching
+
+    trims: list[int] = []
+    monkeypatch.setattr(caching, "return_freed_memory", lambda: trims.append(1))
+
+    @flow
+    def once(text: str) -> int:
+        return _counted(text)
+
+    assert once("abc") == 3 and len(trims) == 1  # computed: trimmed after it
+    assert once("abc") == 3 and len(trims) == 1  # a hit computes nothing, frees nothing
+    monkeypatch.setenv("ACE_FAIL_STEP", "_counted")
+    with pytest.raises(caching.InjectedFailure):
+        once("abcd")
+    assert len(trims) == 2  # a failed step's memory too
+
+
+def test_return_freed_memory_gives_a_thread_arena_s_free_pages_back_to_the_system():
+    """The mechanism the step relies on (glibc): blocks freed in a thread's arena stay resident
+    while a block above them is in use, until ``malloc_trim``. In a process of its own."""
+    import subprocess
+    import sys
+
+    from flows.caching import _LIBC
+
+    if _LIBC is None:
+        pytest.skip("not glibc: return_freed_memory does nothing here")
+    code = """
+import ctypes, threading
+from flows.caching import return_freed_memory
+libc = ctypes.CDLL("libc.so.6"); libc.malloc.restype = ctypes.c_void_p; libc.free.argtypes = [ctypes.c_void_p]
+def rss(): return int(open("/proc/self/statm").read().split()[1]) * 4096 / 2**20
+def work():
+    blocks = [libc.malloc(64 * 1024) for _ in range(3000)]  # 188 MiB below the mmap threshold
+    for b in blocks: ctypes.memset(b, 1, 64 * 1024)
+    for b in blocks[:-1]: libc.free(b)  # the last one stays: the arena cannot shrink from its top
+    global kept; kept = blocks[-1]
+t = threading.Thread(target=work); t.start(); t.join()
+before = rss(); return_freed_memory(); print(before, rss())
+"""
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert out.returncode == 0, out.stderr
+    before, after = map(float, out.stdout.split())
+    assert before - after > 150, (before, after)  # of the 188 MiB freed, nearly all back

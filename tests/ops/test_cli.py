@@ -73,6 +73,7 @@ def test_the_end_of_a_sweep_is_a_table_of_its_cells(tmp_path):
     assert display.sweep_rows(str(tmp_path / "missing.csv")) == []
 
 
+@pytest.mark.slow
 def test_a_sweep_for_a_work_pool_without_a_cell_deployment_stops_with_one_line(tmp_path, prefect_api):
     """``--dispatch deployment`` on a server nobody deployed the cells to: one error line saying how
     to get one, before the sweep's MLflow parent run exists."""
