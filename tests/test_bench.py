@@ -234,3 +234,21 @@ def test_the_sweep_benchmark_passes_its_overrides_to_every_cell(tmp_path):
                           str(tmp_path / "home"), "--set", "compute.no_such_setting=1"], capture_output=True, text=True,
                          timeout=300, env={k: v for k, v in os.environ.items() if k != "PREFECT_API_URL"})
     assert out.returncode != 0 and "no_such_setting" in out.stderr and "failed with exit status 2" in out.stderr
+
+
+def test_the_memory_probe_tells_a_live_array_from_memory_the_allocator_keeps():
+    """bench/studies/memory_arenas.py: a mapping holding a live numpy array is named by it; in a
+    process of its own, whose first 30 MB block glibc maps by itself."""
+    code = f"""
+import sys; sys.path.insert(0, {str(STUDIES)!r})
+import numpy as np, memory_arenas as m
+a = np.ones(30_720_000, np.uint8)
+print(len(m.mappings(30000)))
+m.report(30000, "probe")
+del a
+print(len(m.mappings(30000)))
+"""
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert out.returncode == 0, out.stderr[-2000:]
+    assert out.stdout.split() == ["1", "0"], out.stdout  # freed: glibc unmaps a block it mapped by itself
+    assert "array (30720000,) uint8" in out.stderr and "nothing live" not in out.stderr, out.stderr
