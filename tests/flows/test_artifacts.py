@@ -180,7 +180,7 @@ def test_direct_mode_calls_steps_once_per_input_and_skips_logging(ace_home):
 
 
 @step(version="1")
-def _counted(text: str) -> int:
+def _measured(text: str) -> int:
     return len(text)
 
 
@@ -194,11 +194,11 @@ def test_a_computed_step_hands_its_freed_memory_back_and_a_cached_one_has_none(p
 
     @flow
     def once(text: str) -> int:
-        return _counted(text)
+        return _measured(text)
 
     assert once("abc") == 3 and len(trims) == 1  # computed: trimmed after it
     assert once("abc") == 3 and len(trims) == 1  # a hit computes nothing, frees nothing
-    monkeypatch.setenv("ACE_FAIL_STEP", "_counted")
+    monkeypatch.setenv("ACE_FAIL_STEP", "_measured")
     with pytest.raises(caching.InjectedFailure):
         once("abcd")
     assert len(trims) == 2  # a failed step's memory too
