@@ -93,9 +93,11 @@ def return_freed_memory() -> None:
     step's big buffers (its datasets' images, 30 MB each at the default size, its batches) are freed
     into that arena when it returns, and stay part of the process's resident memory while other
     blocks in the arena keep it from shrinking. A sweep runs hundreds of steps in many threads, so
-    that memory added up: 4.65 GiB at the end of a cold 5-seed Table I, most of it free blocks in
-    thread arenas (docs/performance.md, section 8). ``malloc_trim(0)`` returns every free page of
-    every arena; it takes milliseconds."""
+    that memory added up (a cold 5-seed Table I ended at 4.65 GiB; a 4-cell sweep's peak fell from
+    2.36 to 1.36 GiB with this: docs/performance.md, section 8). ``malloc_trim(0)`` returns every
+    free page of every arena, holding each arena's lock a moment: 74 ms with 4 GiB allocated and
+    nothing to give back, 0.52 s giving back 1.9 GiB freed in 64 kB blocks (measured here), against
+    steps of seconds to minutes."""
     if _LIBC is not None:
         _LIBC.malloc_trim(0)
 
