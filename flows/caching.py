@@ -103,14 +103,16 @@ def return_freed_memory() -> None:
 
 
 def _glibc() -> Any:
+    """The C library this process runs on, if it has ``malloc_trim`` (glibc); else None. Its own
+    symbols (``CDLL(None)``), so no search for a library file: ``ctypes.util.find_library`` runs
+    ``ldconfig`` in a subprocess, 6 ms of every process's start-up here."""
     import ctypes
-    import ctypes.util
 
     try:
-        libc = ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6")
-        return libc if hasattr(libc, "malloc_trim") else None
-    except OSError:  # not glibc (macOS, musl): nothing to trim
+        libc = ctypes.CDLL(None)
+    except (OSError, TypeError):  # TypeError: Windows has no process-wide symbol table
         return None
+    return libc if hasattr(libc, "malloc_trim") else None  # musl and macOS have none: nothing to trim
 
 
 _LIBC = _glibc()

@@ -4,10 +4,10 @@ tensor has its data inside it (issue 36's memory finding, docs/performance.md se
 
 A mapping that holds no live array or tensor is memory the C allocator keeps (glibc's per-thread
 arenas), not memory the program holds. The default size, 30 000 kB, is that of 2500 images of
-64 x 64 x 3 bytes (a holdout, or a T_50 training set): numpy asks the kernel for huge pages from
-the first page boundary inside a big array, which splits the array's pages off as a mapping of
-their own, whether glibc mapped the array by itself or placed it in an arena's heap; the split
-stays after the array is freed.
+64 x 64 x 3 bytes (a holdout, or a T_50 training set): such an array's data begins a page before a
+mapping of that size, which holds the rest of it (likely numpy's huge-page advice splitting its
+pages off), and mappings of that size remain after the arrays are freed; so a buffer counts as in
+a mapping when their address ranges overlap.
 
     ACE_HOME=/tmp/probe python bench/studies/memory_arenas.py studies/memory_trim
     ACE_HOME=/tmp/probe python bench/studies/memory_arenas.py studies/memory_trim --kb 15000 --every 5

@@ -97,8 +97,9 @@ def test_describe_pairs_on_a_hand_made_set():
         grid2=np.zeros((4, 3, 3), np.int8),
     )
     c = generation.describe_pairs(p, BOX)
-    assert c["transitions_covered"] == 1  # the same (state, action) twice; one the table does not hold (v2's
-    assert c["states_covered"] == len({s, int(table[s, 0]), 9, bad}) and c["state_counts"][9] == 2  # noisy folds)
+    # the same (state, action) twice, and one the table does not hold (folding v2 records such noisy folds)
+    assert c["transitions_covered"] == 1
+    assert c["states_covered"] == len({s, int(table[s, 0]), 9, bad}) and c["state_counts"][9] == 2
     assert c["action_counts"][0] == 3 and c["n_similar_pairs"] == 1
 
 
