@@ -371,15 +371,15 @@ def log_lsr(run_id: str, mm: MMRefs, grid: GridRefs, plans: ArtifactRef, task: T
     store = ArtifactStore()
     history = store.load_json(mm.history)
     first = mm.end_epoch - mm.epochs  # 0, or where a continued MM's training went on from
-    for epoch, metrics in enumerate(history, start=first):
-        tracking.log_metrics(run_id, {f"mm/{k}": v for k, v in metrics.items() if _finite(v)}, step=epoch)
+    tracking.log_metric_history(run_id, [(epoch, {f"mm/{k}": v for k, v in metrics.items() if _finite(v)})
+                                         for epoch, metrics in enumerate(history, start=first)])
     res = store.load_json(grid.results)
     headline = roadmap_grid.headline_metrics(res)
     headline.update({"mm/epochs": mm.epochs, "mm/train_seconds": mm.seconds, "lsr/mu0": res["mu0"],
                      "lsr/sigma0": res["sigma0"]})
     tracking.log_metrics(run_id, headline)
-    for i, row in enumerate(r for r in res["rows"] if "skipped" not in r):
-        tracking.log_metrics(run_id, {f"grid/{k}": v for k, v in row.items() if _finite(v)}, step=i)
+    tracking.log_metric_history(run_id, [(i, {f"grid/{k}": v for k, v in row.items() if _finite(v)})
+                                         for i, row in enumerate(r for r in res["rows"] if "skipped" not in r)])
     tracking.set_tags(run_id, {"mm.stop_reason": mm.stop_reason})
     tracking.log_artifact_as(run_id, store.open(grid.results), "w_grid.json", "lsr")
     name = tracking.client().get_run(run_id).info.run_name  # the run's pictures say whose they are

@@ -25,7 +25,7 @@ import os
 import socket
 import threading
 import time
-from collections.abc import Mapping
+from collections.abc import Iterable, Mapping
 from pathlib import Path
 from typing import Any
 
@@ -204,11 +204,17 @@ def run_timestamp(run_id: str) -> int:
 
 
 def log_metrics(run_id: str, metrics: Mapping[str, float], step: int = 0) -> None:
-    """Log metrics at ``step`` in batches of one call per 1000 values; idempotent (module docstring)."""
+    """Log metrics at ``step``; idempotent (module docstring)."""
+    log_metric_history(run_id, [(step, metrics)])
+
+
+def log_metric_history(run_id: str, points: Iterable[tuple[int, Mapping[str, float]]]) -> None:
+    """Log ``(step, metrics)`` points (e.g. one per epoch) in batches of one call per 1000 values,
+    not one call per step; idempotent (module docstring)."""
     from mlflow.entities import Metric
 
     stamp = run_timestamp(run_id)
-    items = [Metric(k, float(v), stamp, step) for k, v in metrics.items()]
+    items = [Metric(k, float(v), stamp, step) for step, metrics in points for k, v in metrics.items()]
     for i in range(0, len(items), 1000):
         client().log_batch(run_id, metrics=items[i : i + 1000])
 

@@ -9,6 +9,7 @@ stopped at the end of the session. ``PREFECT_API_URL`` set by the caller is used
 from __future__ import annotations
 
 import os
+import shutil
 import socket
 import subprocess
 import sys
@@ -78,13 +79,32 @@ def prefect_api():
         log.close()
 
 
+@pytest.fixture(scope="session")
+def empty_mlflow_store(tmp_path_factory) -> Path:
+    """An embedded MLflow store (SQLite) with its tables made and nothing in them, made once per
+    session (per xdist worker). A new store's tables take MLflow's migrations, 2-4 s of CPU here:
+    the homes of flow tests start from a copy of this one instead (:func:`ace_home`)."""
+    from mlflow.tracking import MlflowClient
+
+    path = tmp_path_factory.mktemp("mlflow-store") / "mlflow.db"
+    MlflowClient(tracking_uri=f"sqlite:///{path}").search_experiments(max_results=1)
+    return path
+
+
 @pytest.fixture
-def ace_home(tmp_path, monkeypatch) -> Path:
-    """A fresh ACE_HOME (artifact store, task results, MLflow DB) for one test."""
+def ace_home(tmp_path, monkeypatch, request) -> Path:
+    """A fresh ACE_HOME (artifact store, task results, MLflow DB) for one test.
+
+    Not created, except for a ``flow`` test: its home holds a copy of :func:`empty_mlflow_store`
+    (the store a first run would make, without its migrations), unless the test is marked
+    ``fresh_mlflow_store`` (it checks that a run makes the store itself)."""
     home = tmp_path / "ace"
     monkeypatch.setenv("ACE_HOME", str(home))
     monkeypatch.delenv("MLFLOW_TRACKING_URI", raising=False)
     monkeypatch.delenv("PREFECT_RESULTS_LOCAL_STORAGE_PATH", raising=False)
+    if request.node.get_closest_marker("flow") and not request.node.get_closest_marker("fresh_mlflow_store"):
+        home.mkdir(parents=True)
+        shutil.copyfile(request.getfixturevalue("empty_mlflow_store"), home / "mlflow.db")
     return home
 
 
@@ -144,7 +164,6 @@ def postgres_server():
     session (per xdist worker): ``{"url": postgresql://postgres@127.0.0.1:PORT/postgres,
     "password": ..., "port": ...}``. On CI (``CI=true``) missing server programs fail the test."""
     import secrets
-    import shutil
 
     from ops import postgres
 

@@ -123,14 +123,14 @@ def _tick() -> None:
         os.kill(os.getpid(), signal.SIGKILL)
 
 
-if point == "log":
-    real_log = tracking.log_metrics
+if point == "log":  # every metric goes through log_metric_history (log_metrics too)
+    real_log = tracking.log_metric_history
 
-    def log_metrics(*args, **kwargs):
+    def log_metric_history(*args, **kwargs):
         real_log(*args, **kwargs)
         _tick()
 
-    tracking.log_metrics = log_metrics
+    tracking.log_metric_history = log_metric_history
 elif point == "checkpoint":
     def save_atomic(obj, path):
         data = compute.save_bytes(obj)

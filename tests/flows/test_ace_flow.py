@@ -19,6 +19,7 @@ def executed(step_name: str) -> int:
 
 
 @pytest.mark.slow
+@pytest.mark.fresh_mlflow_store  # the first run makes the MLflow store
 def test_dataset_flow_caches_logs_once_and_heals_broken_artifacts(prefect_api, ace_home):
     from flows.ace_flow import ace_run
 
