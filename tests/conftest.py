@@ -42,6 +42,14 @@ def _free_port() -> int:
         return s.getsockname()[1]
 
 
+def pytest_collection_modifyitems(items) -> None:
+    """A test that needs the Prefect server is ``slow``: the server's start (10-11 s of a worker,
+    once per session) is most of the time ``make test-fast`` would spend on the few that do."""
+    for item in items:
+        if "prefect_api" in getattr(item, "fixturenames", ()):
+            item.add_marker(pytest.mark.slow)
+
+
 @pytest.fixture(scope="session")
 def prefect_api():
     """The URL of a running Prefect API; starts one for the session if none is configured."""

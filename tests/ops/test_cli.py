@@ -94,11 +94,13 @@ def test_a_sweep_for_a_work_pool_without_a_cell_deployment_stops_with_one_line(t
 
 
 @pytest.mark.slow
-def test_a_failing_run_prints_one_traceback_of_its_own_frames_and_how_to_resume(tmp_path):
+def test_a_failing_run_prints_one_traceback_of_its_own_frames_and_how_to_resume(tmp_path, prefect_api):
     import os
 
+    # the session's Prefect server, not an embedded one of its own (whose start on a fresh home
+    # is most of this test's time; tests/ops/test_session.py tests the embedded server)
     env = {k: v for k, v in os.environ.items() if not k.startswith(("PREFECT_", "MLFLOW_"))}
-    env.update(ACE_HOME=str(tmp_path / "home"), ACE_FAIL_STEP="generate_dataset")
+    env.update(ACE_HOME=str(tmp_path / "home"), ACE_FAIL_STEP="generate_dataset", PREFECT_API_URL=prefect_api)
     out = subprocess.run([sys.executable, "-m", "ops.cli", "run", "smoke", "--set", "seed=3"], env=env,
                          capture_output=True, text=True, timeout=300)
     assert out.returncode == 1

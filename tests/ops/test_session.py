@@ -28,6 +28,7 @@ def clean_env(home: Path, **extra: str) -> dict:
     return {**env, "ACE_HOME": str(home), **extra}
 
 
+@pytest.mark.slow  # eleven ace processes
 def test_bad_input_is_one_line_within_seconds_and_creates_nothing(tmp_path):
     home = tmp_path / "home"
     empty, listing = tmp_path / "empty.yaml", tmp_path / "list.yaml"

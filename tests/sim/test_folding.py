@@ -1,20 +1,26 @@
 """The folding task's state set, actions and goals (sim.folding)."""
 
 import numpy as np
+import pytest
 
 from configs.schema import FoldingConfig, SimConfig
 from sim.folding import make_task
 from sim.folding.cloth import count_iou_many
 from sim.folding.task import FOLDS, GOAL_FOLDS, enumerate_states
 
-TASK = make_task(FoldingConfig(), SimConfig())
+
+@pytest.fixture(scope="module")
+def task():
+    """Built when a test needs it, not at collection: its state enumeration takes seconds, in
+    every xdist worker that collects this module."""
+    return make_task(FoldingConfig(), SimConfig())
 
 
-def test_default_state_set():
+def test_default_state_set(task):
     states = enumerate_states(FoldingConfig())
-    assert TASK.n_states == 146 and TASK.n_actions == len(FOLDS) == 8
+    assert task.n_states == 146 and task.n_actions == len(FOLDS) == 8
     assert np.bincount(states.depth).tolist() == [1, 8, 29, 108]
-    assert TASK.depth(0) == 0 and TASK.state_of(TASK.configuration(0)) == 0
+    assert task.depth(0) == 0 and task.state_of(task.configuration(0)) == 0
 
 
 def test_distinct_states_are_below_the_iou_threshold_with_a_margin():
@@ -23,33 +29,33 @@ def test_distinct_states_are_below_the_iou_threshold_with_a_margin():
     assert closest < FoldingConfig().iou_threshold - 0.02  # 0.873 against 0.9
 
 
-def test_every_state_maps_to_itself():
-    assert all(TASK.state_of(TASK.configuration(s)) == s for s in range(TASK.n_states))
+def test_every_state_maps_to_itself(task):
+    assert all(task.state_of(task.configuration(s)) == s for s in range(task.n_states))
 
 
-def test_recorded_pixels_bin_back_to_their_fold():
+def test_recorded_pixels_bin_back_to_their_fold(task):
     rng = np.random.default_rng(0)
-    for u in range(TASK.n_actions):
+    for u in range(task.n_actions):
         for _ in range(20):
-            assert TASK.action_of_code(TASK.record_action(u, rng)) == u
+            assert task.action_of_code(task.record_action(u, rng)) == u
 
 
-def test_half_folds_undo_each_other_from_the_flat_shirt():
-    left, right = TASK.reverse_action(2), TASK.reverse_action(3)
+def test_half_folds_undo_each_other_from_the_flat_shirt(task):
+    left, right = task.reverse_action(2), task.reverse_action(3)
     assert (left, right) == (3, 2)
-    table = TASK.transition_table()
+    table = task.transition_table()
     assert table[table[0, 2], 3] == 0 and table[table[0, 3], 2] == 0
 
 
-def test_goal_folds_are_distinct_states_at_their_depths():
-    goals = TASK.goal_states()
+def test_goal_folds_are_distinct_states_at_their_depths(task):
+    goals = task.goal_states()
     assert len(set(goals)) == len(GOAL_FOLDS) == 5
-    assert [TASK.depth(g) for g in goals] == [len(seq) for seq in GOAL_FOLDS]
+    assert [task.depth(g) for g in goals] == [len(seq) for seq in GOAL_FOLDS]
 
 
-def test_invalid_folds_change_nothing_in_the_env():
-    env = TASK.make_env()
-    table = TASK.transition_table()
+def test_invalid_folds_change_nothing_in_the_env(task):
+    env = task.make_env()
+    table = task.transition_table()
     s, u = map(int, np.argwhere(table < 0)[0])
     env.reset(seed=0, options={"state": s})
-    assert env.step(u)[4] == {"state_index": s, "configuration": TASK.configuration(s), "valid": False, "action": u}
+    assert env.step(u)[4] == {"state_index": s, "configuration": task.configuration(s), "valid": False, "action": u}
