@@ -1,4 +1,4 @@
-# The toy task (sim/toy/): a token on a ring of 10 cells, flat colours, 16-px images and a tiny
+# The toy task (sim/toy/): a token on a ring of 10 cells, flat colours, 32-px images and a tiny
 # MM. Its plans succeed (eps-LSR and ACE-LSR plan most test pairs, with plans of 2-3 actions), so
 # the flow, sweep and cache tests assert real scores on it in seconds. Nothing here is tuned to
 # the paper; the numbers it gives say that the pipeline works, not how well ACE does.
