@@ -169,6 +169,7 @@ def ace_run(config: ExperimentConfig, parent_run_id: str | None = None, cell: st
     again; the deferred run is tagged with it, so that if that process dies the run is closed as
     one it left (ops/session.py's ``crash_stale_runs``).
     """
+    tracking.cell_started()  # a sweep's cell: its Prefect runs exist now (a stop waited for them)
     if client is not None:
         refuse_other_runtime(client)  # before anything is created
     logger = get_run_logger()

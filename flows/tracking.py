@@ -18,6 +18,7 @@
 from __future__ import annotations
 
 import contextlib
+import contextvars
 import functools
 import hashlib
 import json
@@ -25,7 +26,7 @@ import os
 import socket
 import threading
 import time
-from collections.abc import Iterable, Mapping
+from collections.abc import Callable, Iterable, Iterator, Mapping
 from pathlib import Path
 from typing import Any
 
@@ -35,9 +36,11 @@ KEY_TAG = "ace.key"
 HOST = socket.gethostname()
 PROCESS_TAG = "ace.process"  # host:pid of the process that last set the run RUNNING (ops/session.py)
 _open_runs: set[str] = set()  # runs this process set RUNNING and has not finished
-_guard = threading.Lock()  # guards the three below: a stop must see every run that is RUNNING
+_guard = threading.Lock()  # guards the four below: a stop must see every run that is RUNNING
 _starting = 0  # get_or_create_run calls in flight (a run may be RUNNING but not yet in _open_runs)
+_cells_starting = 0  # cells past their gate whose flow body has not begun (starting_cell)
 _closed = False  # set by close_runs: no run is set RUNNING any more
+_cell_start: contextvars.ContextVar[Callable[[], None] | None] = contextvars.ContextVar("ace_cell_start", default=None)
 
 
 class Stopping(RuntimeError):
@@ -73,6 +76,42 @@ def refuse_if_stopping(what: str) -> None:
         raise Stopping(f"stopping: {what} is not started")
 
 
+@contextlib.contextmanager
+def starting_cell(what: str) -> Iterator[None]:
+    """Refuse ``what`` (a cell run in this process) once the process is stopping; otherwise count
+    it as starting until its flow's body calls :func:`cell_started` (or the block ends). In
+    between Prefect creates the cell's runs (its task run in the sweep's flow run, its own flow
+    run); :func:`close_runs` waits for such starts, so that the signal handler's look at this
+    process's Prefect runs comes after they exist (the reliability test once saw a cell's task
+    run created after the last look, left Pending)."""
+    global _cells_starting
+    with _guard:
+        if _closed:
+            raise Stopping(f"stopping: {what} is not started")
+        _cells_starting += 1
+    pending = [True]
+
+    def started() -> None:
+        global _cells_starting
+        with _guard:
+            if pending:
+                pending.clear()
+                _cells_starting -= 1
+
+    token = _cell_start.set(started)
+    try:
+        yield
+    finally:
+        _cell_start.reset(token)
+        started()
+
+
+def cell_started() -> None:
+    """First thing in a cell's flow body: its Prefect runs exist now (:func:`starting_cell`)."""
+    if (started := _cell_start.get()) is not None:
+        started()
+
+
 def open_runs() -> list[str]:
     """The runs this process set RUNNING and has not finished."""
     return sorted(_open_runs)
@@ -93,8 +132,9 @@ def _starting_run():
 
 
 def close_runs(status: str = "KILLED", wait: float = 3.0) -> list[str]:
-    """Stop starting runs, wait (up to ``wait`` s) for the starts in flight, then end every run
-    this process has RUNNING with ``status``. Returns the runs it ended.
+    """Stop starting runs and cells, wait (up to ``wait`` s) for the starts in flight (MLflow
+    runs, and cells whose Prefect runs are being created), then end every run this process has
+    RUNNING with ``status``. Returns the runs it ended.
 
     Without the wait a run set RUNNING by another thread a moment after the stop began would
     stay RUNNING (the signal handler in ops/session.py ends the process right after).
@@ -105,7 +145,7 @@ def close_runs(status: str = "KILLED", wait: float = 3.0) -> list[str]:
     deadline = time.monotonic() + wait
     while time.monotonic() < deadline:
         with _guard:
-            if _starting == 0:
+            if _starting == 0 and _cells_starting == 0:
                 break
         time.sleep(0.02)
     ended = []

@@ -172,6 +172,79 @@ def test_a_stop_ends_runs_that_another_thread_is_starting_at_that_moment(ace_hom
     assert real_create().get_run(late).info.status == "KILLED" and late not in tracking.open_runs()
 
 
+def test_a_stop_waits_for_a_cell_whose_prefect_runs_are_being_created(monkeypatch):
+    """The reliability test once saw it: a cell past its gate as the signal came created its task
+    run after the handler's last look at the process's Prefect runs, and it stayed Pending. A stop
+    now waits for such a cell until its flow's body begins (its runs exist then), not longer."""
+    import threading
+
+    from flows import tracking
+
+    for name, value in (("_open_runs", set()), ("_closed", False), ("_cells_starting", 0)):
+        monkeypatch.setattr(tracking, name, value)
+    entered, began = threading.Event(), []
+
+    def cell() -> None:
+        with tracking.starting_cell("cell rel/a"):
+            entered.set()
+            time.sleep(0.6)  # Prefect creating the cell's runs
+            began.append(time.monotonic())
+            tracking.cell_started()
+            time.sleep(2.0)  # the cell computing: no stop waits for that
+
+    worker = threading.Thread(target=cell)
+    worker.start()
+    assert entered.wait(10)
+    tracking.close_runs("KILLED", wait=5.0)
+    returned = time.monotonic()
+    assert began and 0 <= returned - began[0] < 1.0  # returned once the body began, not 5 s later
+    assert tracking._cells_starting == 0
+    with pytest.raises(tracking.Stopping, match="cell rel/b is not started"):
+        with tracking.starting_cell("cell rel/b"):
+            pass
+    worker.join(10)
+    monkeypatch.setattr(tracking, "_closed", False)  # a cell that fails before its body no longer counts
+    with pytest.raises(ValueError):
+        with tracking.starting_cell("cell rel/c"):
+            raise ValueError("no config")
+    assert tracking._cells_starting == 0
+    tracking.cell_started()  # outside a cell (a plain ace run): nothing to count
+    assert tracking._cells_starting == 0
+
+
+def test_a_cell_flow_s_body_sees_its_start_through_prefect(prefect_api, monkeypatch):
+    """:func:`flows.tracking.cell_started` in a child flow's body reaches the ``starting_cell`` of
+    the sweep's cell thread that called it (Prefect runs the child flow in that thread's context),
+    so a stop waits for the cell's runs only while they are being created."""
+    import concurrent.futures
+    import contextvars
+
+    from prefect import flow
+
+    from flows import tracking
+
+    monkeypatch.setattr(tracking, "_cells_starting", 0)
+    seen = []
+
+    @flow
+    def child() -> None:
+        seen.append(tracking._cells_starting)
+        tracking.cell_started()
+        seen.append(tracking._cells_starting)
+
+    def dispatch() -> None:
+        with tracking.starting_cell("cell x"):
+            child()
+
+    @flow
+    def parent() -> None:
+        with concurrent.futures.ThreadPoolExecutor(1) as pool:  # a cell thread, as flows/sweep.py starts
+            pool.submit(contextvars.copy_context().run, dispatch).result()
+
+    parent()
+    assert seen == [1, 0] and tracking._cells_starting == 0
+
+
 def test_once_stopping_no_cell_or_step_starts_and_so_creates_no_prefect_run(ace_home, monkeypatch):
     """CI once hit it: a cell that failed with Stopping freed its thread, the pool started the
     next cell, and that cell's Prefect runs, created after the handler's last look, stayed Pending."""
