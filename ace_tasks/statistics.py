@@ -6,7 +6,8 @@ each metric is summarised per framework as mean, sample standard deviation (ddof
 number of seeds (:func:`summarise`); a mean is compared with a published value by
 t-intervals of the mean (:func:`interval`, clipped to the metric's range): equivalence within
 +-5 pp, a difference, or inconclusive (:func:`verdict`); :func:`comparison` puts every number
-beside the published one. Runs of different configs are never pooled: ``config`` (a digest of
+beside the published one (as Markdown: :func:`comparison_markdown`; the ratio figure's series:
+:func:`ratio_series`). Runs of different configs are never pooled: ``config`` (a digest of
 a run's params without its framework, ratio and seed) is part of a cell.
 """
 
@@ -136,3 +137,25 @@ def comparison(df: pd.DataFrame, columns: Sequence[tuple[str, str]], order: Sequ
                              "std": std, "n": n, "ci95_low": lo, "ci95_high": hi, "published": pub,
                              "verdict": verdict(mean, std, n, pub, pct)})
     return pd.DataFrame(rows)
+
+
+def ratio_series(comp: pd.DataFrame) -> dict[str, list[tuple[float, float, float]]]:
+    """{framework: [(ratio, mean, std) of % any]} from a comparison table (the ratio figure's data)."""
+    rows = comp[comp["key"] == "eval/pct_any"]
+    if "config" in rows.columns and len(rows):
+        rows = rows[rows["config"] == rows["config"].value_counts().index[0]]  # one config, never pooled
+    return {fw: [(float(r.ratio), float(r.mean), float(r.std)) for r in g.sort_values("ratio").itertuples()]
+            for fw, g in rows.groupby("framework")}
+
+
+def comparison_markdown(comp: pd.DataFrame) -> str:
+    """A :func:`comparison` table as Markdown, one row per number."""
+    lines = ["| config | framework | ratio | metric | ours (mean ± std) | 95% CI | paper | verdict |",
+             "|---" * 8 + "|"]
+    for r in comp.itertuples():
+        std = "" if pd.isna(r.std) else f" ± {r.std:.1f}"
+        ci = "-" if pd.isna(r.ci95_low) else f"[{r.ci95_low:.1f}, {r.ci95_high:.1f}]"
+        pub = "-" if r.published is None or pd.isna(r.published) else f"{r.published:g}"
+        lines.append(f"| {r.config} | {r.framework} | T_{round(r.ratio * 100)} | {r.metric} | "
+                     f"{r.mean:.1f}{std} (n={r.n}) | {ci} | {pub} | {r.verdict} |")
+    return "\n".join(lines)

@@ -185,15 +185,6 @@ def published_values(table: str | None = "table1") -> dict[tuple[str, float, str
     return out
 
 
-def ratio_series(comp: pd.DataFrame) -> dict[str, list[tuple[float, float, float]]]:
-    """{framework: [(ratio, mean, std) of % any]} from a comparison table (the ratio figure's data)."""
-    rows = comp[comp["key"] == "eval/pct_any"]
-    if "config" in rows.columns and len(rows):
-        rows = rows[rows["config"] == rows["config"].value_counts().index[0]]  # one config, never pooled
-    return {fw: [(float(r.ratio), float(r.mean), float(r.std)) for r in g.sort_values("ratio").itertuples()]
-            for fw, g in rows.groupby("framework")}
-
-
 def comparison(df: pd.DataFrame) -> pd.DataFrame:
     """Long table per config group: config, framework, ratio, metric, mean, std, n, the 95 % interval,
     published, verdict (:func:`ace_tasks.statistics.verdict`)."""
@@ -231,18 +222,6 @@ def report_sections(df: pd.DataFrame) -> list[str]:
     return parts
 
 
-def comparison_markdown(comp: pd.DataFrame) -> str:
-    lines = ["| config | framework | ratio | metric | ours (mean ± std) | 95% CI | paper | verdict |",
-             "|---" * 8 + "|"]
-    for r in comp.itertuples():
-        std = "" if pd.isna(r.std) else f" ± {r.std:.1f}"
-        ci = "-" if pd.isna(r.ci95_low) else f"[{r.ci95_low:.1f}, {r.ci95_high:.1f}]"
-        pub = "-" if r.published is None or pd.isna(r.published) else f"{r.published:g}"
-        lines.append(f"| {r.config} | {r.framework} | T_{round(r.ratio * 100)} | {r.metric} | "
-                     f"{r.mean:.1f}{std} (n={r.n}) | {ci} | {pub} | {r.verdict} |")
-    return "\n".join(lines)
-
-
 def write_sweep_report(sweep, parent_run_id: str) -> dict[str, str]:
     """The sweep's report from its child runs: Markdown, CSV and the ratio figure, logged to the parent.
 
@@ -264,7 +243,7 @@ def write_sweep_report(sweep, parent_run_id: str) -> dict[str, str]:
     parts += ["## Every number beside the published one", "",
               "Verdicts: *agrees* = the 90 % interval of ours minus the paper's lies within ±5 pp (±5 % for "
               "counts); *higher*/*lower* = the 95 % interval excludes the paper's value; *inconclusive* = "
-              "neither. Intervals are clipped to the metric's range.", "", comparison_markdown(comp), ""]
+              "neither. Intervals are clipped to the metric's range.", "", statistics.comparison_markdown(comp), ""]
     paths = {"markdown": out / "report.md", "csv": out / "comparison.csv", "runs_csv": out / "runs.csv"}
     paths["markdown"].write_text("\n".join(parts))
     comp.to_csv(paths["csv"], index=False)
@@ -272,7 +251,7 @@ def write_sweep_report(sweep, parent_run_id: str) -> dict[str, str]:
     if comp[comp["key"] == "eval/pct_any"]["ratio"].nunique() > 1:
         paper = paper_results()
         paths["figure"] = out / "ratio_figure.png"
-        paths["figure"].write_bytes(plots.ratio_figure_png(ratio_series(comp), paper["ratio_figure"],
+        paths["figure"].write_bytes(plots.ratio_figure_png(statistics.ratio_series(comp), paper["ratio_figure"],
                                                            paper.get("ratio_figure_read_off", {})))
     state = settings.backend("state")
     for p in paths.values():

@@ -26,7 +26,7 @@ import os
 import socket
 import threading
 import time
-from collections.abc import Callable, Iterable, Iterator, Mapping
+from collections.abc import Iterable, Iterator, Mapping
 from pathlib import Path
 from typing import Any
 
@@ -40,7 +40,7 @@ _guard = threading.Lock()  # guards the four below: a stop must see every run th
 _starting = 0  # get_or_create_run calls in flight (a run may be RUNNING but not yet in _open_runs)
 _cells_starting = 0  # cells past their gate whose flow body has not begun (starting_cell)
 _closed = False  # set by close_runs: no run is set RUNNING any more
-_cell_start: contextvars.ContextVar[Callable[[], None] | None] = contextvars.ContextVar("ace_cell_start", default=None)
+_cell_start: contextvars.ContextVar[list[bool] | None] = contextvars.ContextVar("ace_cell_start", default=None)
 
 
 class Stopping(RuntimeError):
@@ -78,38 +78,31 @@ def refuse_if_stopping(what: str) -> None:
 
 @contextlib.contextmanager
 def starting_cell(what: str) -> Iterator[None]:
-    """Refuse ``what`` (a cell run in this process) once the process is stopping; otherwise count
-    it as starting until its flow's body calls :func:`cell_started` (or the block ends). In
-    between Prefect creates the cell's runs (its task run in the sweep's flow run, its own flow
-    run); :func:`close_runs` waits for such starts, so that the signal handler's look at this
-    process's Prefect runs comes after they exist (the reliability test once saw a cell's task
-    run created after the last look, left Pending)."""
+    """Refuse ``what`` (a cell run in this process) once stopping; else count it as starting until
+    its flow's body calls :func:`cell_started` (or the block ends). Prefect creates the cell's runs
+    in between, and :func:`close_runs` waits for them: the signal handler then looks at this
+    process's Prefect runs after they exist (a cell's task run created after its look stayed Pending)."""
     global _cells_starting
     with _guard:
         if _closed:
             raise Stopping(f"stopping: {what} is not started")
         _cells_starting += 1
-    pending = [True]
-
-    def started() -> None:
-        global _cells_starting
-        with _guard:
-            if pending:
-                pending.clear()
-                _cells_starting -= 1
-
-    token = _cell_start.set(started)
+    token = _cell_start.set([True])  # a cell's own flag: the start is counted off once
     try:
         yield
     finally:
+        cell_started()
         _cell_start.reset(token)
-        started()
 
 
 def cell_started() -> None:
     """First thing in a cell's flow body: its Prefect runs exist now (:func:`starting_cell`)."""
-    if (started := _cell_start.get()) is not None:
-        started()
+    global _cells_starting
+    pending = _cell_start.get()
+    with _guard:
+        if pending:
+            pending.clear()
+            _cells_starting -= 1
 
 
 def open_runs() -> list[str]:

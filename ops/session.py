@@ -15,7 +15,8 @@ created for a command that fails on its input):
    own session (Ctrl-C in the terminal reaches this process, which stops it) and with a
    parent-death signal (a ``kill -9`` of this process takes it down too).
 5. :func:`crash_stale_runs`: Prefect flow and task runs and MLflow runs left RUNNING by an
-   earlier process of this home that no longer exists are marked crashed / killed.
+   earlier process of this home that no longer exists are marked crashed / killed; again when
+   the command ends (a killed process's last task runs may reach Prefect's server after the first look).
 6. :func:`stop_on_signals`: SIGINT and SIGTERM mark this process's runs killed and end it
    within seconds. Every file the project writes is committed atomically (temporary file,
    fsync, rename), so ending at any instant leaves a state the same command resumes from.
@@ -369,13 +370,20 @@ def work_session(verbose: bool = False) -> Iterator[None]:
     check_servers()
     settings.configure_environment()
     with home_lock(), embedded_prefect(meanwhile=tracking.ensure_store):  # the MLflow store as the server starts
-        try:
-            crash_stale_runs()
-        except Exception as err:  # noqa: BLE001 - tidying up must not stop the work
-            log.warning("could not check for runs left running by an earlier process: %s", err)
+        _tidy_stale_runs()
         stop_on_signals()
         from prefect import tags
 
         display.quiet_console(verbose)
-        with tags(*run_tags()):
-            yield
+        try:
+            with tags(*run_tags()):
+                yield
+        finally:  # again at the end: Prefect's server records task runs from the events their process
+            _tidy_stale_runs()  # sent, and a killed process's last ones may arrive after the first look
+
+
+def _tidy_stale_runs() -> None:
+    try:
+        crash_stale_runs()
+    except Exception as err:  # noqa: BLE001 - tidying up must not stop the work
+        log.warning("could not check for runs left running by an earlier process: %s", err)

@@ -109,7 +109,7 @@ def test_the_ratio_figure_is_drawn_from_a_two_ratio_two_seed_table():
             for ratio, pair in values.items() for seed, value in enumerate(pair)]
     comp = statistics.comparison(pd.DataFrame(rows), (("eval/pct_any", "% any"),), ("eps-lsr", "ace-lsr"),
                                  report.published_values())
-    series = report.ratio_series(comp)
+    series = statistics.ratio_series(comp)
     assert series["eps-lsr"] == [(0.5, 50.0, pytest.approx(14.142, abs=1e-3)),
                                  (1.0, 92.0, pytest.approx(2.828, abs=1e-3))]
     assert [m for _, m, _ in series["ace-lsr"]] == [82.0, 94.0]
