@@ -172,6 +172,41 @@ def test_a_stop_ends_runs_that_another_thread_is_starting_at_that_moment(ace_hom
     assert real_create().get_run(late).info.status == "KILLED" and late not in tracking.open_runs()
 
 
+def test_a_command_marks_dead_processes_runs_at_its_start_and_again_at_its_end(monkeypatch):
+    """Prefect's server records task runs from the events their process sent: a killed process's
+    last ones may arrive after a new command's first look (the reliability test saw two stay
+    Running), so the command looks again when it ends, also when its work failed; a failing look
+    stops nothing."""
+    import contextlib
+
+    from ops import display
+
+    calls: list[str] = []
+    for name in ("check_home", "adopt_persistent_prefect", "check_servers", "stop_on_signals"):
+        monkeypatch.setattr(session, name, lambda: None)
+    monkeypatch.setattr(session.settings, "configure_environment", lambda: None)
+    monkeypatch.setattr(session, "home_lock", contextlib.nullcontext)
+    monkeypatch.setattr(session, "embedded_prefect", lambda meanwhile: contextlib.nullcontext())
+    monkeypatch.setattr(display, "quiet_console", lambda verbose: None)
+    monkeypatch.setattr(session, "crash_stale_runs", lambda: calls.append("look") or {})
+    with session.work_session():
+        calls.append("work")
+    assert calls == ["look", "work", "look"]
+    with pytest.raises(RuntimeError, match="the work failed"):
+        with session.work_session():
+            calls.append("work")
+            raise RuntimeError("the work failed")
+    assert calls == ["look", "work", "look"] * 2
+
+    def unreachable():
+        raise ConnectionError("no server")
+
+    monkeypatch.setattr(session, "crash_stale_runs", unreachable)
+    with session.work_session():
+        calls.append("work")
+    assert calls[-1] == "work"
+
+
 def test_a_stop_waits_for_a_cell_whose_prefect_runs_are_being_created(monkeypatch):
     """The reliability test once saw it: a cell past its gate as the signal came created its task
     run after the handler's last look at the process's Prefect runs, and it stayed Pending. A stop
