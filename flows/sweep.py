@@ -217,17 +217,16 @@ class SweepAttempt:
         """Run one cell (on a cell thread) holding its ``share`` of the machine: a child flow run
         here, or a flow run on the work pool."""
         label = cell_label(self.sweep, cfg)
-        with share:
+        # refused once stopping (a freed slot must not start the next one), and a start in flight
+        # until the cell's flow body begins
+        with share, tracking.starting_cell(f"cell {label}"):
+            self.progress.started(label)
             if self.sweep.dispatch == "deployment":  # a flow run on the work pool (ace stack): any worker may take it
-                tracking.refuse_if_stopping(f"cell {label}")  # a freed slot must not start the next one
-                self.progress.started(label)
+                tracking.cell_started()  # its runs are the worker's: nothing here for a stop to wait for
                 return run_on_worker(cfg, self.parent, label, self.attempt, self.logger)
-            # refused as well once stopping, and counted as starting until its flow's body runs
-            with tracking.starting_cell(f"cell {label}"):
-                self.progress.started(label)
-                with cell_scope(label, self.attempt):
-                    return ace_run.with_options(flow_run_name=label.replace("/", "-"))(
-                        cfg, parent_run_id=self.parent, cell=label, attempt=self.attempt)
+            with cell_scope(label, self.attempt):
+                return ace_run.with_options(flow_run_name=label.replace("/", "-"))(
+                    cfg, parent_run_id=self.parent, cell=label, attempt=self.attempt)
 
     def record(self, label: str, fut: concurrent.futures.Future) -> None:
         """A finished cell's outcome: its result, or its failure (logged with its traceback), in

@@ -36,9 +36,10 @@ KEY_TAG = "ace.key"
 HOST = socket.gethostname()
 PROCESS_TAG = "ace.process"  # host:pid of the process that last set the run RUNNING (ops/session.py)
 _open_runs: set[str] = set()  # runs this process set RUNNING and has not finished
-_guard = threading.Lock()  # guards the four below: a stop must see every run that is RUNNING
-_starting = 0  # get_or_create_run calls in flight (a run may be RUNNING but not yet in _open_runs)
-_cells_starting = 0  # cells past their gate whose flow body has not begun (starting_cell)
+_guard = threading.Lock()  # guards the three below: a stop must see every run that is RUNNING
+# starts in flight: get_or_create_run calls (a run may be RUNNING but not yet in _open_runs) and
+# cells past their gate whose flow body has not begun (starting_cell)
+_starting = 0
 _closed = False  # set by close_runs: no run is set RUNNING any more
 _cell_start: contextvars.ContextVar[list[bool] | None] = contextvars.ContextVar("ace_cell_start", default=None)
 
@@ -76,18 +77,29 @@ def refuse_if_stopping(what: str) -> None:
         raise Stopping(f"stopping: {what} is not started")
 
 
+def _begin_start(refused: str) -> None:
+    """Count a start in flight (:func:`close_runs` waits for it), or raise once stopping."""
+    global _starting
+    with _guard:
+        if _closed:
+            raise Stopping(f"stopping: {refused}")
+        _starting += 1
+
+
+def _end_start() -> None:
+    global _starting
+    with _guard:
+        _starting -= 1
+
+
 @contextlib.contextmanager
 def starting_cell(what: str) -> Iterator[None]:
     """Refuse ``what`` (a cell run in this process) once stopping; else count it as starting until
     its flow's body calls :func:`cell_started` (or the block ends). Prefect creates the cell's runs
     in between, and :func:`close_runs` waits for them: the signal handler then looks at this
     process's Prefect runs after they exist (a cell's task run created after its look stayed Pending)."""
-    global _cells_starting
-    with _guard:
-        if _closed:
-            raise Stopping(f"stopping: {what} is not started")
-        _cells_starting += 1
-    token = _cell_start.set([True])  # a cell's own flag: the start is counted off once
+    _begin_start(f"{what} is not started")
+    token = _cell_start.set([True])  # this cell's flag (its own thread's): the start ends once
     try:
         yield
     finally:
@@ -97,12 +109,9 @@ def starting_cell(what: str) -> Iterator[None]:
 
 def cell_started() -> None:
     """First thing in a cell's flow body: its Prefect runs exist now (:func:`starting_cell`)."""
-    global _cells_starting
-    pending = _cell_start.get()
-    with _guard:
-        if pending:
-            pending.clear()
-            _cells_starting -= 1
+    if pending := _cell_start.get():
+        pending.clear()
+        _end_start()
 
 
 def open_runs() -> list[str]:
@@ -112,16 +121,11 @@ def open_runs() -> list[str]:
 
 @contextlib.contextmanager
 def _starting_run():
-    global _starting
-    with _guard:
-        if _closed:
-            raise Stopping("stopping: no new MLflow run is started")
-        _starting += 1
+    _begin_start("no new MLflow run is started")
     try:
         yield
     finally:
-        with _guard:
-            _starting -= 1
+        _end_start()
 
 
 def close_runs(status: str = "KILLED", wait: float = 3.0) -> list[str]:
@@ -138,7 +142,7 @@ def close_runs(status: str = "KILLED", wait: float = 3.0) -> list[str]:
     deadline = time.monotonic() + wait
     while time.monotonic() < deadline:
         with _guard:
-            if _starting == 0 and _cells_starting == 0:
+            if _starting == 0:
                 break
         time.sleep(0.02)
     ended = []

@@ -90,8 +90,9 @@ def prefect_api():
 @pytest.fixture(scope="session")
 def empty_mlflow_store(tmp_path_factory) -> Path:
     """An embedded MLflow store (SQLite) with its tables made and nothing in them, made once per
-    session (per xdist worker). A new store's tables take MLflow's migrations, 2-4 s of CPU here:
-    the homes of flow tests start from a copy of this one instead (:func:`ace_home`)."""
+    session (per xdist worker). A new store's tables take MLflow's migrations (3.9 s of a process
+    here, measured under load; a copy 0.16 s): the homes of flow tests start from a copy of this
+    one instead (:func:`ace_home`)."""
     from mlflow.tracking import MlflowClient
 
     path = tmp_path_factory.mktemp("mlflow-store") / "mlflow.db"

@@ -215,7 +215,7 @@ def test_a_stop_waits_for_a_cell_whose_prefect_runs_are_being_created(monkeypatc
 
     from flows import tracking
 
-    for name, value in (("_open_runs", set()), ("_closed", False), ("_cells_starting", 0)):
+    for name, value in (("_open_runs", set()), ("_closed", False), ("_starting", 0)):
         monkeypatch.setattr(tracking, name, value)
     entered, began = threading.Event(), []
 
@@ -225,15 +225,15 @@ def test_a_stop_waits_for_a_cell_whose_prefect_runs_are_being_created(monkeypatc
             time.sleep(0.6)  # Prefect creating the cell's runs
             began.append(time.monotonic())
             tracking.cell_started()
-            time.sleep(2.0)  # the cell computing: no stop waits for that
+            time.sleep(4.0)  # the cell computing: no stop waits for that
 
     worker = threading.Thread(target=cell)
     worker.start()
     assert entered.wait(10)
-    tracking.close_runs("KILLED", wait=5.0)
+    tracking.close_runs("KILLED", wait=10.0)
     returned = time.monotonic()
-    assert began and 0 <= returned - began[0] < 1.0  # returned once the body began, not 5 s later
-    assert tracking._cells_starting == 0
+    assert began and 0 <= returned - began[0] < 2.0  # once the body began: not after the cell, nor at 10 s
+    assert tracking._starting == 0
     with pytest.raises(tracking.Stopping, match="cell rel/b is not started"):
         with tracking.starting_cell("cell rel/b"):
             pass
@@ -242,9 +242,9 @@ def test_a_stop_waits_for_a_cell_whose_prefect_runs_are_being_created(monkeypatc
     with pytest.raises(ValueError):
         with tracking.starting_cell("cell rel/c"):
             raise ValueError("no config")
-    assert tracking._cells_starting == 0
+    assert tracking._starting == 0
     tracking.cell_started()  # outside a cell (a plain ace run): nothing to count
-    assert tracking._cells_starting == 0
+    assert tracking._starting == 0
 
 
 def test_a_cell_flow_s_body_sees_its_start_through_prefect(prefect_api, monkeypatch):
@@ -258,14 +258,14 @@ def test_a_cell_flow_s_body_sees_its_start_through_prefect(prefect_api, monkeypa
 
     from flows import tracking
 
-    monkeypatch.setattr(tracking, "_cells_starting", 0)
+    monkeypatch.setattr(tracking, "_starting", 0)
     seen = []
 
     @flow
     def child() -> None:
-        seen.append(tracking._cells_starting)
+        seen.append(tracking._starting)
         tracking.cell_started()
-        seen.append(tracking._cells_starting)
+        seen.append(tracking._starting)
 
     def dispatch() -> None:
         with tracking.starting_cell("cell x"):
@@ -277,7 +277,7 @@ def test_a_cell_flow_s_body_sees_its_start_through_prefect(prefect_api, monkeypa
             pool.submit(contextvars.copy_context().run, dispatch).result()
 
     parent()
-    assert seen == [1, 0] and tracking._cells_starting == 0
+    assert seen == [1, 0] and tracking._starting == 0
 
 
 def test_once_stopping_no_cell_or_step_starts_and_so_creates_no_prefect_run(ace_home, monkeypatch):
