@@ -1,8 +1,9 @@
 """Wall-clock, CPU use and peak memory of one sweep run, as a user runs it (``ace run SWEEP``).
 
 Runs the sweep in a subprocess, samples the resident memory of its whole process tree
-(the sweep process, the embedded Prefect server, any workers) from ``/proc`` once a
-second, and prints wall-clock, peak tree RSS, peak single-process RSS and the sweep's
+(the sweep process, the embedded Prefect server, any workers; with ``--dispatch deployment``
+also the stack's process workers and the flow runs they start, not the stack's servers) from
+``/proc`` once a second, and prints wall-clock, peak tree RSS, peak single-process RSS and the sweep's
 step counts (executed vs naive, from its JSON summary). Run it twice on the same
 ``ACE_HOME`` for cold vs fully cached (benchmark 5 of issue 7).
 
@@ -52,9 +53,9 @@ def _rss_bytes(pid: int) -> int:
         return 0
 
 
-def tree_rss(root: int) -> tuple[int, int]:
-    """(sum, max) resident bytes over ``root`` and all its descendants, now."""
-    total, largest, stack = 0, 0, [root]
+def tree_rss(*roots: int) -> tuple[int, int]:
+    """(sum, max) resident bytes over the ``roots`` and all their descendants, now."""
+    total, largest, stack = 0, 0, list(roots)
     while stack:
         pid = stack.pop()
         rss = _rss_bytes(pid)
@@ -103,19 +104,30 @@ def last_cell_finished(stderr: str) -> float | None:
     return last
 
 
-class MemorySampler(threading.Thread):
-    """Samples a process tree's RSS every ``interval`` seconds until stopped."""
+def stack_workers(home: Path) -> list[int]:
+    """The pids of the process workers ``ace stack up`` started for ``home`` (none without a stack):
+    a deployment-dispatched cell runs in a child of one of them, outside the sweep's process tree."""
+    try:
+        state = json.loads((home / "stack" / "state.json").read_text())
+    except (OSError, ValueError):
+        return []
+    return [int(w["pid"]) for w in state.get("workers", [])]
 
-    def __init__(self, pid: int, interval: float = 1.0):
+
+class MemorySampler(threading.Thread):
+    """Samples the RSS of process trees (``pids`` and their descendants, summed) every
+    ``interval`` seconds until stopped, and the machine's CPU jiffies."""
+
+    def __init__(self, *pids: int, interval: float = 1.0):
         super().__init__(daemon=True)
-        self.pid, self.interval = pid, interval
+        self.pids, self.interval = pids, interval
         self.peak_total = self.peak_single = 0
         self.cpu: list[tuple[float, int, int]] = []  # (time.time(), busy, total jiffies) each second
         self._stop_event = threading.Event()
 
     def run(self) -> None:
         while not self._stop_event.is_set():
-            total, single = tree_rss(self.pid)
+            total, single = tree_rss(*self.pids)
             self.peak_total, self.peak_single = max(self.peak_total, total), max(self.peak_single, single)
             self.cpu.append((time.time(), *cpu_jiffies()))
             self._stop_event.wait(self.interval)
@@ -135,7 +147,8 @@ def run_sweep(sweep: str, home: Path, extra_env: dict[str, str] | None = None, k
     where += [arg for o in overrides or [] for arg in ("--set", o)]
     proc = subprocess.Popen([sys.executable, "-m", "ops.cli", "run", sweep, "--json", *where],
                             env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    sampler = MemorySampler(proc.pid)
+    workers = stack_workers(home) if dispatch == "deployment" else []
+    sampler = MemorySampler(proc.pid, *workers)
     sampler.start()
     out, err = proc.communicate()
     wall = time.perf_counter() - started
@@ -158,6 +171,7 @@ def run_sweep(sweep: str, home: Path, extra_env: dict[str, str] | None = None, k
         "steps_executed": summary.get("sweep/steps_executed"),
         "steps_naive": summary.get("sweep/steps_naive"),
         "cells": summary.get("cells"),
+        "workers_sampled": len(workers),
     }
 
 

@@ -252,3 +252,34 @@ print(len(m.mappings(30000)))
     assert out.returncode == 0, out.stderr[-2000:]
     assert out.stdout.split() == ["1", "0"], out.stdout  # freed: glibc unmaps a block it mapped by itself
     assert "array (30720000,) uint8" in out.stderr and "nothing live" not in out.stderr, out.stderr
+
+
+def test_the_sweep_benchmark_samples_the_stack_s_workers_and_their_children(tmp_path):
+    """On a work pool the cells run in children of the stack's process workers, outside the sweep's
+    process tree: bench_sweep finds the workers in the stack's state and sums their trees' memory."""
+    import importlib.util
+    import json
+    import time
+
+    spec = importlib.util.spec_from_file_location("bench_sweep", BENCH / "bench_sweep.py")
+    bench = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(bench)
+    assert bench.stack_workers(tmp_path) == []  # no stack in this home
+    # a "worker" holding ~64 MiB in a child of its own, as a flow run in a process worker
+    hold = "import time; b = bytearray(64 << 20); time.sleep(60)"
+    worker = subprocess.Popen([sys.executable, "-c", "import subprocess, sys, time; "
+                               f"p = subprocess.Popen([sys.executable, '-c', {hold!r}]); time.sleep(60)"])
+    try:
+        (tmp_path / "stack").mkdir()
+        (tmp_path / "stack" / "state.json").write_text(json.dumps({"workers": [{"name": "w", "pid": worker.pid}]}))
+        assert bench.stack_workers(tmp_path) == [worker.pid]
+        deadline = time.time() + 30
+        while bench.tree_rss(worker.pid)[1] < 64 << 20 and time.time() < deadline:
+            time.sleep(0.1)
+        alone, largest = bench.tree_rss(worker.pid)
+        assert largest >= 64 << 20 and alone > largest  # the child's bytes, and the worker's own
+        both, _ = bench.tree_rss(os.getpid(), worker.pid)
+        assert both >= alone + bench._rss_bytes(os.getpid())  # the roots' trees summed
+    finally:
+        worker.kill()
+        worker.wait()
