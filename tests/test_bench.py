@@ -265,21 +265,23 @@ def test_the_sweep_benchmark_samples_the_stack_s_workers_and_their_children(tmp_
     bench = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(bench)
     assert bench.stack_workers(tmp_path) == []  # no stack in this home
-    # a "worker" holding ~64 MiB in a child of its own, as a flow run in a process worker
-    hold = "import time; b = bytearray(64 << 20); time.sleep(60)"
+    # a "worker" whose child holds 64 MiB (written, so resident), as a flow run in a process worker
+    ready = tmp_path / "ready"
+    hold = f"import pathlib, time; b = b'x' * (64 << 20); pathlib.Path({str(ready)!r}).touch(); time.sleep(60)"
     worker = subprocess.Popen([sys.executable, "-c", "import subprocess, sys, time; "
-                               f"p = subprocess.Popen([sys.executable, '-c', {hold!r}]); time.sleep(60)"])
+                               f"p = subprocess.Popen([sys.executable, '-c', {hold!r}]); time.sleep(60)"],
+                              start_new_session=True)  # its child in its process group, killed with it
     try:
         (tmp_path / "stack").mkdir()
         (tmp_path / "stack" / "state.json").write_text(json.dumps({"workers": [{"name": "w", "pid": worker.pid}]}))
         assert bench.stack_workers(tmp_path) == [worker.pid]
-        deadline = time.time() + 30
-        while bench.tree_rss(worker.pid)[1] < 64 << 20 and time.time() < deadline:
-            time.sleep(0.1)
+        deadline = time.time() + 60
+        while not ready.exists() and time.time() < deadline:
+            time.sleep(0.05)
         alone, largest = bench.tree_rss(worker.pid)
         assert largest >= 64 << 20 and alone > largest  # the child's bytes, and the worker's own
         both, _ = bench.tree_rss(os.getpid(), worker.pid)
         assert both >= alone + bench._rss_bytes(os.getpid())  # the roots' trees summed
     finally:
-        worker.kill()
+        os.killpg(worker.pid, 9)
         worker.wait()
