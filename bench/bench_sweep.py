@@ -33,6 +33,7 @@ import sys
 import tempfile
 import threading
 import time
+from collections.abc import Callable
 from pathlib import Path
 
 PAGE = os.sysconf("SC_PAGE_SIZE")
@@ -115,19 +116,23 @@ def stack_workers(home: Path) -> list[int]:
 
 
 class MemorySampler(threading.Thread):
-    """Samples the RSS of process trees (``pids`` and their descendants, summed) every
-    ``interval`` seconds until stopped, and the machine's CPU jiffies."""
+    """Samples the RSS of process trees (``pid``, the pids ``more()`` names at that moment, and
+    their descendants, summed) every ``interval`` seconds until stopped, and the machine's CPU
+    jiffies. ``more`` is asked each time: a stack revives a dead worker under a new pid."""
 
-    def __init__(self, *pids: int, interval: float = 1.0):
+    def __init__(self, pid: int, interval: float = 1.0, more: Callable[[], list[int]] = list):
         super().__init__(daemon=True)
-        self.pids, self.interval = pids, interval
+        self.pid, self.interval, self.more = pid, interval, more
+        self.roots_seen: set[int] = set()
         self.peak_total = self.peak_single = 0
         self.cpu: list[tuple[float, int, int]] = []  # (time.time(), busy, total jiffies) each second
         self._stop_event = threading.Event()
 
     def run(self) -> None:
         while not self._stop_event.is_set():
-            total, single = tree_rss(*self.pids)
+            roots = [self.pid, *self.more()]
+            self.roots_seen.update(roots[1:])
+            total, single = tree_rss(*roots)
             self.peak_total, self.peak_single = max(self.peak_total, total), max(self.peak_single, single)
             self.cpu.append((time.time(), *cpu_jiffies()))
             self._stop_event.wait(self.interval)
@@ -147,8 +152,7 @@ def run_sweep(sweep: str, home: Path, extra_env: dict[str, str] | None = None, k
     where += [arg for o in overrides or [] for arg in ("--set", o)]
     proc = subprocess.Popen([sys.executable, "-m", "ops.cli", "run", sweep, "--json", *where],
                             env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    workers = stack_workers(home) if dispatch == "deployment" else []
-    sampler = MemorySampler(proc.pid, *workers)
+    sampler = MemorySampler(proc.pid, more=(lambda: stack_workers(home)) if dispatch == "deployment" else list)
     sampler.start()
     out, err = proc.communicate()
     wall = time.perf_counter() - started
@@ -171,7 +175,7 @@ def run_sweep(sweep: str, home: Path, extra_env: dict[str, str] | None = None, k
         "steps_executed": summary.get("sweep/steps_executed"),
         "steps_naive": summary.get("sweep/steps_naive"),
         "cells": summary.get("cells"),
-        "workers_sampled": len(workers),
+        "workers_sampled": len(sampler.roots_seen),
     }
 
 

@@ -282,6 +282,17 @@ def test_the_sweep_benchmark_samples_the_stack_s_workers_and_their_children(tmp_
         assert largest >= 64 << 20 and alone > largest  # the child's bytes, and the worker's own
         both, _ = bench.tree_rss(os.getpid(), worker.pid)
         assert both >= alone + bench._rss_bytes(os.getpid())  # the roots' trees summed
+        # the sampler asks for the workers at every sample (a revived one has a new pid)
+        asked = []
+        sampler = bench.MemorySampler(os.getpid(), interval=0.05,
+                                      more=lambda: asked.append(1) or bench.stack_workers(tmp_path))
+        sampler.start()
+        deadline = time.time() + 30
+        while len(asked) < 3 and time.time() < deadline:
+            time.sleep(0.05)
+        sampler.stop()
+        assert sampler.roots_seen == {worker.pid} and sampler.peak_single >= 64 << 20
+        assert sampler.peak_total >= alone
     finally:
         os.killpg(worker.pid, 9)
         worker.wait()
