@@ -296,3 +296,15 @@ def test_the_sweep_benchmark_samples_the_stack_s_workers_and_their_children(tmp_
     finally:
         os.killpg(worker.pid, 9)
         worker.wait()
+
+
+def test_the_interpreter_lock_study_times_a_copy_alone_as_threads_and_as_processes():
+    """bench/studies/interpreter_lock.py, tiny: one repetition of each of its three timings."""
+    import json
+
+    out = subprocess.run([sys.executable, str(STUDIES / "interpreter_lock.py"), "--pairs", "10", "--reps", "1"],
+                         capture_output=True, text=True, timeout=300)
+    assert out.returncode == 0, out.stderr[-2000:]
+    (row,) = json.loads(out.stdout)
+    assert row["rep"] == 0 and all(row[k] > 0 for k in ("alone_s", "two_threads_s", "two_processes_s"))
+    assert "two as threads" in out.stderr
