@@ -105,14 +105,12 @@ def last_cell_finished(stderr: str) -> float | None:
     return last
 
 
-def stack_workers(home: Path) -> list[int]:
-    """The pids of the process workers ``ace stack up`` started for ``home`` (none without a stack):
-    a deployment-dispatched cell runs in a child of one of them, outside the sweep's process tree."""
-    try:
-        state = json.loads((home / "stack" / "state.json").read_text())
-    except (OSError, ValueError):
-        return []
-    return [int(w["pid"]) for w in state.get("workers", [])]
+def stack_workers() -> list[int]:
+    """The pids of the process workers ``ace stack up`` started for ``$ACE_HOME`` (none without a
+    stack): a deployment-dispatched cell runs in a child of one of them, outside the sweep's tree."""
+    from ops.stack import read_state
+
+    return [int(w["pid"]) for w in (read_state() or {}).get("workers", [])]
 
 
 class MemorySampler(threading.Thread):
@@ -152,7 +150,7 @@ def run_sweep(sweep: str, home: Path, extra_env: dict[str, str] | None = None, k
     where += [arg for o in overrides or [] for arg in ("--set", o)]
     proc = subprocess.Popen([sys.executable, "-m", "ops.cli", "run", sweep, "--json", *where],
                             env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    sampler = MemorySampler(proc.pid, more=(lambda: stack_workers(home)) if dispatch == "deployment" else list)
+    sampler = MemorySampler(proc.pid, more=stack_workers if dispatch == "deployment" else list)  # $ACE_HOME's
     sampler.start()
     out, err = proc.communicate()
     wall = time.perf_counter() - started

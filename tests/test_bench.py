@@ -254,7 +254,7 @@ print(len(m.mappings(30000)))
     assert "array (30720000,) uint8" in out.stderr and "nothing live" not in out.stderr, out.stderr
 
 
-def test_the_sweep_benchmark_samples_the_stack_s_workers_and_their_children(tmp_path):
+def test_the_sweep_benchmark_samples_the_stack_s_workers_and_their_children(tmp_path, monkeypatch):
     """On a work pool the cells run in children of the stack's process workers, outside the sweep's
     process tree: bench_sweep finds the workers in the stack's state and sums their trees' memory."""
     import importlib.util
@@ -264,7 +264,8 @@ def test_the_sweep_benchmark_samples_the_stack_s_workers_and_their_children(tmp_
     spec = importlib.util.spec_from_file_location("bench_sweep", BENCH / "bench_sweep.py")
     bench = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(bench)
-    assert bench.stack_workers(tmp_path) == []  # no stack in this home
+    monkeypatch.setenv("ACE_HOME", str(tmp_path))
+    assert bench.stack_workers() == []  # no stack in this home
     # a "worker" whose child holds 64 MiB (written, so resident), as a flow run in a process worker
     ready = tmp_path / "ready"
     hold = f"import pathlib, time; b = b'x' * (64 << 20); pathlib.Path({str(ready)!r}).touch(); time.sleep(60)"
@@ -274,7 +275,7 @@ def test_the_sweep_benchmark_samples_the_stack_s_workers_and_their_children(tmp_
     try:
         (tmp_path / "stack").mkdir()
         (tmp_path / "stack" / "state.json").write_text(json.dumps({"workers": [{"name": "w", "pid": worker.pid}]}))
-        assert bench.stack_workers(tmp_path) == [worker.pid]
+        assert bench.stack_workers() == [worker.pid]
         deadline = time.time() + 60
         while not ready.exists() and time.time() < deadline:
             time.sleep(0.05)
@@ -285,7 +286,7 @@ def test_the_sweep_benchmark_samples_the_stack_s_workers_and_their_children(tmp_
         # the sampler asks for the workers at every sample (a revived one has a new pid)
         asked = []
         sampler = bench.MemorySampler(os.getpid(), interval=0.05,
-                                      more=lambda: asked.append(1) or bench.stack_workers(tmp_path))
+                                      more=lambda: asked.append(1) or bench.stack_workers())
         sampler.start()
         deadline = time.time() + 30
         while len(asked) < 3 and time.time() < deadline:
