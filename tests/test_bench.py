@@ -287,12 +287,24 @@ def test_the_sweep_benchmark_samples_the_stack_s_workers_and_their_children(tmp_
         asked = []
         sampler = bench.MemorySampler(os.getpid(), interval=0.05,
                                       more=lambda: asked.append(1) or bench.stack_workers())
-        sampler.start()
-        deadline = time.time() + 30
-        while len(asked) < 3 and time.time() < deadline:
-            time.sleep(0.05)
-        sampler.stop()
-        assert sampler.roots_seen == {worker.pid} and sampler.peak_single >= 64 << 20
+        revived = subprocess.Popen([sys.executable, "-c", "import time; time.sleep(60)"])
+        try:
+            sampler.start()
+            deadline = time.time() + 30
+            while len(asked) < 3 and time.time() < deadline:
+                time.sleep(0.05)
+            assert sampler.roots_seen == {worker.pid}
+            # the stack revives a worker: its state names the new pid, which the next samples take
+            state = {"workers": [{"name": "w", "pid": worker.pid}, {"name": "w2", "pid": revived.pid}]}
+            (tmp_path / "stack" / "state.json").write_text(json.dumps(state))
+            seen = len(asked)
+            while len(asked) < seen + 3 and time.time() < deadline:
+                time.sleep(0.05)
+            sampler.stop()
+        finally:
+            revived.kill()
+            revived.wait()
+        assert sampler.roots_seen == {worker.pid, revived.pid} and sampler.peak_single >= 64 << 20
         assert sampler.peak_total >= alone
     finally:
         os.killpg(worker.pid, 9)
