@@ -49,12 +49,18 @@ log = logging.getLogger(__name__)
 POOL_POLL_S = 30.0  # how often a sweep on a work pool reads the pool's capacity again
 
 
+SPARE_CELLS = 1  # cells at once beyond the cores' share: docs/performance.md, section 11, item 3
+
+
 def concurrency(sweep: SweepConfig, cells: list[ExperimentConfig]) -> int:
     """Cells at once on this machine: ``max_concurrency``, else as many as the cores hold at the
-    cells' ``compute.threads`` each (the thread count is config, never the machine's)."""
+    cells' ``compute.threads`` each (the thread count is config, never the machine's), plus
+    :data:`SPARE_CELLS`. The spare cell computes while another is between two steps or waits for
+    the interpreter lock (the cells are threads of one process); measured on a cold ``table1`` on 2
+    cores: 0.94 of the wall-clock with 3 at once against 2, the same bytes in every artifact."""
     cores = os.cpu_count() or 1
     threads = max((c.compute.threads for c in cells), default=1)
-    return max(1, min(len(cells), sweep.max_concurrency or cores // threads))
+    return max(1, min(len(cells), sweep.max_concurrency or cores // threads + SPARE_CELLS))
 
 
 def interleave(cells: list[ExperimentConfig]) -> list[ExperimentConfig]:

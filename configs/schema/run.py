@@ -106,7 +106,7 @@ class SweepConfig(_Model):
     max_concurrency: int | None = Field(
         None,
         ge=1,
-        description="Cells run at once; null = one per CPU core (torch threads split between them).",
+        description="Cells run at once; null = one per CPU core (cores // compute.threads) and one more.",
     )
     dispatch: Literal["local", "deployment"] = Field(
         "local",

@@ -58,6 +58,22 @@ def test_cells_start_round_robin_over_ratio_and_seed(tmp_path):
     assert interleave([]) == []
 
 
+def test_local_cells_at_once_are_the_cores_share_plus_a_spare_capped_by_the_cells(tmp_path, monkeypatch):
+    from flows import sweep as sweep_mod
+
+    sweep, cells = load_sweep(write_sweep(tmp_path, "c", ["eps-lsr", "a-lsr", "ace-lsr"], seeds=(0, 1, 2)))
+    monkeypatch.setattr(sweep_mod.os, "cpu_count", lambda: 2)
+    assert sweep_mod.concurrency(sweep, cells) == 3  # 2 cores at 1 thread each, and the spare cell
+    assert sweep_mod.concurrency(sweep, cells[:2]) == 2  # never more than the cells
+    monkeypatch.setattr(sweep_mod.os, "cpu_count", lambda: 16)
+    assert sweep_mod.concurrency(sweep, cells) == 9  # all nine cells
+    four = [c.model_copy(update={"compute": c.compute.model_copy(update={"threads": 4})}) for c in cells]
+    assert sweep_mod.concurrency(sweep, four) == 5  # 16 // 4, and the spare
+    monkeypatch.setattr(sweep_mod.os, "cpu_count", lambda: 2)
+    assert sweep_mod.concurrency(sweep, four) == 1  # fewer cores than a cell's threads: one cell
+    assert sweep_mod.concurrency(sweep.model_copy(update={"max_concurrency": 2}), cells) == 2  # set: as set
+
+
 def test_sweep_configs_load_and_reject_bad_cells(tmp_path):
     sweep, cells = load_sweep("experiments/table1")
     assert len(cells) == 21 and {c.framework for c in cells} == set(sweep.frameworks)
