@@ -47,8 +47,6 @@ from storage import slots
 
 log = logging.getLogger(__name__)
 POOL_POLL_S = 30.0  # how often a sweep on a work pool reads the pool's capacity again
-
-
 SPARE_CELLS = 1  # cells at once beyond the cores' share: docs/performance.md, section 11, item 3
 
 
