@@ -1,9 +1,9 @@
 """Sweeps: every cell (framework x ratio x seed) of a sweep config as a child flow run.
 
 - Cells run on a bounded thread pool: ``max_concurrency`` cells at once (default: cores //
-  ``compute.threads``); every model step sets its own thread count from the config, so a
-  cell's numbers do not depend on how many run beside it; they start round-robin over
-  (ratio, seed) (:func:`interleave`).
+  ``compute.threads``, and a spare one: :func:`concurrency`); every model step sets its own
+  thread count from the config, so a cell's numbers do not depend on how many run beside it;
+  they start round-robin over (ratio, seed) (:func:`interleave`).
 - A failed cell does not stop the others; the sweep ends failed, after everything that
   could run has run, with a summary of what failed and why.
 - Steps several cells need execute once (the cache plus a per-key lock, see
@@ -53,9 +53,9 @@ SPARE_CELLS = 1  # cells at once beyond the cores' share: docs/performance.md, s
 def concurrency(sweep: SweepConfig, cells: list[ExperimentConfig]) -> int:
     """Cells at once on this machine: ``max_concurrency``, else as many as the cores hold at the
     cells' ``compute.threads`` each (the thread count is config, never the machine's), plus
-    :data:`SPARE_CELLS`. The spare cell computes while another is between two steps or waits for
-    the interpreter lock (the cells are threads of one process); measured on a cold ``table1`` on 2
-    cores: 0.94 of the wall-clock with 3 at once against 2, the same bytes in every artifact."""
+    :data:`SPARE_CELLS`. The spare cell can compute while another is between two steps or waits
+    for the interpreter lock (the cells are threads of one process); measured on a cold ``table1``
+    on 2 cores: 0.94 of the wall-clock with 3 at once against 2, the same bytes in every artifact."""
     cores = os.cpu_count() or 1
     threads = max((c.compute.threads for c in cells), default=1)
     return max(1, min(len(cells), sweep.max_concurrency or cores // threads + SPARE_CELLS))

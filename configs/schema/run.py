@@ -22,7 +22,9 @@ class ComputeConfig(_Model):
     fixed here rather than taken from the machine, and a sweep cell and a single run of the
     same config give the same numbers on any machine with the same device."""
 
-    threads: int = Field(1, ge=1, le=256, description="Torch threads per model step (a sweep: cores // threads cells).")
+    threads: int = Field(
+        1, ge=1, le=256, description="Torch threads per model step (a sweep: cores // threads cells, and a spare one)."
+    )
     precision: Literal["auto", "fp32", "bf16"] = Field(
         "auto",  # bf16 passed its accuracy guard (docs/performance.md, "Precision")
         description="MM and SM training: fp32, or bf16 mixed precision (autocast, channels-last; weights, "
